@@ -454,19 +454,30 @@ TRUNK_RANGE_DEG: dict[str, tuple[float, float]] = {
 TRUNK_COMPONENTS = ("flexion", "lateral", "axial")
 
 
-def trunk_euler_deg(q: np.ndarray) -> np.ndarray:
-    """(…, 3) degrees [flexion, lateral, axial] of rotations q (…, 4) in a body frame X forward,
-    Y left, Z up, as the Cardan sequence R = R_y(flexion) · R_x(−lateral) · R_z(axial)
-    (flexion, then side bend, then twist about the bent trunk's own long axis — the ISB order).
+def trunk_euler_deg(q: np.ndarray, order: str = "flexion_first") -> np.ndarray:
+    """(…, 3) degrees [flexion, lateral, axial] of rotations q (…, 4) in a frame X forward, Y left,
+    Z up. Forward bend tips the up axis toward +X, lateral bend toward +Y (left), axial twist turns
+    counter-clockwise seen from above (to the left).
 
-    Forward bend tips the trunk's up axis toward +X; lateral bend toward +Y (left); axial twist
-    turns it counter-clockwise seen from above (to the left):
+    - order "flexion_first" (for the spine's own bend, the ISB flexion → lateral → axial order):
+      R = R_y(flexion) · R_x(−lateral) · R_z(axial);
       flexion = atan2(R02, R22), lateral = atan2(R12, √(R10² + R11²)), axial = atan2(R10, R11).
+    - order "heading_first" (a segment against the world vertical: heading, then tilt measured in
+      the segment's own facing direction): R = R_z(axial) · R_y(flexion) · R_x(−lateral);
+      axial = atan2(R10, R00), flexion = atan2(−R20, √(R21² + R22²)), lateral = −atan2(R21, R22).
+    Both agree for a rotation about a single axis.
     """
     r = quat_to_matrix(quat_normalize(q))
-    flex = np.arctan2(r[..., 0, 2], r[..., 2, 2])
-    lat = np.arctan2(r[..., 1, 2], np.hypot(r[..., 1, 0], r[..., 1, 1]))
-    axial = np.arctan2(r[..., 1, 0], r[..., 1, 1])
+    if order == "flexion_first":
+        flex = np.arctan2(r[..., 0, 2], r[..., 2, 2])
+        lat = np.arctan2(r[..., 1, 2], np.hypot(r[..., 1, 0], r[..., 1, 1]))
+        axial = np.arctan2(r[..., 1, 0], r[..., 1, 1])
+    elif order == "heading_first":
+        axial = np.arctan2(r[..., 1, 0], r[..., 0, 0])
+        flex = np.arctan2(-r[..., 2, 0], np.hypot(r[..., 2, 1], r[..., 2, 2]))
+        lat = -np.arctan2(r[..., 2, 1], r[..., 2, 2])
+    else:
+        raise ValueError(f"unknown order {order!r}")
     return np.rad2deg(np.stack([flex, lat, axial], axis=-1))
 
 
@@ -480,9 +491,10 @@ def trunk_angles(
 ) -> dict[str, np.ndarray]:
     """Trunk posture per frame, each (N, 3) degrees [flexion, lateral, axial] (`trunk_euler_deg`):
 
-    - `chest_pelvis`: chest relative to pelvis, conj(q_pelvis) ⊗ q_chest — the spine's own bend;
-    - `pelvis_world`, `chest_world`: each relative to the world (flexion and lateral are the tilt
-      from vertical; axial is heading).
+    - `chest_pelvis`: chest relative to pelvis, conj(q_pelvis) ⊗ q_chest — the spine's own bend
+      (order "flexion_first");
+    - `pelvis_world`, `chest_world`: each relative to the world (order "heading_first": axial is
+      the heading, flexion and lateral the tilt from vertical in the segment's facing direction).
 
     Joint world rotations are taken to be identity in the rest pose with axes X forward, Y left,
     Z up; otherwise pass `rest` (J, 4), the rest-pose world rotations, and the angles are measured
@@ -496,8 +508,8 @@ def trunk_angles(
     qc = q[..., idx[chest], :]
     return {
         "chest_pelvis": trunk_euler_deg(quat_mul(quat_conj(qp), qc)),
-        "pelvis_world": trunk_euler_deg(qp),
-        "chest_world": trunk_euler_deg(qc),
+        "pelvis_world": trunk_euler_deg(qp, "heading_first"),
+        "chest_world": trunk_euler_deg(qc, "heading_first"),
     }
 
 
