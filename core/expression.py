@@ -49,9 +49,10 @@ __all__ = [
 MAX_LENGTH = 400
 """Longest accepted expression text, in characters."""
 
-MAX_DEPTH = 32
-"""Deepest accepted nesting, of the syntax tree and of parentheses alike (a realistic posture
-formula needs fewer than 15 levels)."""
+MAX_DEPTH = 100
+"""Deepest accepted nesting, of the syntax tree (operations, calls, unary signs: a chain of n
+binary operations counts n) and of parentheses alike. A realistic posture formula needs < 20; the
+bound keeps the recursive compiler and evaluator far from Python's recursion limit."""
 
 BUILTIN_CONSTANTS: dict[str, float] = {"pi": float(np.pi)}
 
@@ -260,7 +261,12 @@ def _check_depth(tree: ast.AST, text: str) -> None:
                 f"expression nests too deeply (more than {MAX_DEPTH} levels) at column {col}",
                 text=text, column=col,
             )
-        stack.extend((child, depth + 1) for child in ast.iter_child_nodes(node))
+        stack.extend(
+            (child, depth + 1)
+            for child in ast.iter_child_nodes(node)
+            if not isinstance(child, (ast.operator, ast.unaryop, ast.cmpop, ast.boolop,
+                                      ast.expr_context))
+        )
 
 
 def _column_of(text: str, lineno: int, col: int) -> int:
