@@ -97,6 +97,43 @@ def test_com_mirror_and_translation_equivariant(vals, shift):
     assert np.allclose(M.segment_com(sym, NAMES)[:, 1], 0.0, atol=1e-12)
 
 
+# de Leva (1996) Table 4, male: segment → (mass %, COM % from the proximal end), copied from the
+# paper independently of the module's table, with the skeleton's stand-in end points.
+DE_LEVA_MALE = {
+    ("vertex", "neck"): (6.94, 50.02), ("neck", "spine3"): (15.96, 50.66),
+    ("spine3", "spine1"): (16.33, 45.02), ("spine1", "midhip"): (11.17, 61.15),
+    **{k: v for s in ("l_", "r_") for k, v in {
+        (s + "shoulder", s + "elbow"): (2.71, 57.72), (s + "elbow", s + "wrist"): (1.62, 45.74),
+        (s + "wrist", s + "hand"): (0.61, 100.0), (s + "hip", s + "knee"): (14.16, 40.95),
+        (s + "knee", s + "ankle"): (4.33, 44.59), (s + "ankle", s + "toe"): (1.37, 35.0),
+    }.items()},
+}
+
+
+def test_com_weights_match_de_leva():
+    """dc/dp_j (the COM is linear in the joints) equals the weight the published table gives."""
+    expect = {n: 0.0 for n in NAMES + ["vertex", "midhip"]}
+    for (prox, dist), (m, f) in DE_LEVA_MALE.items():
+        expect[prox] += m / 100 * (1 - f / 100)
+        expect[dist] += m / 100 * f / 100
+    for hip in ("l_hip", "r_hip"):
+        expect[hip] += 0.5 * expect["midhip"]
+    p = np.zeros((len(NAMES), 3))
+    top = np.zeros(3)
+    base = M.segment_com(p, NAMES, head_top=top)
+    assert np.allclose(base, 0.0)
+    for n in NAMES:
+        q = p.copy()
+        q[IDX[n], 0] = 1.0
+        assert np.isclose(M.segment_com(q, NAMES, head_top=top)[0], expect[n], atol=1e-12), n
+    assert np.isclose(M.segment_com(p, NAMES, head_top=np.array([1.0, 0, 0]))[0], expect["vertex"])
+    # without head_top, the vertex is extrapolated from neck→head
+    q = p.copy()
+    q[IDX["head"], 2] = 0.1
+    assert np.isclose(M.segment_com(q, NAMES)[2],
+                      expect["vertex"] * (1 + M.HEAD_TOP_FACTOR) * 0.1)
+
+
 def test_com_single_segment_moves_by_its_mass():
     p, top = standing_pose()
     c0 = M.segment_com(p, NAMES, head_top=top)
