@@ -268,7 +268,8 @@ class LearnedMap(PostureMap):
         self.lo = np.asarray(lo, dtype=float)
         self.hi = np.asarray(hi, dtype=float)
         if kernel not in self.KERNELS:
-            raise ValueError(f"unknown kernel {kernel!r} (one of {', '.join(self.KERNELS)})")
+            raise ValueError(f"kernel: unknown kernel {kernel!r} (one of "
+                             f"{', '.join(self.KERNELS)})")
         self.kernel = str(kernel)
         self.epsilon = float(epsilon)
         self.smoothing = float(smoothing)
@@ -321,6 +322,9 @@ class LearnedMap(PostureMap):
         span = hi - lo
         U = (X - lo) / np.where(span > 0.0, span, 1.0)
         m = U.shape[0]
+        if kernel not in cls.KERNELS:
+            raise ValueError(f"kernel: unknown kernel {kernel!r} (one of "
+                             f"{', '.join(cls.KERNELS)})")
         phi = _kernel(kernel, _pairwise(U, U), float(epsilon)) + smoothing * np.eye(m)
         P = np.hstack([np.ones((m, 1)), U])
         A = np.block([[phi, P], [P.T, np.zeros((d + 1, d + 1))]])
