@@ -467,3 +467,14 @@ def test_corrupt_zip_member(tmp_path):
         z.writestr("weights.npy", b"garbage")
     with pytest.raises(ConfigError, match="odd.npz"):
         LearnedMap.load(path)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.floats(-1e3, 1e3), min_size=2, max_size=8, unique=True),
+       st.data())
+def test_table_exact_at_nodes_hypothesis(nodes, data):
+    """Bit-exact node values for arbitrary values, including the last node (t = 1)."""
+    nodes = sorted(nodes)
+    vals = data.draw(arrays(np.float64, len(nodes), elements=st.floats(-10, 10)))
+    t = TableMap(["Z"], nodes, {"v": vals})
+    np.testing.assert_array_equal(t({"Z": np.array(nodes)})["v"], vals)
