@@ -1,0 +1,58 @@
+"""Finding and reading tool profiles: `--tool NAME` (a profile in calibration/) or a file path."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+from toolpuppet.core.errors import ConfigError
+from toolpuppet.core.profile import ToolProfile, profile_from_dict
+
+CALIBRATION_DIR = Path(__file__).resolve().parent.parent / "calibration"
+BASE_POSES = "base_poses.toml"
+_NOT_PROFILES = {"base_poses", "hammer_examples"}
+
+
+def read_toml(path: Path) -> dict:
+    """Parse a TOML file; a syntax error becomes a ConfigError naming the file and line."""
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(None, "file not found", file=str(path)) from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(None, f"not valid TOML ({e})", file=str(path)) from None
+
+
+def profile_names(directory: Path = CALIBRATION_DIR) -> list[str]:
+    """The profiles shipped in (or saved to) the calibration directory."""
+    return sorted(p.stem for p in directory.glob("*.toml")
+                  if p.stem not in _NOT_PROFILES and not p.stem.endswith("_examples"))
+
+
+def resolve_profile(tool: str, directory: Path = CALIBRATION_DIR) -> Path:
+    """A profile name from `directory`, or the path of a profile file."""
+    path = Path(tool)
+    if path.suffix == ".toml" or path.exists():
+        return path
+    candidate = directory / f"{tool}.toml"
+    if not candidate.exists():
+        raise ConfigError(None, f"no tool profile named {tool!r}; profiles are {', '.join(profile_names(directory))} "
+                          "(or give the path of a .toml file)")
+    return candidate
+
+
+def load_profile(tool: str | Path, directory: Path = CALIBRATION_DIR) -> ToolProfile:
+    """Load and validate a profile; every error names the file, the key and the reason."""
+    path = resolve_profile(str(tool), directory)
+    data = read_toml(path)
+    poses_path = path.parent / BASE_POSES
+    if not poses_path.exists():
+        poses_path = directory / BASE_POSES
+    poses_doc = read_toml(poses_path)
+    try:
+        return profile_from_dict(data, base_poses=poses_doc.get("poses", {}), base_dir=path.parent)
+    except ConfigError as e:
+        if e.file:
+            raise
+        raise e.with_file(str(path)) from None

@@ -1,0 +1,206 @@
+"""The method, composed: tool pose in, natural whole-body pose out (METHOD.md S101–S107).
+
+Per frame, in one fixed order: grip offsets → hand targets → blend parameters → posture map →
+critically damped posture smoothing → upper/lower blend of the base clips → planted feet →
+trunk FK → SR-inverse arm IK from the trunk-placed shoulders → final FK.
+
+`Animator` keeps the little state the method needs between calls (posture smoothing, the arms'
+previous solutions for warm starts, the hands' IK weights); `animate` takes one frame or a batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import numpy as np
+
+from .arm import ArmChain, arm_chain, segment_rotations
+from .arm_ik import solve_arm_ik
+from .blend import blend_clips, blend_ratio, critically_damped, join_halves, upper_body_weights
+from .blend_params import blend_parameters, blend_points
+from .grip import hand_pose, tool_point
+from .legs import plant_feet
+from .profile import ToolProfile
+from .rotations import axis_rotation, matrix_to_quat, quat_angle, quat_to_matrix
+from .skeleton import Skeleton, forward_kinematics
+
+SIDE_PREFIX = {"left": "l_", "right": "r_"}
+
+
+@dataclass
+class BodyPose:
+    """A batch of N animated frames: every joint's world pose plus what produced it."""
+
+    skeleton: Skeleton
+    positions: np.ndarray                 # (N, J, 3) world
+    rotations: np.ndarray                 # (N, J, 4) world, x y z w
+    local_rotations: np.ndarray           # (N, J, 4) in the parent's frame
+    tool_pos: np.ndarray                  # (N, 3)
+    tool_quat: np.ndarray                 # (N, 4)
+    contact: np.ndarray                   # (N, 3) the tool's contact point
+    valid: np.ndarray                     # (N,) the tool sample was valid (else held)
+    blend: dict[str, np.ndarray] = field(default_factory=dict)
+    posture: dict[str, np.ndarray] = field(default_factory=dict)
+    hand_targets: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    arm_q: dict[str, np.ndarray] = field(default_factory=dict)            # (N, 7) per side
+    hand_pos_err: dict[str, np.ndarray] = field(default_factory=dict)     # (N,) m
+    hand_rot_err: dict[str, np.ndarray] = field(default_factory=dict)     # (N,) rad
+    reachable: dict[str, np.ndarray] = field(default_factory=dict)        # (N,) bool
+    ik_weight: dict[str, np.ndarray] = field(default_factory=dict)        # (N,)
+
+    def position(self, joint: str) -> np.ndarray:
+        return self.positions[:, self.skeleton.index(joint)]
+
+    def rotation(self, joint: str) -> np.ndarray:
+        return self.rotations[:, self.skeleton.index(joint)]
+
+    def __len__(self) -> int:
+        return self.positions.shape[0]
+
+
+def arm_chains(skel: Skeleton) -> dict[str, ArmChain]:
+    """The skeleton's two arms as IK chains (lengths from its bones)."""
+    return {
+        side: arm_chain(side, skel.length(p + "elbow"), skel.length(p + "wrist"), skel.length(p + "hand"))
+        for side, p in SIDE_PREFIX.items()
+    }
+
+
+class Animator:
+    """Blend + arm IK for one tool profile."""
+
+    def __init__(self, profile: ToolProfile, *, ik_weight_halflife: float = 0.08) -> None:
+        self.profile = profile
+        self.skel = skel = profile.skeleton
+        self.chains = arm_chains(skel)
+        self.upper_w = upper_body_weights(skel, {"spine1": profile.lumbar_upper_weight})
+        self.rest_pelvis = skel.offsets[0].copy()
+        self.foot_rot = np.stack([axis_rotation(np.array([0, 0, 1.0]), y) for y in profile.foot_yaw])
+        self.feet_mid = np.array([*profile.ankles[:, :2].mean(axis=0), 0.0])
+        self.ik_weight_halflife = ik_weight_halflife
+        self._arm_idx = {s: skel.indices([p + "shoulder", p + "elbow", p + "wrist"]) for s, p in SIDE_PREFIX.items()}
+        self._clav_idx = {s: skel.index(p + "clavicle") for s, p in SIDE_PREFIX.items()}
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the previous frame (smoothing, warm starts, last valid tool pose)."""
+        self._smooth_state: tuple[np.ndarray, np.ndarray] | None = None
+        self._q_prev: dict[str, np.ndarray] = {}
+        self._swivel_prev: dict[str, np.ndarray] = {}
+        self._weights: dict[str, float] = {s: 1.0 for s in self.profile.hands}
+        self._last_tool: tuple[np.ndarray, np.ndarray] | None = None
+        self._last_t: float | None = None
+
+    def _hold_invalid(self, pos, quat, valid):
+        """Forward-fill invalid samples with the last valid pose (the avatar holds)."""
+        pos, quat = pos.copy(), quat.copy()
+        last = self._last_tool
+        for i in np.flatnonzero(~valid) if not valid.all() else ():
+            if i > 0:
+                pos[i], quat[i] = pos[i - 1], quat[i - 1]
+            elif last is not None:
+                pos[i], quat[i] = last
+        self._last_tool = (pos[-1].copy(), quat[-1].copy()) if valid.any() or last is None else last
+        return pos, quat
+
+    def animate(self, tool_pos, tool_quat, t, *, valid=None,
+                gripping: Mapping[str, np.ndarray] | None = None) -> BodyPose:
+        """Animate N frames of tool poses (N, 3), (N, 4) at times t (N,) seconds.
+
+        `valid` (N,) marks samples to trust (others hold the last valid pose); `gripping`
+        (side → (N,) bool) says which hands hold the tool — a hand that lets go eases its IK
+        weight to 0 (back to the base pose's arm) and eases back in when it grips again.
+        """
+        prof, skel = self.profile, self.skel
+        tool_pos = np.atleast_2d(np.asarray(tool_pos, dtype=float))
+        tool_quat = np.atleast_2d(np.asarray(tool_quat, dtype=float))
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        n = t.shape[0]
+        valid = np.ones(n, bool) if valid is None else np.asarray(valid, bool)
+        tool_pos, tool_quat = self._hold_invalid(tool_pos, tool_quat, valid)
+        dt = np.diff(t, prepend=t[0] if self._last_t is None else self._last_t)
+        self._last_t = float(t[-1])
+
+        # S102: hand targets from the grips.
+        targets = {s: hand_pose(tool_pos, tool_quat, prof.grips[s]) for s in prof.hands}
+        hand_len = {s: skel.length(SIDE_PREFIX[s] + "hand") for s in prof.hands}
+        hands = np.stack([targets[s][0] for s in prof.hands], axis=1)
+        wrists = np.stack([targets[s][0] + hand_len[s] * quat_to_matrix(targets[s][1])[..., :, 2]
+                           for s in prof.hands], axis=1)
+        contact = tool_point(tool_pos, tool_quat, prof.tool.contact)
+
+        # S104: blend parameters → posture parameters, smoothed over time.
+        points = blend_points(wrists, hands, contact, tool_pos)
+        blend = blend_parameters(prof.blend, points, self.feet_mid, prof.work_target)
+        raw = prof.posture(blend)
+        names = list(raw)
+        stacked = np.stack([np.broadcast_to(raw[k], (n,)) for k in names], axis=-1)
+        x0, v0 = self._smooth_state if self._smooth_state is not None else (None, None)
+        smooth, x, v = critically_damped(stacked, dt, prof.smoothing_halflife, x0, v0)
+        self._smooth_state = (x, v)
+        posture = {k: smooth[:, i] for i, k in enumerate(names)}
+
+        # S105: blend each half between its extremes, join at the lumbar spine, plant the feet.
+        u, lo = prof.upper, prof.lower
+        upper = blend_clips(prof.poses[u.pose_min], prof.poses[u.pose_max],
+                            blend_ratio(posture[u.param], u.p_min, u.p_max), t)
+        lower = blend_clips(prof.poses[lo.pose_min], prof.poses[lo.pose_max],
+                            blend_ratio(posture[lo.param], lo.p_min, lo.p_max), t)
+        root_off, quats = join_halves(lower, upper, self.upper_w)
+        local = quat_to_matrix(quats)
+        root = self.rest_pelvis + root_off
+        plant_feet(skel, root, local, np.broadcast_to(prof.ankles, (n, 2, 3)),
+                   np.broadcast_to(self.foot_rot, (n, 2, 3, 3)))
+        pos, rot = forward_kinematics(skel, root, local)
+
+        # S106: arm IK from the trunk-placed shoulders, in each clavicle's frame.
+        pose = BodyPose(skel, pos, rot, quats, tool_pos, tool_quat, contact, valid, blend, posture, targets)
+        for side in prof.hands:
+            self._solve_arm(side, pose, local, rot, pos, targets[side], gripping, dt)
+        pos, rot = forward_kinematics(skel, root, local)
+        pose.positions, pose.rotations = pos, matrix_to_quat(rot)
+        pose.local_rotations = matrix_to_quat(local)
+        for side in prof.hands:
+            hp, hq = targets[side]
+            j = skel.index(SIDE_PREFIX[side] + "hand")
+            pose.hand_pos_err[side] = np.linalg.norm(pos[:, j] - hp, axis=-1)
+            pose.hand_rot_err[side] = quat_angle(pose.rotations[:, j], hq)
+        return pose
+
+    def _ik_weights(self, side: str, gripping, n: int, dt: np.ndarray) -> np.ndarray:
+        """Per-frame IK weight of a hand: eases (exponentially) toward 1 while gripping, 0 if not."""
+        goal = np.ones(n) if gripping is None or side not in gripping else np.asarray(gripping[side], float)
+        if self.ik_weight_halflife <= 0.0:
+            self._weights[side] = float(goal[-1])
+            return goal
+        k = 1.0 - np.exp(-np.log(2.0) * dt / self.ik_weight_halflife)
+        w = np.empty(n)
+        cur = self._weights.get(side, 1.0)
+        for i in range(n):
+            cur += (goal[i] - cur) * k[i]
+            w[i] = cur
+        self._weights[side] = cur
+        return w
+
+    def _solve_arm(self, side, pose: BodyPose, local, rot, pos, target, gripping, dt) -> None:
+        chain = self.chains[side]
+        i_sh, i_el, i_wr = self._arm_idx[side]
+        r_clav = rot[:, self._clav_idx[side]]
+        r_clav_t = np.swapaxes(r_clav, -1, -2)
+        hp, hq = target
+        p_local = (r_clav_t @ (hp - pos[:, i_sh])[..., None])[..., 0]
+        r_local = r_clav_t @ quat_to_matrix(hq)
+        n = p_local.shape[0]
+        warm = n == 1 and side in self._q_prev
+        res = solve_arm_ik(chain, p_local, r_local,
+                           q_seed=self._q_prev[side] if warm else None,
+                           swivel_seed=self._swivel_prev[side] if warm else None)
+        self._q_prev[side], self._swivel_prev[side] = res.q[-1:].copy(), res.swivel[-1:].copy()
+        w = self._ik_weights(side, gripping, n, dt)
+        q = res.q * w[:, None]
+        r_sh, r_el, r_wr = segment_rotations(chain, q)
+        local[:, i_sh], local[:, i_el], local[:, i_wr] = r_sh, r_el, r_wr
+        pose.arm_q[side] = q
+        pose.reachable[side] = res.reachable
+        pose.ik_weight[side] = w

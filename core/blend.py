@@ -1,0 +1,165 @@
+"""Base-pose clips and the upper/lower-body blend of METHOD.md step S105.
+
+A base pose is data: a clip of one or more frames, each a pelvis offset from the rest position and
+a local rotation per joint. For a posture parameter p with extremes p_min (clip A) and p_max
+(clip B), r = clamp((p − p_min)/(p_max − p_min), 0, 1) gives the pose between A and B at ratio r
+(per-joint slerp, root lerp). Each half of the body is blended by its own parameter, then the
+halves are joined with per-joint weights (the lumbar spine shares both).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from .errors import ConfigError
+from .rotations import quat_from_rotvec, quat_slerp
+from .skeleton import LOWER_BODY, UPPER_BODY, Skeleton
+
+
+@dataclass(frozen=True)
+class Clip:
+    """A base animation: F frames of root offsets (F, 3) and local quaternions (F, J, 4).
+
+    A static pose is a one-frame clip. Multi-frame clips loop at `fps`.
+    """
+
+    name: str
+    root_offset: np.ndarray
+    rotations: np.ndarray
+    fps: float = 30.0
+
+    def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Root offsets (N, 3) and local quaternions (N, J, 4) at times t (N,) seconds, looping."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        f = self.rotations.shape[0]
+        if f == 1:
+            n = t.shape[0]
+            return (np.broadcast_to(self.root_offset[0], (n, 3)),
+                    np.broadcast_to(self.rotations[0], (n,) + self.rotations.shape[1:]))
+        u = np.mod(t * self.fps, f)
+        i0 = np.floor(u).astype(int) % f
+        i1 = (i0 + 1) % f
+        w = u - np.floor(u)
+        root = self.root_offset[i0] * (1 - w[:, None]) + self.root_offset[i1] * w[:, None]
+        rots = quat_slerp(self.rotations[i0], self.rotations[i1], np.broadcast_to(w[:, None], i0.shape + (self.rotations.shape[1],)))
+        return root, rots
+
+
+def clip_from_config(skel: Skeleton, name: str, cfg: Mapping) -> Clip:
+    """Build a clip from its config table.
+
+    A static pose: ``{rotvec_deg = {joint = [x, y, z], ...}, root_offset = [x, y, z]}``.
+    A clip: ``{fps = 30, frames = [<pose>, <pose>, ...]}``. Rotation vectors are in the joint's
+    parent frame, in degrees (x: side bend to the right, y: forward bend, z: twist to the left).
+    """
+    key = f"poses.{name}"
+    if "frames" in cfg:
+        frames = cfg["frames"]
+        if not isinstance(frames, list) or not frames:
+            raise ConfigError(f"{key}.frames", "must be a non-empty list of poses")
+        fps = cfg.get("fps", 30.0)
+        if not isinstance(fps, (int, float)) or fps <= 0:
+            raise ConfigError(f"{key}.fps", "must be a positive number")
+        unknown = set(cfg) - {"frames", "fps"}
+    else:
+        frames, fps = [cfg], 30.0
+        unknown = set()
+    if unknown:
+        raise ConfigError(f"{key}.{sorted(unknown)[0]}", "unknown key (expected frames, fps)")
+    roots, rots = [], []
+    for i, fr in enumerate(frames):
+        fkey = f"{key}.frames[{i}]" if "frames" in cfg else key
+        extra = set(fr) - {"rotvec_deg", "root_offset"}
+        if extra:
+            raise ConfigError(f"{fkey}.{sorted(extra)[0]}", "unknown key (expected rotvec_deg, root_offset)")
+        root = np.asarray(fr.get("root_offset", [0.0, 0.0, 0.0]), dtype=float)
+        if root.shape != (3,):
+            raise ConfigError(f"{fkey}.root_offset", "must be 3 numbers (m)")
+        rv = np.zeros((skel.n_joints, 3))
+        for joint, v in fr.get("rotvec_deg", {}).items():
+            if joint not in skel.names:
+                raise ConfigError(f"{fkey}.rotvec_deg.{joint}", f"unknown joint; joints are {', '.join(skel.names)}")
+            v = np.asarray(v, dtype=float)
+            if v.shape != (3,) or not np.all(np.isfinite(v)):
+                raise ConfigError(f"{fkey}.rotvec_deg.{joint}", "must be 3 finite numbers (deg)")
+            rv[skel.index(joint)] = np.radians(v)
+        roots.append(root)
+        rots.append(quat_from_rotvec(rv))
+    return Clip(name, np.array(roots), np.array(rots), float(fps))
+
+
+def blend_ratio(p: np.ndarray, p_min: float, p_max: float) -> np.ndarray:
+    """r = (p − p_min)/(p_max − p_min), clamped to [0, 1]."""
+    return np.clip((np.asarray(p, dtype=float) - p_min) / (p_max - p_min), 0.0, 1.0)
+
+
+def blend_clips(a: Clip, b: Clip, r: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The pose between clips a (r=0) and b (r=1) at time t: root lerp, per-joint slerp."""
+    ra, qa = a.sample(t)
+    rb, qb = b.sample(t)
+    r = np.asarray(r, dtype=float)
+    root = ra + (rb - ra) * r[:, None]
+    quats = quat_slerp(qa, qb, np.broadcast_to(r[:, None], qa.shape[:2]))
+    return root, quats
+
+
+def upper_body_weights(skel: Skeleton, overrides: Mapping[str, float] | None = None) -> np.ndarray:
+    """Per-joint weight (J,) of the upper half when the halves are joined.
+
+    Upper-body joints (and everything below them in the tree: arms, head) weigh 1, lower-body
+    joints 0, and a joint in both lists (the lumbar spine) 0.5, unless `overrides` says otherwise.
+    """
+    w = np.zeros(skel.n_joints)
+    upper = set(UPPER_BODY)
+    for j, name in enumerate(skel.names):
+        p = skel.parents[j]
+        if name in upper or (p >= 0 and w[p] == 1.0 and name not in LOWER_BODY):
+            w[j] = 1.0
+    for j, name in enumerate(skel.names):
+        if name in upper and name in LOWER_BODY:
+            w[j] = 0.5
+    for name, value in (overrides or {}).items():
+        w[skel.index(name)] = float(np.clip(value, 0.0, 1.0))
+    return w
+
+
+def join_halves(lower: tuple[np.ndarray, np.ndarray], upper: tuple[np.ndarray, np.ndarray],
+                upper_weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Trunk pose from the two halves: per-joint slerp(lower, upper, w_j); root from the lower half."""
+    root_l, q_l = lower
+    _, q_u = upper
+    w = np.broadcast_to(upper_weight, q_l.shape[:2])
+    return root_l, quat_slerp(q_l, q_u, w)
+
+
+def critically_damped(targets: np.ndarray, dt: np.ndarray, halflife: float,
+                      x0: np.ndarray | None = None, v0: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Critically damped spring following `targets` (N, K) frame by frame.
+
+    Exact integration of x'' = −2y x' − y² (x − g) over each step with y = 2 ln2 / halflife
+    (Holden, "Spring-It-On", 2021). Returns the smoothed
+    values (N, K) and the final state (x, v) to carry into the next call. A jump in the target
+    therefore never snaps the trunk.
+    """
+    targets = np.asarray(targets, dtype=float)
+    n, k = targets.shape
+    dt = np.broadcast_to(np.asarray(dt, dtype=float), (n,))
+    x = targets[0].copy() if x0 is None else np.array(x0, dtype=float)
+    v = np.zeros(k) if v0 is None else np.array(v0, dtype=float)
+    out = np.empty_like(targets)
+    if halflife <= 0.0:
+        return targets.copy(), targets[-1].copy(), np.zeros(k)
+    y = 2.0 * np.log(2.0) / halflife
+    decay = np.exp(-y * dt)
+    for i in range(n):
+        j0 = x - targets[i]
+        j1 = v + j0 * y
+        e, h = decay[i], dt[i]
+        x = e * (j0 + j1 * h) + targets[i]
+        v = e * (v - j1 * y * h)
+        out[i] = x
+    return out, x, v

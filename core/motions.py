@@ -1,0 +1,184 @@
+"""Built-in tool motions: pure functions of time giving the tool pose (N, 3), (N, 4) in the world.
+
+They stand in for a tracked tool in tests, the `sim://` source and the demo. Each is periodic
+(`period` seconds) and smooth: positions and orientations are C¹ in time except at a hammer's
+impact, where the head stops on the nail as a real one does.
+
+Tool frames (the profiles' grips and contact points are given in them): origin at the handle's
+butt or grip, +x along the handle toward the working end, +z the tool's up.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from .rotations import matrix_to_quat, look_rotation
+
+
+@dataclass(frozen=True)
+class Motion:
+    name: str
+    tool: str
+    period: float
+    pose: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+    description: str
+
+    def __call__(self, t) -> tuple[np.ndarray, np.ndarray]:
+        return self.pose(np.atleast_1d(np.asarray(t, dtype=float)))
+
+
+def _smoothstep(u: np.ndarray) -> np.ndarray:
+    """C¹ ease 0→1 on [0, 1] (clamped outside)."""
+    u = np.clip(u, 0.0, 1.0)
+    return u * u * (3.0 - 2.0 * u)
+
+
+def _segments(t: np.ndarray, period: float, knots: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Piecewise smoothstep through (knot time, value) pairs over one period, looping.
+
+    `knots` (K,) rise from 0 to `period`; `values` (K, D) with values[-1] == values[0] for a loop.
+    Each segment eases in and out, so the velocity is zero at every knot (no pops).
+    """
+    u = np.mod(t, period)
+    i = np.clip(np.searchsorted(knots, u, side="right") - 1, 0, len(knots) - 2)
+    w = _smoothstep((u - knots[i]) / (knots[i + 1] - knots[i]))[:, None]
+    return values[i] * (1.0 - w) + values[i + 1] * w
+
+
+def _pitch_yaw_rotation(pitch: np.ndarray, yaw: np.ndarray, roll: np.ndarray | float = 0.0) -> np.ndarray:
+    """Tool rotation: +x pointing at (yaw about world z, then pitch up), rolled about itself."""
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    forward = np.stack([cp * cy, cp * sy, sp], axis=-1)
+    up = np.stack([-sp * cy, -sp * sy, cp], axis=-1)
+    roll = np.broadcast_to(np.asarray(roll, dtype=float), pitch.shape)
+    left = np.cross(up, forward)
+    up = np.cos(roll)[:, None] * up - np.sin(roll)[:, None] * left
+    return look_rotation(forward, up)
+
+
+# --- drill: holes drilled into a wall in front, at several heights -------------------------------
+DRILL_WALL_X = 0.78
+DRILL_HOLES_Z = np.array([1.45, 1.10, 0.80, 0.55, 0.80, 1.10])
+DRILL_TIP = np.array([0.26, 0.0, 0.09])  # bit tip in the drill frame (origin at the pistol grip)
+
+
+def _drill(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    per_hole = 2.0
+    period = per_hole * len(DRILL_HOLES_Z)
+    # Within a hole: approach 0.5 s, push the bit 4 cm in over 0.8 s, back out 0.4 s, move 0.3 s.
+    k = np.array([0.0, 0.5, 1.3, 1.7, 2.0])
+    depth = np.array([[0.10], [0.0], [-0.04], [0.10], [0.10]])
+    u = np.mod(t, period)
+    hole = (u // per_hole).astype(int)
+    local = u - hole * per_hole
+    d = _segments(local, per_hole, k, depth)[:, 0]
+    z_here = DRILL_HOLES_Z[hole]
+    z_next = DRILL_HOLES_Z[(hole + 1) % len(DRILL_HOLES_Z)]
+    move = _smoothstep((local - 1.7) / 0.3)
+    z = z_here + (z_next - z_here) * move
+    y = -0.12 + 0.0 * z
+    tip = np.stack([DRILL_WALL_X + d, y, z], axis=-1)
+    rot = _pitch_yaw_rotation(np.zeros_like(t), np.zeros_like(t))
+    pos = tip - rot @ DRILL_TIP
+    return pos, matrix_to_quat(rot)
+
+
+# --- hammer: strikes on nails at three heights ----------------------------------------------------
+HAMMER_NAILS = np.array([[0.62, -0.20, 1.00], [0.62, -0.18, 0.80], [0.62, -0.22, 1.15]])
+HAMMER_FACE = np.array([0.30, 0.0, -0.03])    # striking face in the hammer frame
+HAMMER_PIVOT = np.array([-0.22, 0.0, 0.0])    # the stroke's pivot (the forearm's elbow), hammer frame
+
+
+def _hammer(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    strike, per_nail = 1.1, 3
+    period = strike * per_nail * len(HAMMER_NAILS)
+    u = np.mod(t, period)
+    n = (u // (strike * per_nail)).astype(int)
+    phase = np.mod(u, strike) / strike
+    # Raise the head 0→55° over 70 % of the stroke (eased), then swing down onto the nail.
+    up = np.where(phase < 0.7, np.sin(0.5 * np.pi * phase / 0.7) ** 2,
+                  np.cos(0.5 * np.pi * (phase - 0.7) / 0.3) ** 2)
+    rot = _pitch_yaw_rotation(np.radians(55.0) * up, np.zeros_like(t))
+    # Move to the next nail during the lift of its first stroke.
+    first = np.mod(u, strike * per_nail) < strike * 0.7
+    w = np.where(first, _smoothstep(phase / 0.7), 1.0)[:, None]
+    nail = HAMMER_NAILS[(n - 1) % len(HAMMER_NAILS)] * (1 - w) + HAMMER_NAILS[n] * w
+    pivot = nail - (HAMMER_FACE - HAMMER_PIVOT)
+    pos = pivot - rot @ HAMMER_PIVOT
+    return pos, matrix_to_quat(rot)
+
+
+# --- bat: swung at a target point T in front ------------------------------------------------------
+BAT_TARGET = np.array([0.82, 0.05, 1.00])
+BAT_SWEET = np.array([0.62, 0.0, 0.0])   # contact point (sweet spot) in the bat frame, knob at 0
+BAT_CENTRE = np.array([0.05, 0.0, 1.08])  # the swing's axis (through the chest)
+
+
+def _bat(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    period = 3.0
+    # Yaw of the swing about the body axis: wind up to the right, swing through T, recover.
+    k = np.array([0.0, 1.3, 1.75, 1.95, 3.0])
+    yaw = np.radians(np.array([[-10.0], [-60.0], [8.0], [22.0], [-10.0]]))
+    psi = _segments(t, period, k, yaw)[:, 0]
+    lag = np.radians(np.array([[10.0], [25.0], [0.0], [-8.0], [10.0]]))
+    lag = _segments(t, period, k, lag)[:, 0]
+    pitch = np.radians(-8.0) + 0.0 * psi
+    rot = _pitch_yaw_rotation(pitch, psi + lag)
+    hands_r = 0.30
+    knob = BAT_CENTRE + hands_r * np.stack([np.cos(psi), np.sin(psi), np.zeros_like(psi)], -1)
+    knob[:, 2] += -0.10 * np.cos(psi)
+    return knob, matrix_to_quat(rot)
+
+
+# --- rag: wiping a wall with the feet fixed --------------------------------------------------------
+RAG_WALL_X = 0.58
+
+
+def _rag(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # Small wiping circles (0.7 Hz) carried slowly across a wide patch of wall.
+    w = 2 * np.pi
+    y = -0.22 + 0.30 * np.sin(w * t / 8.0) + 0.07 * np.cos(w * 0.7 * t)
+    z = 1.18 + 0.28 * np.sin(w * t / 12.0) + 0.07 * np.sin(w * 0.7 * t)
+    pos = np.stack([np.full_like(t, RAG_WALL_X), y, z], axis=-1)
+    # The rag lies flat on the wall (x into the wall, z up), turning slightly with the wipe.
+    roll = np.radians(10.0) * np.sin(w * 0.7 * t)
+    rot = _pitch_yaw_rotation(np.zeros_like(t), np.zeros_like(t), roll)
+    return pos, matrix_to_quat(rot)
+
+
+# --- broom: sweeping the floor in front ------------------------------------------------------------
+BROOM_LENGTH = 1.35
+
+
+def _broom(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    w = 2 * np.pi / 2.4
+    head = np.stack([0.80 + 0.08 * np.cos(2 * w * t), 0.40 * np.sin(w * t), np.full_like(t, 0.03)], -1)
+    top = np.stack([0.10 + 0.0 * t, 0.14 + 0.10 * np.sin(w * t), np.full_like(t, 1.00)], -1)
+    d = head - top
+    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    rot = look_rotation(d, np.broadcast_to([0.0, 0.0, 1.0], d.shape))
+    pos = head - BROOM_LENGTH * d
+    return pos, matrix_to_quat(rot)
+
+
+MOTIONS: dict[str, Motion] = {
+    m.name: m
+    for m in (
+        Motion("drill_push", "drill", 12.0, _drill, "holes drilled into a wall at six heights, 0.55–1.45 m"),
+        Motion("hammer_strikes", "hammer", 9.9, _hammer, "three strikes on each of three nails at 0.8–1.15 m"),
+        Motion("bat_swing", "bat", 3.0, _bat, "wind-up, swing through the target T, recovery"),
+        Motion("rag_wipe", "rag", 24.0, _rag, "wiping circles carried across a wall, feet fixed"),
+        Motion("broom_sweep", "broom", 2.4, _broom, "side-to-side sweep of the floor in front"),
+    )
+}
+
+
+def motion(name: str) -> Motion:
+    try:
+        return MOTIONS[name]
+    except KeyError:
+        raise KeyError(f"unknown motion {name!r}; built-in motions are {', '.join(MOTIONS)}") from None

@@ -1,0 +1,191 @@
+"""Tool profiles: grips, blend-parameter definitions, posture map, base poses, stance, work target.
+
+A profile is validated as it is read: a missing key, a wrong type, a value out of range or an
+unknown key raises `ConfigError` naming the key path (the file loader adds the file name). This
+module parses already-loaded tables; reading files is the app's job.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from .blend import Clip, clip_from_config
+from .blend_params import BlendParam, POINTS
+from .config_reader import TableReader
+from .errors import ConfigError
+from .grip import Grip
+from .posture_map import PostureMap, posture_map_from_config
+from .rotations import matrix_to_quat, axis_rotation
+from .skeleton import DEFAULT_STATURE, Skeleton, build_skeleton
+
+SCHEMA_VERSION = 1
+TOOL_KINDS = ("hammer", "drill", "rag", "bat", "broom", "generic")
+SIDES = ("left", "right")
+
+
+@dataclass(frozen=True)
+class HalfSpec:
+    """How one half of the body is blended: posture parameter, its range, the two base clips."""
+
+    param: str
+    p_min: float
+    p_max: float
+    pose_min: str
+    pose_max: str
+
+
+@dataclass(frozen=True)
+class ToolShape:
+    """What the renderer needs to draw the tool, in the tool frame (m)."""
+
+    kind: str
+    length: float
+    contact: np.ndarray
+
+
+@dataclass(frozen=True)
+class ToolProfile:
+    name: str
+    description: str
+    skeleton: Skeleton
+    tool: ToolShape
+    grips: dict[str, Grip]
+    work_target: np.ndarray
+    ankles: np.ndarray          # (2, 3) planted ankle positions, left then right
+    foot_yaw: np.ndarray        # (2,) rad
+    blend: tuple[BlendParam, ...]
+    constants: dict[str, float]
+    posture: PostureMap
+    upper: HalfSpec
+    lower: HalfSpec
+    poses: dict[str, Clip]
+    smoothing_halflife: float
+    lumbar_upper_weight: float
+    motions: tuple[str, ...]
+    extras: dict = field(default_factory=dict)
+
+    @property
+    def hands(self) -> tuple[str, ...]:
+        return tuple(s for s in SIDES if s in self.grips)
+
+
+def rpy_quat(rpy_deg: np.ndarray) -> np.ndarray:
+    """Quaternion of URDF-style fixed-axis roll, pitch, yaw (deg): R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    r, p, y = np.radians(rpy_deg)
+    m = axis_rotation(np.array([0, 0, 1.0]), y) @ axis_rotation(np.array([0, 1.0, 0]), p) @ axis_rotation(np.array([1.0, 0, 0]), r)
+    return matrix_to_quat(m)
+
+
+def _half(rd: TableReader, name: str) -> HalfSpec:
+    t = rd.table(name)
+    lo, hi = t.vector("range", 2)
+    if not hi > lo:
+        raise ConfigError(t.key("range"), f"must be [min, max] with max > min, not [{lo}, {hi}]")
+    poses = t.string_list("poses")
+    if len(poses) != 2:
+        raise ConfigError(t.key("poses"), "must name two base poses: [at min, at max]")
+    spec = HalfSpec(t.string("param"), float(lo), float(hi), poses[0], poses[1])
+    t.done()
+    return spec
+
+
+def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
+                      base_dir: str | Path = ".") -> ToolProfile:
+    """Validate a parsed profile table (and the shared base-pose table) into a `ToolProfile`."""
+    rd = TableReader(data)
+    version = rd.number("schema", lo=1)
+    if version > SCHEMA_VERSION:
+        raise ConfigError("schema", f"version {int(version)} is newer than this toolpuppet reads ({SCHEMA_VERSION}); upgrade toolpuppet")
+    name = rd.string("name")
+    description = rd.string("description", "")
+    skel = build_skeleton(rd.number("stature", DEFAULT_STATURE, lo=0.5, hi=2.5))
+
+    t = rd.table("tool")
+    tool = ToolShape(t.string("kind", choices=TOOL_KINDS), t.number("length", lo=0.01, hi=3.0), t.vector("contact", 3))
+    t.done()
+
+    g = rd.table("grip")
+    grips = {}
+    for side in SIDES:
+        if g.has(side):
+            gs = g.table(side)
+            grips[side] = Grip(gs.vector("position", 3), rpy_quat(gs.vector("rpy_deg", 3, [0, 0, 0])))
+            gs.done()
+    g.done()
+    if not grips:
+        raise ConfigError("grip", "needs at least one of grip.left, grip.right")
+
+    w = rd.table("work")
+    work_target = w.vector("target", 3)
+    w.done()
+
+    st = rd.table("stance")
+    width = st.number("width", 0.175 * skel.stature / 1.75, lo=0.05, hi=1.0)
+    stagger = st.number("stagger", 0.0, lo=-0.6, hi=0.6)
+    toe_out = np.radians(st.number("toe_out_deg", 0.0, lo=-30, hi=45))
+    st.done()
+    ankle_h = -skel.offsets[skel.index("l_toe"), 2] + 0.012 * skel.stature
+    # Left foot ahead by half the stagger, right behind; origin at the feet's midpoint.
+    ankles = np.array([[stagger / 2, width / 2, ankle_h], [-stagger / 2, -width / 2, ankle_h]])
+    foot_yaw = np.array([toe_out, -toe_out])
+
+    b = rd.table("blend")
+    blend = []
+    for pname in list(b.data):
+        bt = b.table(pname)
+        point = bt.string("point", choices=POINTS)
+        measure = bt.string("measure", "axis", choices=("axis", "target_distance"))
+        axis = bt.vector("axis", 3, [0, 0, 1])
+        if measure == "axis" and np.linalg.norm(axis) < 1e-9:
+            raise ConfigError(bt.key("axis"), "must be a non-zero vector")
+        origin = bt.vector("origin", 3, [0, 0, 0])
+        bt.done()
+        blend.append(BlendParam(pname, point, measure, axis / max(np.linalg.norm(axis), 1e-12), origin))
+    b.done()
+    if not blend:
+        raise ConfigError("blend", "defines no blend parameter")
+
+    c = rd.table("constants", {})
+    constants = {k: c.number(k) for k in list(c.data)}
+    c.done()
+
+    posture_cfg = rd.raw("posture")
+    try:
+        posture = posture_map_from_config(posture_cfg, base_dir=base_dir, constants=constants)
+    except ConfigError as e:
+        key = e.key if (e.key or "").startswith("posture") else ("posture." + e.key if e.key else "posture")
+        raise ConfigError(key, e.reason) from None
+    names = {p.name for p in blend}
+    for inp in posture.inputs:
+        if inp not in names:
+            raise ConfigError("posture.inputs", f"{inp!r} is not a blend parameter (defined: {', '.join(sorted(names))})")
+
+    upper, lower = _half(rd, "upper"), _half(rd, "lower")
+    for key, half in (("upper.param", upper), ("lower.param", lower)):
+        if half.param not in posture.outputs:
+            raise ConfigError(key, f"{half.param!r} is not an output of the posture map ({', '.join(posture.outputs)})")
+
+    sm = rd.table("smoothing", {})
+    halflife = sm.number("halflife", 0.12, lo=0.0, hi=5.0)
+    lumbar = sm.number("lumbar_upper_weight", 0.5, lo=0.0, hi=1.0)
+    sm.done()
+
+    motions = tuple(rd.string_list("motions", []))
+
+    pose_tables = dict(base_poses or {})
+    pose_tables.update(rd.raw("poses", {}))
+    poses = {}
+    for half, key in ((upper, "upper.poses"), (lower, "lower.poses")):
+        for pose_name in (half.pose_min, half.pose_max):
+            if pose_name not in pose_tables:
+                raise ConfigError(key, f"base pose {pose_name!r} is not defined (known: {', '.join(sorted(pose_tables))})")
+            if pose_name not in poses:
+                poses[pose_name] = clip_from_config(skel, pose_name, pose_tables[pose_name])
+    rd.done()
+
+    return ToolProfile(name, description, skel, tool, grips, work_target, ankles, foot_yaw,
+                       tuple(blend), constants, posture, upper, lower, poses, halflife, lumbar, motions)

@@ -1,0 +1,162 @@
+"""The humanoid: named joints, bone offsets scaled from stature, human joint ranges, batched FK.
+
+Rest pose: standing upright, arms hanging straight down, every joint frame aligned with the world
+(X forward, Y left, Z up), so a local rotation of identity everywhere is the rest pose. Segment
+proportions are Drillis & Contini's fractions of stature H as tabulated by Winter, *Biomechanics
+and Motor Control of Human Movement* (4th ed., fig. 4.1): shoulder height 0.818 H, hip 0.530 H,
+knee 0.285 H, ankle 0.039 H, upper arm 0.186 H, forearm 0.146 H, shoulder width 0.259 H,
+foot length 0.152 H, foot width 0.055 H.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .rotations import matrix_to_quat, quat_to_rotvec
+
+DEFAULT_STATURE = 1.75
+
+# (name, parent, offset from parent in the rest pose as a fraction of stature)
+_LAYOUT: tuple[tuple[str, str | None, tuple[float, float, float]], ...] = (
+    ("pelvis", None, (0.0, 0.0, 0.550)),
+    ("spine1", "pelvis", (0.0, 0.0, 0.030)),
+    ("spine2", "spine1", (0.0, 0.0, 0.080)),
+    ("spine3", "spine2", (0.0, 0.0, 0.080)),
+    ("neck", "spine3", (0.0, 0.0, 0.090)),
+    ("head", "neck", (0.0, 0.0, 0.050)),
+    ("l_clavicle", "spine3", (0.0, 0.020, 0.070)),
+    ("l_shoulder", "l_clavicle", (0.0, 0.110, 0.008)),
+    ("l_elbow", "l_shoulder", (0.0, 0.0, -0.186)),
+    ("l_wrist", "l_elbow", (0.0, 0.0, -0.146)),
+    ("l_hand", "l_wrist", (0.0, 0.0, -0.050)),
+    ("r_clavicle", "spine3", (0.0, -0.020, 0.070)),
+    ("r_shoulder", "r_clavicle", (0.0, -0.110, 0.008)),
+    ("r_elbow", "r_shoulder", (0.0, 0.0, -0.186)),
+    ("r_wrist", "r_elbow", (0.0, 0.0, -0.146)),
+    ("r_hand", "r_wrist", (0.0, 0.0, -0.050)),
+    ("l_hip", "pelvis", (0.0, 0.050, -0.020)),
+    ("l_knee", "l_hip", (0.0, 0.0, -0.245)),
+    ("l_ankle", "l_knee", (0.0, 0.0, -0.246)),
+    ("l_toe", "l_ankle", (0.085, 0.0, -0.027)),
+    ("r_hip", "pelvis", (0.0, -0.050, -0.020)),
+    ("r_knee", "r_hip", (0.0, 0.0, -0.245)),
+    ("r_ankle", "r_knee", (0.0, 0.0, -0.246)),
+    ("r_toe", "r_ankle", (0.085, 0.0, -0.027)),
+)
+
+# Human ranges of the trunk and leg joints, as rotation-vector components in the joint's parent
+# frame (deg): x = side bend (+ right), y = forward bend (+ forward), z = twist (+ left).
+# Per-segment shares of the lumbar+thoracic totals (flexion ~80°, extension ~30°, lateral ~35°,
+# axial ~45°; AAOS, *Joint Motion: Method of Measuring and Recording*, 1965).
+JOINT_RANGES_DEG: dict[str, tuple[tuple[float, float], tuple[float, float], tuple[float, float]]] = {
+    "spine1": ((-15, 15), (-12, 35), (-10, 10)),
+    "spine2": ((-12, 12), (-10, 25), (-15, 15)),
+    "spine3": ((-10, 10), (-8, 20), (-20, 20)),
+    "neck": ((-35, 35), (-50, 60), (-70, 70)),
+    "head": ((-10, 10), (-15, 15), (-10, 10)),
+    "l_hip": ((-30, 45), (-30, 120), (-45, 45)),
+    "r_hip": ((-45, 30), (-30, 120), (-45, 45)),
+    "l_knee": ((-5, 5), (0, 150), (-10, 10)),
+    "r_knee": ((-5, 5), (0, 150), (-10, 10)),
+    "l_ankle": ((-30, 30), (-50, 30), (-30, 30)),
+    "r_ankle": ((-30, 30), (-50, 30), (-30, 30)),
+}
+
+UPPER_BODY = ("spine1", "spine2", "spine3", "neck", "head", "l_clavicle", "r_clavicle")
+LOWER_BODY = ("pelvis", "spine1", "l_hip", "l_knee", "l_ankle", "l_toe", "r_hip", "r_knee", "r_ankle", "r_toe")
+
+
+@dataclass(frozen=True)
+class Skeleton:
+    """Joint names, parent indices, rest offsets (m) and FK evaluation order by tree depth."""
+
+    names: tuple[str, ...]
+    parents: np.ndarray
+    offsets: np.ndarray
+    stature: float
+    levels: tuple[tuple[np.ndarray, np.ndarray], ...] = field(repr=False)
+
+    def index(self, name: str) -> int:
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise KeyError(f"unknown joint {name!r}; joints are {', '.join(self.names)}") from None
+
+    def indices(self, names) -> np.ndarray:
+        return np.array([self.index(n) for n in names], dtype=int)
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.names)
+
+    def length(self, child: str) -> float:
+        """Length of the bone ending at `child`."""
+        return float(np.linalg.norm(self.offsets[self.index(child)]))
+
+    @property
+    def foot_length(self) -> float:
+        return 0.152 * self.stature
+
+    @property
+    def foot_width(self) -> float:
+        return 0.055 * self.stature
+
+
+def build_skeleton(stature: float = DEFAULT_STATURE) -> Skeleton:
+    """The humanoid scaled to `stature` metres."""
+    if not (0.5 <= stature <= 2.5):
+        raise ValueError(f"stature {stature} m is outside 0.5–2.5 m")
+    names = tuple(n for n, _, _ in _LAYOUT)
+    parents = np.array([-1 if p is None else names.index(p) for _, p, _ in _LAYOUT], dtype=int)
+    offsets = np.array([o for _, _, o in _LAYOUT], dtype=float) * stature
+    depth = np.zeros(len(names), dtype=int)
+    for j, p in enumerate(parents):
+        depth[j] = 0 if p < 0 else depth[p] + 1
+    levels = tuple(
+        (np.flatnonzero(depth == d), parents[depth == d]) for d in range(1, int(depth.max()) + 1)
+    )
+    return Skeleton(names, parents, offsets, float(stature), levels)
+
+
+def forward_kinematics(
+    skel: Skeleton, root_pos: np.ndarray, local_rot: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """World joint positions (N, J, 3) and rotations (N, J, 3, 3).
+
+    `root_pos` (N, 3) is the pelvis position, `local_rot` (N, J, 3, 3) each joint's rotation in its
+    parent's frame (the pelvis's in the world). p_j = p_parent + R_parent · offset_j,
+    R_j = R_parent · L_j, evaluated one tree level at a time (all joints of a depth at once).
+    """
+    n = local_rot.shape[0]
+    rot = np.empty_like(local_rot)
+    pos = np.empty((n, skel.n_joints, 3))
+    rot[:, 0] = local_rot[:, 0]
+    pos[:, 0] = root_pos
+    for idx, par in skel.levels:
+        rp = rot[:, par]
+        rot[:, idx] = rp @ local_rot[:, idx]
+        pos[:, idx] = pos[:, par] + (rp @ skel.offsets[idx][..., None])[..., 0]
+    return pos, rot
+
+
+def rest_local_rotations(skel: Skeleton, n: int = 1) -> np.ndarray:
+    """Identity local rotations (N, J, 3, 3): the rest pose."""
+    return np.broadcast_to(np.eye(3), (n, skel.n_joints, 3, 3)).copy()
+
+
+def joint_range_violation_deg(skel: Skeleton, local_rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame: how many trunk/leg joints leave their human range, and the largest excess (deg).
+
+    Each joint's local rotation is read as a rotation vector (x side bend, y forward bend, z twist)
+    and compared with `JOINT_RANGES_DEG`.
+    """
+    names = [n for n in JOINT_RANGES_DEG]
+    idx = skel.indices(names)
+    rv = np.degrees(quat_to_rotvec(matrix_to_quat(local_rot[:, idx])))
+    ranges = np.array([JOINT_RANGES_DEG[n] for n in names], dtype=float)
+    lo, hi = ranges[..., 0], ranges[..., 1]
+    excess = np.maximum(lo - rv, 0.0) + np.maximum(rv - hi, 0.0)
+    per_joint = excess.max(axis=-1)
+    return (per_joint > 1e-6).sum(axis=-1), per_joint.max(axis=-1)
