@@ -1,0 +1,673 @@
+"""Arm IK: analytic swivel-angle seed (Tolani, Goswami & Badler 2000) + SR-inverse refinement.
+
+The S-R-W human arm (spherical shoulder, elbow, spherical wrist) has, for a reachable 6-DoF hand
+target, a one-parameter family of exact solutions: the elbow lies on a circle about the
+shoulder -> wrist axis, parameterised by the swivel angle phi.
+
+    wrist centre     w = p_t - R_t (0, 0, -hand)              d = |w|,  n = w / d
+    elbow flexion    d^2 = a^2 + b^2 + 2 a b cos q4            (a = upper, b = fore)
+    elbow circle     e(phi) = c n + r (cos phi a(n) + sin phi b(n)),  c = (a^2 - b^2 + d^2) / 2d,
+                     r = sqrt(a^2 - c^2)
+    shoulder frame   R_s = R1 R2 R3 = [x_s, y_s, z_s]:  z_s = -e / a  (the upper arm hangs along -z),
+                     x_s = (r n - c m) / a (in the bending plane, towards the forearm), y_s = z_s x x_s
+    shoulder angles  u = -z_s = (sin q1 cos q2, -sin q2, -cos q1 cos q2); two branches:
+                     (q1, q2, q3) and (q1 + pi, pi - q2, q3 + pi), the second reaching abduction > 90 deg
+    wrist angles     (R_s R4)^T R_t = Rz(q5) Rx(q6) Ry(-q7), one branch (|q6| < 90 deg)
+
+(a(n), b(n)) is the swivel basis: a(n) is the parallel transport of a fixed "elbow down" tangent t0
+from the front-lateral direction b0 to n along the great circle,
+
+    a(n) = t0 - (n . t0) / (1 + b0 . n) (b0 + n),     b(n) = n x a(n),
+
+continuous everywhere except n = -b0, a back-medial direction no wrist can reach (it is 21 deg from
+the nearest reachable one). phi = 0 is the natural elbow (`natural_elbow_hint`): down for hands in
+front or at the side, rotating smoothly to down-and-back as the hand comes low in front or crosses
+the body, and forward-outward overhead.
+
+The solver picks, among the swivels whose seven joints all lie inside the limits, the one closest
+to the preferred swivel (warm: the previous swivel or the seed's elbow; cold: the elbow hint),
+trying the preferred swivel alone first (fast path), then a vector of candidate swivels at once.
+Where no swivel is feasible it takes the least-violating clipped solution and refines it with the
+Jacobian SR-inverse loop (Nakamura & Hanafusa 1986), limit-clipped each step, damping
+lam = lam0 (1 - w / w0)^2 below manipulability w0, with a null-space pull toward the seed.
+
+Reach: the wrist distance is softly clamped in the last 1 % of the reach with a sharp knee
+d' = k + s t / (1 + t^8)^(1/8) (t = (d - k) / s), so it deviates by at most 0.47 mm at full reach
+(reachable targets stay inside the 1 mm tolerance) and the arm straightens smoothly beyond.
+Targets whose wrist centre lies beyond reach are solved position first: the wrist is moved on the
+sphere of radius `hand` about the target to the reachable radius (tip exactly on target, hand turned
+as little as needed), or, when the tip itself is out of reach, the straight arm points along the
+shoulder -> target line with the tip at full reach and the hand rolled as close to the target
+orientation as that allows. Such targets are flagged reachable=False; nothing returns NaN.
+
+The hot path for one target (N = 1) runs on Python floats (the same formula code as the batched
+numpy path, on a float namespace): numpy's per-call overhead (~1 us) would dominate a 6x7 problem.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .arm import ArmChain, arm_chain, arm_fk, arm_jacobian, manipulability, sr_inverse
+from .rotations import rotation_log
+
+__all__ = ["ArmIKResult", "solve_arm_ik", "natural_elbow_hint", "swivel_basis"]
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+# Swivel basis: b0 front-lateral (right arm), t0 "elbow down" tangent at b0.
+_B0 = np.array([0.61286621, -0.78535879, 0.0872157])
+_B0 = _B0 / np.linalg.norm(_B0)
+_T0 = np.array([0.0, 0.0, -1.0]) - (-_B0[2]) * _B0
+_T0 = _T0 / np.linalg.norm(_T0)
+_B0x, _B0y, _B0z = (float(v) for v in _B0)
+_T0x, _T0y, _T0z = (float(v) for v in _T0)
+_SOFT_POW = 8.0
+_DEFAULT_DIR = (0.0, 0.0, -1.0)  # wrist direction used when the wrist target is at the shoulder
+
+
+class _ScalarOps:
+    """Float namespace: the formula code below runs on Python floats for one target."""
+
+    sqrt = staticmethod(math.sqrt)
+    sin = staticmethod(math.sin)
+    cos = staticmethod(math.cos)
+    atan2 = staticmethod(math.atan2)
+    acos = staticmethod(math.acos)
+
+    @staticmethod
+    def minimum(a, b):
+        return a if a < b else b
+
+    @staticmethod
+    def maximum(a, b):
+        return a if a > b else b
+
+    @staticmethod
+    def where(c, a, b):
+        return a if c else b
+
+
+class _ArrayOps:
+    """numpy namespace: the same formula code over batches (and candidate swivels)."""
+
+    sqrt = staticmethod(np.sqrt)
+    sin = staticmethod(np.sin)
+    cos = staticmethod(np.cos)
+    atan2 = staticmethod(np.arctan2)
+    acos = staticmethod(np.arccos)
+    minimum = staticmethod(np.minimum)
+    maximum = staticmethod(np.maximum)
+    where = staticmethod(np.where)
+
+
+_TRUE1 = np.ones(1, dtype=bool)
+_TRUE1.setflags(write=False)
+_ZERO1 = np.zeros(1, dtype=int)
+_ZERO1.setflags(write=False)
+
+_S = _ScalarOps
+_A = _ArrayOps
+
+
+@dataclass(frozen=True, eq=False)
+class ArmIKResult:
+    """IK answer for a batch of N targets.
+
+    q (N, 7) rad, always inside the limits; swivel (N,) rad (elbow angle about the shoulder -> wrist
+    axis in the swivel basis, 0 = natural elbow); pos_err (N,) m and rot_err (N,) rad of the
+    achieved tip pose; reachable (N,) bool: pose met within the tolerances; within_limits (N,) bool;
+    iterations (N,) int: SR-inverse iterations used (0 when the analytic solution was exact)."""
+
+    q: np.ndarray
+    swivel: np.ndarray
+    pos_err: np.ndarray
+    rot_err: np.ndarray
+    reachable: np.ndarray
+    within_limits: np.ndarray
+    iterations: np.ndarray
+
+    @property
+    def success(self) -> np.ndarray:
+        """Position < tolerance, orientation < tolerance, and joints inside limits."""
+        return self.reachable & self.within_limits
+
+
+# ----------------------------------------------------------------------------- formula pieces
+# Each takes the namespace xp (floats or numpy) first; vectors are passed as components.
+
+
+def _basis(xp, nx, ny, nz):
+    """Swivel basis a(n) (parallel transport of t0 from b0), b(n) = n x a(n)."""
+    k = (nx * _T0x + ny * _T0y + nz * _T0z) / xp.maximum(1.0 + nx * _B0x + ny * _B0y + nz * _B0z, 1e-9)
+    ax = _T0x - k * (_B0x + nx)
+    ay = _T0y - k * (_B0y + ny)
+    az = _T0z - k * (_B0z + nz)
+    return ax, ay, az, ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax
+
+
+def _soft_reach(xp, d, dmax, band):
+    """Sharp-knee soft clamp: identity below k = dmax - band, k + band t / (1 + t^8)^(1/8) above."""
+    knee = dmax - band
+    t = xp.maximum(d - knee, 0.0) / band
+    soft = knee + band * t / (1.0 + t**_SOFT_POW) ** (1.0 / _SOFT_POW)
+    return xp.where(d > knee, soft, d)
+
+
+def _arm_geometry(xp, g, d):
+    """q4, its sine/cosine, and the elbow circle (c, r) for wrist distance d (already clamped)."""
+    U, F = g.U, g.F
+    cq4 = xp.maximum(xp.minimum((d * d - g.U2F2) * g.i2UF, 1.0), g.cq4min)
+    q4 = xp.acos(cq4)
+    sq4 = xp.sqrt(xp.maximum(1.0 - cq4 * cq4, 0.0))
+    c = (g.U2mF2 + d * d) / (2.0 * d)
+    r = xp.sqrt(xp.maximum(U * U - c * c, 0.0))
+    return q4, cq4, sq4, c, r
+
+
+def _swivel_solutions(xp, g, n, basis, c, r, cq4, sq4, rt, phi):
+    """Joint angles at swivel phi for both shoulder branches (the wrist is common to both).
+
+    Returns q1, q2, q3 (branch 1), q1b, q2b, q3b (branch 2), q5, q6, q7."""
+    nx, ny, nz = n
+    ax, ay, az, bx, by, bz = basis
+    cp = xp.cos(phi)
+    sp = xp.sin(phi)
+    mx = cp * ax + sp * bx
+    my = cp * ay + sp * by
+    mz = cp * az + sp * bz
+    iU = g.iU
+    ux = (c * nx + r * mx) * iU
+    uy = (c * ny + r * my) * iU
+    uz = (c * nz + r * mz) * iU
+    xx = (r * nx - c * mx) * iU
+    xy = (r * ny - c * my) * iU
+    xz = (r * nz - c * mz) * iU
+    # y_s = z_s x x_s = x_s x u
+    yx = xy * uz - xz * uy
+    yy = xz * ux - xx * uz
+    yz = xx * uy - xy * ux
+    # shoulder, branch 1 (cos q2 >= 0)
+    hyp = xp.sqrt(ux * ux + uz * uz)
+    q2 = xp.atan2(-uy, hyp)
+    q1 = xp.atan2(ux, -uz)
+    c1 = xp.cos(q1)
+    s1 = xp.sin(q1)
+    s2 = -uy
+    q3 = xp.atan2(xx * s1 * s2 + xy * hyp - xz * c1 * s2, xx * c1 + xz * s1)
+    # branch 2: (q1 + pi, pi - q2, q3 + pi), wrapped
+    q1b = xp.where(q1 > 0.0, q1 - _PI, q1 + _PI)
+    q2b = _PI - q2
+    q3b = xp.where(q3 > 0.0, q3 - _PI, q3 + _PI)
+    # elbow frame E = R_s R4: E_x = c4 x_s - s4 u, E_y = y_s, E_z = -s4 x_s - c4 u
+    ex = cq4 * xx - sq4 * ux
+    ey = cq4 * xy - sq4 * uy
+    ez = cq4 * xz - sq4 * uz
+    zx = -sq4 * xx - cq4 * ux
+    zy = -sq4 * xy - cq4 * uy
+    zz = -sq4 * xz - cq4 * uz
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rt
+    m01 = ex * r01 + ey * r11 + ez * r21
+    m11 = yx * r01 + yy * r11 + yz * r21
+    m21 = zx * r01 + zy * r11 + zz * r21
+    m20 = zx * r00 + zy * r10 + zz * r20
+    m22 = zx * r02 + zy * r12 + zz * r22
+    q6 = xp.atan2(m21, xp.sqrt(m20 * m20 + m22 * m22))
+    q5 = xp.atan2(-m01, m11)
+    q7 = xp.atan2(m20, m22)
+    return q1, q2, q3, q1b, q2b, q3b, q5, q6, q7
+
+
+def _violation(lo, hi, pairs):
+    """Sum over joints of the distance outside [lo_j, hi_j] (numpy); pairs = ((j, q_j), ...)."""
+    v = 0.0
+    for j, qj in pairs:
+        v = v + np.maximum(lo[j] - qj, 0.0) + np.maximum(qj - hi[j], 0.0)
+    return v
+
+
+def _fk_components(xp, g, q1, q2, q3, q4, q5, q6, q7):
+    """Right-arm FK in components: tip position (3) and hand rotation columns (x, y, z) (9)."""
+    c1, s1, c2, s2 = xp.cos(q1), xp.sin(q1), xp.cos(q2), xp.sin(q2)
+    c3, s3, c4, s4 = xp.cos(q3), xp.sin(q3), xp.cos(q4), xp.sin(q4)
+    # R1 R2 columns: X = (c1, 0, s1), Y = (s1 s2, c2, -c1 s2), Z = (-s1 c2, s2, c1 c2)
+    yx, yz = s1 * s2, -c1 * s2
+    zx, zy, zz = -s1 * c2, s2, c1 * c2
+    # R_s = R1 R2 R3: x = c3 X + s3 Y, y = -s3 X + c3 Y, z = Z
+    sxx, sxy, sxz = c3 * c1 + s3 * yx, s3 * c2, c3 * s1 + s3 * yz
+    syx, syy, syz = -s3 * c1 + c3 * yx, c3 * c2, -s3 * s1 + c3 * yz
+    # E = R_s R4: E_x = c4 x + s4 z, E_y = y, E_z = -s4 x + c4 z
+    exx, exy, exz = c4 * sxx + s4 * zx, c4 * sxy + s4 * zy, c4 * sxz + s4 * zz
+    ezx, ezy, ezz = -s4 * sxx + c4 * zx, -s4 * sxy + c4 * zy, -s4 * sxz + c4 * zz
+    wx = -g.U * zx - g.F * ezx
+    wy = -g.U * zy - g.F * ezy
+    wz = -g.U * zz - g.F * ezz
+    c5, s5, c6, s6, c7, s7 = xp.cos(q5), xp.sin(q5), xp.cos(q6), xp.sin(q6), xp.cos(q7), xp.sin(q7)
+    # R5 = Rz: a = c5 Ex + s5 Ey, b = -s5 Ex + c5 Ey, Ez
+    ax_, ay_, az_ = c5 * exx + s5 * syx, c5 * exy + s5 * syy, c5 * exz + s5 * syz
+    bx_, by_, bz_ = -s5 * exx + c5 * syx, -s5 * exy + c5 * syy, -s5 * exz + c5 * syz
+    # R6 = Rx: y' = c6 b + s6 Ez, z' = -s6 b + c6 Ez
+    hyx, hyy, hyz = c6 * bx_ + s6 * ezx, c6 * by_ + s6 * ezy, c6 * bz_ + s6 * ezz
+    zpx, zpy, zpz = -s6 * bx_ + c6 * ezx, -s6 * by_ + c6 * ezy, -s6 * bz_ + c6 * ezz
+    # R7 = Ry(-q7): x'' = c7 a + s7 z', z'' = -s7 a + c7 z'
+    hxx, hxy, hxz = c7 * ax_ + s7 * zpx, c7 * ay_ + s7 * zpy, c7 * az_ + s7 * zpz
+    hzx, hzy, hzz = -s7 * ax_ + c7 * zpx, -s7 * ay_ + c7 * zpy, -s7 * az_ + c7 * zpz
+    H = g.H
+    return (wx - H * hzx, wy - H * hzy, wz - H * hzz), (hxx, hxy, hxz, hyx, hyy, hyz, hzx, hzy, hzz)
+
+
+def _pose_error(xp, tip, cols, p, rt):
+    """Position error |tip - p| and rotation angle of R_t^T R (from the trace)."""
+    dx, dy, dz = tip[0] - p[0], tip[1] - p[1], tip[2] - p[2]
+    pe = xp.sqrt(dx * dx + dy * dy + dz * dz)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rt
+    hxx, hxy, hxz, hyx, hyy, hyz, hzx, hzy, hzz = cols
+    tr = (hxx * r00 + hxy * r10 + hxz * r20) + (hyx * r01 + hyy * r11 + hyz * r21) + (hzx * r02 + hzy * r12 + hzz * r22)
+    ce = xp.maximum(xp.minimum(0.5 * (tr - 1.0), 1.0), -1.0)
+    return pe, xp.acos(ce)
+
+
+# ----------------------------------------------------------------------------- chain constants
+
+
+class _Geom:
+    """Per-chain constants of the right-arm (canonical) problem."""
+
+    def __init__(self, chain: ArmChain, soft_reach: float):
+        U, F, H = chain.upper_len, chain.fore_len, chain.hand_len
+        self.U, self.F, self.H = U, F, H
+        self.iU = 1.0 / U
+        self.U2F2 = U * U + F * F
+        self.U2mF2 = U * U - F * F
+        self.i2UF = 1.0 / (2.0 * U * F)
+        self.lo = tuple(float(v) for v in chain.lower)
+        self.hi = tuple(float(v) for v in chain.upper)
+        self.lo_arr = np.asarray(chain.lower, float)
+        self.hi_arr = np.asarray(chain.upper, float)
+        self.cq4min = math.cos(self.hi[3])
+        self.cq4max = math.cos(self.lo[3])
+        self.dmax = math.sqrt(self.U2F2 + 2 * U * F * self.cq4max)
+        self.dmin = math.sqrt(self.U2F2 + 2 * U * F * self.cq4min)
+        self.band = max(soft_reach, 1e-9) * self.dmax
+        self.right = arm_chain("right", U, F, H) if chain.side != "right" else chain
+
+
+_GEOM_CACHE: dict = {}
+
+
+def _geom(chain: ArmChain, soft_reach: float) -> _Geom:
+    key = (id(chain), soft_reach)
+    g = _GEOM_CACHE.get(key)
+    if g is None or g.chain is not chain:
+        g = _Geom(chain, soft_reach)
+        g.chain = chain
+        if len(_GEOM_CACHE) > 64:
+            _GEOM_CACHE.clear()
+        _GEOM_CACHE[key] = g
+    return g
+
+
+# ----------------------------------------------------------------------------- public helpers
+
+
+def swivel_basis(wrist_dir: np.ndarray, side: str = "right") -> tuple[np.ndarray, np.ndarray]:
+    """Swivel basis (a, b), each (N, 3), for unit shoulder -> wrist directions (N, 3) of `side`."""
+    n = np.asarray(wrist_dir, float).reshape(-1, 3)
+    if side == "left":
+        n = n * (1.0, -1.0, 1.0)
+    ax, ay, az, bx, by, bz = _basis(_A, n[:, 0], n[:, 1], n[:, 2])
+    a, b = np.stack([ax, ay, az], -1), np.stack([bx, by, bz], -1)
+    if side == "left":
+        a, b = a * (1.0, -1.0, 1.0), b * (-1.0, 1.0, -1.0)  # b = n x a flips under the mirror
+    return a, b
+
+
+def natural_elbow_hint(chain: ArmChain, wrist_pos: np.ndarray) -> np.ndarray:
+    """Natural elbow direction (N, 3), unit, perpendicular to the shoulder -> wrist axis, in the
+    shoulder (chest) frame: the swivel basis vector a(n), i.e. swivel 0.
+
+    a(n) = t0 - (n . t0) / (1 + b0 . n) (b0 + n): "elbow down" at the front-lateral direction b0,
+    carried along great circles, so the elbow is down for hands in front or at the side, swings
+    down-and-back for hands low in front, stays down as the hand crosses the body, and points
+    forward-outward overhead. Continuous in the wrist position (the one singular direction, -b0,
+    is back-medial where no wrist can be)."""
+    w = np.asarray(wrist_pos, float).reshape(-1, 3)
+    d = np.linalg.norm(w, axis=-1, keepdims=True)
+    n = np.where(d > 1e-9, w / np.where(d > 1e-9, d, 1.0), np.array(_DEFAULT_DIR))
+    return swivel_basis(n, chain.side)[0]
+
+
+# ----------------------------------------------------------------------------- solver
+
+
+def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot):
+    """Fast path for one target on floats: the preferred swivel only. Returns None to fall back."""
+    S = _S
+    px, py, pz = p
+    H = g.H
+    wx, wy, wz = px + H * rt[2], py + H * rt[5], pz + H * rt[8]
+    dd = math.sqrt(wx * wx + wy * wy + wz * wz)
+    if dd > g.dmax or dd < g.dmin:
+        return None
+    nx, ny, nz = wx / dd, wy / dd, wz / dd
+    d = _soft_reach(S, dd, g.dmax, g.band)
+    q4, cq4, sq4, c, r = _arm_geometry(S, g, d)
+    basis = _basis(S, nx, ny, nz)
+    if phi_pref is None:
+        phi_pref = 0.0
+    elif not isinstance(phi_pref, float):  # an elbow vector
+        hx, hy, hz = phi_pref
+        phi_pref = math.atan2(hx * basis[3] + hy * basis[4] + hz * basis[5], hx * basis[0] + hy * basis[1] + hz * basis[2])
+    q1, q2, q3, q1b, q2b, q3b, q5, q6, q7 = _swivel_solutions(S, g, (nx, ny, nz), basis, c, r, cq4, sq4, rt, phi_pref)
+    lo, hi = g.lo, g.hi
+    if not (lo[4] <= q5 <= hi[4] and lo[5] <= q6 <= hi[5] and lo[6] <= q7 <= hi[6]):
+        return None
+    ok1 = lo[0] <= q1 <= hi[0] and lo[1] <= q2 <= hi[1] and lo[2] <= q3 <= hi[2]
+    ok2 = lo[0] <= q1b <= hi[0] and lo[1] <= q2b <= hi[1] and lo[2] <= q3b <= hi[2]
+    if ok1 and (pref_branch == 1 or not ok2):
+        qs = (q1, q2, q3)
+    elif ok2:
+        qs = (q1b, q2b, q3b)
+    else:
+        return None
+    q = (qs[0], qs[1], qs[2], q4, q5, q6, q7)
+    tip, cols = _fk_components(S, g, *q)
+    pe, re = _pose_error(S, tip, cols, p, rt)
+    if not (pe < tol_pos and re < tol_rot):
+        return None
+    return q, phi_pref, pe, re
+
+
+def _offsets() -> np.ndarray:
+    near = np.array([0.25, 0.5, 1.0, 2.0, 3.0, 4.5, 6.0, 8.0, 10.5, 13.5, 17.0, 21.0, 25.5, 30.5])
+    far = np.arange(36.0, 180.1, 6.0)
+    mags = np.concatenate([near, far])
+    off = np.empty(2 * mags.size + 1)
+    off[0] = 0.0
+    off[1::2] = mags
+    off[2::2] = -mags
+    return np.radians(off)
+
+
+_OFFSETS = _offsets()
+_FINE = np.radians(np.arange(-180.0, 180.0, 0.5))
+
+
+def _select(g, n, basis, c, r, cq4, sq4, rt, phi_pref, offsets, branch_penalty):
+    """Evaluate candidate swivels phi_pref + offsets (both branches) and pick the feasible one
+    closest to phi_pref (plus a small penalty off the preferred branch); else the least violating.
+
+    All per-target inputs are (M, 1); returns (q (M, 7) without q4, phi (M,), feasible (M,))."""
+    phi = phi_pref + offsets[None, :]
+    q1, q2, q3, q1b, q2b, q3b, q5, q6, q7 = _swivel_solutions(_A, g, n, basis, c, r, cq4, sq4, rt, phi)
+    lo, hi = g.lo, g.hi
+    vw = _violation(lo, hi, ((4, q5), (5, q6), (6, q7)))
+    v1 = vw + _violation(lo, hi, ((0, q1), (1, q2), (2, q3)))
+    v2 = vw + _violation(lo, hi, ((0, q1b), (1, q2b), (2, q3b)))
+    dist = np.abs(offsets)[None, :]
+    feas = np.concatenate([v1 <= 1e-12, v2 <= 1e-12], axis=1)
+    cost = np.concatenate([dist + branch_penalty[:, :1], dist + branch_penalty[:, 1:]], axis=1)
+    viol = np.concatenate([v1, v2], axis=1)
+    cost = np.where(feas, cost, np.inf)
+    k = np.argmin(cost, axis=1)
+    ok = np.isfinite(cost[np.arange(k.size), k])
+    kv = np.argmin(viol + 1e-6 * np.concatenate([dist, dist], axis=1), axis=1)
+    k = np.where(ok, k, kv)
+    C = offsets.size
+    j = k % C
+    b2 = k >= C
+    rows = np.arange(k.size)
+    pick = lambda a1, a2: np.where(b2, a2[rows, j], a1[rows, j])  # noqa: E731
+    qs = np.stack([pick(q1, q1b), pick(q2, q2b), pick(q3, q3b), q5[rows, j], q6[rows, j], q7[rows, j]], axis=1)
+    return qs, phi[rows, j], ok, viol[rows, k]
+
+
+def _position_first(g, p, rt, w, dd, nvec):
+    """Targets whose wrist centre is beyond reach: move the wrist onto the reachable radius rho on the
+    sphere |w' - p| = hand (tip exact, hand turned minimally), or, if the tip itself is beyond
+    rho + hand, put the straight arm along the shoulder -> target line. Returns new (p, R, w)."""
+    H = g.H
+    rho = _soft_reach(_A, dd, g.dmax, g.band)[:, None]
+    P = np.linalg.norm(p, axis=1, keepdims=True)
+    ph = p / np.maximum(P, 1e-12)
+    e2 = w - np.sum(w * ph, 1, keepdims=True) * ph
+    ne2 = np.linalg.norm(e2, axis=1, keepdims=True)
+    fallback = swivel_basis(ph)[0]
+    e2 = np.where(ne2 > 1e-9, e2 / np.maximum(ne2, 1e-12), fallback)
+    alpha = np.minimum((rho * rho + P * P - H * H) / (2.0 * np.maximum(P, 1e-12)), rho)
+    beta = np.sqrt(np.maximum(rho * rho - alpha * alpha, 0.0))
+    w2 = alpha * ph + beta * e2
+    p2 = np.where(P > rho + H, (rho + H) * ph, p)
+    # hand z axis: R_z = (w - p) / H; rotate R_t minimally so that R_z -> (w2 - p2) / H
+    z1 = rt[:, :, 2]
+    z2 = (w2 - p2) / H
+    z2 = z2 / np.linalg.norm(z2, axis=1, keepdims=True)
+    k = np.cross(z1, z2)
+    cth = np.sum(z1 * z2, axis=1)
+    kx = np.zeros((p.shape[0], 3, 3))
+    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    kx[:, 1, 0], kx[:, 2, 0], kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    den = np.where(cth > -1.0 + 1e-9, 1.0 + cth, 1.0)[:, None, None]
+    Q = np.eye(3) + kx + kx @ kx / den
+    anti = cth <= -1.0 + 1e-9  # opposite: half turn about e2 x z1
+    if np.any(anti):
+        ax = np.cross(e2[anti], z1[anti])
+        ax /= np.maximum(np.linalg.norm(ax, axis=1, keepdims=True), 1e-12)
+        Q[anti] = 2.0 * ax[:, :, None] * ax[:, None, :] - np.eye(3)
+    r2 = Q @ rt
+    return p2, r2, w2
+
+
+def _sr_loop(g, q, p, rt, q_ref, rot_w, tol_pos, tol_rot, max_iter, lam0, w0, null_gain):
+    """Limit-clipped SR-inverse loop (right-arm frame). Keeps each target's best iterate."""
+    chain = g.right
+    lo, hi = g.lo_arr, g.hi_arr
+    m = q.shape[0]
+    best_q = q.copy()
+    best_score = np.full(m, np.inf)
+    iters = np.zeros(m, dtype=int)
+    active = np.ones(m, dtype=bool)
+    eye7 = np.eye(7)
+    for it in range(max_iter + 1):
+        fk = arm_fk(chain, q)
+        ep = p - fk.points[:, 3]
+        er = rotation_log(rt @ np.swapaxes(fk.tip_rot, 1, 2))
+        pe = np.linalg.norm(ep, axis=1)
+        re = np.linalg.norm(er, axis=1)
+        score = pe + rot_w * 0.1 * re
+        better = active & (score < best_score)
+        best_q[better] = q[better]
+        best_score[better] = score[better]
+        done = (pe < 0.5 * tol_pos) & (re < 0.5 * tol_rot)
+        active &= ~done
+        if it == max_iter or not active.any():
+            break
+        iters[active] += 1
+        J = arm_jacobian(chain, q)
+        W = np.concatenate([np.ones((m, 3)), np.repeat(rot_w[:, None], 3, axis=1)], axis=1)
+        Jw = J * W[:, :, None]
+        e = np.concatenate([ep, er], axis=1) * W
+        w = manipulability(Jw)
+        lam = np.where(w < w0, lam0 * (1.0 - w / w0) ** 2, 0.0) + 1e-6
+        Js = sr_inverse(Jw, lam)
+        dq = np.einsum("nij,nj->ni", Js, e)
+        proj = eye7 - Js @ Jw
+        dq += null_gain * np.einsum("nij,nj->ni", proj, q_ref - q)
+        dq = np.where(active[:, None], dq, 0.0)
+        q = np.clip(q + dq, lo, hi)
+    return best_q, iters
+
+
+def _mirror_rot(rt: np.ndarray) -> np.ndarray:
+    return rt * np.array([[1.0, -1.0, 1.0], [-1.0, 1.0, -1.0], [1.0, -1.0, 1.0]])
+
+
+def solve_arm_ik(
+    chain: ArmChain,
+    target_pos: np.ndarray,
+    target_rot: np.ndarray,
+    q_seed: np.ndarray | None = None,
+    swivel_seed: np.ndarray | None = None,
+    elbow_hint: np.ndarray | None = None,
+    *,
+    tol_pos: float = 1e-3,
+    tol_rot: float = math.radians(1.0),
+    max_iter: int = 60,
+    soft_reach: float = 0.01,
+    lambda0: float = 0.02,
+    w0: float = 0.02,
+    null_gain: float = 0.05,
+) -> ArmIKResult:
+    """Solve the arm for hand-tip targets (shoulder frame): positions (N, 3), rotations (N, 3, 3).
+
+    Preferred swivel, first given wins: swivel_seed (N,) (warm: the previous answer's swivel), the
+    elbow of q_seed (N, 7) (warm), elbow_hint (N, 3) (a vector the elbow should point toward, e.g.
+    an elbow position; only its part perpendicular to the shoulder -> wrist axis matters), else the
+    natural elbow (swivel 0). q_seed also picks the shoulder branch. See the module docstring."""
+    g = _geom(chain, soft_reach)
+    mirror = chain.side == "left"
+    p_in = np.asarray(target_pos, dtype=float).reshape(-1, 3)
+    r_in = np.asarray(target_rot, dtype=float).reshape(-1, 3, 3)
+    n_t = p_in.shape[0]
+    if r_in.shape[0] != n_t:
+        raise ValueError("target_pos and target_rot must have the same batch size")
+    qs = None if q_seed is None else np.asarray(q_seed, dtype=float).reshape(-1, 7)
+    ss = None if swivel_seed is None else np.asarray(swivel_seed, dtype=float).reshape(-1)
+    eh = None if elbow_hint is None else np.asarray(elbow_hint, dtype=float).reshape(-1, 3)
+
+    # ---- fast path: one target, preferred swivel, on floats
+    if n_t == 1:
+        p = p_in[0].tolist()
+        rt = r_in[0].ravel().tolist()
+    if n_t == 1 and math.isfinite(sum(p) + sum(rt)):
+        if mirror:
+            p[1] = -p[1]
+            rt[1], rt[3], rt[5], rt[7] = -rt[1], -rt[3], -rt[5], -rt[7]
+        pref_branch = 1
+        if qs is not None:
+            q1s, q2s = float(qs[0, 0]), float(qs[0, 1])
+            pref_branch = 1 if math.cos(q2s) >= 0.0 else 2
+        if ss is not None:
+            phi = float(ss[0])
+        elif qs is not None:
+            c2 = math.cos(q2s)
+            phi = (math.sin(q1s) * c2, -math.sin(q2s), -math.cos(q1s) * c2)
+        elif eh is not None:
+            h = eh[0].tolist()
+            phi = (h[0], -h[1], h[2]) if mirror else tuple(h)
+        else:
+            phi = None
+        out = _scalar_try(g, p, rt, phi, pref_branch, tol_pos, tol_rot)
+        if out is not None:
+            q, phi, pe, re = out
+            buf = np.array((*q, phi, pe, re))
+            return ArmIKResult(buf[None, :7], buf[7:8], buf[8:9], buf[9:10], _TRUE1, _TRUE1, _ZERO1)
+
+    # ---- batched path
+    p = p_in.copy()
+    rt = r_in.copy()
+    bad_in = ~(np.isfinite(p).all(1) & np.isfinite(rt).reshape(n_t, 9).all(1))
+    if bad_in.any():
+        p[bad_in] = 0.0
+        rt[bad_in] = np.eye(3)
+    if mirror:
+        p[:, 1] *= -1.0
+        rt = _mirror_rot(rt)
+    H = g.H
+    w = p + H * rt[:, :, 2]
+    dd = np.linalg.norm(w, axis=1)
+    far = dd > g.dmax
+    p_solve, rt_solve = p, rt
+    if far.any():
+        p_solve, rt_solve = p.copy(), rt.copy()
+        p2, r2, w2 = _position_first(g, p[far], rt[far], w[far], dd[far], None)
+        p_solve[far], rt_solve[far], w = p2, r2, w.copy()
+        w[far] = w2
+        dd = np.linalg.norm(w, axis=1)
+    small = dd < 1e-9
+    nvec = np.where(small[:, None], np.array(_DEFAULT_DIR), w / np.where(small, 1.0, dd)[:, None])
+    d = np.where(far, dd, _soft_reach(_A, dd, g.dmax, g.band))
+    d = np.maximum(d, g.dmin)
+    q4, cq4, sq4, c, r = _arm_geometry(_A, g, d)
+    nx, ny, nz = nvec[:, 0], nvec[:, 1], nvec[:, 2]
+    basis = _basis(_A, nx, ny, nz)
+
+    # preferred swivel and branch
+    if ss is not None:
+        phi_pref = np.broadcast_to(ss, (n_t,)).astype(float)
+    else:
+        hvec = None
+        if qs is not None:
+            qsb = np.broadcast_to(qs, (n_t, 7))
+            c2 = np.cos(qsb[:, 1])
+            hvec = np.stack([np.sin(qsb[:, 0]) * c2, -np.sin(qsb[:, 1]), -np.cos(qsb[:, 0]) * c2], axis=1)
+        elif eh is not None:
+            hvec = np.broadcast_to(eh, (n_t, 3)) * (1.0, -1.0, 1.0) if mirror else np.broadcast_to(eh, (n_t, 3))
+        if hvec is None:
+            phi_pref = np.zeros(n_t)
+        else:
+            ax, ay, az, bx, by, bz = basis
+            phi_pref = np.arctan2(hvec[:, 0] * bx + hvec[:, 1] * by + hvec[:, 2] * bz,
+                                  hvec[:, 0] * ax + hvec[:, 1] * ay + hvec[:, 2] * az)
+    pen = np.zeros((n_t, 2))
+    if qs is not None:
+        b2 = np.cos(np.broadcast_to(qs, (n_t, 7))[:, 1]) < 0.0
+        pen[:, 0] = np.where(b2, 0.1, 0.0)
+        pen[:, 1] = np.where(b2, 0.0, 0.1)
+    else:
+        pen[:, 1] = 0.05
+
+    rtc = tuple(rt_solve[:, i // 3, i % 3][:, None] for i in range(9))
+    col = lambda a: a[:, None]  # noqa: E731
+    nn = (col(nx), col(ny), col(nz))
+    bb = tuple(col(v) for v in basis)
+    # stage 1: the preferred swivel alone; stage 2: candidate vector; stage 3: fine grid
+    q_sh, phi, ok, viol = _select(g, nn, bb, col(c), col(r), col(cq4), col(sq4), rtc, col(phi_pref), np.zeros(1), pen)
+    for offs in (_OFFSETS, _FINE):
+        redo = np.flatnonzero(~ok)
+        if redo.size == 0:
+            break
+        sub = lambda a: a[redo]  # noqa: E731
+        q2_, phi2, ok2, viol2 = _select(
+            g, tuple(map(sub, nn)), tuple(map(sub, bb)), col(c)[redo], col(r)[redo], col(cq4)[redo],
+            col(sq4)[redo], tuple(map(sub, rtc)), col(phi_pref)[redo], offs, pen[redo],
+        )
+        better = ok2 | (viol2 < viol[redo])
+        idx = redo[better]
+        q_sh[idx], phi[idx], ok[idx], viol[idx] = q2_[better], phi2[better], ok2[better], viol2[better]
+    q = np.concatenate([q_sh[:, :3], q4[:, None], q_sh[:, 3:]], axis=1)
+    q = np.minimum(np.maximum(q, g.lo_arr), g.hi_arr)
+
+    # verify against the original target
+    tip, cols = _fk_components(_A, g, *q.T)
+    pe, re = _pose_error(_A, tip, cols, p.T, tuple(rt[:, i // 3, i % 3] for i in range(9)))
+    iters = np.zeros(n_t, dtype=int)
+    hit = (pe < tol_pos) & (re < tol_rot)
+    # refine: infeasible swivels (clipped), and anything reachable that is not met
+    loop = ~hit & (~ok | ~far) & ~bad_in
+    if loop.any() and max_iter > 0:
+        idx = np.flatnonzero(loop)
+        rot_w = np.where(far[idx], 0.1, 1.0)
+        q_ref = q[idx].copy()
+        ql, it = _sr_loop(g, q[idx].copy(), p[idx], rt[idx], q_ref, rot_w, tol_pos, tol_rot, max_iter,
+                          lambda0, w0, null_gain)
+        iters[idx] = it
+        q[idx] = ql
+        tip, cols = _fk_components(_A, g, *q.T)
+        pe, re = _pose_error(_A, tip, cols, p.T, tuple(rt[:, i // 3, i % 3] for i in range(9)))
+        # swivel of the refined arms
+        elbow = np.stack([np.sin(q[idx, 0]) * np.cos(q[idx, 1]), -np.sin(q[idx, 1]), -np.cos(q[idx, 0]) * np.cos(q[idx, 1])], 1)
+        wr = np.stack([t[idx] for t in tip], 1) + H * np.stack([t[idx] for t in cols[6:]], 1)
+        nw = wr / np.maximum(np.linalg.norm(wr, axis=1, keepdims=True), 1e-12)
+        ax, ay, az, bx, by, bz = _basis(_A, nw[:, 0], nw[:, 1], nw[:, 2])
+        phi[idx] = np.arctan2(elbow[:, 0] * bx + elbow[:, 1] * by + elbow[:, 2] * bz,
+                              elbow[:, 0] * ax + elbow[:, 1] * ay + elbow[:, 2] * az)
+    within = np.all((q >= g.lo_arr) & (q <= g.hi_arr), axis=1)
+    reachable = (pe < tol_pos) & (re < tol_rot) & ~bad_in
+    if bad_in.any():
+        pe = np.where(bad_in, np.inf, pe)
+        re = np.where(bad_in, np.inf, re)
+    return ArmIKResult(q, phi, pe, re, reachable, within, iters)
