@@ -70,7 +70,8 @@ def arm_chains(skel: Skeleton) -> dict[str, ArmChain]:
 class Animator:
     """Blend + arm IK for one tool profile."""
 
-    def __init__(self, profile: ToolProfile, *, ik_weight_halflife: float = 0.08) -> None:
+    def __init__(self, profile: ToolProfile, *, ik_weight_halflife: float = 0.08,
+                 tol_pos: float = 1e-4, tol_rot: float = np.radians(0.1)) -> None:
         self.profile = profile
         self.skel = skel = profile.skeleton
         self.chains = arm_chains(skel)
@@ -79,6 +80,7 @@ class Animator:
         self.foot_rot = np.stack([axis_rotation(np.array([0, 0, 1.0]), y) for y in profile.foot_yaw])
         self.feet_mid = np.array([*profile.ankles[:, :2].mean(axis=0), 0.0])
         self.ik_weight_halflife = ik_weight_halflife
+        self.tol_pos, self.tol_rot = tol_pos, tol_rot
         self._arm_idx = {s: skel.indices([p + "shoulder", p + "elbow", p + "wrist"]) for s, p in SIDE_PREFIX.items()}
         self._clav_idx = {s: skel.index(p + "clavicle") for s, p in SIDE_PREFIX.items()}
         self.reset()
@@ -195,7 +197,8 @@ class Animator:
         warm = n == 1 and side in self._q_prev
         res = solve_arm_ik(chain, p_local, r_local,
                            q_seed=self._q_prev[side] if warm else None,
-                           swivel_seed=self._swivel_prev[side] if warm else None)
+                           swivel_seed=self._swivel_prev[side] if warm else None,
+                           tol_pos=self.tol_pos, tol_rot=self.tol_rot)
         self._q_prev[side], self._swivel_prev[side] = res.q[-1:].copy(), res.swivel[-1:].copy()
         w = self._ik_weights(side, gripping, n, dt)
         q = res.q * w[:, None]

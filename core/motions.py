@@ -61,8 +61,8 @@ def _pitch_yaw_rotation(pitch: np.ndarray, yaw: np.ndarray, roll: np.ndarray | f
 
 
 # --- drill: holes drilled into a wall in front, at several heights -------------------------------
-DRILL_WALL_X = 0.78
-DRILL_HOLES_Z = np.array([1.45, 1.10, 0.80, 0.55, 0.80, 1.10])
+DRILL_WALL_X = 0.57
+DRILL_HOLES_Z = np.array([1.35, 1.15, 0.95, 0.80, 0.95, 1.15])
 DRILL_TIP = np.array([0.26, 0.0, 0.09])  # bit tip in the drill frame (origin at the pistol grip)
 
 
@@ -80,7 +80,7 @@ def _drill(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     z_next = DRILL_HOLES_Z[(hole + 1) % len(DRILL_HOLES_Z)]
     move = _smoothstep((local - 1.7) / 0.3)
     z = z_here + (z_next - z_here) * move
-    y = -0.12 + 0.0 * z
+    y = np.full_like(z, -0.12)
     tip = np.stack([DRILL_WALL_X + d, y, z], axis=-1)
     rot = _pitch_yaw_rotation(np.zeros_like(t), np.zeros_like(t))
     pos = tip - rot @ DRILL_TIP
@@ -156,8 +156,8 @@ BROOM_LENGTH = 1.35
 
 def _broom(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     w = 2 * np.pi / 2.4
-    head = np.stack([0.80 + 0.08 * np.cos(2 * w * t), 0.40 * np.sin(w * t), np.full_like(t, 0.03)], -1)
-    top = np.stack([0.10 + 0.0 * t, 0.14 + 0.10 * np.sin(w * t), np.full_like(t, 1.00)], -1)
+    head = np.stack([0.72 + 0.06 * np.cos(2 * w * t), 0.40 * np.sin(w * t), np.full_like(t, 0.03)], -1)
+    top = np.stack([np.full_like(t, 0.05), 0.02 + 0.10 * np.sin(w * t), np.full_like(t, 1.10)], -1)
     d = head - top
     d = d / np.linalg.norm(d, axis=-1, keepdims=True)
     rot = look_rotation(d, np.broadcast_to([0.0, 0.0, 1.0], d.shape))

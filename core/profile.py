@@ -128,7 +128,7 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
     stagger = st.number("stagger", 0.0, lo=-0.6, hi=0.6)
     toe_out = np.radians(st.number("toe_out_deg", 0.0, lo=-30, hi=45))
     st.done()
-    ankle_h = -skel.offsets[skel.index("l_toe"), 2] + 0.012 * skel.stature
+    ankle_h = skel.ankle_height
     # Left foot ahead by half the stagger, right behind; origin at the feet's midpoint.
     ankles = np.array([[stagger / 2, width / 2, ankle_h], [-stagger / 2, -width / 2, ankle_h]])
     foot_yaw = np.array([toe_out, -toe_out])

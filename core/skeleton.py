@@ -47,7 +47,8 @@ _LAYOUT: tuple[tuple[str, str | None, tuple[float, float, float]], ...] = (
 )
 
 # Human ranges of the trunk and leg joints, as rotation-vector components in the joint's parent
-# frame (deg): x = side bend (+ right), y = forward bend (+ forward), z = twist (+ left).
+# frame (deg): x = side bend (+ right), y = forward bend (+ forward), z = twist (+ left). A hip
+# flexes with negative y (the knee comes forward), a knee with positive y.
 # Per-segment shares of the lumbar+thoracic totals (flexion ~80°, extension ~30°, lateral ~35°,
 # axial ~45°; AAOS, *Joint Motion: Method of Measuring and Recording*, 1965).
 JOINT_RANGES_DEG: dict[str, tuple[tuple[float, float], tuple[float, float], tuple[float, float]]] = {
@@ -56,8 +57,8 @@ JOINT_RANGES_DEG: dict[str, tuple[tuple[float, float], tuple[float, float], tupl
     "spine3": ((-10, 10), (-8, 20), (-20, 20)),
     "neck": ((-35, 35), (-50, 60), (-70, 70)),
     "head": ((-10, 10), (-15, 15), (-10, 10)),
-    "l_hip": ((-30, 45), (-30, 120), (-45, 45)),
-    "r_hip": ((-45, 30), (-30, 120), (-45, 45)),
+    "l_hip": ((-30, 45), (-120, 30), (-45, 45)),
+    "r_hip": ((-45, 30), (-120, 30), (-45, 45)),
     "l_knee": ((-5, 5), (0, 150), (-10, 10)),
     "r_knee": ((-5, 5), (0, 150), (-10, 10)),
     "l_ankle": ((-30, 30), (-50, 30), (-30, 30)),
@@ -102,6 +103,16 @@ class Skeleton:
     @property
     def foot_width(self) -> float:
         return 0.055 * self.stature
+
+    @property
+    def toe_height(self) -> float:
+        """Height of the toe joint above the sole when the foot is flat."""
+        return 0.012 * self.stature
+
+    @property
+    def ankle_height(self) -> float:
+        """Height of the ankle joint above the sole when the foot is flat."""
+        return self.toe_height - float(self.offsets[self.index("l_toe"), 2])
 
 
 def build_skeleton(stature: float = DEFAULT_STATURE) -> Skeleton:

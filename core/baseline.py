@@ -1,0 +1,118 @@
+"""The IK-only baseline: the contrast the method is built on (METHOD.md, "The problem").
+
+No blending: the whole upper body is one kinematic tree solved by damped least squares (the same
+SR-inverse) toward the hand targets — pelvis translation, three spine joints and both 7-DoF arms,
+legs rigid under the pelvis. This is what "driving the whole body with IK from the tool" does: the
+trunk bends and the pelvis slides wherever the hands pull it, so the person looks dragged.
+
+Each frame starts from the rest pose (batched over all frames at once, so no frame depends on the
+previous one), iterating Δx = W⁻¹Jᵀ(J W⁻¹ Jᵀ + λI)⁻¹ e with the pelvis translation weighted as
+costly, so the trunk bends before the body slides.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .animator import SIDE_PREFIX, BodyPose, arm_chains
+from .arm import arm_jacobian, segment_rotations
+from .grip import hand_pose, tool_point
+from .profile import ToolProfile
+from .rotations import matrix_to_quat, quat_angle, quat_from_rotvec, quat_to_matrix, rotation_log
+from .skeleton import forward_kinematics, rest_local_rotations
+
+SPINE = ("spine1", "spine2", "spine3")
+
+
+class IKOnlyAnimator:
+    """Whole-upper-body damped least-squares IK to the grips, no posture blending."""
+
+    def __init__(self, profile: ToolProfile, *, iterations: int = 40, damping: float = 1e-3,
+                 root_cost: float = 6.0) -> None:
+        self.profile = profile
+        self.skel = profile.skeleton
+        self.chains = arm_chains(self.skel)
+        self.iterations = iterations
+        self.damping = damping
+        n_arm = 7 * len(profile.hands)
+        self.inv_w = np.concatenate([np.full(3, 1.0 / root_cost), np.ones(3 * len(SPINE) + n_arm)])
+
+    def reset(self) -> None:
+        """Stateless: every frame starts from the rest pose."""
+
+    def animate(self, tool_pos, tool_quat, t, *, valid=None, gripping=None) -> BodyPose:
+        prof, skel = self.profile, self.skel
+        tool_pos = np.atleast_2d(np.asarray(tool_pos, dtype=float))
+        tool_quat = np.atleast_2d(np.asarray(tool_quat, dtype=float))
+        n = tool_pos.shape[0]
+        hands = prof.hands
+        targets = {s: hand_pose(tool_pos, tool_quat, prof.grips[s]) for s in hands}
+        t_pos = np.stack([targets[s][0] for s in hands], 1)
+        t_rot = quat_to_matrix(np.stack([targets[s][1] for s in hands], 1))
+        spine_idx = skel.indices(SPINE)
+        arm_idx = {s: skel.indices([SIDE_PREFIX[s] + j for j in ("shoulder", "elbow", "wrist")]) for s in hands}
+        hand_idx = skel.indices([SIDE_PREFIX[s] + "hand" for s in hands])
+        clav_idx = {s: skel.index(SIDE_PREFIX[s] + "clavicle") for s in hands}
+
+        root = np.broadcast_to(skel.offsets[0], (n, 3)).copy()
+        local = rest_local_rotations(skel, n)
+        q = {s: np.zeros((n, 7)) for s in hands}
+        lo = {s: self.chains[s].lower for s in hands}
+        hi = {s: self.chains[s].upper for s in hands}
+        for _ in range(self.iterations + 1):
+            for s in hands:
+                local[:, arm_idx[s][0]], local[:, arm_idx[s][1]], local[:, arm_idx[s][2]] = segment_rotations(self.chains[s], q[s])
+            pos, rot = forward_kinematics(skel, root, local)
+            if _ == self.iterations:
+                break
+            p_h, r_h = pos[:, hand_idx], rot[:, hand_idx]
+            err_p = t_pos - p_h
+            err_r = rotation_log(t_rot @ np.swapaxes(r_h, -1, -2))
+            e = np.concatenate([err_p, err_r], axis=-1).reshape(n, -1)          # (N, 6H)
+            jac = self._jacobian(pos, rot, p_h, spine_idx, arm_idx, clav_idx, q)  # (N, 6H, D)
+            jw = jac * self.inv_w
+            a = jw @ np.swapaxes(jac, -1, -2) + self.damping * np.eye(jac.shape[1])
+            dx = (jw.swapaxes(-1, -2) @ np.linalg.solve(a, e[..., None]))[..., 0]
+            root = root + dx[:, :3]
+            for k, j in enumerate(spine_idx):
+                delta = quat_to_matrix(quat_from_rotvec(dx[:, 3 + 3 * k: 6 + 3 * k]))
+                r_par = rot[:, skel.parents[j]]
+                local[:, j] = np.swapaxes(r_par, -1, -2) @ delta @ r_par @ local[:, j]
+            off = 3 + 3 * len(SPINE)
+            for k, s in enumerate(hands):
+                q[s] = np.clip(q[s] + dx[:, off + 7 * k: off + 7 * k + 7], lo[s], hi[s])
+
+        quats = matrix_to_quat(rot)
+        pose = BodyPose(skel, pos, quats, matrix_to_quat(local), tool_pos, tool_quat,
+                        tool_point(tool_pos, tool_quat, prof.tool.contact),
+                        np.ones(n, bool) if valid is None else np.asarray(valid, bool),
+                        hand_targets=targets)
+        for k, s in enumerate(hands):
+            pose.arm_q[s] = q[s]
+            pose.hand_pos_err[s] = np.linalg.norm(pos[:, hand_idx[k]] - targets[s][0], axis=-1)
+            pose.hand_rot_err[s] = quat_angle(quats[:, hand_idx[k]], targets[s][1])
+            pose.reachable[s] = pose.hand_pos_err[s] < 1e-3
+            pose.ik_weight[s] = np.ones(n)
+        return pose
+
+    def _jacobian(self, pos, rot, p_h, spine_idx, arm_idx, clav_idx, q):
+        """Rows: each hand's (linear, angular) error; columns: pelvis xyz, spine rotation vectors
+        (world-frame increments at each joint), then each arm's 7 joints."""
+        n, hands = pos.shape[0], self.profile.hands
+        cols = 3 + 3 * len(spine_idx) + 7 * len(hands)
+        jac = np.zeros((n, 6 * len(hands), cols))
+        eye = np.eye(3)
+        for k, s in enumerate(hands):
+            r0 = 6 * k
+            jac[:, r0:r0 + 3, 0:3] = eye
+            for m, j in enumerate(spine_idx):
+                lever = p_h[:, k] - pos[:, j]
+                c = 3 + 3 * m
+                jac[:, r0:r0 + 3, c:c + 3] = np.cross(eye[None], lever[:, None, :]).swapaxes(-1, -2)
+                jac[:, r0 + 3:r0 + 6, c:c + 3] = eye
+            r_c = rot[:, clav_idx[s]]
+            ja = arm_jacobian(self.chains[s], q[s])
+            c = 3 + 3 * len(spine_idx) + 7 * k
+            jac[:, r0:r0 + 3, c:c + 7] = r_c @ ja[:, :3]
+            jac[:, r0 + 3:r0 + 6, c:c + 7] = r_c @ ja[:, 3:]
+        return jac
