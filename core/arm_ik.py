@@ -343,8 +343,10 @@ def natural_elbow_hint(chain: ArmChain, wrist_pos: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------- solver
 
 
-def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot):
-    """Fast path for one target on floats: the preferred swivel only. Returns None to fall back."""
+def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, offsets=(0.0,)):
+    """Fast path for one target on floats: the preferred swivel, then (warm) a few nearby swivels in
+    order of distance, the first feasible one refined by bisection toward the preferred swivel.
+    Returns None to fall back to the batched path."""
     S = _S
     px, py, pz = p
     H = g.H
@@ -361,24 +363,54 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot):
     elif not isinstance(phi_pref, float):  # an elbow vector
         hx, hy, hz = phi_pref
         phi_pref = math.atan2(hx * basis[3] + hy * basis[4] + hz * basis[5], hx * basis[0] + hy * basis[1] + hz * basis[2])
-    q1, q2, q3, q1b, q2b, q3b, q5, q6, q7 = _swivel_solutions(S, g, (nx, ny, nz), basis, c, r, cq4, sq4, rt, phi_pref)
     lo, hi = g.lo, g.hi
-    if not (lo[4] <= q5 <= hi[4] and lo[5] <= q6 <= hi[5] and lo[6] <= q7 <= hi[6]):
+    n = (nx, ny, nz)
+
+    def attempt(phi):
+        q1, q2, q3, q1b, q2b, q3b, q5, q6, q7 = _swivel_solutions(S, g, n, basis, c, r, cq4, sq4, rt, phi)
+        if not (lo[4] <= q5 <= hi[4] and lo[5] <= q6 <= hi[5] and lo[6] <= q7 <= hi[6]):
+            return None
+        ok1 = lo[0] <= q1 <= hi[0] and lo[1] <= q2 <= hi[1] and lo[2] <= q3 <= hi[2]
+        ok2 = lo[0] <= q1b <= hi[0] and lo[1] <= q2b <= hi[1] and lo[2] <= q3b <= hi[2]
+        if ok1 and (pref_branch == 1 or not ok2):
+            return (q1, q2, q3, q4, q5, q6, q7)
+        if ok2:
+            return (q1b, q2b, q3b, q4, q5, q6, q7)
         return None
-    ok1 = lo[0] <= q1 <= hi[0] and lo[1] <= q2 <= hi[1] and lo[2] <= q3 <= hi[2]
-    ok2 = lo[0] <= q1b <= hi[0] and lo[1] <= q2b <= hi[1] and lo[2] <= q3b <= hi[2]
-    if ok1 and (pref_branch == 1 or not ok2):
-        qs = (q1, q2, q3)
-    elif ok2:
-        qs = (q1b, q2b, q3b)
-    else:
+
+    q = None
+    prev_off = {1.0: 0.0, -1.0: 0.0}
+    for off in offsets:
+        q = attempt(phi_pref + off)
+        if q is not None:
+            if off != 0.0:  # bisect between the last infeasible offset on this side and off
+                sgn = 1.0 if off > 0.0 else -1.0
+                a, b = prev_off[sgn], off
+                for _ in range(4):
+                    mid = 0.5 * (a + b)
+                    qm = attempt(phi_pref + mid)
+                    if qm is None:
+                        a = mid
+                    else:
+                        b, q = mid, qm
+                off = b
+            phi = phi_pref + off
+            break
+        prev_off[1.0 if off >= 0.0 else -1.0] = off
+    if q is None:
         return None
-    q = (qs[0], qs[1], qs[2], q4, q5, q6, q7)
     tip, cols = _fk_components(S, g, *q)
     pe, re = _pose_error(S, tip, cols, p, rt)
     if not (pe < tol_pos and re < tol_rot):
         return None
-    return q, phi_pref, pe, re
+    if phi > _PI:
+        phi -= _TWO_PI
+    elif phi < -_PI:
+        phi += _TWO_PI
+    return q, phi, pe, re
+
+
+_WARM_OFFSETS = tuple(math.radians(v) for v in (0.0, 0.25, -0.25, 0.5, -0.5, 1.0, -1.0, 2.0, -2.0, 3.0, -3.0, 4.5, -4.5))
 
 
 def _offsets() -> np.ndarray:
@@ -539,6 +571,7 @@ def solve_arm_ik(
     eh = None if elbow_hint is None else np.asarray(elbow_hint, dtype=float).reshape(-1, 3)
 
     # ---- fast path: one target, preferred swivel, on floats
+    tried_pref = False
     if n_t == 1:
         p = p_in[0].tolist()
         rt = r_in[0].ravel().tolist()
@@ -560,7 +593,9 @@ def solve_arm_ik(
             phi = (h[0], -h[1], h[2]) if mirror else tuple(h)
         else:
             phi = None
-        out = _scalar_try(g, p, rt, phi, pref_branch, tol_pos, tol_rot)
+        seeded = ss is not None or qs is not None
+        out = _scalar_try(g, p, rt, phi, pref_branch, tol_pos, tol_rot, _WARM_OFFSETS if seeded else (0.0,))
+        tried_pref = True
         if out is not None:
             q, phi, pe, re = out
             buf = np.array((*q, phi, pe, re))
@@ -625,9 +660,10 @@ def solve_arm_ik(
     nn = (col(nx), col(ny), col(nz))
     bb = tuple(col(v) for v in basis)
     # stage 1: the preferred swivel alone; stage 2: candidate vector; stage 3: fine grid
-    q_sh, phi, ok, viol = _select(g, nn, bb, col(c), col(r), col(cq4), col(sq4), rtc, col(phi_pref), np.zeros(1), pen)
+    q_sh, phi, ok, viol = _select(g, nn, bb, col(c), col(r), col(cq4), col(sq4), rtc, col(phi_pref),
+                                  _OFFSETS if tried_pref and not far[0] else np.zeros(1), pen)
     for offs in (_OFFSETS, _FINE):
-        redo = np.flatnonzero(~ok)
+        redo = np.flatnonzero(~ok & ~(far & (offs is _FINE)))
         if redo.size == 0:
             break
         sub = lambda a: a[redo]  # noqa: E731
