@@ -71,7 +71,8 @@ class Animator:
     """Blend + arm IK for one tool profile."""
 
     def __init__(self, profile: ToolProfile, *, ik_weight_halflife: float = 0.08,
-                 tol_pos: float = 1e-4, tol_rot: float = np.radians(0.1)) -> None:
+                 tol_pos: float = 1e-4, tol_rot: float = np.radians(0.1),
+                 swivel_step: float = np.radians(1.0), swivel_return_halflife: float = 0.5) -> None:
         self.profile = profile
         self.skel = skel = profile.skeleton
         self.chains = arm_chains(skel)
@@ -81,6 +82,7 @@ class Animator:
         self.feet_mid = np.array([*profile.ankles[:, :2].mean(axis=0), 0.0])
         self.ik_weight_halflife = ik_weight_halflife
         self.tol_pos, self.tol_rot = tol_pos, tol_rot
+        self.swivel_step, self.swivel_return_halflife = swivel_step, swivel_return_halflife
         self._arm_idx = {s: skel.indices([p + "shoulder", p + "elbow", p + "wrist"]) for s, p in SIDE_PREFIX.items()}
         self._clav_idx = {s: skel.index(p + "clavicle") for s, p in SIDE_PREFIX.items()}
         self.reset()
@@ -89,7 +91,7 @@ class Animator:
         """Forget the previous frame (smoothing, warm starts, last valid tool pose)."""
         self._smooth_state: tuple[np.ndarray, np.ndarray] | None = None
         self._q_prev: dict[str, np.ndarray] = {}
-        self._swivel_prev: dict[str, np.ndarray] = {}
+        self._swivel_prev: dict[str, float] = {}
         self._weights: dict[str, float] = {s: 1.0 for s in self.profile.hands}
         self._last_tool: tuple[np.ndarray, np.ndarray] | None = None
         self._last_t: float | None = None
@@ -188,22 +190,45 @@ class Animator:
     def _solve_arm(self, side, pose: BodyPose, local, rot, pos, target, gripping, dt) -> None:
         chain = self.chains[side]
         i_sh, i_el, i_wr = self._arm_idx[side]
-        r_clav = rot[:, self._clav_idx[side]]
-        r_clav_t = np.swapaxes(r_clav, -1, -2)
+        r_clav_t = np.swapaxes(rot[:, self._clav_idx[side]], -1, -2)
         hp, hq = target
         p_local = (r_clav_t @ (hp - pos[:, i_sh])[..., None])[..., 0]
         r_local = r_clav_t @ quat_to_matrix(hq)
-        n = p_local.shape[0]
-        warm = n == 1 and side in self._q_prev
-        res = solve_arm_ik(chain, p_local, r_local,
-                           q_seed=self._q_prev[side] if warm else None,
-                           swivel_seed=self._swivel_prev[side] if warm else None,
-                           tol_pos=self.tol_pos, tol_rot=self.tol_rot)
-        self._q_prev[side], self._swivel_prev[side] = res.q[-1:].copy(), res.swivel[-1:].copy()
-        w = self._ik_weights(side, gripping, n, dt)
-        q = res.q * w[:, None]
-        r_sh, r_el, r_wr = segment_rotations(chain, q)
-        local[:, i_sh], local[:, i_el], local[:, i_wr] = r_sh, r_el, r_wr
+        q, swivel, reachable = self._continuous_ik(side, chain, p_local, r_local, dt)
+        w = self._ik_weights(side, gripping, q.shape[0], dt)
+        q = q * w[:, None]
+        local[:, i_sh], local[:, i_el], local[:, i_wr] = segment_rotations(chain, q)
         pose.arm_q[side] = q
-        pose.reachable[side] = res.reachable
+        pose.reachable[side] = reachable
         pose.ik_weight[side] = w
+
+    def _continuous_ik(self, side, chain, p_local, r_local, dt):
+        """Arm IK over N frames that behaves as a warm-started 60 Hz loop, at batch speed.
+
+        Every frame is first solved cold (batched). Walking forward, a frame keeps its cold answer
+        when that continues the previous frame's (same shoulder branch, swivel within
+        `swivel_step`); otherwise it is re-solved warm, preferring the previous swivel eased toward
+        the natural elbow (swivel 0) with half-life `swivel_return_halflife`. So elbows never flip
+        between neighbouring frames, yet return to the natural elbow when the hand allows.
+        """
+        tol = dict(tol_pos=self.tol_pos, tol_rot=self.tol_rot)
+        res = solve_arm_ik(chain, p_local, r_local, **tol)
+        q, swivel, reachable = res.q.copy(), res.swivel.copy(), res.reachable.copy()
+        keep = np.exp(-np.log(2.0) * dt / self.swivel_return_halflife)
+        prev_q, prev_s = self._q_prev.get(side), self._swivel_prev.get(side)
+        for i in range(q.shape[0]):
+            if prev_q is not None:
+                pref = prev_s * keep[i]
+                same_branch = np.cos(q[i, 1]) * np.cos(prev_q[1]) > 0.0
+                if not (same_branch and abs(_wrap(swivel[i] - pref)) < self.swivel_step):
+                    r = solve_arm_ik(chain, p_local[i:i + 1], r_local[i:i + 1], q_seed=prev_q[None],
+                                     swivel_seed=np.array([pref]), **tol)
+                    q[i], swivel[i], reachable[i] = r.q[0], r.swivel[0], r.reachable[0]
+            prev_q, prev_s = q[i], swivel[i]
+        self._q_prev[side], self._swivel_prev[side] = prev_q.copy(), float(prev_s)
+        return q, swivel, reachable
+
+
+def _wrap(a: float) -> float:
+    """Angle wrapped to (−π, π]."""
+    return (a + np.pi) % (2.0 * np.pi) - np.pi

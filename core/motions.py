@@ -62,7 +62,7 @@ def _pitch_yaw_rotation(pitch: np.ndarray, yaw: np.ndarray, roll: np.ndarray | f
 
 # --- drill: holes drilled into a wall in front, at several heights -------------------------------
 DRILL_WALL_X = 0.57
-DRILL_HOLES_Z = np.array([1.35, 1.15, 0.95, 0.80, 0.95, 1.15])
+DRILL_HOLES_Z = np.array([1.25, 1.10, 0.95, 0.80, 0.95, 1.10])
 DRILL_TIP = np.array([0.26, 0.0, 0.09])  # bit tip in the drill frame (origin at the pistol grip)
 
 
@@ -88,9 +88,10 @@ def _drill(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 # --- hammer: strikes on nails at three heights ----------------------------------------------------
-HAMMER_NAILS = np.array([[0.62, -0.20, 1.00], [0.62, -0.18, 0.80], [0.62, -0.22, 1.15]])
+HAMMER_NAILS = np.array([[0.64, -0.20, 1.00], [0.64, -0.18, 0.88], [0.64, -0.22, 1.12]])
 HAMMER_FACE = np.array([0.30, 0.0, -0.03])    # striking face in the hammer frame
-HAMMER_PIVOT = np.array([-0.22, 0.0, 0.0])    # the stroke's pivot (the forearm's elbow), hammer frame
+# The stroke pivots about the elbow: where the forearm of a hand in the hammer's grip ends.
+HAMMER_PIVOT = np.array([-0.235, 0.0, 0.158])
 
 
 def _hammer(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -99,10 +100,10 @@ def _hammer(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     u = np.mod(t, period)
     n = (u // (strike * per_nail)).astype(int)
     phase = np.mod(u, strike) / strike
-    # Raise the head 0→55° over 70 % of the stroke (eased), then swing down onto the nail.
+    # Raise the head 0→32° over 70 % of the stroke (eased), then swing down onto the nail.
     up = np.where(phase < 0.7, np.sin(0.5 * np.pi * phase / 0.7) ** 2,
                   np.cos(0.5 * np.pi * (phase - 0.7) / 0.3) ** 2)
-    rot = _pitch_yaw_rotation(np.radians(55.0) * up, np.zeros_like(t))
+    rot = _pitch_yaw_rotation(np.radians(32.0) * up, np.zeros_like(t))
     # Move to the next nail during the lift of its first stroke.
     first = np.mod(u, strike * per_nail) < strike * 0.7
     w = np.where(first, _smoothstep(phase / 0.7), 1.0)[:, None]
@@ -122,30 +123,31 @@ def _bat(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     period = 3.0
     # Yaw of the swing about the body axis: wind up to the right, swing through T, recover.
     k = np.array([0.0, 1.3, 1.75, 1.95, 3.0])
-    yaw = np.radians(np.array([[-10.0], [-60.0], [8.0], [22.0], [-10.0]]))
+    yaw = np.radians(np.array([[-10.0], [-40.0], [8.0], [22.0], [-10.0]]))
     psi = _segments(t, period, k, yaw)[:, 0]
     lag = np.radians(np.array([[10.0], [25.0], [0.0], [-8.0], [10.0]]))
     lag = _segments(t, period, k, lag)[:, 0]
     pitch = np.radians(-8.0) + 0.0 * psi
     rot = _pitch_yaw_rotation(pitch, psi + lag)
-    hands_r = 0.30
+    hands_r = 0.27
     knob = BAT_CENTRE + hands_r * np.stack([np.cos(psi), np.sin(psi), np.zeros_like(psi)], -1)
     knob[:, 2] += -0.10 * np.cos(psi)
     return knob, matrix_to_quat(rot)
 
 
 # --- rag: wiping a wall with the feet fixed --------------------------------------------------------
-RAG_WALL_X = 0.58
+RAG_WALL_X = 0.52
 
 
 def _rag(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     # Small wiping circles (0.7 Hz) carried slowly across a wide patch of wall.
     w = 2 * np.pi
-    y = -0.22 + 0.30 * np.sin(w * t / 8.0) + 0.07 * np.cos(w * 0.7 * t)
-    z = 1.18 + 0.28 * np.sin(w * t / 12.0) + 0.07 * np.sin(w * 0.7 * t)
+    y = -0.22 + 0.26 * np.sin(w * t / 8.0) + 0.07 * np.cos(w * 0.7 * t)
+    z = 1.12 + 0.24 * np.sin(w * t / 12.0) + 0.06 * np.sin(w * 0.7 * t)
     pos = np.stack([np.full_like(t, RAG_WALL_X), y, z], axis=-1)
-    # The rag lies flat on the wall (x into the wall, z up), turning slightly with the wipe.
-    roll = np.radians(10.0) * np.sin(w * 0.7 * t)
+    # The rag lies flat on the wall (x into the wall, z up); the hand turns it with the wipe and
+    # tilts its fingers toward the side it reaches to, as a wiping wrist does.
+    roll = np.radians(4.0) * np.sin(w * 0.7 * t) + 0.9 * (y + 0.22)
     rot = _pitch_yaw_rotation(np.zeros_like(t), np.zeros_like(t), roll)
     return pos, matrix_to_quat(rot)
 
