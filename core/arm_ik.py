@@ -662,18 +662,31 @@ def solve_arm_ik(
     # stage 1: the preferred swivel alone; stage 2: candidate vector; stage 3: fine grid
     q_sh, phi, ok, viol = _select(g, nn, bb, col(c), col(r), col(cq4), col(sq4), rtc, col(phi_pref),
                                   _OFFSETS if tried_pref and not far[0] else np.zeros(1), pen)
-    for offs in (_OFFSETS, _FINE):
-        redo = np.flatnonzero(~ok & ~(far & (offs is _FINE)))
-        if redo.size == 0:
-            break
-        sub = lambda a: a[redo]  # noqa: E731
-        q2_, phi2, ok2, viol2 = _select(
-            g, tuple(map(sub, nn)), tuple(map(sub, bb)), col(c)[redo], col(r)[redo], col(cq4)[redo],
-            col(sq4)[redo], tuple(map(sub, rtc)), col(phi_pref)[redo], offs, pen[redo],
-        )
-        better = ok2 | (viol2 < viol[redo])
-        idx = redo[better]
-        q_sh[idx], phi[idx], ok[idx], viol[idx] = q2_[better], phi2[better], ok2[better], viol2[better]
+
+    def stages(cand, geo):
+        """Retry the candidate vector, then the fine grid, on targets `cand` with geometry `geo`."""
+        for offs in (_OFFSETS, _FINE):
+            keep = ~ok[cand] & ~(far[cand] & (offs is _FINE))
+            redo, geo_r = cand[keep], tuple(v[keep] for v in geo)
+            if redo.size == 0:
+                break
+            sub = lambda a: a[redo]  # noqa: E731
+            q2_, phi2, ok2, viol2 = _select(
+                g, tuple(map(sub, nn)), tuple(map(sub, bb)), col(geo_r[3]), col(geo_r[4]), col(geo_r[1]),
+                col(geo_r[2]), tuple(map(sub, rtc)), col(phi_pref)[redo], offs, pen[redo],
+            )
+            better = ok2 | (viol2 < viol[redo])
+            idx = redo[better]
+            q_sh[idx], phi[idx], ok[idx], viol[idx] = q2_[better], phi2[better], ok2[better], viol2[better]
+            q4[idx] = geo_r[0][better]
+
+    rest = np.flatnonzero(~ok)
+    if rest.size:
+        stages(rest, tuple(v[rest] for v in (q4, cq4, sq4, c, r)))
+    # inside the soft band a slightly bent elbow may be infeasible where the exact reach is not
+    rest = np.flatnonzero(~ok & ~far & (dd > g.dmax - g.band))
+    if rest.size:
+        stages(rest, _arm_geometry(_A, g, np.minimum(dd[rest], g.dmax)))
     q = np.concatenate([q_sh[:, :3], q4[:, None], q_sh[:, 3:]], axis=1)
     q = np.minimum(np.maximum(q, g.lo_arr), g.hi_arr)
 
