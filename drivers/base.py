@@ -1,0 +1,233 @@
+"""The one driver interface every source implements (sim, csv, serial IMU, replay; later CAN, OAK).
+
+    drv = open_source("serial:///dev/ttyUSB0?protocol=witmotion")   # see drivers.uri
+    ring = RingBuffer()
+    drv.open()            # raises SourceError with a message for the user if the device is absent
+    drv.start(ring)       # the driver's own thread reads the device into the ring buffer
+    drv.status()          # connected, sample rate, age of last sample, error/drop counts, last error
+    drv.close()           # stops and joins the thread, releases the device (idempotent)
+
+A subclass implements `_open()`, `_run(stop)` and `_close()`; `_run` calls `self._emit(sample)` for
+every sample and `self._error(text)` for every problem it survives. Drivers are context managers.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, ClassVar
+
+from toolpuppet.core.errors import ToolpuppetError
+
+from .ring import RingBuffer
+from .sample import ToolSample
+
+
+class SourceError(ToolpuppetError):
+    """A source cannot be opened or configured; the message says what to check."""
+
+
+@dataclass(frozen=True)
+class Option:
+    """One URI query option a driver accepts: ``parse(text) -> value``, a default and a help line."""
+
+    parse: Callable[[str], Any]
+    default: Any
+    help: str
+    choices: tuple[str, ...] | None = None
+
+
+@dataclass(frozen=True)
+class SourceStatus:
+    source: str
+    state: str                   # "closed", "connecting", "connected", "disconnected", "finished"
+    connected: bool
+    sample_rate_hz: float        # measured over the last ~second of samples
+    last_sample_age_s: float     # since the newest sample's host receive time (inf if none yet)
+    samples: int                 # samples emitted
+    errors: int                  # checksum failures, rejected records, I/O errors survived
+    drops: int                   # samples known lost: device counter gaps + ring overwrites
+    ring_drops: int
+    device_drops: int
+    reconnects: int
+    last_error: str
+    detail: dict
+
+    def line(self) -> str:
+        """One human line for the console, e.g. for `toolpuppet live`."""
+        age = "—" if math.isinf(self.last_sample_age_s) else f"{self.last_sample_age_s * 1e3:.0f} ms"
+        s = (f"{self.source}: {self.state}, {self.sample_rate_hz:.1f} Hz, last sample {age} ago, "
+             f"{self.samples} samples, {self.errors} errors, {self.drops} drops")
+        if self.reconnects:
+            s += f", {self.reconnects} reconnects"
+        if self.last_error:
+            s += f"; last error: {self.last_error}"
+        return s
+
+
+class Driver:
+    """Base class: thread, stop event, counters and status; subclasses do the device work."""
+
+    scheme: ClassVar[str] = ""
+    usage: ClassVar[str] = ""
+    options: ClassVar[dict[str, Option]] = {}
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self._ring: RingBuffer | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._state = "closed"
+        self._samples = 0
+        self._errors = 0
+        self._device_drops = 0
+        self._reconnects = 0
+        self._last_error = ""
+        self._last_host_ns = 0
+        self._rate_t0 = 0
+        self._rate_n = 0
+        self._rate = 0.0
+        self._opened = False
+        self.recorder = None           # a session.Recorder, set by the app before start()
+        self.on_sample: Callable[[ToolSample], None] | None = None
+
+    # --- construction from a URI ----------------------------------------------------------------
+    @classmethod
+    def parse_options(cls, query: dict[str, str]) -> dict[str, Any]:
+        """Validate URI options against `cls.options`; an unknown or bad one is a SourceError."""
+        out = {}
+        for key, text in query.items():
+            if key not in cls.options:
+                valid = ", ".join(f"{k} ({o.help})" for k, o in cls.options.items()) or "none"
+                raise SourceError(f"unknown option {key!r} for {cls.scheme}:// sources; valid options: {valid}")
+            opt = cls.options[key]
+            if opt.choices is not None and text not in opt.choices:
+                raise SourceError(f"{cls.scheme}:// option {key}={text!r} is not one of {', '.join(opt.choices)}")
+            try:
+                out[key] = opt.parse(text)
+            except (TypeError, ValueError) as e:
+                raise SourceError(f"{cls.scheme}:// option {key}={text!r}: {e or 'bad value'} ({opt.help})") from None
+        for key, opt in cls.options.items():
+            out.setdefault(key, opt.default)
+        return out
+
+    # --- life cycle ---------------------------------------------------------------------------
+    def open(self) -> None:
+        """Open the device (or file); raises SourceError with a message for the user."""
+        if self._opened:
+            return
+        self._state = "connecting"
+        self._open()
+        self._opened = True
+        self._state = "connected"
+
+    def start(self, ring: RingBuffer) -> None:
+        """Run the driver into `ring` on its own (daemon) thread; opens first if needed."""
+        if self._thread is not None:
+            raise RuntimeError(f"{self.name}: already started")
+        self.open()
+        self._ring = ring
+        ring.source = self.name
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._thread_main, name=f"toolpuppet-{self.scheme}", daemon=True)
+        self._thread.start()
+
+    def close(self, timeout: float = 2.0) -> None:
+        """Stop the thread, join it and release the device. Safe to call twice."""
+        self._stop.set()
+        t = self._thread
+        if t is not None and t is not threading.current_thread():
+            t.join(timeout)
+            if t.is_alive():
+                raise RuntimeError(f"{self.name}: driver thread did not stop within {timeout} s")
+        self._thread = None
+        if self._opened:
+            try:
+                self._close()
+            finally:
+                self._opened = False
+        self._state = "closed"
+
+    def join(self, timeout: float | None = None) -> bool:
+        """Wait for a finite source (a file, a replay) to finish; True when it has."""
+        t = self._thread
+        if t is None:
+            return True
+        t.join(timeout)
+        return not t.is_alive()
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def __enter__(self):
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _thread_main(self) -> None:
+        try:
+            self._run(self._stop)
+            if not self._stop.is_set():
+                self._state = "finished"
+        except Exception as e:  # the app keeps running; the status says why the source stopped
+            self._error(f"driver stopped: {type(e).__name__}: {e}")
+            self._state = "disconnected"
+
+    # --- for subclasses -----------------------------------------------------------------------
+    def _open(self) -> None:
+        pass
+
+    def _run(self, stop: threading.Event) -> None:
+        raise NotImplementedError
+
+    def _close(self) -> None:
+        pass
+
+    def _emit(self, sample: ToolSample) -> None:
+        ring = self._ring
+        if ring is not None:
+            ring.push(sample)
+        self._samples += 1
+        h = sample.host_time_ns
+        self._last_host_ns = h
+        if self._rate_n == 0:
+            self._rate_t0 = h
+        self._rate_n += 1
+        span = h - self._rate_t0
+        if span >= 1_000_000_000:
+            self._rate = (self._rate_n - 1) / (span * 1e-9)
+            self._rate_t0, self._rate_n = h, 1
+        if self.on_sample is not None:
+            self.on_sample(sample)
+
+    def _error(self, text: str) -> None:
+        self._errors += 1
+        self._last_error = text
+
+    def _set_state(self, state: str) -> None:
+        if state == "connected" and self._state == "disconnected":
+            self._reconnects += 1
+        self._state = state
+        if state != "connected":
+            self._rate_n = 0
+
+    # --- status -------------------------------------------------------------------------------
+    def extra_status(self) -> dict:
+        """Driver-specific counters (parser statistics, port, baud …)."""
+        return {}
+
+    def status(self) -> SourceStatus:
+        now = time.monotonic_ns()
+        age = math.inf if self._samples == 0 else (now - self._last_host_ns) * 1e-9
+        rate = self._rate
+        if self._samples and age > 2.0:
+            rate = 0.0
+        ring_drops = self._ring.dropped if self._ring is not None else 0
+        return SourceStatus(self.name, self._state, self._state == "connected", rate, age, self._samples,
+                            self._errors, self._device_drops + ring_drops, ring_drops, self._device_drops,
+                            self._reconnects, self._last_error, self.extra_status())

@@ -1,0 +1,488 @@
+"""Serial IMU driver (pyserial): WitMotion WIT protocol and BNO08x UART-RVC, with reconnect.
+
+    serial:///dev/ttyUSB0?protocol=witmotion                  (baud probed; 9600 factory default)
+    serial:///dev/ttyUSB0?protocol=witmotion&baud=9600&rate=100&setbaud=115200
+                                                              (configure a factory-fresh module)
+    serial:///dev/ttyUSB0?protocol=bno08x-rvc                 (115200, 100 Hz fixed)
+    serial://COM5?protocol=witmotion&baud=115200&tool=hammer&mount=0,0,90
+
+The transport (open, read, reconnect with back-off) is `SerialImuSource`; decoding is a
+`SerialDecoder` (parser → IMU orientation → pivot model → ToolSample), the same object the replay
+source uses, so a recorded session replays through exactly the code a live one ran.
+"""
+
+from __future__ import annotations
+
+import errno as _errno
+import math
+import threading
+import time
+from collections import deque
+
+import numpy as np
+
+from .base import Driver, Option, SourceError
+from .bno08x_rvc import Bno08xRvcParser, BnoBanner
+from .pivot import PivotModel, euler_zyx_quat, pivot_for_tool
+from .sample import ToolSample, pose_is_sane
+from . import witmotion as wit
+
+PROTOCOLS = ("witmotion", "bno08x-rvc")
+DEFAULT_BAUD = {"witmotion": "auto", "bno08x-rvc": 115200}
+PROBE_BAUDS = (115200, 9600, 230400, 460800, 921600, 57600, 38400, 19200, 4800)
+QUAT_NORM_TOL = 0.02      # |‖q‖ − 1| allowed in a device quaternion before it is rejected
+
+
+# --- decoders: bytes → ToolSamples ---------------------------------------------------------------
+class SerialDecoder:
+    """Base: `feed(chunk, host_ns) -> list[ToolSample]`; counters for the status line."""
+
+    protocol = ""
+
+    def __init__(self, pivot: PivotModel | None = None, source: str = "") -> None:
+        self.pivot = pivot or PivotModel()
+        self.source = source
+        self.seq = 0
+        self.rejected = 0
+        self.device_drops = 0
+
+    def _sample(self, imu_quat_xyzw, seq: int, device_time: float, host_ns: int) -> ToolSample | None:
+        q = np.asarray(imu_quat_xyzw, dtype=float)
+        if not np.all(np.isfinite(q)) or abs(math.sqrt(float(q @ q)) - 1.0) > QUAT_NORM_TOL:
+            self.rejected += 1
+            return None
+        pos, quat = self.pivot.tool_pose(q)
+        if not pose_is_sane(pos, quat):
+            self.rejected += 1
+            return None
+        return ToolSample(pos, quat, True, seq, device_time, host_ns, self.source)
+
+    @property
+    def checksum_errors(self) -> int:
+        return self.parser.checksum_errors
+
+    def stats(self) -> dict:
+        p = self.parser
+        return {"protocol": self.protocol, "bytes": p.bytes_in, "checksum_errors": p.checksum_errors,
+                "skipped_bytes": p.skipped_bytes, "rejected": self.rejected}
+
+    def reset(self) -> None:
+        """The link was re-opened: drop a partial packet."""
+        self.parser.reset()
+
+
+class WitMotionDecoder(SerialDecoder):
+    """WIT packets → samples. Orientation from the quaternion packet (0x59) when the module sends
+    it, else from the angle packet (0x53) (`orientation="auto"`; or force "quat" / "angle").
+
+    A sample is emitted when its orientation packet arrives; `device_time` comes from the latest
+    time packet (0x50, see witmotion.device_seconds), NaN when time output is off. `seq` counts the
+    samples (the protocol has no counter, so drops cannot be detected on the device side).
+    """
+
+    protocol = "witmotion"
+
+    def __init__(self, pivot=None, source="", orientation: str = "auto") -> None:
+        super().__init__(pivot, source)
+        if orientation not in ("auto", "quat", "angle"):
+            raise ValueError("orientation must be auto, quat or angle")
+        self.parser = wit.WitMotionParser()
+        self.orientation = orientation
+        self.device_time = math.nan
+        self.last = {}                 # latest packet of each type (accel, gyro, registers …)
+        self._quat_since_angle = False
+
+    def feed(self, chunk: bytes, host_ns: int) -> list[ToolSample]:
+        out = []
+        for p in self.parser.feed(chunk):
+            t = p.type
+            if t == wit.QUAT:
+                self._quat_since_angle = True
+                if self.orientation != "angle":
+                    w, x, y, z = p.values
+                    s = self._sample((x, y, z, w), self.seq, self.device_time, host_ns)
+                    if s is not None:
+                        self.seq += 1
+                        out.append(s)
+            elif t == wit.ANGLE:
+                self.last[t] = p
+                use = self.orientation == "angle" or (self.orientation == "auto" and not self._quat_since_angle)
+                self._quat_since_angle = False
+                if use:
+                    r, pi, y, _ = p.values
+                    s = self._sample(euler_zyx_quat(r, pi, y), self.seq, self.device_time, host_ns)
+                    if s is not None:
+                        self.seq += 1
+                        out.append(s)
+            elif t == wit.TIME:
+                self.device_time = wit.device_seconds(p)
+            else:
+                self.last[t] = p
+        return out
+
+
+class Bno08xRvcDecoder(SerialDecoder):
+    """RVC frames → samples. `seq` is the frame index unwrapped (its gaps are `device_drops`);
+    `device_time` = seq / 100 s, the chip's nominal report clock. A banner line (the chip reset)
+    restarts the index tracking without counting a gap."""
+
+    protocol = "bno08x-rvc"
+    RATE_HZ = 100.0
+
+    def __init__(self, pivot=None, source="") -> None:
+        super().__init__(pivot, source)
+        self.parser = Bno08xRvcParser()
+        self.banners: deque[str] = deque(maxlen=8)
+        self.duplicates = 0
+        self._frames = 0
+        self._last_index: int | None = None
+
+    def feed(self, chunk: bytes, host_ns: int) -> list[ToolSample]:
+        out = []
+        for f in self.parser.feed(chunk):
+            if isinstance(f, BnoBanner):
+                self.banners.append(f.text)
+                self._last_index = None
+                continue
+            if self._last_index is None:
+                seq = f.index if self._frames == 0 else self.seq + 1
+            else:
+                gap = (f.index - self._last_index) % 256
+                if gap == 0:
+                    self.duplicates += 1
+                    continue
+                self.device_drops += gap - 1
+                seq = self.seq + gap
+            self._last_index = f.index
+            self._frames += 1
+            self.seq = seq
+            s = self._sample(euler_zyx_quat(f.roll_deg, f.pitch_deg, f.yaw_deg), seq, seq / self.RATE_HZ, host_ns)
+            if s is not None:
+                out.append(s)
+        return out
+
+    def reset(self) -> None:
+        """Re-opened link: a partial frame is dropped and the index gap across it is not a drop."""
+        super().reset()
+        self._last_index = None
+
+    def stats(self) -> dict:
+        d = super().stats()
+        d.update(device_drops=self.device_drops, banners=list(self.banners), duplicates=self.duplicates)
+        return d
+
+
+def make_decoder(protocol: str, pivot: PivotModel | None = None, source: str = "", **opts) -> SerialDecoder:
+    if protocol == "witmotion":
+        return WitMotionDecoder(pivot, source, orientation=opts.get("orientation", "auto"))
+    if protocol == "bno08x-rvc":
+        return Bno08xRvcDecoder(pivot, source)
+    raise SourceError(f"unknown serial protocol {protocol!r}; protocols are {', '.join(PROTOCOLS)}")
+
+
+# --- port helpers --------------------------------------------------------------------------------
+def list_serial_ports() -> list[str]:
+    """'device (description)' for each serial port pyserial finds."""
+    try:
+        from serial.tools import list_ports
+        return [f"{p.device} ({p.description})" if p.description and p.description != "n/a" else p.device
+                for p in sorted(list_ports.comports(), key=lambda p: p.device)]
+    except Exception:  # listing is best effort
+        return []
+
+
+def port_error_message(port: str, exc: BaseException) -> str:
+    """A message that says what failed, which ports exist and what to check."""
+    err = getattr(exc, "errno", None)
+    text = str(exc)
+    ports = list_serial_ports()
+    lines = [f"cannot open serial port {port!r}: {text}"]
+    lines.append("serial ports present: " + (", ".join(ports) if ports else "none found"))
+    if err == _errno.EACCES or "ermission" in text:
+        lines.append("check: your user may open the port — on Linux join the 'dialout' group "
+                     "(sudo usermod -aG dialout $USER, then log out and in) or fix the device's permissions")
+    elif err == _errno.EBUSY or "busy" in text.lower() or "multiple access" in text:
+        lines.append("check: no other program (a serial monitor, ModemManager, another toolpuppet) holds the port")
+    else:
+        lines.append("check: the device is plugged in and the name is right (Linux /dev/ttyUSB0 or /dev/ttyACM0, "
+                     "macOS /dev/cu.usbserial-…, Windows COM3); permissions — on Linux the 'dialout' group")
+    return "\n  ".join(lines)
+
+
+def open_port(port: str, baud: int, timeout: float = 0.05):
+    import serial
+    try:
+        return serial.Serial(port, baudrate=baud, timeout=timeout, write_timeout=1.0, exclusive=True)
+    except (serial.SerialException, OSError, ValueError) as e:
+        raise SourceError(port_error_message(port, e)) from None
+
+
+def probe_baud(ser, protocol: str, candidates=PROBE_BAUDS, dwell: float = 0.35) -> int | None:
+    """The baud at which `protocol` packets arrive with good checksums, or None."""
+    for baud in candidates:
+        ser.baudrate = baud
+        ser.reset_input_buffer()
+        parser = wit.WitMotionParser() if protocol == "witmotion" else Bno08xRvcParser()
+        good = 0
+        end = time.monotonic() + dwell
+        while time.monotonic() < end:
+            data = ser.read(max(1, ser.in_waiting))
+            if data:
+                recs = parser.feed(data)
+                good += sum(1 for r in recs if not isinstance(r, BnoBanner))
+            if good >= 3 and good > parser.checksum_errors:
+                return baud
+    return None
+
+
+def _read_registers(ser, first: int, timeout: float = 1.0) -> tuple | None:
+    """Ask the module for registers first…first+3 and wait for its 0x5F reply."""
+    parser = wit.WitMotionParser()
+    ser.write(wit.read_command(first))
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        for p in parser.feed(ser.read(max(1, ser.in_waiting))):
+            if p.type == wit.REGISTERS:
+                return p.values
+    return None
+
+
+def configure_witmotion(ser, *, rate_hz: float | None = None, outputs=None, baud: int | None = None,
+                        save: bool = True, verify: bool = True, gap_s: float = 0.05, tx_log=None) -> dict:
+    """Configure a WitMotion module over an open pyserial port with FF AA register writes.
+
+    Sends unlock, output content (RSW), output rate (RRATE), save, then the baud (BAUD) last;
+    after a baud change the port follows to the new baud and unlock + save are sent again there.
+    With `verify`, reads RSW/RRATE/BAUD back (0x5F reply) and reports them. `tx_log(bytes)` sees
+    every command written (the recorder keeps them). Returns a report dict; raises SourceError if
+    the module never answers the read-back.
+    """
+    def send(cmd: bytes) -> None:
+        ser.write(cmd)
+        ser.flush()
+        if tx_log is not None:
+            tx_log(cmd)
+        time.sleep(gap_s)
+
+    for cmd in wit.config_commands(rate_hz=rate_hz, outputs=outputs, baud=baud, save=save):
+        send(cmd)
+    if baud is not None and baud != ser.baudrate:
+        ser.baudrate = baud
+        time.sleep(gap_s)
+        if save:
+            send(wit.UNLOCK)
+            send(wit.SAVE)
+    report = {"baud": ser.baudrate, "rate_hz": rate_hz, "outputs": list(outputs) if outputs else None,
+              "saved": save, "verified": False}
+    if verify:
+        ser.reset_input_buffer()
+        regs = _read_registers(ser, wit.REG_RSW)
+        if regs is None:
+            raise SourceError(f"the WitMotion module on {ser.port} did not answer a register read at {ser.baudrate} "
+                              "baud; check the baud rate (try baud=auto) and the TX wire (host → module RX)")
+        rsw, rrate, bcode = regs[0], regs[1], regs[2]
+        report.update(rsw=rsw, rate_code=rrate, baud_code=bcode)
+        ok = True
+        if outputs is not None:
+            ok &= rsw == wit.outputs_value(outputs)
+        if rate_hz is not None:
+            ok &= rrate == wit.rate_code(rate_hz)
+        if baud is not None:
+            ok &= bcode == wit.baud_code(baud)
+        report["verified"] = bool(ok)
+    return report
+
+
+def _float_list(n):
+    def parse(text: str):
+        v = [float(x) for x in text.split(",")]
+        if len(v) != n or not all(math.isfinite(x) for x in v):
+            raise ValueError(f"needs {n} comma-separated numbers")
+        return v
+    return parse
+
+
+def _baud(text: str):
+    return "auto" if text == "auto" else int(text)
+
+
+def _bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise ValueError("needs 1 or 0")
+
+
+class SerialImuSource(Driver):
+    scheme = "serial"
+    usage = "serial://<device>?protocol=witmotion|bno08x-rvc&baud=N|auto&rate=HZ&setbaud=N&tool=NAME"
+    options = {
+        "protocol": Option(str, None, "witmotion or bno08x-rvc", PROTOCOLS),
+        "baud": Option(_baud, None, "port baud, or auto to probe (witmotion default auto, bno08x-rvc 115200)"),
+        "rate": Option(float, None, "witmotion: set the output rate (Hz) on connect (FF AA writes)"),
+        "setbaud": Option(int, None, "witmotion: switch the module to this baud on connect"),
+        "outputs": Option(lambda s: tuple(s.split(",")), None,
+                          "witmotion: outputs to enable when configuring (default time,accel,gyro,angle,quat)"),
+        "save": Option(_bool, True, "witmotion: save the configuration in the module (1/0)"),
+        "orientation": Option(str, "auto", "witmotion: orientation from quat, angle or auto", ("auto", "quat", "angle")),
+        "tool": Option(str, None, "tool profile or kind for the pivot model (default: the app's --tool)"),
+        "mount": Option(_float_list(3), None, "IMU mounting rotation in the tool frame, roll,pitch,yaw degrees"),
+        "heading": Option(float, None, "yaw of the IMU's reference frame in the world, degrees"),
+        "pivot": Option(_float_list(3), None, "world point the tool swings about, x,y,z metres"),
+        "retry_max": Option(float, 2.0, "longest wait between reconnect attempts, seconds"),
+    }
+
+    def __init__(self, port: str, protocol: str, *, baud="default", pivot: PivotModel | None = None,
+                 rate_hz: float | None = None, setbaud: int | None = None, outputs=None, save: bool = True,
+                 orientation: str = "auto", retry_max: float = 2.0, name: str | None = None) -> None:
+        if protocol not in PROTOCOLS:
+            raise SourceError(f"serial:// needs protocol= one of {', '.join(PROTOCOLS)}, not {protocol!r}")
+        if protocol != "witmotion" and (rate_hz is not None or setbaud is not None or outputs is not None):
+            raise SourceError(f"{protocol} has no configuration commands (rate, setbaud, outputs are for witmotion); "
+                              "the BNO08x in RVC mode always sends 100 Hz at 115200 baud")
+        super().__init__(name or f"serial://{port}?protocol={protocol}")
+        self.port = port
+        self.protocol = protocol
+        self.baud_option = DEFAULT_BAUD[protocol] if baud in ("default", None) else baud
+        self.baud = 9600 if self.baud_option == "auto" else int(self.baud_option)
+        if rate_hz is not None:
+            wit.rate_code(rate_hz)
+        if setbaud is not None:
+            wit.baud_code(setbaud)
+        if rate_hz is not None or setbaud is not None:
+            outputs = tuple(outputs) if outputs else wit.TRACKING_OUTPUTS
+        if outputs is not None:
+            wit.outputs_value(outputs)
+        self.rate_hz, self.setbaud, self.outputs, self.save = rate_hz, setbaud, outputs, save
+        self.retry_max = retry_max
+        self.decoder = make_decoder(protocol, pivot, self.name, orientation=orientation)
+        self.config_report: dict | None = None
+        self._ser = None
+        self._lock = threading.Lock()  # guards _ser between the thread and close()
+
+    @classmethod
+    def from_uri(cls, uri, *, tool: str | None = None, **_ignored) -> "SerialImuSource":
+        o = cls.parse_options(uri.query)
+        if not uri.target:
+            raise SourceError("serial:// needs a device, e.g. serial:///dev/ttyUSB0?protocol=witmotion; "
+                              "ports present: " + (", ".join(list_serial_ports()) or "none found"))
+        if o["protocol"] is None:
+            raise SourceError(f"serial:// needs protocol=, one of {', '.join(PROTOCOLS)}")
+        try:
+            pivot = pivot_for_tool(o["tool"] or tool, pivot_world=o["pivot"], heading_deg=o["heading"],
+                                   mount_rpy_deg=o["mount"])
+        except (ValueError, KeyError) as e:
+            raise SourceError(f"serial:// pivot model: {e}") from None
+        try:
+            return cls(uri.target, o["protocol"], baud=o["baud"], pivot=pivot, rate_hz=o["rate"],
+                       setbaud=o["setbaud"], outputs=o["outputs"], save=o["save"],
+                       orientation=o["orientation"], retry_max=o["retry_max"], name=uri.text)
+        except ValueError as e:
+            raise SourceError(f"serial://: {e}") from None
+
+    # --- connection -----------------------------------------------------------------------------
+    def _connect(self) -> None:
+        """Open the port, find the baud, configure the module if asked. Raises SourceError."""
+        ser = open_port(self.port, self.baud)
+        try:
+            if self.baud_option == "auto":
+                order = (self.baud,) + tuple(b for b in PROBE_BAUDS if b != self.baud)
+                found = probe_baud(ser, self.protocol, order)
+                if found is None:
+                    raise SourceError(f"no {self.protocol} packets on {self.port} at any baud "
+                                      f"({', '.join(map(str, PROBE_BAUDS))}); check the wiring (module TX → "
+                                      "adapter RX), power, and that it is a WitMotion module")
+                self.baud = found
+            if self.protocol == "witmotion" and (self.rate_hz is not None or self.setbaud is not None):
+                rec = self.recorder
+                self.config_report = configure_witmotion(
+                    ser, rate_hz=self.rate_hz, outputs=self.outputs, baud=self.setbaud, save=self.save,
+                    tx_log=(lambda b: rec.tx(b, time.monotonic_ns())) if rec is not None else None)
+                self.baud = ser.baudrate
+                if not self.config_report["verified"]:
+                    self._error(f"WitMotion configuration read back differs: {self.config_report}")
+                ser.reset_input_buffer()
+        except BaseException:
+            ser.close()
+            raise
+        self.decoder.reset()
+        with self._lock:
+            self._ser = ser
+        if self.recorder is not None:
+            self.recorder.event(f"connected {self.port} baud={self.baud}", time.monotonic_ns())
+
+    def _open(self) -> None:
+        self._connect()
+
+    def _drop_port(self, why: str) -> None:
+        with self._lock:
+            ser, self._ser = self._ser, None
+        if ser is not None:
+            try:
+                ser.close()
+            except Exception:
+                pass
+        self._error(why)
+        self._set_state("disconnected")
+        if self.recorder is not None:
+            self.recorder.event(f"disconnected: {why}", time.monotonic_ns())
+
+    def _run(self, stop: threading.Event) -> None:
+        import serial
+        backoff = 0.05
+        while not stop.is_set():
+            ser = self._ser
+            if ser is None:
+                if stop.wait(backoff):
+                    break
+                try:
+                    self._connect()
+                except SourceError as e:
+                    self._last_error = str(e).splitlines()[0]
+                    backoff = min(backoff * 2.0, self.retry_max)
+                    continue
+                backoff = 0.05
+                self._set_state("connected")
+                continue
+            try:
+                data = ser.read(max(1, ser.in_waiting))
+            except (serial.SerialException, OSError, TypeError, AttributeError) as e:
+                if stop.is_set():
+                    break
+                self._drop_port(f"read failed: {e}")
+                continue
+            if not data:
+                continue
+            host_ns = time.monotonic_ns()
+            rec = self.recorder
+            if rec is not None:
+                rec.chunk(data, host_ns)
+            for s in self.decoder.feed(data, host_ns):
+                self._emit(s)
+            self._errors = self.decoder.checksum_errors + self.decoder.rejected + self._io_errors
+
+    # Driver._error counts I/O problems; the decoder's counters are added on top.
+    _io_errors = 0
+
+    def _error(self, text: str) -> None:
+        self._io_errors += 1
+        super()._error(text)
+
+    def _close(self) -> None:
+        with self._lock:
+            ser, self._ser = self._ser, None
+        if ser is not None:
+            ser.close()
+
+    def status(self):
+        self._device_drops = self.decoder.device_drops
+        self._errors = self.decoder.checksum_errors + self.decoder.rejected + self._io_errors
+        return super().status()
+
+    def extra_status(self) -> dict:
+        d = self.decoder.stats()
+        d.update(port=self.port, baud=self.baud)
+        if self.config_report:
+            d["config"] = self.config_report
+        return d
