@@ -90,7 +90,8 @@ class Driver:
         self._rate_n = 0
         self._rate = 0.0
         self._opened = False
-        self.recorder = None           # a session.Recorder, set by the app before start()
+        self.recorder = None           # a session.StreamWriter for raw bytes (see record_to)
+        self._sample_rec = None        # a session.StreamWriter for decoded samples
         self.on_sample: Callable[[ToolSample], None] | None = None
 
     # --- construction from a URI ----------------------------------------------------------------
@@ -112,6 +113,14 @@ class Driver:
         for key, opt in cls.options.items():
             out.setdefault(key, opt.default)
         return out
+
+    def record_to(self, recorder) -> None:
+        """Record this source into a session.Recorder (call before open/start).
+
+        The default records the decoded samples ("samples" stream); drivers with raw input
+        (serial bytes, CAN frames, camera frames) override this to record the raw input instead.
+        """
+        self._sample_rec = recorder.open_stream(self.scheme or "source", "samples", uri=self.name)
 
     # --- life cycle ---------------------------------------------------------------------------
     def open(self) -> None:
@@ -202,6 +211,8 @@ class Driver:
         if span >= 1_000_000_000:
             self._rate = (self._rate_n - 1) / (span * 1e-9)
             self._rate_t0, self._rate_n = h, 1
+        if self._sample_rec is not None:
+            self._sample_rec.sample(sample)
         if self.on_sample is not None:
             self.on_sample(sample)
 

@@ -100,13 +100,12 @@ def pivot_for_profile(profile=None, **overrides) -> PivotModel:
     return model
 
 
-def pivot_for_tool(tool: str | None, **overrides) -> PivotModel:
-    """Pivot model for a tool profile name (loaded from calibration/), a kind name, or None."""
-    if tool is None:
-        return pivot_for_profile(None, **overrides)
-    if tool in DEFAULT_PIVOTS:
-        model = DEFAULT_PIVOTS[tool]
-        clean = {k: v for k, v in overrides.items() if v is not None}
-        return PivotModel.from_dict({**model.as_dict(), **clean}) if clean else model
-    from toolpuppet.app.profiles import load_profile  # the app owns file reading
-    return pivot_for_profile(load_profile(tool), **overrides)
+def pivot_for_tool(tool=None, **overrides) -> PivotModel:
+    """Pivot model for a ToolProfile, a tool kind name ("hammer", "bat" …) or None (generic)."""
+    if tool is None or not isinstance(tool, str):
+        return pivot_for_profile(tool, **overrides)
+    if tool not in DEFAULT_PIVOTS:
+        raise ValueError(f"no pivot defaults for tool kind {tool!r}; kinds are {', '.join(DEFAULT_PIVOTS)}")
+    model = DEFAULT_PIVOTS[tool]
+    clean = {k: v for k, v in overrides.items() if v is not None}
+    return PivotModel.from_dict({**model.as_dict(), **clean}) if clean else model

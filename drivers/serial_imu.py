@@ -326,7 +326,8 @@ class SerialImuSource(Driver):
                           "witmotion: outputs to enable when configuring (default time,accel,gyro,angle,quat)"),
         "save": Option(_bool, True, "witmotion: save the configuration in the module (1/0)"),
         "orientation": Option(str, "auto", "witmotion: orientation from quat, angle or auto", ("auto", "quat", "angle")),
-        "tool": Option(str, None, "tool profile or kind for the pivot model (default: the app's --tool)"),
+        "tool": Option(str, None, "tool kind for the pivot defaults: hammer, drill, rag, bat, broom, generic "
+                                  "(default: the app's --tool profile)"),
         "mount": Option(_float_list(3), None, "IMU mounting rotation in the tool frame, roll,pitch,yaw degrees"),
         "heading": Option(float, None, "yaw of the IMU's reference frame in the world, degrees"),
         "pivot": Option(_float_list(3), None, "world point the tool swings about, x,y,z metres"),
@@ -362,7 +363,8 @@ class SerialImuSource(Driver):
         self._lock = threading.Lock()  # guards _ser between the thread and close()
 
     @classmethod
-    def from_uri(cls, uri, *, tool: str | None = None, **_ignored) -> "SerialImuSource":
+    def from_uri(cls, uri, *, profile=None, **_ignored) -> "SerialImuSource":
+        """`profile`: the app's ToolProfile (its kind picks the pivot defaults)."""
         o = cls.parse_options(uri.query)
         if not uri.target:
             raise SourceError("serial:// needs a device, e.g. serial:///dev/ttyUSB0?protocol=witmotion; "
@@ -370,7 +372,7 @@ class SerialImuSource(Driver):
         if o["protocol"] is None:
             raise SourceError(f"serial:// needs protocol=, one of {', '.join(PROTOCOLS)}")
         try:
-            pivot = pivot_for_tool(o["tool"] or tool, pivot_world=o["pivot"], heading_deg=o["heading"],
+            pivot = pivot_for_tool(o["tool"] or profile, pivot_world=o["pivot"], heading_deg=o["heading"],
                                    mount_rpy_deg=o["mount"])
         except (ValueError, KeyError) as e:
             raise SourceError(f"serial:// pivot model: {e}") from None
@@ -380,6 +382,13 @@ class SerialImuSource(Driver):
                        orientation=o["orientation"], retry_max=o["retry_max"], name=uri.text)
         except ValueError as e:
             raise SourceError(f"serial://: {e}") from None
+
+    def record_to(self, recorder) -> None:
+        """Record the raw bytes as received (plus TX commands and connect events)."""
+        self.recorder = recorder.open_stream(
+            "serial", "serial-bytes", uri=self.name, port=self.port, protocol=self.protocol, baud=self.baud,
+            orientation=self.decoder.orientation if self.protocol == "witmotion" else "auto",
+            pivot=self.decoder.pivot.as_dict())
 
     # --- connection -----------------------------------------------------------------------------
     def _connect(self) -> None:

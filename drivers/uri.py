@@ -79,7 +79,7 @@ def driver_class(scheme: str) -> type[Driver]:
 def open_source(uri: str, **context) -> Driver:
     """A driver for `uri`, constructed but not opened (call `.open()` / `.start(ring)`).
 
-    `context` passes app-level settings a driver may use (e.g. ``tool="hammer"`` for the serial
+    `context` passes app-level settings a driver may use (``profile=ToolProfile`` for the serial
     IMU's pivot model); drivers ignore the ones they do not need.
     """
     parsed = parse_source_uri(uri)

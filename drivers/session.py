@@ -1,0 +1,449 @@
+"""Raw session recording and replay (format: SESSION_FORMAT.md next to this file).
+
+    rec = Recorder("sessions/take1", source_uri=uri, tool="hammer", calibration={...})
+    drv.record_to(rec)            # the driver opens its stream: raw serial bytes, or samples
+    drv.start(ring) … drv.close()
+    rec.close()
+
+    replay = open_source("replay://sessions/take1?speed=max")   # same parser, same samples
+
+Recording never stalls the driver: the driver only appends to an in-memory queue; a writer thread
+packs, writes and flushes every 0.1 s and fsyncs every 0.25 s, so a killed session keeps all but
+the last ≤ 0.5 s. Files are parsed (JSON manifest, fixed binary records with CRC-32), never
+unpickled or executed; anything that does not parse is refused with a message naming the file and
+byte offset. A stream cut short (a crash, a kill, a full disk) replays up to the last whole record
+with a `SessionTruncatedWarning` naming the offset of the cut.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import struct
+import sys
+import threading
+import time
+import warnings
+import zlib
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from toolpuppet.core.errors import ToolpuppetError
+
+from .base import Driver, Option, SourceError
+from .sample import ToolSample
+
+FORMAT = "toolpuppet-session"
+VERSION = 1
+MAGIC = b"TPREC1"
+FILE_HEADER = struct.Struct("<6sHII")        # magic, version, flags, reserved: 16 bytes
+REC_HEADER = struct.Struct("<BBHIqI")        # type, flags, reserved, length, host_ns, crc32: 20 bytes
+MAX_RECORD = 1 << 20                         # 1 MiB: a larger length is refused as damaged
+RX, TX, EVENT, CLOCK, SAMPLE = 1, 2, 3, 4, 5
+RECORD_TYPES = {RX: "rx", TX: "tx", EVENT: "event", CLOCK: "clock", SAMPLE: "sample"}
+SAMPLE_PAYLOAD = struct.Struct("<3d4dBqd")   # position, quaternion xyzw, valid, seq, device_time
+CLOCK_PAYLOAD = struct.Struct("<d")          # time.time() at the record's monotonic host_ns
+FLUSH_S, FSYNC_S, CLOCK_S = 0.1, 0.25, 1.0
+QUEUE_LIMIT = 200_000                        # records waiting for the writer before new ones are dropped
+
+
+class SessionError(ToolpuppetError):
+    """A session that cannot be read (missing, damaged or hostile); the message says where."""
+
+
+class SessionTruncatedWarning(UserWarning):
+    """A stream ends inside a record: replay stops at `offset` (the start of the cut record)."""
+
+    def __init__(self, path: str, offset: int, why: str) -> None:
+        self.path, self.offset = path, offset
+        super().__init__(f"{path}: truncated at byte offset {offset} ({why}); replaying up to the cut")
+
+
+@dataclass(frozen=True, slots=True)
+class Record:
+    type: int
+    host_ns: int
+    payload: bytes
+    offset: int
+
+
+def _app_version() -> str:
+    try:
+        from importlib.metadata import version
+        return version("toolpuppet")
+    except Exception:
+        return "unknown"
+
+
+def _write_json_atomic(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        json.dump(data, f, indent=2, sort_keys=True, allow_nan=False)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, (np.integer, int, bool, str)) or obj is None:
+        return obj.item() if isinstance(obj, np.generic) else obj
+    return str(obj)
+
+
+# --- writing -------------------------------------------------------------------------------------
+class StreamWriter:
+    """One stream of a session; its methods only queue (safe and non-blocking from any thread)."""
+
+    def __init__(self, recorder: "Recorder", name: str, path: Path) -> None:
+        self.recorder, self.name, self.path = recorder, name, path
+        self._q: deque = deque()
+        self.records = 0
+        self.dropped = 0
+        self._f = open(path, "xb")
+        self._f.write(FILE_HEADER.pack(MAGIC, VERSION, 0, 0))
+        self.bytes_written = FILE_HEADER.size
+
+    def _put(self, rtype: int, host_ns: int, payload: bytes) -> None:
+        if len(self._q) >= QUEUE_LIMIT:
+            self.dropped += 1
+            return
+        self._q.append((rtype, int(host_ns), bytes(payload)))
+
+    def chunk(self, data: bytes, host_ns: int) -> None:
+        """Bytes received from the device, as `read()` returned them."""
+        self._put(RX, host_ns, data)
+
+    def tx(self, data: bytes, host_ns: int) -> None:
+        """Bytes sent to the device (configuration commands)."""
+        self._put(TX, host_ns, data)
+
+    def event(self, text: str, host_ns: int) -> None:
+        """A connection event (connected / disconnected …); replay acts on "connected"."""
+        self._put(EVENT, host_ns, text.encode("utf-8")[:4096])
+
+    def sample(self, s: ToolSample) -> None:
+        """A decoded sample (sources without raw bytes: sim, csv)."""
+        self._put(SAMPLE, s.host_time_ns, SAMPLE_PAYLOAD.pack(*s.position, *s.orientation, 1 if s.valid else 0,
+                                                              s.seq, s.device_time))
+
+    def _drain(self) -> None:
+        q, parts = self._q, []
+        while q:
+            rtype, host_ns, payload = q.popleft()
+            for k in range(0, max(1, len(payload)), MAX_RECORD):
+                piece = payload[k:k + MAX_RECORD]
+                head = REC_HEADER.pack(rtype, 0, 0, len(piece), host_ns, 0)[:16]
+                crc = zlib.crc32(piece, zlib.crc32(head))
+                parts.append(head + struct.pack("<I", crc) + piece)
+                self.records += 1
+        if parts:
+            blob = b"".join(parts)
+            self._f.write(blob)
+            self.bytes_written += len(blob)
+
+    def _close(self) -> None:
+        self._drain()
+        self._f.flush()
+        os.fsync(self._f.fileno())
+        self._f.close()
+
+
+class Recorder:
+    """A session directory being recorded: manifest.json plus one record file per stream."""
+
+    def __init__(self, directory: str | os.PathLike, *, source_uri: str, tool: str | None = None,
+                 calibration: dict | None = None, extra: dict | None = None) -> None:
+        self.dir = Path(directory)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        if (self.dir / "manifest.json").exists():
+            raise SessionError(f"{self.dir} already holds a recorded session; record into a new directory")
+        self.streams: dict[str, StreamWriter] = {}
+        self.manifest = {
+            "format": FORMAT, "version": VERSION, "app_version": _app_version(),
+            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "start_unix": time.time(), "start_monotonic_ns": time.monotonic_ns(),
+            "source_uri": source_uri, "tool": tool, "calibration": _jsonable(calibration or {}),
+            "host": {"python": sys.version.split()[0], "platform": platform.platform()},
+            "extra": _jsonable(extra or {}), "streams": [], "closed": False,
+        }
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._write_manifest()
+        self._thread = threading.Thread(target=self._writer, name="toolpuppet-recorder", daemon=True)
+        self._thread.start()
+
+    def _write_manifest(self) -> None:
+        _write_json_atomic(self.dir / "manifest.json", self.manifest)
+
+    def open_stream(self, name: str, kind: str, **info) -> StreamWriter:
+        """A new stream: `kind` is "serial-bytes" (RX/TX/EVENT) or "samples" (SAMPLE records);
+        `info` is what replay needs to rebuild the decoder (protocol, pivot model …)."""
+        if not name.replace("-", "").replace("_", "").isalnum():
+            raise ValueError(f"stream name {name!r} must be letters, digits, - or _")
+        with self._lock:
+            if name in self.streams:
+                raise ValueError(f"stream {name!r} already exists")
+            w = StreamWriter(self, name, self.dir / f"{name}.tprec")
+            self.streams[name] = w
+            self.manifest["streams"].append({"name": name, "file": w.path.name, "kind": kind, **_jsonable(info)})
+            self._write_manifest()
+        return w
+
+    def _writer(self) -> None:
+        last_sync = last_clock = time.monotonic()
+        while not self._stop.wait(FLUSH_S):
+            now = time.monotonic()
+            with self._lock:
+                streams = list(self.streams.values())
+            if now - last_clock >= CLOCK_S and streams:
+                streams[0]._put(CLOCK, time.monotonic_ns(), CLOCK_PAYLOAD.pack(time.time()))
+                last_clock = now
+            for w in streams:
+                w._drain()
+                w._f.flush()
+            if now - last_sync >= FSYNC_S:
+                for w in streams:
+                    os.fsync(w._f.fileno())
+                last_sync = now
+
+    def close(self) -> None:
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        self._thread.join(5.0)
+        with self._lock:
+            for w in self.streams.values():
+                w._close()
+            self.manifest.update(closed=True, end_monotonic_ns=time.monotonic_ns(), end_unix=time.time())
+            for entry in self.manifest["streams"]:
+                w = self.streams[entry["name"]]
+                entry.update(records=w.records, bytes=w.bytes_written, dropped=w.dropped)
+            self._write_manifest()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+# --- reading -------------------------------------------------------------------------------------
+def read_manifest(directory: str | os.PathLike) -> dict:
+    """The validated manifest of a session directory (SessionError if missing, damaged or hostile)."""
+    d = Path(directory)
+    path = d / "manifest.json"
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise SessionError(f"{d} is not a recorded session (no manifest.json)") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise SessionError(f"{path}: cannot read: {e}") from None
+    if len(text) > 16 << 20:
+        raise SessionError(f"{path}: manifest larger than 16 MiB; refused")
+    try:
+        m = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise SessionError(f"{path}: not valid JSON ({e.msg} at line {e.lineno}, column {e.colno})") from None
+    if not isinstance(m, dict) or m.get("format") != FORMAT:
+        raise SessionError(f"{path}: not a {FORMAT} manifest")
+    if not isinstance(m.get("version"), int) or m["version"] > VERSION:
+        raise SessionError(f"{path}: session format version {m.get('version')!r} is newer than this "
+                           f"toolpuppet reads ({VERSION}); upgrade toolpuppet")
+    streams = m.get("streams")
+    if not isinstance(streams, list) or not all(isinstance(s, dict) for s in streams):
+        raise SessionError(f"{path}: 'streams' must be a list of tables")
+    for s in streams:
+        f = s.get("file")
+        if not isinstance(f, str) or "/" in f or "\\" in f or f.startswith(".") or not f.endswith(".tprec"):
+            raise SessionError(f"{path}: stream file name {f!r} refused (must be a plain NAME.tprec in the session)")
+        if not isinstance(s.get("kind"), str) or not isinstance(s.get("name"), str):
+            raise SessionError(f"{path}: every stream needs a name and a kind")
+    return m
+
+
+def read_records(path: str | os.PathLike, *, on_truncated=None) -> Iterator[Record]:
+    """The records of a stream file, in order.
+
+    A damaged record (bad magic, unknown type, CRC mismatch, absurd length) raises SessionError
+    naming the byte offset. A record cut by the end of the file stops the iteration and warns
+    (SessionTruncatedWarning; `on_truncated(warning)` is called too).
+    """
+    path = str(path)
+    try:
+        f = open(path, "rb")
+    except OSError as e:
+        raise SessionError(f"{path}: cannot open: {e.strerror or e}") from None
+    with f:
+        head = f.read(FILE_HEADER.size)
+        if len(head) < FILE_HEADER.size or head[:6] != MAGIC:
+            raise SessionError(f"{path}: not a toolpuppet record stream (bad header)")
+        _, version, _, _ = FILE_HEADER.unpack(head)
+        if version > VERSION:
+            raise SessionError(f"{path}: stream version {version} is newer than this toolpuppet reads ({VERSION})")
+        offset = FILE_HEADER.size
+
+        def cut(why: str):
+            w = SessionTruncatedWarning(path, offset, why)
+            if on_truncated is not None:
+                on_truncated(w)
+            warnings.warn(w, stacklevel=3)
+
+        while True:
+            h = f.read(REC_HEADER.size)
+            if not h:
+                return
+            if len(h) < REC_HEADER.size:
+                cut(f"record header has {len(h)} of {REC_HEADER.size} bytes")
+                return
+            rtype, flags, _res, length, host_ns, crc = REC_HEADER.unpack(h)
+            if rtype not in RECORD_TYPES or length > MAX_RECORD:
+                raise SessionError(f"{path}: damaged record at byte offset {offset} "
+                                   f"(type {rtype}, length {length}); refused")
+            payload = f.read(length)
+            if len(payload) < length:
+                cut(f"record payload has {len(payload)} of {length} bytes")
+                return
+            if zlib.crc32(payload, zlib.crc32(h[:16])) != crc:
+                raise SessionError(f"{path}: damaged record at byte offset {offset} (CRC mismatch); refused")
+            yield Record(rtype, host_ns, payload, offset)
+            offset += REC_HEADER.size + length
+
+
+def decode_sample(rec: Record, source: str = "") -> ToolSample:
+    v = SAMPLE_PAYLOAD.unpack(rec.payload)
+    return ToolSample(np.array(v[0:3]), np.array(v[3:7]), bool(v[7]), int(v[8]), float(v[9]), rec.host_ns, source)
+
+
+def _speed(text: str) -> float:
+    if text == "max":
+        return math.inf
+    v = float(text)
+    if not v > 0:
+        raise ValueError("must be > 0 or max")
+    return v
+
+
+class ReplaySource(Driver):
+    """`replay://<session dir>?speed=1|max&stream=NAME` — a recorded session through the same parser.
+
+    speed=max: as fast as possible, samples keep their recorded host times (fully deterministic);
+    otherwise paced at `speed` × real time with host times shifted onto the current clock (the
+    shift is constant, so samples are still the same apart from it: `host_offset_ns`).
+    """
+
+    scheme = "replay"
+    usage = "replay://<session dir>?speed=1|max&stream=NAME"
+    options = {
+        "speed": Option(_speed, 1.0, "playback speed, or max"),
+        "stream": Option(str, None, "which stream to replay (default: the first)"),
+    }
+
+    def __init__(self, directory: str, *, speed: float = 1.0, stream: str | None = None, name=None) -> None:
+        super().__init__(name or f"replay://{directory}")
+        self.directory, self.speed, self.stream_name = directory, speed, stream
+        self.manifest: dict | None = None
+        self.decoder = None
+        self.truncated: SessionTruncatedWarning | None = None
+        self.host_offset_ns = 0
+
+    @classmethod
+    def from_uri(cls, uri, **_context):
+        if not uri.target:
+            raise SourceError("replay:// needs a session directory, e.g. replay://sessions/take1")
+        return cls(uri.target, name=uri.text, **cls.parse_options(uri.query))
+
+    def _open(self) -> None:
+        try:
+            self.manifest = m = read_manifest(self.directory)
+        except SessionError as e:
+            raise SourceError(str(e)) from None
+        streams = m["streams"]
+        if self.stream_name is not None:
+            streams = [s for s in streams if s["name"] == self.stream_name]
+        usable = [s for s in streams if s["kind"] in ("serial-bytes", "samples")]
+        if not usable:
+            kinds = ", ".join(f"{s['name']} ({s['kind']})" for s in m["streams"]) or "none"
+            raise SourceError(f"{self.directory}: no replayable stream (streams: {kinds})")
+        self.stream = usable[0]
+        self.path = Path(self.directory) / self.stream["file"]
+        if self.stream["kind"] == "serial-bytes":
+            from .pivot import PivotModel
+            from .serial_imu import make_decoder
+            try:
+                pivot = PivotModel.from_dict(self.stream.get("pivot") or {})
+            except (ValueError, TypeError) as e:
+                raise SourceError(f"{self.directory}: manifest pivot model: {e}") from None
+            try:
+                self.decoder = make_decoder(str(self.stream.get("protocol")), pivot, self.name,
+                                            orientation=str(self.stream.get("orientation", "auto")))
+            except (SourceError, ValueError) as e:
+                raise SourceError(f"{self.directory}: {e}") from None
+        if not self.path.exists():
+            raise SourceError(f"{self.directory}: stream file {self.stream['file']} is missing")
+
+    def _truncated(self, w: SessionTruncatedWarning) -> None:
+        self.truncated = w
+        self._error(str(w))
+
+    def _run(self, stop: threading.Event) -> None:
+        start_now = time.monotonic_ns()
+        first = None
+        try:
+            for rec in read_records(self.path, on_truncated=self._truncated):
+                if stop.is_set():
+                    return
+                if first is None:
+                    first = rec.host_ns
+                    self.host_offset_ns = 0 if math.isinf(self.speed) else start_now - first
+                if not math.isinf(self.speed):
+                    due = start_now + int((rec.host_ns - first) / self.speed)
+                    wait = (due - time.monotonic_ns()) * 1e-9
+                    if wait > 0 and stop.wait(wait):
+                        return
+                host = rec.host_ns + self.host_offset_ns
+                if rec.type == RX and self.decoder is not None:
+                    for s in self.decoder.feed(rec.payload, host):
+                        self._emit(s)
+                elif rec.type == EVENT and self.decoder is not None:
+                    if rec.payload.startswith(b"connected"):
+                        self.decoder.reset()
+                elif rec.type == SAMPLE and self.decoder is None:
+                    s = decode_sample(rec, self.name)
+                    self._emit(ToolSample(s.position, s.orientation, s.valid, s.seq, s.device_time, host, self.name))
+        except SessionError as e:
+            self._error(str(e))
+            self._set_state("disconnected")
+            raise
+
+    def extra_status(self) -> dict:
+        d = {"session": str(self.directory)}
+        if self.decoder is not None:
+            d.update(self.decoder.stats())
+        if self.truncated is not None:
+            d["truncated_at"] = self.truncated.offset
+        return d
+
+
+def replay_samples(directory: str | os.PathLike, stream: str | None = None) -> list[ToolSample]:
+    """Every sample of a session, replayed as fast as possible on the calling thread."""
+    src = ReplaySource(str(directory), speed=math.inf, stream=stream)
+    src.open()
+    out: list[ToolSample] = []
+    src.on_sample = out.append
+    src._run(threading.Event())
+    src.close()
+    return out
