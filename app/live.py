@@ -1,0 +1,107 @@
+"""`toolpuppet live`: a source into the ring buffer and the core Animator, status once a second.
+
+The window and `--headless` rendering come with the viewer; until then `live` runs the source and
+the animation and prints the source's status line every second.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from toolpuppet.drivers.base import SourceError
+from toolpuppet.drivers.ring import RingBuffer
+from toolpuppet.drivers.session import Recorder, SessionError
+from toolpuppet.drivers.uri import open_source
+
+from .profiles import BASE_POSES, load_profile, resolve_profile
+
+
+def calibration_snapshot(tool: str) -> dict:
+    """The tool profile and base poses as text, so a session carries the calibration it ran with."""
+    path = resolve_profile(tool)
+    snap = {"profile_file": str(path), "profile_toml": path.read_text(encoding="utf-8")}
+    poses = path.parent / BASE_POSES
+    if poses.exists():
+        snap["base_poses_toml"] = poses.read_text(encoding="utf-8")
+    return snap
+
+
+def run_live(source_uri: str, tool: str, seconds: float | None = None, record_dir: str | None = None, *,
+             delay_ms: float = 20.0, fps: float = 60.0, out=print) -> int:
+    """Run `source_uri` for `tool` (a profile name or file) until Ctrl-C, `seconds`, or a file ends.
+
+    Each frame the pose `delay_ms` in the past is interpolated from the ring buffer (smooth at any
+    source rate) and animated. `record_dir` keeps the raw input (drivers/SESSION_FORMAT.md).
+    Returns a process exit code: 0 ok, 2 the source or the profile could not be opened.
+    """
+    try:
+        profile = load_profile(tool)
+    except Exception as e:  # ConfigError and file errors carry their message
+        out(f"cannot load tool profile {tool!r}: {e}")
+        return 2
+    try:
+        drv = open_source(source_uri, profile=profile)
+    except SourceError as e:
+        out(str(e))
+        return 2
+    rec = None
+    if record_dir:
+        try:
+            rec = Recorder(record_dir, source_uri=source_uri, tool=tool, calibration=calibration_snapshot(tool))
+        except (SessionError, OSError) as e:
+            out(f"cannot record into {record_dir}: {e}")
+            return 2
+        drv.record_to(rec)
+    try:
+        from toolpuppet.core.animator import Animator
+        animator = Animator(profile)
+    except ImportError as e:    # the arm IK may still be under construction
+        animator = None
+        out(f"animator unavailable ({e}); running the source without animating")
+    ring = RingBuffer(4096)
+    frames = 0
+    try:
+        try:
+            drv.start(ring)
+        except SourceError as e:
+            out(str(e))
+            return 2
+        out(f"live: {drv.name} → {tool}" + (f", recording into {record_dir}" if record_dir else ""))
+        t_start = time.monotonic()
+        next_print = t_start + 1.0
+        end = math.inf if seconds is None else t_start + seconds
+        period = 1.0 / fps
+        hand_err = []
+        while True:
+            now = time.monotonic()
+            if now >= end:
+                break
+            ring.read_new()      # consume, so drops are counted against the render loop
+            s = ring.pose_at(time.monotonic_ns() - int(delay_ms * 1e6))
+            if s is not None and animator is not None:
+                body = animator.animate(s.position[None], s.orientation[None], np.array([now - t_start]),
+                                        valid=np.array([s.valid]))
+                hand_err += [float(v[0]) for v in body.hand_pos_err.values()]
+                frames += 1
+            if now >= next_print:
+                line = drv.status().line()
+                if hand_err:
+                    line += f" | animated {frames} frames, hand error {1e3 * max(hand_err):.1f} mm"
+                    hand_err = []
+                out(line)
+                next_print += 1.0
+            if not drv.running and drv.status().state in ("finished", "disconnected"):
+                out(drv.status().line())
+                break
+            time.sleep(max(0.0, period - (time.monotonic() - now)))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        drv.close()
+        if rec is not None:
+            rec.close()
+            out(f"recorded {record_dir}")
+    return 0
