@@ -152,3 +152,20 @@ def test_no_pickle_in_the_session_code():
     import toolpuppet.drivers.session as s
     src = open(s.__file__).read()
     assert "pickle" not in src.replace("unpickled", "") and "allow_pickle=True" not in src and "eval(" not in src
+
+
+def test_live_records_and_the_session_replays(tmp_path, capsys):
+    from toolpuppet.app.live import run_live
+    lines = []
+    d = tmp_path / "rec"
+    assert run_live("sim://hammer?rate=100", "hammer", 1.3, str(d), out=lines.append) == 0
+    assert any("connected" in line and "Hz" in line for line in lines)
+    m = read_manifest(d)
+    assert m["tool"] == "hammer" and "profile_toml" in m["calibration"] and m["closed"]
+    rep = replay_samples(d)
+    assert len(rep) > 80
+    lines.clear()
+    assert run_live(f"replay://{d}?speed=max", "hammer", 3.0, out=lines.append) == 0
+    assert "finished" in lines[-1]
+    assert run_live("serial:///nonexistent/tty?protocol=witmotion&baud=9600", "hammer", 1.0, out=lines.append) == 2
+    assert "serial ports present" in lines[-1]
