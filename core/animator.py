@@ -2,30 +2,38 @@
 
 Per frame, in one fixed order: grip offsets → hand targets → blend parameters → posture map →
 critically damped posture smoothing → upper/lower blend of the base clips → planted feet →
-trunk FK → SR-inverse arm IK from the trunk-placed shoulders → final FK.
+trunk FK → SR-inverse arm IK from the trunk-placed shoulders → FK of the rest.
 
 `Animator` keeps the little state the method needs between calls (posture smoothing, the arms'
 previous solutions for warm starts, the hands' IK weights); `animate` takes one frame or a batch.
+The per-frame path is written for numpy's per-call overhead: rotations stay matrices, quaternions
+of the result are computed only when read.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Mapping
 
 import numpy as np
 
 from .arm import ArmChain, arm_chain, segment_rotations
 from .arm_ik import solve_arm_ik
-from .blend import blend_clips, blend_ratio, critically_damped, join_halves, upper_body_weights
+from .blend import ClipBlend, blend_ratio, critically_damped, join_halves, upper_body_weights
 from .blend_params import blend_parameters, blend_points
-from .grip import hand_pose, tool_point
-from .legs import plant_feet
+from .legs import LegSolver
 from .profile import ToolProfile
-from .rotations import axis_rotation, matrix_to_quat, quat_angle, quat_to_matrix
+from .rotations import axis_rotation, matrix_to_quat, quat_to_matrix
 from .skeleton import Skeleton, forward_kinematics
 
 SIDE_PREFIX = {"left": "l_", "right": "r_"}
+
+
+def rotation_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle (rad) of the rotation between matrices a and b (…, 3, 3): acos((tr(aᵀb) − 1)/2)."""
+    tr = np.sum(a * b, axis=(-2, -1))
+    return np.arccos(np.clip(0.5 * (tr - 1.0), -1.0, 1.0))
 
 
 @dataclass
@@ -34,26 +42,40 @@ class BodyPose:
 
     skeleton: Skeleton
     positions: np.ndarray                 # (N, J, 3) world
-    rotations: np.ndarray                 # (N, J, 4) world, x y z w
-    local_rotations: np.ndarray           # (N, J, 4) in the parent's frame
+    world_matrices: np.ndarray            # (N, J, 3, 3) world
+    local_matrices: np.ndarray            # (N, J, 3, 3) in the parent's frame
     tool_pos: np.ndarray                  # (N, 3)
     tool_quat: np.ndarray                 # (N, 4)
     contact: np.ndarray                   # (N, 3) the tool's contact point
     valid: np.ndarray                     # (N,) the tool sample was valid (else held)
     blend: dict[str, np.ndarray] = field(default_factory=dict)
     posture: dict[str, np.ndarray] = field(default_factory=dict)
-    hand_targets: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    hand_targets: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # (N,3), (N,3,3)
     arm_q: dict[str, np.ndarray] = field(default_factory=dict)            # (N, 7) per side
     hand_pos_err: dict[str, np.ndarray] = field(default_factory=dict)     # (N,) m
     hand_rot_err: dict[str, np.ndarray] = field(default_factory=dict)     # (N,) rad
     reachable: dict[str, np.ndarray] = field(default_factory=dict)        # (N,) bool
     ik_weight: dict[str, np.ndarray] = field(default_factory=dict)        # (N,)
 
+    @cached_property
+    def rotations(self) -> np.ndarray:
+        """World rotations (N, J, 4), x y z w."""
+        return matrix_to_quat(self.world_matrices)
+
+    @cached_property
+    def local_rotations(self) -> np.ndarray:
+        """Local rotations (N, J, 4), x y z w."""
+        return matrix_to_quat(self.local_matrices)
+
     def position(self, joint: str) -> np.ndarray:
         return self.positions[:, self.skeleton.index(joint)]
 
     def rotation(self, joint: str) -> np.ndarray:
-        return self.rotations[:, self.skeleton.index(joint)]
+        """World quaternion (N, 4) of a joint."""
+        return matrix_to_quat(self.world_matrices[:, self.skeleton.index(joint)])
+
+    def hand_target_quat(self, side: str) -> np.ndarray:
+        return matrix_to_quat(self.hand_targets[side][1])
 
     def __len__(self) -> int:
         return self.positions.shape[0]
@@ -67,6 +89,26 @@ def arm_chains(skel: Skeleton) -> dict[str, ArmChain]:
     }
 
 
+class HandTargets:
+    """Grip offsets of a profile as arrays: tool pose (N, 3), (N, 3, 3) → every hand at once."""
+
+    def __init__(self, profile: ToolProfile) -> None:
+        skel = profile.skeleton
+        self.sides = profile.hands
+        self.grip_pos = np.stack([profile.grips[s].position for s in self.sides])          # (H, 3)
+        self.grip_rot = quat_to_matrix(np.stack([profile.grips[s].rotation for s in self.sides]))
+        # The wrist centre sits `hand` along the hand frame's +z from the grip point.
+        self.hand_len = np.array([skel.length(SIDE_PREFIX[s] + "hand") for s in self.sides])[:, None]
+        self.contact = profile.tool.contact
+
+    def __call__(self, tool_pos: np.ndarray, tool_rot: np.ndarray):
+        hands = tool_pos[:, None] + np.einsum("nij,hj->nhi", tool_rot, self.grip_pos)
+        rots = tool_rot[:, None] @ self.grip_rot
+        wrists = hands + self.hand_len * rots[..., :, 2]
+        contact = tool_pos + tool_rot @ self.contact
+        return hands, rots, wrists, contact
+
+
 class Animator:
     """Blend + arm IK for one tool profile."""
 
@@ -76,6 +118,10 @@ class Animator:
         self.profile = profile
         self.skel = skel = profile.skeleton
         self.chains = arm_chains(skel)
+        self.targets = HandTargets(profile)
+        self.legs = LegSolver(skel)
+        self.upper_blend = ClipBlend(profile.poses[profile.upper.pose_min], profile.poses[profile.upper.pose_max])
+        self.lower_blend = ClipBlend(profile.poses[profile.lower.pose_min], profile.poses[profile.lower.pose_max])
         self.upper_w = upper_body_weights(skel, {"spine1": profile.lumbar_upper_weight})
         self.rest_pelvis = skel.offsets[0].copy()
         self.foot_rot = np.stack([axis_rotation(np.array([0, 0, 1.0]), y) for y in profile.foot_yaw])
@@ -85,6 +131,7 @@ class Animator:
         self.swivel_step, self.swivel_return_halflife = swivel_step, swivel_return_halflife
         self._arm_idx = {s: skel.indices([p + "shoulder", p + "elbow", p + "wrist"]) for s, p in SIDE_PREFIX.items()}
         self._clav_idx = {s: skel.index(p + "clavicle") for s, p in SIDE_PREFIX.items()}
+        self._hand_idx = skel.indices([SIDE_PREFIX[s] + "hand" for s in profile.hands])
         self.reset()
 
     def reset(self) -> None:
@@ -98,14 +145,17 @@ class Animator:
 
     def _hold_invalid(self, pos, quat, valid):
         """Forward-fill invalid samples with the last valid pose (the avatar holds)."""
+        if valid.all():
+            self._last_tool = (pos[-1].copy(), quat[-1].copy())
+            return pos, quat
         pos, quat = pos.copy(), quat.copy()
         last = self._last_tool
-        for i in np.flatnonzero(~valid) if not valid.all() else ():
-            if i > 0:
-                pos[i], quat[i] = pos[i - 1], quat[i - 1]
+        for i in range(len(valid)):
+            if valid[i]:
+                last = (pos[i].copy(), quat[i].copy())
             elif last is not None:
                 pos[i], quat[i] = last
-        self._last_tool = (pos[-1].copy(), quat[-1].copy()) if valid.any() or last is None else last
+        self._last_tool = last
         return pos, quat
 
     def animate(self, tool_pos, tool_quat, t, *, valid=None,
@@ -127,12 +177,7 @@ class Animator:
         self._last_t = float(t[-1])
 
         # S102: hand targets from the grips.
-        targets = {s: hand_pose(tool_pos, tool_quat, prof.grips[s]) for s in prof.hands}
-        hand_len = {s: skel.length(SIDE_PREFIX[s] + "hand") for s in prof.hands}
-        hands = np.stack([targets[s][0] for s in prof.hands], axis=1)
-        wrists = np.stack([targets[s][0] + hand_len[s] * quat_to_matrix(targets[s][1])[..., :, 2]
-                           for s in prof.hands], axis=1)
-        contact = tool_point(tool_pos, tool_quat, prof.tool.contact)
+        hands, hand_rot, wrists, contact = self.targets(tool_pos, quat_to_matrix(tool_quat))
 
         # S104: blend parameters → posture parameters, smoothed over time.
         points = blend_points(wrists, hands, contact, tool_pos)
@@ -147,56 +192,52 @@ class Animator:
 
         # S105: blend each half between its extremes, join at the lumbar spine, plant the feet.
         u, lo = prof.upper, prof.lower
-        upper = blend_clips(prof.poses[u.pose_min], prof.poses[u.pose_max],
-                            blend_ratio(posture[u.param], u.p_min, u.p_max), t)
-        lower = blend_clips(prof.poses[lo.pose_min], prof.poses[lo.pose_max],
-                            blend_ratio(posture[lo.param], lo.p_min, lo.p_max), t)
-        root_off, quats = join_halves(lower, upper, self.upper_w)
-        local = quat_to_matrix(quats)
-        root = self.rest_pelvis + root_off
-        plant_feet(skel, root, local, np.broadcast_to(prof.ankles, (n, 2, 3)),
-                   np.broadcast_to(self.foot_rot, (n, 2, 3, 3)))
+        _, q_upper = self.upper_blend(blend_ratio(posture[u.param], u.p_min, u.p_max), t)
+        root_off, q_lower = self.lower_blend(blend_ratio(posture[lo.param], lo.p_min, lo.p_max), t)
+        local = quat_to_matrix(join_halves(q_lower, q_upper, self.upper_w))
+        root = self.legs.plant(self.rest_pelvis + root_off, local, np.broadcast_to(prof.ankles, (n, 2, 3)),
+                               np.broadcast_to(self.foot_rot, (n, 2, 3, 3)))
         pos, rot = forward_kinematics(skel, root, local)
 
-        # S106: arm IK from the trunk-placed shoulders, in each clavicle's frame.
-        pose = BodyPose(skel, pos, rot, quats, tool_pos, tool_quat, contact, valid, blend, posture, targets)
-        for side in prof.hands:
-            self._solve_arm(side, pose, local, rot, pos, targets[side], gripping, dt)
+        # S106: arm IK from the trunk-placed shoulders, in each clavicle's frame; then the rest.
+        pose = BodyPose(skel, pos, rot, local, tool_pos, tool_quat, contact, valid, blend, posture)
+        for h, side in enumerate(prof.hands):
+            pose.hand_targets[side] = (hands[:, h], hand_rot[:, h])
+            self._solve_arm(side, pose, hands[:, h], hand_rot[:, h], gripping, dt)
         pos, rot = forward_kinematics(skel, root, local)
-        pose.positions, pose.rotations = pos, matrix_to_quat(rot)
-        pose.local_rotations = matrix_to_quat(local)
-        for side in prof.hands:
-            hp, hq = targets[side]
-            j = skel.index(SIDE_PREFIX[side] + "hand")
-            pose.hand_pos_err[side] = np.linalg.norm(pos[:, j] - hp, axis=-1)
-            pose.hand_rot_err[side] = quat_angle(pose.rotations[:, j], hq)
+        pose.positions, pose.world_matrices = pos, rot
+        err_p = np.sqrt(np.sum((pos[:, self._hand_idx] - hands) ** 2, axis=-1))
+        err_r = rotation_angle(rot[:, self._hand_idx], hand_rot)
+        for h, side in enumerate(prof.hands):
+            pose.hand_pos_err[side], pose.hand_rot_err[side] = err_p[:, h], err_r[:, h]
         return pose
 
     def _ik_weights(self, side: str, gripping, n: int, dt: np.ndarray) -> np.ndarray:
         """Per-frame IK weight of a hand: eases (exponentially) toward 1 while gripping, 0 if not."""
         goal = np.ones(n) if gripping is None or side not in gripping else np.asarray(gripping[side], float)
-        if self.ik_weight_halflife <= 0.0:
+        cur = self._weights.get(side, 1.0)
+        if self.ik_weight_halflife <= 0.0 or (cur == 1.0 and goal.min() == 1.0):
             self._weights[side] = float(goal[-1])
             return goal
         k = 1.0 - np.exp(-np.log(2.0) * dt / self.ik_weight_halflife)
         w = np.empty(n)
-        cur = self._weights.get(side, 1.0)
-        for i in range(n):
-            cur += (goal[i] - cur) * k[i]
+        for i, (g, ki) in enumerate(zip(goal.tolist(), k.tolist())):
+            cur += (g - cur) * ki
             w[i] = cur
         self._weights[side] = cur
         return w
 
-    def _solve_arm(self, side, pose: BodyPose, local, rot, pos, target, gripping, dt) -> None:
+    def _solve_arm(self, side, pose: BodyPose, hand_pos, hand_rot, gripping, dt) -> None:
         chain = self.chains[side]
         i_sh, i_el, i_wr = self._arm_idx[side]
+        pos, rot, local = pose.positions, pose.world_matrices, pose.local_matrices
         r_clav_t = np.swapaxes(rot[:, self._clav_idx[side]], -1, -2)
-        hp, hq = target
-        p_local = (r_clav_t @ (hp - pos[:, i_sh])[..., None])[..., 0]
-        r_local = r_clav_t @ quat_to_matrix(hq)
-        q, swivel, reachable = self._continuous_ik(side, chain, p_local, r_local, dt)
+        p_local = (r_clav_t @ (hand_pos - pos[:, i_sh])[..., None])[..., 0]
+        r_local = r_clav_t @ hand_rot
+        q, reachable = self._continuous_ik(side, chain, p_local, r_local, dt)
         w = self._ik_weights(side, gripping, q.shape[0], dt)
-        q = q * w[:, None]
+        if w.min() < 1.0:
+            q = q * w[:, None]
         local[:, i_sh], local[:, i_el], local[:, i_wr] = segment_rotations(chain, q)
         pose.arm_q[side] = q
         pose.reachable[side] = reachable
@@ -212,21 +253,30 @@ class Animator:
         between neighbouring frames, yet return to the natural elbow when the hand allows.
         """
         tol = dict(tol_pos=self.tol_pos, tol_rot=self.tol_rot)
-        res = solve_arm_ik(chain, p_local, r_local, **tol)
-        q, swivel, reachable = res.q.copy(), res.swivel.copy(), res.reachable.copy()
-        keep = np.exp(-np.log(2.0) * dt / self.swivel_return_halflife)
         prev_q, prev_s = self._q_prev.get(side), self._swivel_prev.get(side)
-        for i in range(q.shape[0]):
-            if prev_q is not None:
-                pref = prev_s * keep[i]
-                same_branch = np.cos(q[i, 1]) * np.cos(prev_q[1]) > 0.0
-                if not (same_branch and abs(_wrap(swivel[i] - pref)) < self.swivel_step):
-                    r = solve_arm_ik(chain, p_local[i:i + 1], r_local[i:i + 1], q_seed=prev_q[None],
-                                     swivel_seed=np.array([pref]), **tol)
-                    q[i], swivel[i], reachable[i] = r.q[0], r.swivel[0], r.reachable[0]
-            prev_q, prev_s = q[i], swivel[i]
-        self._q_prev[side], self._swivel_prev[side] = prev_q.copy(), float(prev_s)
-        return q, swivel, reachable
+        n = p_local.shape[0]
+        if n == 1 and prev_q is not None:
+            res = solve_arm_ik(chain, p_local, r_local, q_seed=prev_q[None],
+                               swivel_seed=np.array([prev_s * np.exp(-np.log(2.0) * dt[0] / self.swivel_return_halflife)]), **tol)
+            q, swivel, reachable = res.q, res.swivel, res.reachable
+        else:
+            res = solve_arm_ik(chain, p_local, r_local, **tol)
+            q, swivel, reachable = res.q.copy(), res.swivel.copy(), res.reachable.copy()
+            keep = np.exp(-np.log(2.0) * dt / self.swivel_return_halflife).tolist()
+            cos_q2 = np.cos(q[:, 1]).tolist()
+            sw = swivel.tolist()
+            for i in range(n):
+                if prev_q is not None:
+                    pref = prev_s * keep[i]
+                    same_branch = cos_q2[i] * np.cos(prev_q[1]) > 0.0
+                    if not (same_branch and abs(_wrap(sw[i] - pref)) < self.swivel_step):
+                        r = solve_arm_ik(chain, p_local[i:i + 1], r_local[i:i + 1], q_seed=prev_q[None],
+                                         swivel_seed=np.array([pref]), **tol)
+                        q[i], swivel[i], reachable[i] = r.q[0], r.swivel[0], r.reachable[0]
+                        sw[i] = float(r.swivel[0])
+                prev_q, prev_s = q[i], sw[i]
+        self._q_prev[side], self._swivel_prev[side] = q[-1].copy(), float(swivel[-1])
+        return q, reachable
 
 
 def _wrap(a: float) -> float:

@@ -1,8 +1,8 @@
 """The IK-only baseline: the contrast the method is built on (METHOD.md, "The problem").
 
 No blending: the whole upper body is one kinematic tree solved by damped least squares (the same
-SR-inverse) toward the hand targets — pelvis translation, three spine joints and both 7-DoF arms,
-legs rigid under the pelvis. This is what "driving the whole body with IK from the tool" does: the
+SR-inverse) toward the hand targets — horizontal pelvis translation, three spine joints and both 7-DoF
+arms, legs rigid under the pelvis. This is what "driving the whole body with IK from the tool" does: the
 trunk bends and the pelvis slides wherever the hands pull it, so the person looks dragged.
 
 Each frame starts from the rest pose (batched over all frames at once, so no frame depends on the
@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .animator import SIDE_PREFIX, BodyPose, arm_chains
+from .animator import SIDE_PREFIX, BodyPose, arm_chains, rotation_angle
 from .arm import arm_jacobian, segment_rotations
 from .grip import hand_pose, tool_point
 from .profile import ToolProfile
-from .rotations import matrix_to_quat, quat_angle, quat_from_rotvec, quat_to_matrix, rotation_log
+from .rotations import cross, quat_from_rotvec, quat_to_matrix, rotation_log
 from .skeleton import forward_kinematics, rest_local_rotations
 
 SPINE = ("spine1", "spine2", "spine3")
@@ -27,7 +27,7 @@ SPINE = ("spine1", "spine2", "spine3")
 class IKOnlyAnimator:
     """Whole-upper-body damped least-squares IK to the grips, no posture blending."""
 
-    def __init__(self, profile: ToolProfile, *, iterations: int = 40, damping: float = 1e-3,
+    def __init__(self, profile: ToolProfile, *, iterations: int = 60, damping: float = 1e-3,
                  root_cost: float = 6.0) -> None:
         self.profile = profile
         self.skel = profile.skeleton
@@ -73,7 +73,7 @@ class IKOnlyAnimator:
             jw = jac * self.inv_w
             a = jw @ np.swapaxes(jac, -1, -2) + self.damping * np.eye(jac.shape[1])
             dx = (jw.swapaxes(-1, -2) @ np.linalg.solve(a, e[..., None]))[..., 0]
-            root = root + dx[:, :3]
+            root[:, :2] += dx[:, :2]
             for k, j in enumerate(spine_idx):
                 delta = quat_to_matrix(quat_from_rotvec(dx[:, 3 + 3 * k: 6 + 3 * k]))
                 r_par = rot[:, skel.parents[j]]
@@ -82,15 +82,14 @@ class IKOnlyAnimator:
             for k, s in enumerate(hands):
                 q[s] = np.clip(q[s] + dx[:, off + 7 * k: off + 7 * k + 7], lo[s], hi[s])
 
-        quats = matrix_to_quat(rot)
-        pose = BodyPose(skel, pos, quats, matrix_to_quat(local), tool_pos, tool_quat,
+        pose = BodyPose(skel, pos, rot, local, tool_pos, tool_quat,
                         tool_point(tool_pos, tool_quat, prof.tool.contact),
-                        np.ones(n, bool) if valid is None else np.asarray(valid, bool),
-                        hand_targets=targets)
+                        np.ones(n, bool) if valid is None else np.asarray(valid, bool))
         for k, s in enumerate(hands):
+            pose.hand_targets[s] = (t_pos[:, k], t_rot[:, k])
             pose.arm_q[s] = q[s]
-            pose.hand_pos_err[s] = np.linalg.norm(pos[:, hand_idx[k]] - targets[s][0], axis=-1)
-            pose.hand_rot_err[s] = quat_angle(quats[:, hand_idx[k]], targets[s][1])
+            pose.hand_pos_err[s] = np.linalg.norm(pos[:, hand_idx[k]] - t_pos[:, k], axis=-1)
+            pose.hand_rot_err[s] = rotation_angle(rot[:, hand_idx[k]], t_rot[:, k])
             pose.reachable[s] = pose.hand_pos_err[s] < 1e-3
             pose.ik_weight[s] = np.ones(n)
         return pose
@@ -99,16 +98,16 @@ class IKOnlyAnimator:
         """Rows: each hand's (linear, angular) error; columns: pelvis xyz, spine rotation vectors
         (world-frame increments at each joint), then each arm's 7 joints."""
         n, hands = pos.shape[0], self.profile.hands
-        cols = 3 + 3 * len(spine_idx) + 7 * len(hands)
+        cols = 3 + 3 * len(spine_idx) + 7 * len(hands)  # pelvis z stays: its column is zero
         jac = np.zeros((n, 6 * len(hands), cols))
         eye = np.eye(3)
         for k, s in enumerate(hands):
             r0 = 6 * k
-            jac[:, r0:r0 + 3, 0:3] = eye
+            jac[:, r0:r0 + 2, 0:2] = eye[:2, :2]
             for m, j in enumerate(spine_idx):
                 lever = p_h[:, k] - pos[:, j]
                 c = 3 + 3 * m
-                jac[:, r0:r0 + 3, c:c + 3] = np.cross(eye[None], lever[:, None, :]).swapaxes(-1, -2)
+                jac[:, r0:r0 + 3, c:c + 3] = cross(eye[None], lever[:, None, :]).swapaxes(-1, -2)
                 jac[:, r0 + 3:r0 + 6, c:c + 3] = eye
             r_c = rot[:, clav_idx[s]]
             ja = arm_jacobian(self.chains[s], q[s])

@@ -9,13 +9,15 @@ halves are joined with per-joint weights (the lumbar spine shares both).
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 from typing import Mapping, Sequence
 
 import numpy as np
 
 from .errors import ConfigError
-from .rotations import quat_from_rotvec, quat_slerp
+from .rotations import quat_conj, quat_from_rotvec, quat_mul, quat_slerp, quat_to_rotvec
 from .skeleton import LOWER_BODY, UPPER_BODY, Skeleton
 
 
@@ -96,14 +98,31 @@ def blend_ratio(p: np.ndarray, p_min: float, p_max: float) -> np.ndarray:
     return np.clip((np.asarray(p, dtype=float) - p_min) / (p_max - p_min), 0.0, 1.0)
 
 
-def blend_clips(a: Clip, b: Clip, r: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The pose between clips a (r=0) and b (r=1) at time t: root lerp, per-joint slerp."""
-    ra, qa = a.sample(t)
-    rb, qb = b.sample(t)
-    r = np.asarray(r, dtype=float)
-    root = ra + (rb - ra) * r[:, None]
-    quats = quat_slerp(qa, qb, np.broadcast_to(r[:, None], qa.shape[:2]))
-    return root, quats
+class ClipBlend:
+    """The pose between clips a (r=0) and b (r=1): root lerp, per-joint slerp.
+
+    For two static poses the slerp is precomputed as a ⊗ exp(r · log(a⁻¹ ⊗ b)), so a frame costs
+    a handful of array operations; looping clips are sampled and slerped frame by frame.
+    """
+
+    def __init__(self, a: Clip, b: Clip) -> None:
+        self.a, self.b = a, b
+        self.static = a.rotations.shape[0] == 1 and b.rotations.shape[0] == 1
+        if self.static:
+            self.qa = a.rotations[0]
+            self.log_ab = quat_to_rotvec(quat_mul(quat_conj(self.qa), b.rotations[0]))
+            self.root_a = a.root_offset[0]
+            self.root_ab = b.root_offset[0] - a.root_offset[0]
+
+    def __call__(self, r: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Root offsets (N, 3) and local quaternions (N, J, 4) at ratios r (N,), times t (N,)."""
+        r = np.asarray(r, dtype=float)
+        if self.static:
+            quats = quat_mul(self.qa, quat_from_rotvec(r[:, None, None] * self.log_ab))
+            return self.root_a + r[:, None] * self.root_ab, quats
+        ra, qa = self.a.sample(t)
+        rb, qb = self.b.sample(t)
+        return ra + (rb - ra) * r[:, None], quat_slerp(qa, qb, np.broadcast_to(r[:, None], qa.shape[:2]))
 
 
 def upper_body_weights(skel: Skeleton, overrides: Mapping[str, float] | None = None) -> np.ndarray:
@@ -126,13 +145,18 @@ def upper_body_weights(skel: Skeleton, overrides: Mapping[str, float] | None = N
     return w
 
 
-def join_halves(lower: tuple[np.ndarray, np.ndarray], upper: tuple[np.ndarray, np.ndarray],
-                upper_weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Trunk pose from the two halves: per-joint slerp(lower, upper, w_j); root from the lower half."""
-    root_l, q_l = lower
-    _, q_u = upper
-    w = np.broadcast_to(upper_weight, q_l.shape[:2])
-    return root_l, quat_slerp(q_l, q_u, w)
+def join_halves(q_lower: np.ndarray, q_upper: np.ndarray, upper_weight: np.ndarray) -> np.ndarray:
+    """Trunk pose (N, J, 4) from the two halves: per joint slerp(lower, upper, w_j).
+
+    Joints with w = 0 or 1 are copied; only those that share both halves (the lumbar spine) are
+    interpolated.
+    """
+    out = np.where(upper_weight[:, None] >= 1.0, q_upper, q_lower)
+    shared = np.flatnonzero((upper_weight > 0.0) & (upper_weight < 1.0))
+    if shared.size:
+        out[:, shared] = quat_slerp(q_lower[:, shared], q_upper[:, shared],
+                                    np.broadcast_to(upper_weight[shared], (out.shape[0], shared.size)))
+    return out
 
 
 def critically_damped(targets: np.ndarray, dt: np.ndarray, halflife: float,
@@ -141,25 +165,26 @@ def critically_damped(targets: np.ndarray, dt: np.ndarray, halflife: float,
     """Critically damped spring following `targets` (N, K) frame by frame.
 
     Exact integration of x'' = −2y x' − y² (x − g) over each step with y = 2 ln2 / halflife
-    (Holden, "Spring-It-On", 2021). Returns the smoothed
-    values (N, K) and the final state (x, v) to carry into the next call. A jump in the target
-    therefore never snaps the trunk.
+    (Holden, "Spring-It-On", 2021). Returns the smoothed values (N, K) and the final state (x, v)
+    to carry into the next call. A jump in the target therefore never snaps the trunk. The loop
+    runs on Python floats: a recurrence over a few channels is cheaper so than as array calls.
     """
     targets = np.asarray(targets, dtype=float)
     n, k = targets.shape
     dt = np.broadcast_to(np.asarray(dt, dtype=float), (n,))
-    x = targets[0].copy() if x0 is None else np.array(x0, dtype=float)
-    v = np.zeros(k) if v0 is None else np.array(v0, dtype=float)
-    out = np.empty_like(targets)
     if halflife <= 0.0:
         return targets.copy(), targets[-1].copy(), np.zeros(k)
-    y = 2.0 * np.log(2.0) / halflife
-    decay = np.exp(-y * dt)
-    for i in range(n):
-        j0 = x - targets[i]
-        j1 = v + j0 * y
-        e, h = decay[i], dt[i]
-        x = e * (j0 + j1 * h) + targets[i]
-        v = e * (v - j1 * y * h)
-        out[i] = x
-    return out, x, v
+    y = 2.0 * math.log(2.0) / halflife
+    xs = (targets[0] if x0 is None else np.asarray(x0, dtype=float)).tolist()
+    vs = [0.0] * k if v0 is None else np.asarray(v0, dtype=float).tolist()
+    out = np.empty_like(targets)
+    rows = targets.tolist()
+    for i, (g, h) in enumerate(zip(rows, dt.tolist())):
+        e = math.exp(-y * h)
+        for c in range(k):
+            j0 = xs[c] - g[c]
+            j1 = vs[c] + j0 * y
+            xs[c] = e * (j0 + j1 * h) + g[c]
+            vs[c] = e * (vs[c] - j1 * y * h)
+        out[i] = xs
+    return out, np.array(xs), np.array(vs)

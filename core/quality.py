@@ -10,7 +10,6 @@ from .animator import SIDE_PREFIX, Animator, BodyPose, arm_chains
 from .baseline import IKOnlyAnimator
 from .motions import motion
 from .profile import ToolProfile
-from .rotations import quat_to_matrix
 from .skeleton import joint_range_violation_deg
 
 
@@ -32,7 +31,7 @@ def frame_metrics(pose: BodyPose, dt: float) -> dict[str, np.ndarray]:
         arm_count, arm_excess = arm_count + c, np.maximum(arm_excess, e)
         p = SIDE_PREFIX[side]
         flips.append(m.elbow_flips(pose.position(p + "shoulder"), pose.position(p + "elbow"), pose.position(p + "wrist")))
-    trunk_count, trunk_excess_deg = joint_range_violation_deg(skel, quat_to_matrix(pose.local_rotations))
+    trunk_count, trunk_excess_deg = joint_range_violation_deg(skel, pose.local_matrices)
     angles = m.trunk_angles(rot, names)
     out = {
         "hand_pos_err": np.stack([pose.hand_pos_err[h] for h in hands], -1),

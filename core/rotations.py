@@ -25,21 +25,53 @@ def quat_conj(q: np.ndarray) -> np.ndarray:
     return np.concatenate([-q[..., :3], q[..., 3:]], axis=-1)
 
 
+def _bilinear_tensors() -> tuple[np.ndarray, np.ndarray]:
+    """Constant tensors that make the Hamilton product and the rotation matrix one matmul each.
+
+    (a ⊗ b)_k = Σ_ij a_i b_j M_ijk and R(q)_kl = Σ_ij q_i q_j T_ijkl (for unit q), so both are an
+    outer product followed by a (16 → 4) or (16 → 9) matrix product: two numpy calls instead of
+    dozens, which is what a one-frame live call pays for.
+    """
+    e = np.eye(4)
+
+    def mul(a, b):
+        ax, ay, az, aw = a
+        bx, by, bz, bw = b
+        return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                         aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
+
+    def mat(q):  # homogeneous form, equal to the rotation matrix for |q| = 1
+        x, y, z, w = q
+        return np.array([[w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                         [2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)],
+                         [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z]])
+
+    m = np.array([[mul(e[i], e[j]) for j in range(4)] for i in range(4)]).reshape(16, 4)
+    t = np.array([[(mat(e[i] + e[j]) - mat(e[i]) - mat(e[j])) / 2 if i != j else mat(e[i])
+                   for j in range(4)] for i in range(4)]).reshape(16, 9)
+    return m, t
+
+
+_MUL16, _MAT16 = _bilinear_tensors()
+
+
+def _outer16(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return (a[..., :, None] * b[..., None, :]).reshape(np.broadcast_shapes(a.shape, b.shape)[:-1] + (16,))
+
+
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a ⊗ b (apply b, then a)."""
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ],
-        axis=-1,
-    )
+    return _outer16(np.asarray(a, dtype=float), np.asarray(b, dtype=float)) @ _MUL16
+
+
+_LEVI_CIVITA = np.zeros((3, 3, 3))
+_LEVI_CIVITA[0, 1, 2] = _LEVI_CIVITA[1, 2, 0] = _LEVI_CIVITA[2, 0, 1] = 1.0
+_LEVI_CIVITA[0, 2, 1] = _LEVI_CIVITA[2, 1, 0] = _LEVI_CIVITA[1, 0, 2] = -1.0
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b over the last axis, (a × b)_i = ε_ijk a_j b_k: one call, where np.cross makes many."""
+    return np.einsum("ijk,...j,...k->...i", _LEVI_CIVITA, a, b)
 
 
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -47,8 +79,8 @@ def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=float)
     v = np.asarray(v, dtype=float)
     u = q[..., :3]
-    t = 2.0 * np.cross(u, v)
-    return v + q[..., 3:4] * t + np.cross(u, t)
+    t = 2.0 * cross(u, v)
+    return v + q[..., 3:4] * t + cross(u, t)
 
 
 def quat_from_axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
@@ -106,19 +138,7 @@ def quat_slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrix (…, 3, 3) of unit quaternions (…, 4)."""
     q = np.asarray(q, dtype=float)
-    x, y, z, w = np.moveaxis(q, -1, 0)
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
-    m = np.stack(
-        [
-            1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
-            2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
-            2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy),
-        ],
-        axis=-1,
-    )
-    return m.reshape(q.shape[:-1] + (3, 3))
+    return (_outer16(q, q) @ _MAT16).reshape(q.shape[:-1] + (3, 3))
 
 
 def matrix_to_quat(m: np.ndarray) -> np.ndarray:
@@ -154,6 +174,16 @@ def axis_rotation(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return np.eye(3) + s * k + (1.0 - c) * (k @ k)
 
 
+def axes_rotations(axes: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """Rodrigues for K fixed unit axes (K, 3) at once: matrices (…, K, 3, 3) for angles (…, K)."""
+    axes = np.asarray(axes, dtype=float)
+    k = np.zeros(axes.shape[:-1] + (3, 3))
+    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -axes[..., 2], axes[..., 1], -axes[..., 0]
+    k = k - np.swapaxes(k, -1, -2)
+    angles = np.asarray(angles, dtype=float)[..., None, None]
+    return np.eye(3) + np.sin(angles) * k + (1.0 - np.cos(angles)) * (k @ k)
+
+
 def rotation_log(m: np.ndarray) -> np.ndarray:
     """Rotation vector of matrices (…, 3, 3), robust near 0 and π."""
     return quat_to_rotvec(matrix_to_quat(m))
@@ -166,5 +196,5 @@ def look_rotation(forward: np.ndarray, up: np.ndarray) -> np.ndarray:
     u = np.asarray(up, dtype=float)
     u = u - np.sum(u * f, axis=-1, keepdims=True) * f
     u = u / np.linalg.norm(u, axis=-1, keepdims=True)
-    left = np.cross(u, f)
+    left = cross(u, f)
     return np.stack([f, left, u], axis=-1)

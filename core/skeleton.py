@@ -77,7 +77,7 @@ class Skeleton:
     parents: np.ndarray
     offsets: np.ndarray
     stature: float
-    levels: tuple[tuple[np.ndarray, np.ndarray], ...] = field(repr=False)
+    jumps: tuple[np.ndarray, ...] = field(repr=False)
 
     def index(self, name: str) -> int:
         try:
@@ -122,34 +122,37 @@ def build_skeleton(stature: float = DEFAULT_STATURE) -> Skeleton:
     names = tuple(n for n, _, _ in _LAYOUT)
     parents = np.array([-1 if p is None else names.index(p) for _, p, _ in _LAYOUT], dtype=int)
     offsets = np.array([o for _, _, o in _LAYOUT], dtype=float) * stature
-    depth = np.zeros(len(names), dtype=int)
-    for j, p in enumerate(parents):
-        depth[j] = 0 if p < 0 else depth[p] + 1
-    levels = tuple(
-        (np.flatnonzero(depth == d), parents[depth == d]) for d in range(1, int(depth.max()) + 1)
-    )
-    return Skeleton(names, parents, offsets, float(stature), levels)
+    # Ancestor tables for pointer-jumping FK: round k composes with the 2^k-th ancestor; index J
+    # stands for the world (the root's parent), which is its own ancestor.
+    j = len(names)
+    anc = np.append(np.where(parents < 0, j, parents), j)
+    jumps = []
+    while (anc[:j] != j).any():
+        jumps.append(anc[:j].copy())
+        anc = anc[anc]
+    return Skeleton(names, parents, offsets, float(stature), tuple(jumps))
 
 
-def forward_kinematics(
-    skel: Skeleton, root_pos: np.ndarray, local_rot: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def forward_kinematics(skel: Skeleton, root_pos: np.ndarray, local_rot: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """World joint positions (N, J, 3) and rotations (N, J, 3, 3).
 
     `root_pos` (N, 3) is the pelvis position, `local_rot` (N, J, 3, 3) each joint's rotation in its
-    parent's frame (the pelvis's in the world). p_j = p_parent + R_parent · offset_j,
-    R_j = R_parent · L_j, evaluated one tree level at a time (all joints of a depth at once).
+    parent's frame (the pelvis's in the world): T_j = T_parent · [L_j | offset_j]. Evaluated by
+    pointer jumping over the tree (each round composes every joint's transform with that of its
+    current ancestor, then doubles the ancestor step), so a tree of depth D costs ⌈log₂(D + 1)⌉
+    batched 4×4 products however many joints it has, instead of one round per level.
     """
-    n = local_rot.shape[0]
-    rot = np.empty_like(local_rot)
-    pos = np.empty((n, skel.n_joints, 3))
-    rot[:, 0] = local_rot[:, 0]
-    pos[:, 0] = root_pos
-    for idx, par in skel.levels:
-        rp = rot[:, par]
-        rot[:, idx] = rp @ local_rot[:, idx]
-        pos[:, idx] = pos[:, par] + (rp @ skel.offsets[idx][..., None])[..., 0]
-    return pos, rot
+    n, j = local_rot.shape[:2]
+    t = np.zeros((n, j + 1, 4, 4))
+    t[:, :j, :3, :3] = local_rot
+    t[:, :j, :3, 3] = skel.offsets
+    t[:, 0, :3, 3] = root_pos
+    t[:, :, 3, 3] = 1.0
+    t[:, j, :3, :3] = np.eye(3)          # index j: the world, an identity ancestor
+    for anc in skel.jumps:
+        t[:, :j] = t[:, anc] @ t[:, :j]
+    return t[:, :j, :3, 3], t[:, :j, :3, :3]
 
 
 def rest_local_rotations(skel: Skeleton, n: int = 1) -> np.ndarray:

@@ -1,0 +1,83 @@
+"""Base-pose clips, the half-body blend and posture smoothing."""
+
+import numpy as np
+import pytest
+
+from toolpuppet.core.blend import (
+    ClipBlend, blend_ratio, clip_from_config, critically_damped, join_halves, upper_body_weights,
+)
+from toolpuppet.core.errors import ConfigError
+from toolpuppet.core.rotations import quat_angle, quat_from_rotvec
+from toolpuppet.core.skeleton import build_skeleton
+
+SKEL = build_skeleton()
+
+
+def test_ratio_is_clamped_linear():
+    np.testing.assert_allclose(blend_ratio(np.array([-1.0, 0.0, 0.5, 1.0, 3.0]), 0.0, 1.0), [0, 0, 0.5, 1, 1])
+    np.testing.assert_allclose(blend_ratio(np.array([0.25]), -0.5, 1.0), [0.5])
+
+
+def test_static_blend_is_per_joint_slerp_with_root_lerp():
+    a = clip_from_config(SKEL, "a", {"rotvec_deg": {"spine2": [0, 40, 0]}, "root_offset": [0, 0, -0.2]})
+    b = clip_from_config(SKEL, "b", {"rotvec_deg": {"spine2": [0, -20, 0], "neck": [0, 0, 30]}})
+    root, q = ClipBlend(a, b)(np.array([0.0, 0.5, 1.0]), np.zeros(3))
+    j = SKEL.index("spine2")
+    expect = quat_from_rotvec(np.radians([[0, 40, 0], [0, 10, 0], [0, -20, 0]]))
+    assert np.all(quat_angle(q[:, j], expect) < 1e-9)
+    np.testing.assert_allclose(root[:, 2], [-0.2, -0.1, 0.0])
+    assert quat_angle(q[2, SKEL.index("neck")], quat_from_rotvec(np.radians([0, 0, 30]))) < 1e-9
+
+
+def test_looping_clip_samples_and_wraps():
+    c = clip_from_config(SKEL, "c", {"fps": 2.0, "frames": [
+        {"rotvec_deg": {"spine1": [0, 0, 0]}}, {"rotvec_deg": {"spine1": [0, 20, 0]}}]})
+    _, q = c.sample(np.array([0.0, 0.25, 0.5, 1.0]))
+    ang = np.degrees(quat_angle(q[:, SKEL.index("spine1")], np.array([0, 0, 0, 1.0])))
+    np.testing.assert_allclose(ang, [0, 10, 20, 0], atol=1e-9)
+    # a clip blended with a static pose goes through the generic path
+    s = clip_from_config(SKEL, "s", {"rotvec_deg": {}})
+    _, qb = ClipBlend(c, s)(np.array([0.0, 1.0]), np.array([0.5, 0.5]))
+    assert np.degrees(quat_angle(qb[0, SKEL.index("spine1")], np.array([0, 0, 0, 1.0]))) == pytest.approx(20)
+
+
+@pytest.mark.parametrize("cfg, key", [
+    ({"rotvec_deg": {"tail": [0, 0, 0]}}, "poses.p.rotvec_deg.tail"),
+    ({"rotvec_deg": {"neck": [0, 0]}}, "poses.p.rotvec_deg.neck"),
+    ({"root_offset": [0, 1]}, "poses.p.root_offset"),
+    ({"colour": "red"}, "poses.p.colour"),
+    ({"frames": []}, "poses.p.frames"),
+    ({"frames": [{}], "fps": -1}, "poses.p.fps"),
+])
+def test_bad_pose_config_names_the_key(cfg, key):
+    with pytest.raises(ConfigError) as e:
+        clip_from_config(SKEL, "p", cfg)
+    assert e.value.key == key
+
+
+def test_halves_join_with_a_shared_lumbar_spine():
+    w = upper_body_weights(SKEL, {"spine1": 0.5})
+    assert w[SKEL.index("spine1")] == 0.5
+    assert w[SKEL.index("spine3")] == 1.0 and w[SKEL.index("r_elbow")] == 1.0
+    assert w[SKEL.index("pelvis")] == 0.0 and w[SKEL.index("l_knee")] == 0.0
+    lower = np.tile(np.array([0, 0, 0, 1.0]), (1, SKEL.n_joints, 1))
+    upper = np.tile(quat_from_rotvec(np.radians([0, 30, 0])), (1, SKEL.n_joints, 1))
+    q = join_halves(lower, upper, w)
+    ang = np.degrees(quat_angle(q[0], lower[0]))
+    assert ang[SKEL.index("spine1")] == pytest.approx(15.0)
+    assert ang[SKEL.index("spine2")] == pytest.approx(30.0)
+    assert ang[SKEL.index("l_hip")] == pytest.approx(0.0)
+
+
+def test_posture_smoothing_never_snaps_and_settles():
+    n, dt = 240, 1 / 60
+    target = np.where(np.arange(n) < 30, 0.0, 1.0)[:, None]
+    out, x, v = critically_damped(target, np.full(n, dt), 0.1)
+    steps = np.abs(np.diff(out[:, 0]))
+    assert steps.max() < 0.2            # a unit jump spreads over many frames
+    assert np.all(out[:, 0] <= 1.0 + 1e-9)  # critically damped: no overshoot
+    assert out[-1, 0] == pytest.approx(1.0, abs=1e-3)
+    # the state carries across calls exactly
+    a, xa, va = critically_damped(target[:100], np.full(100, dt), 0.1)
+    b, _, _ = critically_damped(target[100:], np.full(n - 100, dt), 0.1, xa, va)
+    np.testing.assert_allclose(np.concatenate([a, b]), out, atol=1e-12)

@@ -1,0 +1,90 @@
+"""Tool profiles: every shipped one loads; a bad file is refused with file, key and reason."""
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from toolpuppet.app.profiles import CALIBRATION_DIR, load_profile, profile_names
+from toolpuppet.core.errors import ConfigError
+from toolpuppet.core.posture_map import FunctionMap, LearnedMap, TableMap
+
+
+def test_shipped_profiles_load_with_their_mapping_kinds():
+    assert set(profile_names()) >= {"drill", "hammer", "bat", "rag", "broom"}
+    kinds = {n: type(load_profile(n).posture) for n in profile_names()}
+    assert kinds["drill"] is TableMap
+    assert kinds["bat"] is FunctionMap and kinds["rag"] is FunctionMap
+    assert LearnedMap in kinds.values()
+    assert load_profile("bat").hands == ("left", "right")
+    assert load_profile("hammer").hands == ("right",)
+
+
+def test_patent_formulas_in_the_shipped_profiles():
+    bat = load_profile("bat")
+    L = np.array([0.0, 0.3, 1.2])
+    out = bat.posture({"L": L})
+    np.testing.assert_array_equal(out["twist"], 2 * np.arctan(L))
+    np.testing.assert_array_equal(out["offset"], (1 / 10) * (L / bat.constants["L0"]))
+    rag = load_profile("rag")
+    X, Z = np.array([-0.2, 0.1]), np.array([0.3, -0.4])
+    c = rag.constants
+    out = rag.posture({"X": X, "Z": Z})
+    np.testing.assert_array_equal(out["side_bend"], c["k"] * X)
+    np.testing.assert_array_equal(out["squat"], c["m"] * Z - c["n"] * X)
+
+
+def test_tool_argument_takes_a_path_too(tmp_path):
+    path = tmp_path / "mydrill.toml"
+    shutil.copy(CALIBRATION_DIR / "drill.toml", path)
+    assert load_profile(str(path)).name == "drill"
+    with pytest.raises(ConfigError, match="no tool profile named 'axe'.*drill"):
+        load_profile("axe")
+
+
+def _edit(tmp_path: Path, old: str, new: str, name: str = "drill") -> Path:
+    text = (CALIBRATION_DIR / f"{name}.toml").read_text()
+    assert old in text, old
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+@pytest.mark.parametrize("old, new, key, reason", [
+    ('kind = "drill"', 'kind = "chainsaw"', "tool.kind", "not one of"),
+    ("length = 0.30", 'length = "long"', "tool.length", "finite number"),
+    ("length = 0.30", "length = 9.0", "tool.length", "outside"),
+    ("contact = [0.26, 0.0, 0.09]", "contact = [0.26, 0.0]", "tool.contact", "3 finite numbers"),
+    ("[stance]", "[stance]\ncolour = 3", "stance.colour", "unknown key"),
+    ('param = "bend"', 'param = "lean"', "upper.param", "not an output"),
+    ('poses = ["stand", "squat"]', 'poses = ["stand", "crouch"]', "lower.poses", "not defined"),
+    ("range = [0.0, 1.0]", "range = [1.0, 0.0]", "lower.range", "max > min"),
+    ("schema = 1", "schema = 7", "schema", "newer"),
+    ('inputs = ["Z"]', 'inputs = ["Q"]', "posture.inputs", "not a blend parameter"),
+    ("bend  = [0.80, 0.62, 0.40, 0.10, -0.30]", "bend  = [0.80, 0.62]", "posture.table", ""),
+])
+def test_malformed_profile_names_file_key_and_reason(tmp_path, old, new, key, reason):
+    path = _edit(tmp_path, old, new)
+    with pytest.raises(ConfigError) as e:
+        load_profile(str(path))
+    assert e.value.file == str(path)
+    assert e.value.key.startswith(key), e.value
+    assert reason in e.value.reason
+    assert str(path) in str(e.value) and key in str(e.value)
+
+
+def test_missing_key_and_bad_toml(tmp_path):
+    path = _edit(tmp_path, 'name = "drill"\n', "")
+    with pytest.raises(ConfigError, match="name: missing required key"):
+        load_profile(str(path))
+    path = _edit(tmp_path, "[work]", "[work")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_profile(str(path))
+
+
+def test_bad_function_expression_is_refused_with_its_key(tmp_path):
+    path = _edit(tmp_path, 'twist = "2*atan(L)"', 'twist = "__import__(\'os\')"', name="bat")
+    with pytest.raises(ConfigError) as e:
+        load_profile(str(path))
+    assert e.value.key.startswith("posture.function.twist")
