@@ -1,0 +1,120 @@
+"""The method's quality bars, on every built-in motion of every shipped profile.
+
+Each profile's motion is animated for 10 s at 60 Hz by blend+IK and by the IK-only baseline; the
+assertions are the issue's: hands on the grip, joints in range, no pops or flips, planted feet,
+COM over the support polygon, and blend+IK more natural than IK-only.
+"""
+
+import numpy as np
+import pytest
+
+from toolpuppet.app.profiles import load_profile, profile_names
+from toolpuppet.core.animator import Animator
+from toolpuppet.core.metrics import summarise
+from toolpuppet.core.motions import MOTIONS, motion
+from toolpuppet.core.quality import frame_metrics, run_motion
+
+FPS = 60.0
+SECONDS = 10.0
+# Largest rotation any joint may turn between two frames at 60 Hz: 15° is 900°/s, above what the
+# hammer's downstroke needs and far below an elbow flip (≥ 45°).
+MAX_STEP_DEG = 15.0
+
+
+@pytest.fixture(scope="module", params=profile_names())
+def session(request):
+    profile = load_profile(request.param)
+    t, ours, base = run_motion(profile, seconds=SECONDS, fps=FPS)
+    return profile, t, ours, base, frame_metrics(ours, 1 / FPS), frame_metrics(base, 1 / FPS)
+
+
+def test_every_profile_has_a_builtin_motion():
+    for name in profile_names():
+        prof = load_profile(name)
+        assert prof.motions and all(m in MOTIONS for m in prof.motions)
+
+
+def test_hands_stay_on_the_grip(session):
+    _, _, ours, _, m, _ = session
+    assert np.nanmax(m["hand_pos_err"]) <= 1e-3
+    assert np.degrees(np.nanmax(m["hand_ang_err"])) <= 1.0
+    assert all(r.all() for r in ours.reachable.values())
+
+
+def test_no_nan_and_joints_inside_human_ranges(session):
+    _, _, ours, _, m, _ = session
+    assert np.all(np.isfinite(ours.positions)) and np.all(np.isfinite(ours.world_matrices))
+    assert m["limit_count"].sum() == 0
+    assert m["trunk_out_of_range_deg"].max() == 0.0
+
+
+def test_no_pop_and_no_elbow_flip(session):
+    _, _, _, _, m, _ = session
+    assert np.degrees(m["max_joint_step"].max()) <= MAX_STEP_DEG
+    assert not m["elbow_flips"].any()
+
+
+def test_feet_planted_and_balanced(session):
+    _, _, _, _, m, _ = session
+    assert m["foot_skate"].max() <= 1e-3
+    assert np.all(m["com_margin"] > 0.0)
+
+
+def test_blend_beats_ik_only_on_trunk_naturalness(session):
+    _, _, _, _, m, b = session
+    ours, base = summarise(m), summarise(b)
+    assert ours["com_margin_min_mm"] > base["com_margin_min_mm"]
+    assert ours["trunk_out_of_range_max_deg"] < base["trunk_out_of_range_max_deg"]
+    assert ours["foot_skate_max_mm"] < base["foot_skate_max_mm"]
+
+
+def test_live_frame_by_frame_matches_the_bars():
+    """One frame per call, as the live loop runs it: warm starts, no flips, hands on the grip."""
+    profile = load_profile("bat")
+    anim = Animator(profile)
+    t = np.arange(int(3 * FPS)) / FPS
+    pos, quat = motion(profile.motions[0])(t)
+    frames = [anim.animate(pos[i:i + 1], quat[i:i + 1], t[i:i + 1]) for i in range(len(t))]
+    err = max(max(f.hand_pos_err[s][0] for s in profile.hands) for f in frames)
+    assert err <= 1e-3
+    q = np.array([np.concatenate([f.arm_q[s][0] for s in profile.hands]) for f in frames])
+    assert np.degrees(np.abs(np.diff(q, axis=0)).max()) <= MAX_STEP_DEG
+
+
+def test_unreachable_tool_gives_a_finite_flagged_arm():
+    profile = load_profile("hammer")
+    pos, quat = motion(profile.motions[0])(np.array([0.0]))
+    far = pos + np.array([[2.0, -1.0, 0.5]])
+    pose = Animator(profile).animate(far, quat, np.array([0.0]))
+    assert np.all(np.isfinite(pose.positions))
+    assert not pose.reachable["right"][0]
+    # it reaches toward the target: the hand ends closer to it than the shoulder is
+    hand, shoulder = pose.position("r_hand")[0], pose.position("r_shoulder")[0]
+    assert np.linalg.norm(hand - far[0]) < np.linalg.norm(shoulder - far[0])
+
+
+def test_invalid_samples_hold_the_last_pose():
+    profile = load_profile("drill")
+    t = np.arange(30) / FPS
+    pos, quat = motion(profile.motions[0])(t)
+    valid = np.ones(30, bool)
+    valid[10:20] = False
+    bad = pos.copy()
+    bad[10:20] = np.nan
+    pose = Animator(profile).animate(bad, quat, t, valid=valid)
+    assert np.all(np.isfinite(pose.positions))
+    np.testing.assert_allclose(pose.tool_pos[10:20], np.repeat(pos[9:10], 10, axis=0))
+
+
+def test_released_hand_eases_out_and_back_in():
+    profile = load_profile("bat")
+    t = np.arange(120) / FPS
+    pos, quat = motion(profile.motions[0])(t)
+    grip = np.ones(120, bool)
+    grip[30:80] = False
+    pose = Animator(profile).animate(pos, quat, t, gripping={"left": grip})
+    w = pose.ik_weight["left"]
+    assert w[29] == pytest.approx(1.0) and w[79] < 0.05
+    assert np.all(np.abs(np.diff(w)) < 0.2)      # eases, no snap
+    assert w[-1] > 0.95
+    assert pose.hand_pos_err["right"].max() <= 1e-3
