@@ -20,7 +20,7 @@ import numpy as np
 
 from .arm import ArmChain, arm_chain, segment_rotations
 from .arm_ik import solve_arm_ik
-from .blend import ClipBlend, blend_ratio, critically_damped, join_halves, upper_body_weights
+from .blend import ClipBlend, TrunkBlend, blend_ratio, critically_damped, upper_body_weights
 from .blend_params import blend_parameters, blend_points
 from .legs import LegSolver
 from .profile import ToolProfile
@@ -120,9 +120,9 @@ class Animator:
         self.chains = arm_chains(skel)
         self.targets = HandTargets(profile)
         self.legs = LegSolver(skel)
-        self.upper_blend = ClipBlend(profile.poses[profile.upper.pose_min], profile.poses[profile.upper.pose_max])
-        self.lower_blend = ClipBlend(profile.poses[profile.lower.pose_min], profile.poses[profile.lower.pose_max])
-        self.upper_w = upper_body_weights(skel, {"spine1": profile.lumbar_upper_weight})
+        self.trunk = TrunkBlend(ClipBlend(profile.poses[profile.upper.pose_min], profile.poses[profile.upper.pose_max]),
+                                ClipBlend(profile.poses[profile.lower.pose_min], profile.poses[profile.lower.pose_max]),
+                                upper_body_weights(skel, {"spine1": profile.lumbar_upper_weight}))
         self.rest_pelvis = skel.offsets[0].copy()
         self.foot_rot = np.stack([axis_rotation(np.array([0, 0, 1.0]), y) for y in profile.foot_yaw])
         self.feet_mid = np.array([*profile.ankles[:, :2].mean(axis=0), 0.0])
@@ -192,9 +192,9 @@ class Animator:
 
         # S105: blend each half between its extremes, join at the lumbar spine, plant the feet.
         u, lo = prof.upper, prof.lower
-        _, q_upper = self.upper_blend(blend_ratio(posture[u.param], u.p_min, u.p_max), t)
-        root_off, q_lower = self.lower_blend(blend_ratio(posture[lo.param], lo.p_min, lo.p_max), t)
-        local = quat_to_matrix(join_halves(q_lower, q_upper, self.upper_w))
+        root_off, quats = self.trunk(blend_ratio(posture[u.param], u.p_min, u.p_max),
+                                     blend_ratio(posture[lo.param], lo.p_min, lo.p_max), t)
+        local = quat_to_matrix(quats)
         root = self.legs.plant(self.rest_pelvis + root_off, local, np.broadcast_to(prof.ankles, (n, 2, 3)),
                                np.broadcast_to(self.foot_rot, (n, 2, 3, 3)))
         pos, rot = forward_kinematics(skel, root, local)

@@ -159,6 +159,46 @@ def join_halves(q_lower: np.ndarray, q_upper: np.ndarray, upper_weight: np.ndarr
     return out
 
 
+class TrunkBlend:
+    """Both halves blended by their own ratios and joined (S105) in one pass.
+
+    With static base poses every joint takes its half's precomputed slerp, qa ⊗ exp(r·θ/2 n̂),
+    evaluated for all joints in one set of array operations; only the joints shared by both halves
+    (0 < w < 1, the lumbar spine) are slerped between the two halves' results. Looping clips take
+    the general path (sample both clips of each half, slerp, join).
+    """
+
+    def __init__(self, upper: ClipBlend, lower: ClipBlend, upper_weight: np.ndarray) -> None:
+        self.upper, self.lower, self.weight = upper, lower, np.asarray(upper_weight, dtype=float)
+        self.shared = np.flatnonzero((self.weight > 0.0) & (self.weight < 1.0))
+        self.static = upper.static and lower.static
+        if self.static:
+            self.from_upper = self.weight >= 1.0
+            pick = self.from_upper[:, None]
+            self.qa = np.where(pick, upper.qa, lower.qa)
+            log = np.where(pick, upper.log_ab, lower.log_ab)
+            self.angle = np.linalg.norm(log, axis=-1)
+            self.axis = log / np.where(self.angle > 0.0, self.angle, 1.0)[:, None]
+
+    def __call__(self, r_upper: np.ndarray, r_lower: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pelvis offsets (N, 3) and local quaternions (N, J, 4)."""
+        if not self.static:
+            _, q_upper = self.upper(r_upper, t)
+            root, q_lower = self.lower(r_lower, t)
+            return root, join_halves(q_lower, q_upper, self.weight)
+        r = np.where(self.from_upper, r_upper[:, None], r_lower[:, None])
+        half = 0.5 * r * self.angle
+        rel = np.concatenate([self.axis * np.sin(half)[..., None], np.cos(half)[..., None]], axis=-1)
+        quats = quat_mul(self.qa, rel)
+        if self.shared.size:
+            s = self.shared
+            q_u = quat_mul(self.upper.qa[s], quat_from_rotvec(r_upper[:, None, None] * self.upper.log_ab[s]))
+            q_l = quat_mul(self.lower.qa[s], quat_from_rotvec(r_lower[:, None, None] * self.lower.log_ab[s]))
+            quats[:, s] = quat_slerp(q_l, q_u, np.broadcast_to(self.weight[s], q_l.shape[:2]))
+        root = self.lower.root_a + r_lower[:, None] * self.lower.root_ab
+        return root, quats
+
+
 def critically_damped(targets: np.ndarray, dt: np.ndarray, halflife: float,
                       x0: np.ndarray | None = None, v0: np.ndarray | None = None
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from toolpuppet.core.blend import (
-    ClipBlend, blend_ratio, clip_from_config, critically_damped, join_halves, upper_body_weights,
+    ClipBlend, TrunkBlend, blend_ratio, clip_from_config, critically_damped, join_halves, upper_body_weights,
 )
 from toolpuppet.core.errors import ConfigError
 from toolpuppet.core.rotations import quat_angle, quat_from_rotvec
@@ -81,3 +81,20 @@ def test_posture_smoothing_never_snaps_and_settles():
     a, xa, va = critically_damped(target[:100], np.full(100, dt), 0.1)
     b, _, _ = critically_damped(target[100:], np.full(n - 100, dt), 0.1, xa, va)
     np.testing.assert_allclose(np.concatenate([a, b]), out, atol=1e-12)
+
+
+def test_trunk_blend_fast_path_equals_blend_then_join():
+    pose = lambda rv: clip_from_config(SKEL, "p", {"rotvec_deg": rv})  # noqa: E731
+    upper = ClipBlend(pose({"spine1": [0, 30, 0], "spine3": [5, 0, 20]}), pose({"spine1": [0, -10, 5], "neck": [0, 0, -30]}))
+    lower = ClipBlend(clip_from_config(SKEL, "s", {"rotvec_deg": {"pelvis": [0, 20, 0]}, "root_offset": [0, 0, -0.3]}),
+                      pose({"spine1": [0, 0, 15], "l_hip": [0, -20, 0]}))
+    w = upper_body_weights(SKEL, {"spine1": 0.4})
+    trunk = TrunkBlend(upper, lower, w)
+    assert trunk.static
+    ru, rl = np.array([0.0, 0.3, 1.0]), np.array([0.7, 0.2, 0.0])
+    root, q = trunk(ru, rl, np.zeros(3))
+    _, qu = upper(ru, np.zeros(3))
+    root_l, ql = lower(rl, np.zeros(3))
+    ref = join_halves(ql, qu, w)
+    assert np.all(quat_angle(q, ref) < 1e-6)   # arccos near 1 resolves ~1e-8 rad
+    np.testing.assert_allclose(root, root_l)

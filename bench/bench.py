@@ -1,0 +1,66 @@
+"""toolpuppet benchmark: prints figures measured in one run (not a test; the machine is noisy).
+
+- animate, one frame per call (both arms, as live): p50 / p99 µs per frame;
+- animate, batch: frames/s over a 3,600-frame session (60 s at 60 Hz);
+- per-arm IK against Pinocchio on the identical problem (bench_ik.py: cold, warm, unreachable).
+
+Run: make bench   (or .venv/bin/python bench/bench.py [--quick])
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_ik import main as ik_main  # noqa: E402
+
+from toolpuppet.app.profiles import load_profile  # noqa: E402
+from toolpuppet.core.animator import Animator  # noqa: E402
+from toolpuppet.core.motions import motion  # noqa: E402
+
+
+def animate_figures(tool: str, frames: int = 3600, single: int = 600, fps: float = 60.0) -> dict:
+    profile = load_profile(tool)
+    t = np.arange(frames) / fps
+    pos, quat = motion(profile.motions[0])(t)
+    anim = Animator(profile)
+    anim.animate(pos[:10], quat[:10], t[:10])           # warm caches
+    anim.reset()
+    t0 = time.perf_counter()
+    anim.animate(pos, quat, t)
+    batch = time.perf_counter() - t0
+    anim.reset()
+    times = np.empty(single)
+    for i in range(single):
+        t0 = time.perf_counter()
+        anim.animate(pos[i:i + 1], quat[i:i + 1], t[i:i + 1])
+        times[i] = time.perf_counter() - t0
+    return {
+        "tool": tool, "hands": len(profile.hands),
+        "single_p50_us": float(np.median(times) * 1e6), "single_p99_us": float(np.percentile(times, 99) * 1e6),
+        "batch_frames_per_s": frames / batch,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="fewer frames (a smoke run)")
+    args = parser.parse_args()
+    frames, single = (600, 120) if args.quick else (3600, 600)
+    print("animate (core.Animator, blend + both arms' IK), per tool")
+    print(f"  {'tool':8s} {'hands':>5s} {'1-frame p50 us':>15s} {'p99 us':>9s} {'batch frames/s':>15s}")
+    for tool in ("drill", "bat", "hammer", "rag", "broom"):
+        f = animate_figures(tool, frames, single)
+        print(f"  {f['tool']:8s} {f['hands']:5d} {f['single_p50_us']:15.0f} {f['single_p99_us']:9.0f} {f['batch_frames_per_s']:15,.0f}")
+    print()
+    ik_main()
+
+
+if __name__ == "__main__":
+    main()
