@@ -67,6 +67,13 @@ _B0x, _B0y, _B0z = (float(v) for v in _B0)
 _T0x, _T0y, _T0z = (float(v) for v in _T0)
 _SOFT_POW = 8.0
 _DEFAULT_DIR = (0.0, 0.0, -1.0)  # wrist direction used when the wrist target is at the shoulder
+# Swivel cost J(phi) = wrap(phi - phi_pref)^2 + _W_MARGIN * sum_j (1 - m_j / m0_j)_+^2, m_j the margin of
+# joint j to its nearer limit (the elbow, fixed by the target, is left out).
+_MARGIN = tuple(math.radians(v) for v in (20.0,) * 7)
+_W_MARGIN = 1.0
+_FD_STEP = math.radians(0.5)  # warm descent: finite-difference step
+_MAX_STEP = math.radians(2.0)  # warm descent: largest swivel change per solve
+_DESCENT_ITERS = 2
 
 
 class _ScalarOps:
@@ -292,6 +299,10 @@ class _Geom:
         self.dmax = math.sqrt(self.U2F2 + 2 * U * F * self.cq4max)
         self.dmin = math.sqrt(self.U2F2 + 2 * U * F * self.cq4min)
         self.band = max(soft_reach, 1e-9) * self.dmax
+        self.m0 = _MARGIN
+        self.im0 = tuple(1.0 / m for m in _MARGIN)
+        self.im0_arr = np.asarray(self.im0)
+        self.w_margin = _W_MARGIN
         self.right = arm_chain("right", U, F, H) if chain.side != "right" else chain
 
 
@@ -343,9 +354,25 @@ def natural_elbow_hint(chain: ArmChain, wrist_pos: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------- solver
 
 
-def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, offsets=(0.0,)):
-    """Fast path for one target on floats: the preferred swivel, then (warm) a few nearby swivels in
-    order of distance, the first feasible one refined by bisection toward the preferred swivel.
+def _barrier_s(lo, hi, im0, j, v):
+    """Scalar joint-limit barrier b = (1 - m / m0)^2 for margin m = distance to the nearer limit < m0."""
+    m = v - lo[j]
+    m2 = hi[j] - v
+    if m2 < m:
+        m = m2
+    t = 1.0 - m * im0[j]
+    return t * t if t > 0.0 else 0.0
+
+
+def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
+    """Fast path for one target on floats.
+
+    Cold: the preferred swivel is taken when it is feasible with every joint at least m0 from its
+    limits (then it is the global minimum of the swivel cost, which is >= 0 and 0 there); otherwise
+    None (the batched path searches a grid). Warm: from the preferred swivel (or, when that is
+    infeasible, the nearest feasible swivel found by bisection), a bounded descent on
+    J(phi) = wrap(phi - phi_pref)^2 + w_margin * sum_j b_j(phi) on the same shoulder branch: the
+    elbow moves off the joint limits gradually, staying inside the feasible interval it is in.
     Returns None to fall back to the batched path."""
     S = _S
     px, py, pz = p
@@ -363,42 +390,93 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, offsets=(0.0,
     elif not isinstance(phi_pref, float):  # an elbow vector
         hx, hy, hz = phi_pref
         phi_pref = math.atan2(hx * basis[3] + hy * basis[4] + hz * basis[5], hx * basis[0] + hy * basis[1] + hz * basis[2])
-    lo, hi = g.lo, g.hi
+    lo, hi, im0 = g.lo, g.hi, g.im0
     n = (nx, ny, nz)
 
-    def attempt(phi):
+    def attempt(phi, br=0):
+        """(q, branch, barrier) at swivel phi on branch br (0: the preferred feasible one), or None."""
         q1, q2, q3, q1b, q2b, q3b, q5, q6, q7 = _swivel_solutions(S, g, n, basis, c, r, cq4, sq4, rt, phi)
         if not (lo[4] <= q5 <= hi[4] and lo[5] <= q6 <= hi[5] and lo[6] <= q7 <= hi[6]):
             return None
-        ok1 = lo[0] <= q1 <= hi[0] and lo[1] <= q2 <= hi[1] and lo[2] <= q3 <= hi[2]
-        ok2 = lo[0] <= q1b <= hi[0] and lo[1] <= q2b <= hi[1] and lo[2] <= q3b <= hi[2]
-        if ok1 and (pref_branch == 1 or not ok2):
-            return (q1, q2, q3, q4, q5, q6, q7)
-        if ok2:
-            return (q1b, q2b, q3b, q4, q5, q6, q7)
-        return None
+        if br != 2:
+            ok1 = lo[0] <= q1 <= hi[0] and lo[1] <= q2 <= hi[1] and lo[2] <= q3 <= hi[2]
+        if br != 1:
+            ok2 = lo[0] <= q1b <= hi[0] and lo[1] <= q2b <= hi[1] and lo[2] <= q3b <= hi[2]
+        if br == 0:
+            br = 1 if ok1 and (pref_branch == 1 or not ok2) else (2 if ok2 else 0)
+        elif not (ok1 if br == 1 else ok2):
+            return None
+        if br == 0:
+            return None
+        if br == 2:
+            q1, q2, q3 = q1b, q2b, q3b
+        b = (_barrier_s(lo, hi, im0, 0, q1) + _barrier_s(lo, hi, im0, 1, q2) + _barrier_s(lo, hi, im0, 2, q3)
+             + _barrier_s(lo, hi, im0, 4, q5) + _barrier_s(lo, hi, im0, 5, q6) + _barrier_s(lo, hi, im0, 6, q7))
+        return (q1, q2, q3, q4, q5, q6, q7), br, b
 
-    q = None
-    prev_off = {1.0: 0.0, -1.0: 0.0}
-    for off in offsets:
-        q = attempt(phi_pref + off)
-        if q is not None:
-            if off != 0.0:  # bisect between the last infeasible offset on this side and off
-                sgn = 1.0 if off > 0.0 else -1.0
-                a, b = prev_off[sgn], off
-                for _ in range(4):
-                    mid = 0.5 * (a + b)
-                    qm = attempt(phi_pref + mid)
-                    if qm is None:
-                        a = mid
-                    else:
-                        b, q = mid, qm
-                off = b
-            phi = phi_pref + off
-            break
-        prev_off[1.0 if off >= 0.0 else -1.0] = off
-    if q is None:
+    phi = phi_pref
+    first = attempt(phi)
+    if first is not None and first[2] == 0.0:
+        q = first[0]
+    elif not warm:
         return None
+    else:
+        if first is None:  # nearest feasible swivel, bisected toward the preferred one
+            prev_off = {1.0: 0.0, -1.0: 0.0}
+            for off in _WARM_OFFSETS[1:]:
+                first = attempt(phi_pref + off)
+                if first is not None:
+                    sgn = 1.0 if off > 0.0 else -1.0
+                    a, b = prev_off[sgn], off
+                    for _ in range(4):
+                        mid = 0.5 * (a + b)
+                        fm = attempt(phi_pref + mid)
+                        if fm is None:
+                            a = mid
+                        else:
+                            b, first = mid, fm
+                    phi = phi_pref + b
+                    break
+                prev_off[1.0 if off >= 0.0 else -1.0] = off
+            if first is None:
+                return None
+        q, br, b0 = first
+        wm = g.w_margin
+
+        def cost(ph, b):
+            e = ph - phi_pref
+            return e * e + wm * b
+
+        j0 = cost(phi, b0)
+        h, dmax = _FD_STEP, _MAX_STEP
+        for _ in range(_DESCENT_ITERS):
+            if b0 == 0.0 and phi == phi_pref:
+                break
+            am, ap = attempt(phi - h, br), attempt(phi + h, br)
+            jm = cost(phi - h, am[2]) if am is not None else math.inf
+            jp = cost(phi + h, ap[2]) if ap is not None else math.inf
+            if jm == math.inf and jp == math.inf:
+                break
+            if jm == math.inf or jp == math.inf:
+                step = h if jp < j0 else (-h if jm < j0 else 0.0)
+            else:
+                grad = (jp - jm) / (2.0 * h)
+                curv = (jp - 2.0 * j0 + jm) / (h * h)
+                step = -grad / curv if curv > 0.0 else (-dmax if grad > 0.0 else dmax)
+            step = max(-dmax, min(dmax, step))
+            moved = False
+            for _ in range(3):
+                if abs(step) < 1e-6:
+                    break
+                at = attempt(phi + step, br)
+                if at is not None:
+                    jt = cost(phi + step, at[2])
+                    if jt < j0:
+                        phi, q, b0, j0, moved = phi + step, at[0], at[2], jt, True
+                        break
+                step *= 0.5
+            if not moved or abs(step) < 1e-4:
+                break
     tip, cols = _fk_components(S, g, *q)
     pe, re = _pose_error(S, tip, cols, p, rt)
     if not (pe < tol_pos and re < tol_rot):
@@ -426,35 +504,85 @@ def _offsets() -> np.ndarray:
 
 _OFFSETS = _offsets()
 _FINE = np.radians(np.arange(-180.0, 180.0, 0.5))
+_GRID = np.radians(np.arange(-180.0, 180.0, 5.0))  # uniform: the cold search (parabolic refinement)
+_ZERO_OFF = np.zeros(1)
 
 
-def _select(g, n, basis, c, r, cq4, sq4, rt, phi_pref, offsets, branch_penalty):
-    """Evaluate candidate swivels phi_pref + offsets (both branches) and pick the feasible one
-    closest to phi_pref (plus a small penalty off the preferred branch); else the least violating.
+def _barrier(lo, hi, im0, pairs):
+    """Sum over joints of the margin barrier (1 - m_j / m0_j)_+^2 (numpy); pairs = ((j, q_j), ...)."""
+    b = 0.0
+    for j, qj in pairs:
+        t = 1.0 - np.minimum(qj - lo[j], hi[j] - qj) * im0[j]
+        b = b + np.where(t > 0.0, t * t, 0.0)
+    return b
 
-    All per-target inputs are (M, 1); returns (q (M, 7) without q4, phi (M,), feasible (M,))."""
+
+def _select(g, n, basis, c, r, cq4, sq4, rt, phi_pref, offsets, branch_penalty, need_margin=False):
+    """Evaluate candidate swivels phi_pref + offsets (both branches) and pick the feasible one of least
+    cost J = offset^2 + w_margin * barrier + branch penalty (see _MARGIN); else the least violating.
+    When `offsets` is a uniform grid the pick is refined by one parabolic step on J.
+
+    All per-target inputs are (M, 1); returns (q (M, 7) without q4, phi (M,), feasible (M,), violation
+    (M,)). need_margin: count as feasible only picks with zero barrier (the fast first stage)."""
     phi = phi_pref + offsets[None, :]
     q1, q2, q3, q1b, q2b, q3b, q5, q6, q7 = _swivel_solutions(_A, g, n, basis, c, r, cq4, sq4, rt, phi)
-    lo, hi = g.lo, g.hi
+    lo, hi, im0 = g.lo, g.hi, g.im0
     vw = _violation(lo, hi, ((4, q5), (5, q6), (6, q7)))
     v1 = vw + _violation(lo, hi, ((0, q1), (1, q2), (2, q3)))
     v2 = vw + _violation(lo, hi, ((0, q1b), (1, q2b), (2, q3b)))
-    dist = np.abs(offsets)[None, :]
+    bw = _barrier(lo, hi, im0, ((4, q5), (5, q6), (6, q7)))
+    b1 = bw + _barrier(lo, hi, im0, ((0, q1), (1, q2), (2, q3)))
+    b2 = bw + _barrier(lo, hi, im0, ((0, q1b), (1, q2b), (2, q3b)))
+    d2 = (offsets * offsets)[None, :]
+    wm = g.w_margin
     feas = np.concatenate([v1 <= 1e-12, v2 <= 1e-12], axis=1)
-    cost = np.concatenate([dist + branch_penalty[:, :1], dist + branch_penalty[:, 1:]], axis=1)
+    bar = np.concatenate([b1, b2], axis=1)
+    cost = np.concatenate([d2 + branch_penalty[:, :1], d2 + branch_penalty[:, 1:]], axis=1) + wm * bar
     viol = np.concatenate([v1, v2], axis=1)
     cost = np.where(feas, cost, np.inf)
+    rows = np.arange(cost.shape[0])
     k = np.argmin(cost, axis=1)
-    ok = np.isfinite(cost[np.arange(k.size), k])
-    kv = np.argmin(viol + 1e-6 * np.concatenate([dist, dist], axis=1), axis=1)
+    ok = np.isfinite(cost[rows, k])
+    if need_margin:
+        ok &= bar[rows, k] == 0.0
+    kv = np.argmin(viol + 1e-6 * np.concatenate([d2, d2], axis=1), axis=1)
     k = np.where(ok, k, kv)
     C = offsets.size
     j = k % C
-    b2 = k >= C
-    rows = np.arange(k.size)
-    pick = lambda a1, a2: np.where(b2, a2[rows, j], a1[rows, j])  # noqa: E731
+    b2m = k >= C
+    pick = lambda a1, a2: np.where(b2m, a2[rows, j], a1[rows, j])  # noqa: E731
     qs = np.stack([pick(q1, q1b), pick(q2, q2b), pick(q3, q3b), q5[rows, j], q6[rows, j], q7[rows, j]], axis=1)
-    return qs, phi[rows, j], ok, viol[rows, k]
+    phis = phi[rows, j]
+    vk = viol[rows, k]
+    if C >= 8 and offsets is _GRID:  # parabolic refinement on the uniform grid
+        h = offsets[1] - offsets[0]
+        base = np.where(b2m, C, 0)
+        jm, jp = base + (j - 1) % C, base + (j + 1) % C
+        c0, cm, cp = cost[rows, k], cost[rows, jm], cost[rows, jp]
+        fin = ok & np.isfinite(cm) & np.isfinite(cp) & (j > 0) & (j < C - 1)
+        cm, cp = np.where(fin, cm, 0.0), np.where(fin, cp, 0.0)
+        den = cm - 2.0 * c0 + cp
+        good = fin & (den > 0.0)
+        if good.any():
+            idx = np.flatnonzero(good)
+            delta = np.clip(0.5 * h * (cm[idx] - cp[idx]) / den[idx], -0.5 * h, 0.5 * h)
+            off_t = offsets[j[idx]] + delta
+            col = lambda a: a[idx]  # noqa: E731
+            ph_t = phi_pref[idx] + off_t[:, None]
+            s = _swivel_solutions(_A, g, tuple(map(col, n)), tuple(map(col, basis)), col(c), col(r), col(cq4),
+                                  col(sq4), tuple(map(col, rt)), ph_t)
+            s = [a[:, 0] for a in s]
+            br2 = b2m[idx]
+            t1, t2, t3 = (np.where(br2, s[i + 3], s[i]) for i in range(3))
+            pairs = ((0, t1), (1, t2), (2, t3), (4, s[6]), (5, s[7]), (6, s[8]))
+            vt = _violation(lo, hi, pairs)
+            ct = off_t * off_t + np.where(br2, branch_penalty[idx, 1], branch_penalty[idx, 0]) + wm * _barrier(lo, hi, im0, pairs)
+            acc = (vt <= 1e-12) & (ct < c0[idx])
+            if acc.any():
+                ia = idx[acc]
+                qs[ia] = np.stack([t1, t2, t3, s[6], s[7], s[8]], axis=1)[acc]
+                phis[ia] = ph_t[acc, 0]
+    return qs, phis, ok, vk
 
 
 def _position_first(g, p, rt, w, dd, nvec):
@@ -594,7 +722,7 @@ def solve_arm_ik(
         else:
             phi = None
         seeded = ss is not None or qs is not None
-        out = _scalar_try(g, p, rt, phi, pref_branch, tol_pos, tol_rot, _WARM_OFFSETS if seeded else (0.0,))
+        out = _scalar_try(g, p, rt, phi, pref_branch, tol_pos, tol_rot, seeded)
         tried_pref = True
         if out is not None:
             q, phi, pe, re = out
@@ -660,12 +788,13 @@ def solve_arm_ik(
     nn = (col(nx), col(ny), col(nz))
     bb = tuple(col(v) for v in basis)
     # stage 1: the preferred swivel alone; stage 2: candidate vector; stage 3: fine grid
+    first_grid = tried_pref and not far[0]
     q_sh, phi, ok, viol = _select(g, nn, bb, col(c), col(r), col(cq4), col(sq4), rtc, col(phi_pref),
-                                  _OFFSETS if tried_pref and not far[0] else np.zeros(1), pen)
+                                  _GRID if first_grid else _ZERO_OFF, pen, need_margin=not first_grid)
 
     def stages(cand, geo):
         """Retry the candidate vector, then the fine grid, on targets `cand` with geometry `geo`."""
-        for offs in (_OFFSETS, _FINE):
+        for offs in (_GRID, _FINE):
             keep = ~ok[cand] & ~(far[cand] & (offs is _FINE))
             redo, geo_r = cand[keep], tuple(v[keep] for v in geo)
             if redo.size == 0:
