@@ -509,37 +509,46 @@ def setup_imu(port: str, protocol: str = "witmotion", *, baud: int | str = "auto
     if protocol not in PROTOCOLS:
         out(f"unknown protocol {protocol!r}; protocols are {', '.join(PROTOCOLS)}")
         return 2
+    import serial
     try:
         ser = open_port(port, 115200 if baud == "auto" else int(baud))
     except SourceError as e:
         out(str(e))
         return 2
     try:
-        if baud == "auto":
-            found = probe_baud(ser, protocol)
-            if found is None:
-                out(f"no {protocol} data on {port} at any baud ({', '.join(map(str, PROBE_BAUDS))}); "
-                    "check power, wiring (module TX → adapter RX) and the protocol")
-                return 1
-            out(f"{port}: {protocol} found at {found} baud")
-        if protocol == "bno08x-rvc":
-            out("BNO08x in UART-RVC mode is transmit-only (115200 baud, 100 Hz fixed): nothing to configure. "
-                "If nothing arrives, check PS0 high / PS1 low (Adafruit breakout: P0 jumper) and reset the chip.")
-            return 0
-        outs = tuple(outputs) if outputs else wit.TRACKING_OUTPUTS
-        if new_baud is not None and rate > wit.max_rate_for_baud(new_baud, outs):
-            out(f"{rate:g} Hz of {', '.join(outs)} does not fit {new_baud} baud "
-                f"(max {wit.max_rate_for_baud(new_baud, outs):.0f} Hz); choose a higher baud")
-            return 1
-        try:
-            report = configure_witmotion(ser, rate_hz=rate, outputs=outs, baud=new_baud, save=save)
-        except (SourceError, ValueError) as e:
-            out(str(e))
-            return 1
-        out(f"{port}: outputs {', '.join(outs)}, {rate:g} Hz, {report['baud']} baud"
-            f"{', saved' if save else ' (not saved: lost at power-off)'}; read back "
-            f"{'matches' if report['verified'] else 'DIFFERS: ' + str(report)}")
-        out(f"use: --source 'serial://{port}?protocol=witmotion&baud={report['baud']}'")
-        return 0 if report["verified"] else 1
+        return _setup(ser, port, protocol, baud, rate, new_baud, outputs, save, out)
+    except (serial.SerialException, OSError) as e:
+        out(f"{port}: the port failed during setup ({e}); was the device unplugged?")
+        return 2
     finally:
         ser.close()
+
+
+def _setup(ser, port, protocol, baud, rate, new_baud, outputs, save, out) -> int:
+    if baud == "auto":
+        found = probe_baud(ser, protocol)
+        if found is None:
+            out(f"no {protocol} data on {port} at any baud ({', '.join(map(str, PROBE_BAUDS))}); "
+                "check power, wiring (module TX → adapter RX) and the protocol")
+            return 1
+        out(f"{port}: {protocol} found at {found} baud")
+    if protocol == "bno08x-rvc":
+        out("BNO08x in UART-RVC mode is transmit-only (115200 baud, 100 Hz fixed): nothing to configure. "
+            "If nothing arrives, check PS0 high / PS1 low (Adafruit breakout: P0 jumper) and reset the chip.")
+        return 0
+    outs = tuple(outputs) if outputs else wit.TRACKING_OUTPUTS
+    if new_baud is not None and rate > wit.max_rate_for_baud(new_baud, outs):
+        out(f"{rate:g} Hz of {', '.join(outs)} does not fit {new_baud} baud "
+            f"(max {wit.max_rate_for_baud(new_baud, outs):.0f} Hz); choose a higher baud")
+        return 1
+    try:
+        wit.rate_code(rate)
+        report = configure_witmotion(ser, rate_hz=rate, outputs=outs, baud=new_baud, save=save)
+    except (SourceError, ValueError) as e:
+        out(str(e))
+        return 1
+    out(f"{port}: outputs {', '.join(outs)}, {rate:g} Hz, {report['baud']} baud"
+        f"{', saved' if save else ' (not saved: lost at power-off)'}; read back "
+        f"{'matches' if report['verified'] else 'DIFFERS: ' + str(report)}")
+    out(f"use: --source 'serial://{port}?protocol=witmotion&baud={report['baud']}'")
+    return 0 if report["verified"] else 1

@@ -129,19 +129,22 @@ def test_corrupted_and_dropped_frames_are_counted(no_leftover_threads):
 def test_wrong_baud_gives_no_samples_but_auto_finds_it(no_leftover_threads):
     emu = SerialEmulator("witmotion", "rag", baud=115200, rate=50)
     path = emu.start()
+    drv = None
     try:
         drv = open_source(f"serial://{path}?protocol=witmotion&baud=9600")
         ring = RingBuffer(256)
         drv.start(ring)
         time.sleep(0.4)
-        assert ring.written == 0 and drv.status().detail["skipped_bytes"] > 0
+        # Line noise can, rarely, pass the 8-bit checksum by chance; 20 real samples were sent.
+        assert ring.written <= 2 and drv.status().detail["skipped_bytes"] > 500
         drv.close()
         drv = open_source(f"serial://{path}?protocol=witmotion")     # baud=auto by default
         drv.start(ring)
         assert drv.baud == 115200
         assert wait_for(lambda: ring.written >= 10)
-        drv.close()
     finally:
+        if drv is not None:
+            drv.close()
         emu.close()
 
 
@@ -163,5 +166,22 @@ def test_permission_denied_names_the_dialout_group(tmp_path):
         os.chmod(os.path.realpath(emu.path), 0o000)
         with pytest.raises(SourceError, match="dialout"):
             open_source(f"serial://{emu.path}?protocol=witmotion&baud=9600").open()
+    finally:
+        emu.close()
+
+
+def test_setup_imu_configures_a_factory_module(no_leftover_threads, tmp_path):
+    from toolpuppet.drivers.serial_imu import setup_imu
+    emu = SerialEmulator("witmotion", "hammer", link=str(tmp_path / "ttyW"))
+    path = emu.start()
+    lines = []
+    try:
+        assert setup_imu(path, out=lines.append) == 0
+        assert emu.saved == {0x02: 0x020F, 0x03: 0x09, 0x04: 0x06}      # outputs+quat, 100 Hz, 115200, saved
+        assert "read back matches" in lines[-2] and "baud=115200" in lines[-1]
+        emu.unplug()
+        emu.replug()                                                    # power cycle keeps it
+        assert emu.baud == 115200 and emu.rate == 100
+        assert setup_imu(path, rate=30, out=lines.append) == 1 and "choose from" in lines[-1]
     finally:
         emu.close()
