@@ -176,6 +176,16 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
 
     motions = tuple(rd.string_list("motions", []))
 
+    # Optional: how an IMU on the tool maps to the tool pose (drivers/pivot.py's pivot model).
+    extras = {}
+    if rd.has("imu"):
+        im = rd.table("imu")
+        imu = {k: im.vector(k, 3).tolist() for k in ("pivot_world", "pivot_in_tool", "mount_rpy_deg") if im.has(k)}
+        if im.has("heading_deg"):
+            imu["heading_deg"] = im.number("heading_deg", lo=-360.0, hi=360.0)
+        im.done()
+        extras["imu"] = imu
+
     pose_tables = dict(base_poses or {})
     pose_tables.update(rd.raw("poses", {}))
     poses = {}
@@ -188,4 +198,4 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
     rd.done()
 
     return ToolProfile(name, description, skel, tool, grips, work_target, ankles, foot_yaw,
-                       tuple(blend), constants, posture, upper, lower, poses, halflife, lumbar, motions)
+                       tuple(blend), constants, posture, upper, lower, poses, halflife, lumbar, motions, extras)
