@@ -91,8 +91,8 @@ def test_bad_function_expression_is_refused_with_its_key(tmp_path):
 
 
 def test_optional_imu_table_is_validated(tmp_path):
-    path = _edit(tmp_path, "[work]", "[imu]\npivot_world = [0.3, -0.2, 1.0]\nmount_rpy_deg = [0, 90, 0]\n\n[work]", name="hammer")
+    path = _edit(tmp_path, "[work]", "[imu]\npivot_world = [0.3, -0.2, 1.0]\nmount_rpy_deg = [0, 90, 0]\n\n[work]")
     assert load_profile(str(path)).extras["imu"] == {"pivot_world": [0.3, -0.2, 1.0], "mount_rpy_deg": [0.0, 90.0, 0.0]}
-    path = _edit(tmp_path, "[work]", "[imu]\nmount_rpy_deg = [0, 90]\n\n[work]", name="hammer")
+    path = _edit(tmp_path, "[work]", "[imu]\nmount_rpy_deg = [0, 90]\n\n[work]")
     with pytest.raises(ConfigError, match="imu.mount_rpy_deg"):
         load_profile(str(path))
