@@ -35,6 +35,35 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return _cmd_quality(args)
 
 
+def _cmd_live(args: argparse.Namespace) -> int:
+    from .live import run_live
+
+    return run_live(args.source, args.tool, args.seconds, args.record)
+
+
+def _cmd_emulate(args: argparse.Namespace) -> int:
+    if args.device == "serial":
+        from .emulate_serial import run_serial_emulator
+
+        return run_serial_emulator(args.protocol, args.motion, args.rate, args.noise, args.dropouts, args.garbage,
+                                   corrupt=args.corrupt, baud=args.baud, seconds=args.seconds, link=args.link,
+                                   seed=args.seed)
+    raise ToolpuppetError(f"no emulator for {args.device!r}")
+
+
+def _cmd_setup_imu(args: argparse.Namespace) -> int:
+    from toolpuppet.drivers.serial_imu import setup_imu
+
+    return setup_imu(args.port, args.protocol, baud=args.baud, rate=args.rate, new_baud=args.new_baud,
+                     save=not args.no_save)
+
+
+def _sources_help() -> str:
+    from toolpuppet.drivers.uri import schemes
+
+    return "sources: " + "; ".join(schemes().values())
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="toolpuppet", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -45,6 +74,38 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--seconds", type=float, help="length (default: one period of the motion)")
     q.add_argument("--fps", type=float, default=60.0, help="frame rate (default 60)")
     q.set_defaults(func=_cmd_quality)
+
+    lv = sub.add_parser("live", help="run a tracked source into the avatar", epilog=_sources_help())
+    lv.add_argument("--source", default="sim://hammer_strikes", help="source URI (default sim://hammer_strikes)")
+    lv.add_argument("--tool", default="hammer", help="profile name from calibration/ or a profile file")
+    lv.add_argument("--seconds", type=float, help="stop after this long")
+    lv.add_argument("--record", metavar="DIR", help="record the raw input to a session directory")
+    lv.set_defaults(func=_cmd_live)
+
+    em = sub.add_parser("emulate", help="emulate a device with its real wire protocol (no hardware)")
+    em_sub = em.add_subparsers(dest="device", required=True)
+    es = em_sub.add_parser("serial", help="a serial IMU on a pseudo-terminal")
+    es.add_argument("--protocol", choices=["witmotion", "bno08x-rvc"], default="witmotion")
+    es.add_argument("--motion", default="hammer", help="tool motion or tool name (default hammer)")
+    es.add_argument("--rate", type=float, help="output rate in Hz (default: the device's)")
+    es.add_argument("--noise", type=float, default=0.0, help="orientation noise, degrees")
+    es.add_argument("--dropouts", type=float, default=0.0, help="fraction of packets dropped")
+    es.add_argument("--garbage", type=float, default=0.0, help="fraction of packets followed by garbage bytes")
+    es.add_argument("--corrupt", type=float, default=0.0, help="fraction of packets with a bad checksum")
+    es.add_argument("--baud", type=int, help="line rate (default: the device's factory default)")
+    es.add_argument("--seconds", type=float, help="stop after this long")
+    es.add_argument("--link", help="also make this symlink to the pty (survives unplug/replug)")
+    es.add_argument("--seed", type=int, default=0)
+    es.set_defaults(func=_cmd_emulate)
+
+    si = sub.add_parser("setup-imu", help="configure a serial IMU (rate, baud, quaternion output) and save")
+    si.add_argument("port", help="serial device, e.g. /dev/ttyUSB0")
+    si.add_argument("--protocol", choices=["witmotion"], default="witmotion")
+    si.add_argument("--baud", default="auto", help="current baud rate, or auto (default)")
+    si.add_argument("--rate", type=float, default=100.0, help="output rate, Hz (default 100)")
+    si.add_argument("--new-baud", type=int, default=115200, help="baud rate to switch to (default 115200)")
+    si.add_argument("--no-save", action="store_true", help="do not save to the device's flash")
+    si.set_defaults(func=_cmd_setup_imu)
 
     d = sub.add_parser("demo", help="the embedded default: every tool, no hardware")
     d.add_argument("--tool", help="only this profile")

@@ -1,0 +1,36 @@
+"""The command line: what a user types, what they see, exit codes."""
+
+import subprocess
+import sys
+
+from toolpuppet.app.cli import main
+
+
+def test_quality_prints_both_columns(capsys):
+    assert main(["quality", "--tool", "bat", "--seconds", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "blend+IK" in out and "IK-only" in out and "COM margin, min" in out
+
+
+def test_unknown_tool_and_motion_are_clear_errors(capsys):
+    assert main(["quality", "--tool", "axe"]) == 2
+    assert "no tool profile named 'axe'" in capsys.readouterr().err
+    assert main(["quality", "--tool", "bat", "--motion", "juggle"]) == 2
+    assert "unknown motion 'juggle'" in capsys.readouterr().err
+
+
+def test_live_runs_the_simulator_and_reports_status(capsys):
+    assert main(["live", "--source", "sim://bat_swing", "--tool", "bat", "--seconds", "1.2"]) == 0
+    out = capsys.readouterr().out
+    assert "sim://bat_swing: connected" in out and "hand error" in out
+
+
+def test_bad_source_uri_lists_the_valid_ones(capsys):
+    assert main(["live", "--source", "usb://x", "--tool", "bat", "--seconds", "0.5"]) == 2
+    captured = capsys.readouterr()
+    assert "serial://" in captured.out + captured.err
+
+
+def test_console_script_is_installed():
+    r = subprocess.run([sys.executable, "-m", "toolpuppet.app.cli", "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and "quality" in r.stdout and "live" in r.stdout
