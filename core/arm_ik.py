@@ -70,10 +70,10 @@ _DEFAULT_DIR = (0.0, 0.0, -1.0)  # wrist direction used when the wrist target is
 # Swivel cost J(phi) = wrap(phi - phi_pref)^2 + _W_MARGIN * sum_j (1 - m_j / m0_j)_+^2, m_j the margin of
 # joint j to its nearer limit (the elbow, fixed by the target, is left out).
 _MARGIN = tuple(math.radians(v) for v in (20.0,) * 7)
-_W_MARGIN = 1.0
+_W_MARGIN = 2.0
 _FD_STEP = math.radians(0.5)  # warm descent: finite-difference step
 _MAX_STEP = math.radians(2.0)  # warm descent: largest swivel change per solve
-_DESCENT_ITERS = 2
+_DESCENT_ITERS = 1
 
 
 class _ScalarOps:
@@ -354,6 +354,34 @@ def natural_elbow_hint(chain: ArmChain, wrist_pos: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------- solver
 
 
+def _scalar_coeffs(g, n, basis, c, r, cq4, sq4, rt):
+    """Per-target coefficients of the swivel solution on floats: every quantity _swivel_solutions
+    forms is C + A cos(phi) + B sin(phi) (m = cos a + sin b; u, x linear in m; y_s = n x m =
+    cos b - sin a; the wrist products are dot products of those with columns of R_t). Returns 11
+    triples (C, A, B): u (3), x (3), m01, m11, m21, m20, m22."""
+    nx, ny, nz = n
+    ax, ay, az, bx, by, bz = basis
+    iU = g.iU
+    cu, ru = c * iU, r * iU
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rt
+    # u = cu n + ru m, x = ru n - cu m; E_x = cq4 x - sq4 u, E_z = -sq4 x - cq4 u (C: n part, A/B: a/b part)
+    exn, exm = cq4 * ru - sq4 * cu, -cq4 * cu - sq4 * ru
+    ezn, ezm = -sq4 * ru - cq4 * cu, sq4 * cu - cq4 * ru
+    n1 = nx * r01 + ny * r11 + nz * r21
+    a1 = ax * r01 + ay * r11 + az * r21
+    b1 = bx * r01 + by * r11 + bz * r21
+    n0 = nx * r00 + ny * r10 + nz * r20
+    a0 = ax * r00 + ay * r10 + az * r20
+    b0 = bx * r00 + by * r10 + bz * r20
+    n2 = nx * r02 + ny * r12 + nz * r22
+    a2 = ax * r02 + ay * r12 + az * r22
+    b2 = bx * r02 + by * r12 + bz * r22
+    return ((cu * nx, ru * ax, ru * bx), (cu * ny, ru * ay, ru * by), (cu * nz, ru * az, ru * bz),
+            (ru * nx, -cu * ax, -cu * bx), (ru * ny, -cu * ay, -cu * by), (ru * nz, -cu * az, -cu * bz),
+            (exn * n1, exm * a1, exm * b1), (0.0, b1, -a1), (ezn * n1, ezm * a1, ezm * b1),
+            (ezn * n0, ezm * a0, ezm * b0), (ezn * n2, ezm * a2, ezm * b2))
+
+
 def _barrier_s(lo, hi, im0, j, v):
     """Scalar joint-limit barrier b = (1 - m / m0)^2 for margin m = distance to the nearer limit < m0."""
     m = v - lo[j]
@@ -393,15 +421,46 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
     lo, hi, im0 = g.lo, g.hi, g.im0
     n = (nx, ny, nz)
 
+    (uxc, uxa, uxb), (uyc, uya, uyb), (uzc, uza, uzb), (xxc, xxa, xxb), (xyc, xya, xyb), (xzc, xza, xzb), \
+        (m01c, m01a, m01b), (m11c, m11a, m11b), (m21c, m21a, m21b), (m20c, m20a, m20b), (m22c, m22a, m22b) = \
+        _scalar_coeffs(g, (nx, ny, nz), basis, c, r, cq4, sq4, rt)
+    atan2, sqrt, cos, sin = math.atan2, math.sqrt, math.cos, math.sin
+    lo0, lo1, lo2, lo4, lo5, lo6 = lo[0], lo[1], lo[2], lo[4], lo[5], lo[6]
+    hi0, hi1, hi2, hi4, hi5, hi6 = hi[0], hi[1], hi[2], hi[4], hi[5], hi[6]
+
     def attempt(phi, br=0):
         """(q, branch, barrier) at swivel phi on branch br (0: the preferred feasible one), or None."""
-        q1, q2, q3, q1b, q2b, q3b, q5, q6, q7 = _swivel_solutions(S, g, n, basis, c, r, cq4, sq4, rt, phi)
-        if not (lo[4] <= q5 <= hi[4] and lo[5] <= q6 <= hi[5] and lo[6] <= q7 <= hi[6]):
+        cp, sp = cos(phi), sin(phi)
+        m21 = m21c + m21a * cp + m21b * sp
+        m20 = m20c + m20a * cp + m20b * sp
+        m22 = m22c + m22a * cp + m22b * sp
+        q6 = atan2(m21, sqrt(m20 * m20 + m22 * m22))
+        if not lo5 <= q6 <= hi5:
             return None
+        q7 = atan2(m20, m22)
+        if not lo6 <= q7 <= hi6:
+            return None
+        q5 = atan2(-(m01c + m01a * cp + m01b * sp), m11c + m11a * cp + m11b * sp)
+        if not lo4 <= q5 <= hi4:
+            return None
+        ux = uxc + uxa * cp + uxb * sp
+        uy = uyc + uya * cp + uyb * sp
+        uz = uzc + uza * cp + uzb * sp
+        hyp = sqrt(ux * ux + uz * uz)
+        q2 = atan2(-uy, hyp)
+        q1 = atan2(ux, -uz)
+        c1, s1 = cos(q1), sin(q1)
+        xx = xxc + xxa * cp + xxb * sp
+        xy = xyc + xya * cp + xyb * sp
+        xz = xzc + xza * cp + xzb * sp
+        q3 = atan2(-(xx * s1 - xz * c1) * uy + xy * hyp, xx * c1 + xz * s1)
         if br != 2:
-            ok1 = lo[0] <= q1 <= hi[0] and lo[1] <= q2 <= hi[1] and lo[2] <= q3 <= hi[2]
+            ok1 = lo0 <= q1 <= hi0 and lo1 <= q2 <= hi1 and lo2 <= q3 <= hi2
         if br != 1:
-            ok2 = lo[0] <= q1b <= hi[0] and lo[1] <= q2b <= hi[1] and lo[2] <= q3b <= hi[2]
+            q1b = q1 - _PI if q1 > 0.0 else q1 + _PI
+            q2b = _PI - q2
+            q3b = q3 - _PI if q3 > 0.0 else q3 + _PI
+            ok2 = lo0 <= q1b <= hi0 and lo1 <= q2b <= hi1 and lo2 <= q3b <= hi2
         if br == 0:
             br = 1 if ok1 and (pref_branch == 1 or not ok2) else (2 if ok2 else 0)
         elif not (ok1 if br == 1 else ok2):
@@ -410,8 +469,13 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
             return None
         if br == 2:
             q1, q2, q3 = q1b, q2b, q3b
-        b = (_barrier_s(lo, hi, im0, 0, q1) + _barrier_s(lo, hi, im0, 1, q2) + _barrier_s(lo, hi, im0, 2, q3)
-             + _barrier_s(lo, hi, im0, 4, q5) + _barrier_s(lo, hi, im0, 5, q6) + _barrier_s(lo, hi, im0, 6, q7))
+        b = 0.0
+        for j, v in ((0, q1), (1, q2), (2, q3), (4, q5), (5, q6), (6, q7)):
+            m = v - lo[j]
+            m2 = hi[j] - v
+            t = 1.0 - (m if m < m2 else m2) * im0[j]
+            if t > 0.0:
+                b += t * t
         return (q1, q2, q3, q4, q5, q6, q7), br, b
 
     phi = phi_pref
@@ -488,7 +552,8 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
     return q, phi, pe, re
 
 
-_WARM_OFFSETS = tuple(math.radians(v) for v in (0.0, 0.25, -0.25, 0.5, -0.5, 1.0, -1.0, 2.0, -2.0, 3.0, -3.0, 4.5, -4.5))
+_WARM_OFFSETS = tuple(math.radians(v) for v in (0.0, 0.25, -0.25, 0.5, -0.5, 1.0, -1.0, 2.0, -2.0, 3.0, -3.0, 4.5, -4.5,
+                                                6.5, -6.5, 9.0, -9.0, 12.0, -12.0))
 
 
 def _offsets() -> np.ndarray:
