@@ -145,8 +145,6 @@ def _elbow_path_ok(chain, p, r, warm, max_jump):
     return res
 
 
-@pytest.mark.xfail(reason="known gap: where the feasible swivel interval closes (wrist limits), the "
-                   "nearest feasible swivel lies on the other side and the elbow jumps", strict=False)
 @pytest.mark.parametrize("side", ["right", "left"])
 @pytest.mark.parametrize("warm", [False, True])
 def test_hand_across_body_no_elbow_flip(side, warm):
@@ -157,10 +155,11 @@ def test_hand_across_body_no_elbow_flip(side, warm):
     t = np.linspace(0.0, 1.0, 200)
     ang = np.radians(-80 + 150 * t)  # -80 deg (outside) .. +70 deg (across the body)
     p = np.stack([0.42 * np.cos(ang), s * 0.42 * np.sin(ang), np.full_like(t, -0.10)], 1)
-    # palm down, fingers (hand -z) pointing along the reach direction
-    r = np.array([_rot([0, -s, 0], 90) @ _rot([1, 0, 0], 0) for _ in t])
-    r = np.array([_rot([0, 0, 1], math.degrees(a)) for a in ang]) @ r
-    r = r if side == "right" else np.array([M @ rr @ M for rr in r]) @ np.eye(3)
+    # palm down, fingers (hand -z) pointing along the reach direction; the left target is the mirror
+    # image M R M of the right one (the earlier version also flipped the pitch axis, which turned the
+    # left hand's fingers back toward the body: a different, much harder target)
+    r = np.array([_rot([0, 0, 1], math.degrees(a)) @ _rot([0, -1, 0], 90) for a in ang])
+    r = r if side == "right" else np.array([M @ rr @ M for rr in r])
     step = np.linalg.norm(np.diff(p, axis=0), axis=1).max()
     _elbow_path_ok(chain, p, r, warm, max_jump=10 * step)
 
