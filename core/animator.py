@@ -114,7 +114,7 @@ class Animator:
 
     def __init__(self, profile: ToolProfile, *, ik_weight_halflife: float = 0.08,
                  tol_pos: float = 1e-4, tol_rot: float = np.radians(0.1),
-                 swivel_step: float = np.radians(1.0), swivel_return_halflife: float = 0.5) -> None:
+                 swivel_step: float = np.radians(4.0), swivel_return_halflife: float = 0.5) -> None:
         self.profile = profile
         self.skel = skel = profile.skeleton
         self.chains = arm_chains(skel)

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .rotations import axis_rotation
+from .rotations import axes_rotations, axis_rotation
 
 JOINT_NAMES = (
     "shoulder_flexion",
@@ -177,9 +177,8 @@ def sr_inverse(j: np.ndarray, lam) -> np.ndarray:
 
 def segment_rotations(chain: ArmChain, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Local rotations the skeleton needs: shoulder R1 R2 R3, elbow R4, wrist R5 R6 R7 (each (N, 3, 3))."""
-    q = _as_q(q)
-    r = [axis_rotation(chain.axes[i], q[:, i]) for i in range(7)]
-    return r[0] @ r[1] @ r[2], r[3], r[4] @ r[5] @ r[6]
+    r = axes_rotations(chain.axes, _as_q(q))
+    return r[:, 0] @ r[:, 1] @ r[:, 2], r[:, 3], r[:, 4] @ r[:, 5] @ r[:, 6]
 
 
 def _fmt(x: float) -> str:

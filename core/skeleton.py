@@ -78,6 +78,7 @@ class Skeleton:
     offsets: np.ndarray
     stature: float
     jumps: tuple[np.ndarray, ...] = field(repr=False)
+    levels: tuple[tuple[np.ndarray, np.ndarray], ...] = field(repr=False)
 
     def index(self, name: str) -> int:
         try:
@@ -130,7 +131,11 @@ def build_skeleton(stature: float = DEFAULT_STATURE) -> Skeleton:
     while (anc[:j] != j).any():
         jumps.append(anc[:j].copy())
         anc = anc[anc]
-    return Skeleton(names, parents, offsets, float(stature), tuple(jumps))
+    depth = np.zeros(j, dtype=int)
+    for k, p in enumerate(parents):
+        depth[k] = 0 if p < 0 else depth[p] + 1
+    levels = tuple((np.flatnonzero(depth == d), parents[depth == d]) for d in range(1, int(depth.max()) + 1))
+    return Skeleton(names, parents, offsets, float(stature), tuple(jumps), levels)
 
 
 def forward_kinematics(skel: Skeleton, root_pos: np.ndarray, local_rot: np.ndarray
@@ -141,7 +146,9 @@ def forward_kinematics(skel: Skeleton, root_pos: np.ndarray, local_rot: np.ndarr
     parent's frame (the pelvis's in the world): T_j = T_parent · [L_j | offset_j]. Evaluated by
     pointer jumping over the tree (each round composes every joint's transform with that of its
     current ancestor, then doubles the ancestor step), so a tree of depth D costs ⌈log₂(D + 1)⌉
-    batched 4×4 products however many joints it has, instead of one round per level.
+    batched 4×4 products however many joints it has, instead of one round per level. That wins
+    when numpy's per-call overhead dominates (a few frames); for long batches, where arithmetic
+    dominates, the tree is walked one level at a time (each joint composed once).
     """
     n, j = local_rot.shape[:2]
     t = np.zeros((n, j + 1, 4, 4))
@@ -150,8 +157,12 @@ def forward_kinematics(skel: Skeleton, root_pos: np.ndarray, local_rot: np.ndarr
     t[:, 0, :3, 3] = root_pos
     t[:, :, 3, 3] = 1.0
     t[:, j, :3, :3] = np.eye(3)          # index j: the world, an identity ancestor
-    for anc in skel.jumps:
-        t[:, :j] = t[:, anc] @ t[:, :j]
+    if n <= 32:
+        for anc in skel.jumps:
+            t[:, :j] = t[:, anc] @ t[:, :j]
+    else:
+        for idx, par in skel.levels:
+            t[:, idx] = t[:, par] @ t[:, idx]
     return t[:, :j, :3, 3], t[:, :j, :3, :3]
 
 

@@ -47,11 +47,12 @@ def _reference_fk(skel, root, local):
     return pos, rot
 
 
-def test_batched_fk_matches_reference_on_random_poses():
+@pytest.mark.parametrize("n", [1, 7, 40])   # pointer jumping for few frames, levels for many
+def test_batched_fk_matches_reference_on_random_poses(n):
     skel = build_skeleton(1.8)
     rng = np.random.default_rng(3)
-    local = quat_to_matrix(quat_normalize(rng.normal(size=(7, skel.n_joints, 4))))
-    root = rng.normal(size=(7, 3))
+    local = quat_to_matrix(quat_normalize(rng.normal(size=(n, skel.n_joints, 4))))
+    root = rng.normal(size=(n, 3))
     pos, rot = forward_kinematics(skel, root, local)
     ref_pos, ref_rot = _reference_fk(skel, root, local)
     np.testing.assert_allclose(pos, ref_pos, atol=1e-12)
