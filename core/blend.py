@@ -174,9 +174,13 @@ class TrunkBlend:
         self.static = upper.static and lower.static
         if self.static:
             self.from_upper = self.weight >= 1.0
+            # Every joint from its own half, then the shared joints' other half appended.
             pick = self.from_upper[:, None]
-            self.qa = np.where(pick, upper.qa, lower.qa)
-            log = np.where(pick, upper.log_ab, lower.log_ab)
+            s = self.shared
+            self.qa = np.concatenate([np.where(pick, upper.qa, lower.qa), upper.qa[s]])
+            log = np.concatenate([np.where(pick, upper.log_ab, lower.log_ab), upper.log_ab[s]])
+            self.from_upper = np.concatenate([self.from_upper, np.ones(s.size, bool)])
+            self.from_upper[s] = False
             self.angle = np.linalg.norm(log, axis=-1)
             self.axis = log / np.where(self.angle > 0.0, self.angle, 1.0)[:, None]
 
@@ -190,13 +194,12 @@ class TrunkBlend:
         half = 0.5 * r * self.angle
         rel = np.concatenate([self.axis * np.sin(half)[..., None], np.cos(half)[..., None]], axis=-1)
         quats = quat_mul(self.qa, rel)
+        j = self.weight.size
         if self.shared.size:
             s = self.shared
-            q_u = quat_mul(self.upper.qa[s], quat_from_rotvec(r_upper[:, None, None] * self.upper.log_ab[s]))
-            q_l = quat_mul(self.lower.qa[s], quat_from_rotvec(r_lower[:, None, None] * self.lower.log_ab[s]))
-            quats[:, s] = quat_slerp(q_l, q_u, np.broadcast_to(self.weight[s], q_l.shape[:2]))
+            quats[:, s] = quat_slerp(quats[:, s], quats[:, j:], np.broadcast_to(self.weight[s], (quats.shape[0], s.size)))
         root = self.lower.root_a + r_lower[:, None] * self.lower.root_ab
-        return root, quats
+        return root, quats[:, :j]
 
 
 def critically_damped(targets: np.ndarray, dt: np.ndarray, halflife: float,
