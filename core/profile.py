@@ -22,7 +22,9 @@ from .posture_map import PostureMap, posture_map_from_config
 from .rotations import matrix_to_quat, axis_rotation
 from .skeleton import DEFAULT_STATURE, Skeleton, build_skeleton
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""2 added the optional [imu] (IMU mounting) and [provenance] (how each calibration was made) tables."""
+PROVENANCE_SECTIONS = ("grip_left", "grip_right", "imu", "posture")
 TOOL_KINDS = ("hammer", "drill", "rag", "bat", "broom", "generic")
 SIDES = ("left", "right")
 
@@ -91,6 +93,64 @@ def _half(rd: TableReader, name: str) -> HalfSpec:
     spec = HalfSpec(t.string("param"), float(lo), float(hi), poses[0], poses[1])
     t.done()
     return spec
+
+
+def _angles_deg(t: TableReader, name: str, size: int, default=None) -> np.ndarray:
+    v = t.vector(name, size, default) if default is not None else t.vector(name, size)
+    if np.any(np.abs(v) > 360.0):
+        raise ConfigError(t.key(name), f"angles must be within [-360, 360] degrees, not {v.tolist()}")
+    return v
+
+
+def _imu(rd: TableReader) -> dict:
+    """Optional [imu]: mounting (mount_rpy_deg, heading_deg) and pivot model (pivot_world,
+    pivot_in_tool) for orientation-only sources; see drivers.pivot.PivotModel."""
+    t = rd.table("imu")
+    out = {}
+    if t.has("mount_rpy_deg"):
+        out["mount_rpy_deg"] = _angles_deg(t, "mount_rpy_deg", 3).tolist()
+    if t.has("heading_deg"):
+        out["heading_deg"] = t.number("heading_deg", lo=-360.0, hi=360.0)
+    for key in ("pivot_world", "pivot_in_tool"):
+        if t.has(key):
+            v = t.vector(key, 3)
+            if np.any(np.abs(v) > 10.0):
+                raise ConfigError(t.key(key), f"must be within 10 m of the origin, not {v.tolist()}")
+            out[key] = v.tolist()
+    t.done()
+    return out
+
+
+def _provenance(rd: TableReader) -> dict:
+    """Optional [provenance.<calibration>]: when, from which source and how well it was made."""
+    from datetime import datetime
+
+    p = rd.table("provenance")
+    out = {}
+    for sect in list(p.data):
+        if sect not in PROVENANCE_SECTIONS:
+            raise ConfigError(p.key(sect), f"unknown key (calibrations: {', '.join(PROVENANCE_SECTIONS)})")
+        t = p.table(sect)
+        entry = {"method": t.string("method"), "when": t.string("when"), "source": t.string("source")}
+        try:
+            datetime.fromisoformat(entry["when"])
+        except ValueError:
+            raise ConfigError(t.key("when"), f"must be an ISO 8601 date and time, not {entry['when']!r}") from None
+        for key in ("residual", "residual_deg"):
+            if t.has(key):
+                entry[key] = t.number(key, lo=0.0)
+        if t.has("samples"):
+            n = t.number("samples", lo=0)
+            if n != int(n):
+                raise ConfigError(t.key("samples"), f"must be a whole number, not {n}")
+            entry["samples"] = int(n)
+        for key in ("note", "toolpuppet"):
+            if t.has(key):
+                entry[key] = t.string(key)
+        t.done()
+        out[sect] = entry
+    p.done()
+    return out
 
 
 def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
@@ -175,6 +235,12 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
     sm.done()
 
     motions = tuple(rd.string_list("motions", []))
+
+    extras = {}
+    if rd.has("imu"):
+        extras["imu"] = _imu(rd)
+    if rd.has("provenance"):
+        extras["provenance"] = _provenance(rd)
 
     # Optional: how an IMU on the tool maps to the tool pose (drivers/pivot.py's pivot model).
     extras = {}
