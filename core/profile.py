@@ -23,7 +23,7 @@ from .rotations import matrix_to_quat, axis_rotation
 from .skeleton import DEFAULT_STATURE, Skeleton, build_skeleton
 
 SCHEMA_VERSION = 2
-"""2 added the optional [imu] (IMU mounting) and [provenance] (how each calibration was made) tables."""
+"""2: the optional [provenance] table (how each calibration was made); the calibration procedures write 2."""
 PROVENANCE_SECTIONS = ("grip_left", "grip_right", "imu", "posture")
 TOOL_KINDS = ("hammer", "drill", "rag", "bat", "broom", "generic")
 SIDES = ("left", "right")
@@ -93,32 +93,6 @@ def _half(rd: TableReader, name: str) -> HalfSpec:
     spec = HalfSpec(t.string("param"), float(lo), float(hi), poses[0], poses[1])
     t.done()
     return spec
-
-
-def _angles_deg(t: TableReader, name: str, size: int, default=None) -> np.ndarray:
-    v = t.vector(name, size, default) if default is not None else t.vector(name, size)
-    if np.any(np.abs(v) > 360.0):
-        raise ConfigError(t.key(name), f"angles must be within [-360, 360] degrees, not {v.tolist()}")
-    return v
-
-
-def _imu(rd: TableReader) -> dict:
-    """Optional [imu]: mounting (mount_rpy_deg, heading_deg) and pivot model (pivot_world,
-    pivot_in_tool) for orientation-only sources; see drivers.pivot.PivotModel."""
-    t = rd.table("imu")
-    out = {}
-    if t.has("mount_rpy_deg"):
-        out["mount_rpy_deg"] = _angles_deg(t, "mount_rpy_deg", 3).tolist()
-    if t.has("heading_deg"):
-        out["heading_deg"] = t.number("heading_deg", lo=-360.0, hi=360.0)
-    for key in ("pivot_world", "pivot_in_tool"):
-        if t.has(key):
-            v = t.vector(key, 3)
-            if np.any(np.abs(v) > 10.0):
-                raise ConfigError(t.key(key), f"must be within 10 m of the origin, not {v.tolist()}")
-            out[key] = v.tolist()
-    t.done()
-    return out
 
 
 def _provenance(rd: TableReader) -> dict:
@@ -236,12 +210,6 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
 
     motions = tuple(rd.string_list("motions", []))
 
-    extras = {}
-    if rd.has("imu"):
-        extras["imu"] = _imu(rd)
-    if rd.has("provenance"):
-        extras["provenance"] = _provenance(rd)
-
     # Optional: how an IMU on the tool maps to the tool pose (drivers/pivot.py's pivot model).
     extras = {}
     if rd.has("imu"):
@@ -251,6 +219,8 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
             imu["heading_deg"] = im.number("heading_deg", lo=-360.0, hi=360.0)
         im.done()
         extras["imu"] = imu
+    if rd.has("provenance"):
+        extras["provenance"] = _provenance(rd)
 
     pose_tables = dict(base_poses or {})
     pose_tables.update(rd.raw("poses", {}))
