@@ -1,0 +1,536 @@
+"""The OAK's host-side chain, shared by the live driver, replay, the emulator and the tests.
+
+    frame (rectified mono GRAY8 + depth RAW16 mm + intrinsics)
+      → depthai AprilTag node, run on the host          → tag corners
+      → depthai SpatialLocationCalculator, on the host  → depth over a 3×3 grid of ROIs on each tag
+      → planar PnP from the corners (core.pnp, IPPE)    → tag pose in the camera frame
+      → refined with the depth samples on the tag plane → tag pose (metres; x right, y down, z fwd)
+      → camera→world extrinsics, tag→tool offset        → ToolSample (world: Z up, X forward)
+
+    with HostTagChain(family="tag36h11") as chain:             # a host-only depthai pipeline
+        obs = chain.process(frame)                             # FrameObservation (tags + spatial)
+    pose = estimate_tag_pose(obs, tag_id=3, tag_size=0.12)     # TagPose (corners-only and refined)
+    sample = ToolPoseMapper(rig).sample(obs, source="oak://")  # ToolSample
+
+`FrameObservation` is what a detections recording stores: replaying it needs no depthai at all
+and gives the same samples (the pose math is deterministic numpy).
+
+Conventions (verified against depthai 3.12 in tests/test_oak_host.py):
+- depthai's AprilTag corners ``topLeft, topRight, bottomRight, bottomLeft`` are the tag's own
+  corners (they turn with the tag): for the tag printed upright, image top-left first, clockwise.
+- depthai reports corner pixels and places SpatialLocationCalculator rays with pixel i spanning
+  [i, i+1); calibration intrinsics (OpenCV) put pixel i's centre at i. `DAI_PIXEL_OFFSET` (0.5)
+  converts: this module works in the OpenCV convention throughout.
+- Tag frame: origin at the tag centre, x to the printed tag's right, y up, z out of the printed
+  face (toward whoever reads it); right-handed. A tag facing the camera squarely has
+  R_cam_tag = diag(1, −1, −1).
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from toolpuppet.core.pnp import (PlanarPose, apply_homography, homography_dlt, planar_pose_candidates,
+                                 refine_planar_pose)
+from toolpuppet.core.rotations import matrix_to_quat, quat_to_matrix
+
+from .base import SourceError
+from .sample import ToolSample
+
+DAI_PIXEL_OFFSET = 0.5
+FAMILIES = ("tag36h11", "tag16h5", "tag25h9", "tag36h10", "tagCircle21h7", "tagStandard41h12")
+_FAMILY_ENUM = {"tag36h11": "TAG_36H11", "tag16h5": "TAG_16H5", "tag25h9": "TAG_25H9",
+                "tag36h10": "TAG_36H10", "tagCircle21h7": "TAG_CIR21H7", "tagStandard41h12": "TAG_STAND41H12"}
+GRID = np.array([-0.6, 0.0, 0.6])   # depth ROI centres on the tag, in half-sizes (3 × 3 grid)
+ROI_HALF = 0.12                     # ROI half-width as a fraction of the tag's pixel side
+
+
+def import_depthai():
+    """depthai, or a SourceError saying which extra to install."""
+    try:
+        import depthai as dai
+    except ImportError:
+        raise SourceError("oak:// sources and the OAK emulator need depthai 3: "
+                          "install it with `pip install toolpuppet[oak]`") from None
+    if not hasattr(dai, "node") or not hasattr(dai.node, "AprilTag"):
+        raise SourceError(f"depthai {getattr(dai, '__version__', '?')} is too old: oak:// needs depthai 3 "
+                          "(`pip install toolpuppet[oak]`)")
+    return dai
+
+
+# --- data ------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics of the rectified image (OpenCV convention: pixel i's centre at i)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @classmethod
+    def from_matrix(cls, K, width: int, height: int) -> "Intrinsics":
+        K = np.asarray(K, dtype=float)
+        return cls(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), int(width), int(height))
+
+    @classmethod
+    def oak_d_mono(cls, width: int = 640, height: int = 400) -> "Intrinsics":
+        """Nominal OAK-D mono camera (OV9282, HFOV ≈ 72°) at `width` × `height`."""
+        f = (width / 2) / math.tan(math.radians(71.9 / 2))
+        return cls(f, f, (width - 1) / 2, (height - 1) / 2, width, height)
+
+    def to_dict(self) -> dict:
+        return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy, "width": self.width, "height": self.height}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Intrinsics":
+        try:
+            out = cls(float(d["fx"]), float(d["fy"]), float(d["cx"]), float(d["cy"]), int(d["width"]), int(d["height"]))
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"intrinsics need fx, fy, cx, cy, width, height: {e}") from None
+        if not (out.fx > 0 and out.fy > 0 and out.width > 0 and out.height > 0):
+            raise ValueError("intrinsics: focal lengths and size must be positive")
+        return out
+
+    def normalise(self, px: np.ndarray) -> np.ndarray:
+        px = np.asarray(px, dtype=float)
+        return np.stack([(px[..., 0] - self.cx) / self.fx, (px[..., 1] - self.cy) / self.fy], axis=-1)
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    """One synchronized frame pair as the host chain takes it.
+
+    mono (H, W) uint8 rectified image; depth (H, W) uint16 millimetres aligned to it (0 = no
+    depth) or None; seq the device's frame number; timestamp seconds on the host monotonic clock
+    (depthai `getTimestamp()`); device_time seconds on the device clock (`getTimestampDevice()`).
+    """
+
+    mono: np.ndarray
+    depth: np.ndarray | None
+    intrinsics: Intrinsics
+    seq: int
+    timestamp: float
+    device_time: float = math.nan
+
+
+@dataclass(frozen=True)
+class TagDetection:
+    """A detected tag: corners (4, 2) pixels, OpenCV convention, in depthai's order TL, TR, BR, BL."""
+
+    id: int
+    corners: np.ndarray
+    hamming: int = 0
+    margin: float = 0.0
+
+    def to_dict(self) -> dict:
+        return {"id": self.id, "corners": np.round(self.corners, 6).tolist(), "hamming": self.hamming,
+                "margin": round(float(self.margin), 4)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TagDetection":
+        c = np.asarray(d["corners"], dtype=float)
+        if c.shape != (4, 2) or not np.all(np.isfinite(c)):
+            raise ValueError("tag corners must be 4 finite (x, y) pairs")
+        return cls(int(d["id"]), c, int(d.get("hamming", 0)), float(d.get("margin", 0.0)))
+
+
+@dataclass(frozen=True)
+class SpatialPoint:
+    """One SpatialLocationCalculator result: the ROI (pixel bounds x0, y0, x1, y1, half-open),
+    the reported coordinates xyz_mm (x right, y down, z forward) and valid-pixel count."""
+
+    tag_id: int
+    roi: tuple[int, int, int, int]
+    xyz_mm: np.ndarray
+    pixels: int
+
+    @property
+    def z(self) -> float:
+        return float(self.xyz_mm[2]) * 1e-3
+
+    def ray(self, intr: Intrinsics) -> np.ndarray:
+        """The ray (x, y, 1) through the mean pixel centre of the ROI (OpenCV convention)."""
+        x0, y0, x1, y1 = self.roi
+        u, v = (x0 + x1 - 1) / 2.0, (y0 + y1 - 1) / 2.0
+        return np.array([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, 1.0])
+
+    def to_dict(self) -> dict:
+        return {"tag": self.tag_id, "roi": list(self.roi), "xyz_mm": np.round(self.xyz_mm, 3).tolist(), "n": self.pixels}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SpatialPoint":
+        roi = tuple(int(v) for v in d["roi"])
+        xyz = np.asarray(d["xyz_mm"], dtype=float)
+        if len(roi) != 4 or xyz.shape != (3,):
+            raise ValueError("spatial point needs roi [x0, y0, x1, y1] and xyz_mm [x, y, z]")
+        return cls(int(d["tag"]), roi, xyz, int(d.get("n", 0)))
+
+
+@dataclass(frozen=True)
+class FrameObservation:
+    """What the depthai nodes found in one frame; what a detections recording keeps."""
+
+    seq: int
+    timestamp: float
+    device_time: float
+    intrinsics: Intrinsics
+    tags: tuple[TagDetection, ...] = ()
+    spatial: tuple[SpatialPoint, ...] = ()
+    host_time_ns: int = 0
+
+    def tag(self, tag_id: int) -> TagDetection | None:
+        for t in self.tags:
+            if t.id == tag_id:
+                return t
+        return None
+
+    def to_json(self) -> bytes:
+        d = {"seq": self.seq, "ts": self.timestamp, "ts_device": None if math.isnan(self.device_time) else self.device_time,
+             "tags": [t.to_dict() for t in self.tags], "spatial": [s.to_dict() for s in self.spatial]}
+        return json.dumps(d, separators=(",", ":"), allow_nan=False).encode("utf-8")
+
+    @classmethod
+    def from_json(cls, data: bytes, intrinsics: Intrinsics, host_time_ns: int = 0) -> "FrameObservation":
+        d = json.loads(data.decode("utf-8"))
+        if not isinstance(d, dict):
+            raise ValueError("a detections record must be a JSON object")
+        dev = d.get("ts_device")
+        return cls(int(d["seq"]), float(d["ts"]), math.nan if dev is None else float(dev), intrinsics,
+                   tuple(TagDetection.from_dict(t) for t in d.get("tags", [])),
+                   tuple(SpatialPoint.from_dict(s) for s in d.get("spatial", [])), host_time_ns)
+
+
+# --- geometry helpers ------------------------------------------------------------------------------
+def tag_model_corners(tag_size: float) -> np.ndarray:
+    """Model points (4, 2) on the tag plane in depthai's corner order TL, TR, BR, BL (tag frame x
+    right, y up): (−s/2, s/2), (s/2, s/2), (s/2, −s/2), (−s/2, −s/2)."""
+    h = tag_size / 2.0
+    return np.array([[-h, h], [h, h], [h, -h], [-h, -h]])
+
+
+def spatial_rois(corners: np.ndarray, width: int, height: int) -> list[tuple[int, int, int, int]]:
+    """Pixel ROIs (x0, y0, x1, y1, half-open) for the 3×3 depth grid on a tag, clipped to the image;
+    empty ones are dropped."""
+    H = homography_dlt(tag_model_corners(2.0), corners)
+    g = np.array([[gx, gy] for gy in GRID[::-1] for gx in GRID])
+    centres = apply_homography(H, g)
+    side = float(np.mean(np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1)))
+    half = max(1.5, ROI_HALF * side)
+    out = []
+    for u, v in centres:
+        x0, x1 = int(round(u - half + 0.5)), int(round(u + half + 0.5))
+        y0, y1 = int(round(v - half + 0.5)), int(round(v + half + 0.5))
+        x0, y0, x1, y1 = max(0, x0), max(0, y0), min(width, x1), min(height, y1)
+        if x1 > x0 and y1 > y0:
+            out.append((x0, y0, x1, y1))
+    return out
+
+
+def stereo_depth_sigma(z: np.ndarray, focal_px: float, baseline_m: float = 0.075,
+                       disparity_sigma_px: float = 0.1) -> np.ndarray:
+    """Per-pixel stereo depth noise σ_z = z²·σ_d / (f·B) (metres), the OAK-D's 7.5 cm baseline."""
+    return np.asarray(z, float) ** 2 * disparity_sigma_px / (focal_px * baseline_m)
+
+
+# --- the depthai host pipeline -----------------------------------------------------------------------
+class HostTagChain:
+    """A host-only depthai pipeline (`Pipeline(False)`, no device) with the AprilTag and the
+    SpatialLocationCalculator nodes run on the host; `process(frame)` feeds one frame through.
+
+    Not thread-safe: one thread calls `process`. Use as a context manager (depthai aborts the
+    interpreter if a started pipeline is destroyed without stop).
+    """
+
+    def __init__(self, *, family: str = "tag36h11", decimate: int = 2, threads: int = 1,
+                 max_hamming: int = 1, refine_edges: bool = True, timeout_s: float = 2.0) -> None:
+        if family not in _FAMILY_ENUM:
+            raise SourceError(f"unknown tag family {family!r}; families: {', '.join(FAMILIES)}")
+        dai = self.dai = import_depthai()
+        self.family, self.timeout = family, datetime.timedelta(seconds=timeout_s)
+        self.pipeline = p = dai.Pipeline(False)
+        self.tag = p.create(dai.node.AprilTag)
+        self.tag.setRunOnHost(True)
+        self.tag.setNumThreads(int(threads))
+        cfg = self.tag.initialConfig
+        cfg.setFamily(getattr(dai.AprilTagConfig.Family, _FAMILY_ENUM[family]))
+        cfg.quadDecimate = int(decimate)
+        cfg.refineEdges = bool(refine_edges)
+        cfg.maxHammingDistance = int(max_hamming)
+        self.slc = p.create(dai.node.SpatialLocationCalculator)
+        self.slc.setRunOnHost(True)
+        self.slc.inputConfig.setWaitForMessage(True)      # each depth frame pairs with its own ROIs
+        self.q_img = self.tag.inputImage.createInputQueue(4, True)
+        self.q_tags = self.tag.out.createOutputQueue(4, True)
+        self.q_depth = self.slc.inputDepth.createInputQueue(4, True)
+        self.q_cfg = self.slc.inputConfig.createInputQueue(4, True)
+        self.q_spatial = self.slc.out.createOutputQueue(4, True)
+        p.start()
+        self._closed = False
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.pipeline.stop()
+            self.pipeline.wait()
+        except Exception:
+            pass
+        try:
+            self.pipeline.__exit__(None, None, None)
+        except Exception:
+            pass
+
+    def _img(self, arr: np.ndarray, typ, intr: Intrinsics, seq: int, ts: float, dev: float):
+        dai = self.dai
+        f = dai.ImgFrame()
+        f.setType(typ)
+        f.setWidth(arr.shape[1])
+        f.setHeight(arr.shape[0])
+        f.setData(np.ascontiguousarray(arr).view(np.uint8).ravel())
+        f.setSequenceNum(int(seq))
+        f.setTimestamp(datetime.timedelta(seconds=ts))
+        if not math.isnan(dev):
+            f.setTimestampDevice(datetime.timedelta(seconds=dev))
+        # depthai's own pixel convention: shift the principal point by +0.5 (see module doc)
+        K = intr.K
+        K[0, 2] += DAI_PIXEL_OFFSET
+        K[1, 2] += DAI_PIXEL_OFFSET
+        f.setTransformation(dai.ImgTransformation(intr.width, intr.height, K.tolist()))
+        return f
+
+    def detect(self, frame: CameraFrame) -> tuple[TagDetection, ...]:
+        dai = self.dai
+        mono = np.asarray(frame.mono)
+        if mono.dtype != np.uint8 or mono.ndim != 2:
+            raise ValueError("mono frames must be (H, W) uint8")
+        self.q_img.send(self._img(mono, dai.ImgFrame.Type.GRAY8, frame.intrinsics, frame.seq,
+                                  frame.timestamp, frame.device_time))
+        msg = self.q_tags.get(self.timeout)
+        if msg is None:
+            raise RuntimeError("AprilTag host node gave no result in time")
+        out = []
+        for a in msg.aprilTags:
+            c = np.array([[a.topLeft.x, a.topLeft.y], [a.topRight.x, a.topRight.y],
+                          [a.bottomRight.x, a.bottomRight.y], [a.bottomLeft.x, a.bottomLeft.y]]) - DAI_PIXEL_OFFSET
+            out.append(TagDetection(int(a.id), c, int(a.hamming), float(a.decisionMargin)))
+        out.sort(key=lambda t: t.id)
+        return tuple(out)
+
+    def spatial(self, frame: CameraFrame, tags: tuple[TagDetection, ...]) -> tuple[SpatialPoint, ...]:
+        dai = self.dai
+        if frame.depth is None or not tags:
+            return ()
+        depth = np.asarray(frame.depth)
+        if depth.dtype != np.uint16 or depth.shape != frame.mono.shape:
+            raise ValueError("depth frames must be uint16 millimetres, the size of the mono frame")
+        W, H = frame.intrinsics.width, frame.intrinsics.height
+        owners, rois, cfgs = [], [], []
+        for t in tags:
+            for r in spatial_rois(t.corners, W, H):
+                d = dai.SpatialLocationCalculatorConfigData()
+                d.roi = dai.Rect(dai.Point2f(r[0] / W, r[1] / H), dai.Point2f(r[2] / W, r[3] / H))
+                d.depthThresholds.lowerThreshold = 100
+                d.depthThresholds.upperThreshold = 20000
+                d.calculationAlgorithm = dai.SpatialLocationCalculatorAlgorithm.MEDIAN
+                d.stepSize = 1                      # every pixel: the sampled set stays centred on the ROI
+                cfgs.append(d)
+                owners.append(t.id)
+                rois.append(r)
+        if not cfgs:
+            return ()
+        cfg = dai.SpatialLocationCalculatorConfig()
+        cfg.setROIs(cfgs)
+        cfg.setSequenceNum(int(frame.seq))
+        self.q_cfg.send(cfg)
+        self.q_depth.send(self._img(depth, dai.ImgFrame.Type.RAW16, frame.intrinsics, frame.seq,
+                                    frame.timestamp, frame.device_time))
+        msg = self.q_spatial.get(self.timeout)
+        if msg is None:
+            raise RuntimeError("SpatialLocationCalculator host node gave no result in time")
+        locs = msg.getSpatialLocations()
+        if len(locs) != len(rois):
+            raise RuntimeError(f"SpatialLocationCalculator returned {len(locs)} locations for {len(rois)} ROIs")
+        out = []
+        for owner, r, s in zip(owners, rois, locs):
+            c = s.spatialCoordinates
+            out.append(SpatialPoint(owner, r, np.array([c.x, c.y, c.z]), int(s.depthAveragePixelCount)))
+        return tuple(out)
+
+    def process(self, frame: CameraFrame, host_time_ns: int | None = None) -> FrameObservation:
+        """Tags and spatial locations of one frame."""
+        tags = self.detect(frame)
+        spatial = self.spatial(frame, tags)
+        return FrameObservation(int(frame.seq), float(frame.timestamp), float(frame.device_time), frame.intrinsics,
+                                tags, spatial, time.monotonic_ns() if host_time_ns is None else host_time_ns)
+
+
+# --- pose ------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TagPose:
+    """A tag's pose in the camera frame (tag → camera), from its corners and refined with depth.
+
+    corners_only: the PnP pose (IPPE + LM on corners); pose: refined with the depth samples (equal
+    to corners_only when the frame had no usable depth); ambiguity: reprojection RMS ratio of the
+    best to the second IPPE solution (near 1 = the flip is ambiguous from corners alone).
+    """
+
+    tag_id: int
+    pose: PlanarPose
+    corners_only: PlanarPose
+    depth_points: int
+    ambiguity: float
+
+    @property
+    def R(self) -> np.ndarray:
+        return self.pose.R
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.pose.t
+
+
+@dataclass
+class PoseSettings:
+    """Noise levels and gates of the pose fit."""
+
+    sigma_px: float = 0.25              # corner noise, pixels
+    baseline_m: float = 0.075           # stereo baseline (OAK-D)
+    disparity_sigma_px: float = 0.1     # per-pixel subpixel disparity noise
+    roi_effective_pixels: int = 9       # independent depth samples per ROI (stereo noise is correlated)
+    depth_gate_m: float = 0.05          # depth samples farther than this from the corners' plane are occluders
+    max_rms_px: float = 2.0             # a fit worse than this is rejected (invalid sample)
+    use_depth: bool = True
+
+
+def estimate_tag_pose(obs: FrameObservation, tag_id: int, tag_size: float,
+                      settings: PoseSettings | None = None) -> TagPose | None:
+    """The pose of tag `tag_id` in `obs`, or None if it was not seen or the fit is implausible."""
+    st = settings or PoseSettings()
+    det = obs.tag(tag_id)
+    if det is None:
+        return None
+    intr = obs.intrinsics
+    model = tag_model_corners(tag_size)
+    cands = planar_pose_candidates(model, intr.normalise(det.corners))
+    if not cands:
+        return None
+    K = intr.K
+    refined = [refine_planar_pose(R, t, model, det.corners, K, sigma_px=st.sigma_px) for R, t, _ in cands]
+    amb = 0.0
+    if len(refined) > 1:
+        amb = (refined[0].rms_px + 1e-9) / (refined[1].rms_px + 1e-9)
+    pts = [s for s in obs.spatial if s.tag_id == tag_id and s.z > 0]
+    best_c = min(refined, key=lambda p: p.rms_px)
+    best, used = best_c, 0
+    if st.use_depth and pts:
+        rays = np.array([s.ray(intr) for s in pts])
+        z = np.array([s.z for s in pts])
+        n_eff = np.array([max(1, min(s.pixels, st.roi_effective_pixels)) for s in pts])
+        sz = np.maximum(stereo_depth_sigma(z, intr.fx, st.baseline_m, st.disparity_sigma_px) / np.sqrt(n_eff), 5e-4)
+        # both IPPE branches, scored on corners + depth: the depth settles the planar flip
+        scored = []
+        for c in refined:
+            n = c.R[:, 2]
+            zp = (n @ c.t) / (rays @ n)
+            keep = np.abs(zp - z) <= st.depth_gate_m
+            if keep.sum() < 3:
+                continue
+            e = np.minimum(np.abs(zp - z)[keep] / sz[keep], 3.0)
+            scored.append((8 * (c.rms_px / st.sigma_px) ** 2 + float(e @ e), c, keep))
+        if scored:
+            _, c, keep = min(scored, key=lambda s: s[0])
+            best = refine_planar_pose(c.R, c.t, model, det.corners, K, sigma_px=st.sigma_px,
+                                      rays=rays[keep], z=z[keep], sigma_z=sz[keep])
+            used = best.depth_used
+    if not (best.rms_px <= st.max_rms_px and np.all(np.isfinite(best.t)) and best.t[2] > 0):
+        return None
+    return TagPose(tag_id, best, best_c, used, amb)
+
+
+# --- rig: extrinsics and tag → tool ------------------------------------------------------------------
+@dataclass
+class CameraRig:
+    """Where the camera is and how the tag sits on the tool.
+
+    R_world_cam, t_world_cam: camera → world (world Z up, X forward, Y left); R_tool_tag,
+    t_tool_tag: tag frame → tool frame (the tag's pose on the tool); tag_id / tag_size the tool's tag.
+    """
+
+    tag_id: int = 0
+    tag_size: float = 0.12
+    R_world_cam: np.ndarray = field(default_factory=lambda: np.eye(3))
+    t_world_cam: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    R_tool_tag: np.ndarray = field(default_factory=lambda: np.eye(3))
+    t_tool_tag: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def tool_pose(self, R_cam_tag: np.ndarray, t_cam_tag: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Tool pose in the world (R, p) from a tag pose in the camera."""
+        R_wt = self.R_world_cam @ R_cam_tag
+        p_wt = self.R_world_cam @ t_cam_tag + self.t_world_cam
+        R_tag_tool = self.R_tool_tag.T
+        R = R_wt @ R_tag_tool
+        p = p_wt - R @ self.t_tool_tag
+        return R, p
+
+    def to_dict(self) -> dict:
+        return {"tag_id": self.tag_id, "tag_size": self.tag_size,
+                "camera_to_world": {"position": self.t_world_cam.tolist(),
+                                    "quat_xyzw": matrix_to_quat(self.R_world_cam).tolist()},
+                "tag_in_tool": {"position": self.t_tool_tag.tolist(),
+                                "quat_xyzw": matrix_to_quat(self.R_tool_tag).tolist()}}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "CameraRig":
+        def pose(key):
+            e = d.get(key) or {}
+            p = np.asarray(e.get("position", [0, 0, 0]), float)
+            q = np.asarray(e.get("quat_xyzw", [0, 0, 0, 1]), float)
+            if p.shape != (3,) or q.shape != (4,) or not np.all(np.isfinite(p)) or not abs(np.linalg.norm(q) - 1) < 1e-3:
+                raise ValueError(f"{key}: needs position [x, y, z] and a unit quat_xyzw")
+            return quat_to_matrix(q / np.linalg.norm(q)), p
+        Rw, tw = pose("camera_to_world")
+        Rt, tt = pose("tag_in_tool")
+        return cls(int(d.get("tag_id", 0)), float(d.get("tag_size", 0.12)), Rw, tw, Rt, tt)
+
+
+# Tag on the back of the rag (the face away from the wall): tag z = −tool x, tag x = −tool y,
+# tag y = tool z; 1 cm behind the rag's contact point.
+RAG_TAG_R = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+RAG_TAG_T = np.array([-0.01, 0.0, 0.0])
+
+
+class ToolPoseMapper:
+    """FrameObservation → ToolSample through a CameraRig; invalid when the tag is missing."""
+
+    def __init__(self, rig: CameraRig, settings: PoseSettings | None = None) -> None:
+        self.rig, self.settings = rig, settings or PoseSettings()
+        self.last: TagPose | None = None
+
+    def sample(self, obs: FrameObservation, source: str = "") -> ToolSample:
+        tp = estimate_tag_pose(obs, self.rig.tag_id, self.rig.tag_size, self.settings)
+        self.last = tp
+        dev = obs.device_time
+        if tp is None:   # not seen (occluded, out of view) or rejected: never the last pose again
+            return ToolSample(np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), False, obs.seq, dev, obs.host_time_ns, source)
+        R, p = self.rig.tool_pose(tp.R, tp.t)
+        return ToolSample(p, matrix_to_quat(R), True, obs.seq, dev, obs.host_time_ns, source)
