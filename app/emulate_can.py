@@ -1,0 +1,581 @@
+"""CAN encoder rig emulator: CiA 406 encoders of a rig, driven by a core tool motion.
+
+    emu = CanRigEmulator("drill_rail", "drill", transport="virtual", channel="rig0")
+    uri = emu.start()            # can://virtual/rig0?rig=drill_rail  (what the driver opens)
+    ...  emu.stop_node(3); emu.revive_node(3); emu.send_emcy(2, 0x5000); emu.error_frame(bus_off=True)
+    emu.close()
+
+    CanRigEmulator("drill_rail", "drill", transport="slcan", link="/tmp/ttySLCAN").start()
+        → can://slcan//tmp/ttySLCAN?...   (a pseudo-terminal speaking the SLCAN/Lawicel ASCII protocol,
+          so another process can attach with no CAN hardware; unplug()/replug() make it vanish)
+    CanRigEmulator(..., transport="socketcan", channel="can0")  (a real SocketCAN channel)
+
+`run_can_emulator(...)` is the blocking form for `toolpuppet emulate can`.
+
+Each node behaves as a CiA 301/406 encoder: boot-up heartbeat (0x700+n, 0x00), then
+pre-operational; NMT start/stop/pre-operational/reset (0x000) change its state; heartbeats every
+`heartbeat_ms` with the state; position TPDOs (0x180+n, 6004h u32 LE) only while operational —
+in sync mode one per SYNC (0x080) received, in event mode at `rate` Hz on its own timer.
+
+The joint values come from the motion's tool poses through the rig's inverse kinematics
+(core.rig.rig_ik, warm-started along the trajectory, tabulated over one period and interpolated),
+then become counts by the rig file's resolution, direction and zero (core.rig.joints_to_counts).
+`history` keeps, per position snapshot sent, (index, SYNC counter or None, emulator time, joint
+values, counts), so a test can compare the driver's pose with the rig's forward kinematics of the
+emulated joint values.
+
+Frames are packed here with struct (not with drivers.canopen), so tests that decode the
+emulator's output cross-check the two.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+import struct
+import sys
+import threading
+import time
+import tty
+from collections import deque
+
+import numpy as np
+
+from toolpuppet.core.motions import MOTIONS
+from toolpuppet.core.rig import Rig, joints_to_counts, rig_ik
+
+TRANSPORTS = ("virtual", "slcan", "socketcan")
+SLCAN_BITRATES = {"S0": 10_000, "S1": 20_000, "S2": 50_000, "S3": 100_000, "S4": 125_000, "S5": 250_000,
+                  "S6": 500_000, "S7": 750_000, "S8": 1_000_000, "S9": 83_300}
+BOOTUP, STOPPED, OPERATIONAL, PREOP = 0x00, 0x04, 0x05, 0x7F
+
+
+def find_motion(name: str):
+    """A core motion by name (`drill_push`), by its tool (`drill`), or `home` (the rig holds its home pose)."""
+    if name == "home" or name in MOTIONS:
+        return name if name == "home" else MOTIONS[name]
+    for m in MOTIONS.values():
+        if m.tool == name:
+            return m
+    raise ValueError(f"unknown motion {name!r}; motions: home, {', '.join(MOTIONS)} (or a tool: "
+                     f"{', '.join(sorted({m.tool for m in MOTIONS.values()}))})")
+
+
+def joint_trajectory(rig: Rig, motion, rate: float = 100.0, chunk: int = 25) -> tuple[np.ndarray, np.ndarray, float]:
+    """(times (K,), joint values (K, n), period) over one period of `motion` via the rig's IK.
+
+    The first frame is solved from the rig's IK seed; then chunks of frames are solved together,
+    each warm-started from the previous chunk's last solution, so the arm keeps one branch.
+    """
+    if motion == "home":
+        return np.array([0.0, 1.0]), np.stack([rig.home, rig.home]), 1.0
+    period = float(motion.period)
+    t = np.arange(0.0, period, 1.0 / rate)
+    pos, quat = motion(t)
+    q_prev, _ = rig_ik(rig, pos[:1], quat[:1], iters=300)
+    q_prev = q_prev[0]
+    out = np.empty((len(t), rig.n))
+    for k in range(0, len(t), chunk):
+        qk, _ = rig_ik(rig, pos[k:k + chunk], quat[k:k + chunk], q_prev, iters=80)
+        out[k:k + chunk] = qk
+        q_prev = qk[-1]
+    return t, out, period
+
+
+# --- transports ---------------------------------------------------------------------------------------
+class _BusPort:
+    """A python-can bus (virtual or socketcan): frames as (cob_id, data, flags)."""
+
+    def __init__(self, interface: str, channel: str, bitrate: int | None) -> None:
+        import can
+        kw = {} if interface == "virtual" else {"bitrate": bitrate}
+        self.can = can
+        self.bus = can.Bus(interface=interface, channel=channel, **kw)
+        self.sent = 0
+
+    def send(self, cob: int, data: bytes, *, extended=False, error=False) -> bool:
+        msg = self.can.Message(arbitration_id=cob, data=data, is_extended_id=extended or error, is_error_frame=error,
+                               dlc=len(data))
+        try:
+            self.bus.send(msg)
+        except self.can.CanError:
+            return False
+        self.sent += 1
+        return True
+
+    def recv(self, timeout: float):
+        try:
+            m = self.bus.recv(timeout)
+        except self.can.CanError:
+            return None
+        if m is None or m.is_error_frame or m.is_extended_id or m.is_remote_frame:
+            return None
+        return int(m.arbitration_id), bytes(m.data)
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+
+class _SlcanPort:
+    """A pseudo-terminal that speaks SLCAN (Lawicel ASCII) like a USB-CAN adapter.
+
+    Host commands (each ends in CR): `Sn` bitrate, `O` open, `L` listen-only, `C` close, `V`
+    version (`V1013`), `N` serial (`NTP01`), `F` status flags (`F00`), `Z0/Z1` timestamps off/on,
+    `tIIIL…` / `TIIIIIIIIL…` transmit (answered `z` / `Z`), `rIIIL` remote; unknown: BEL. Frames on
+    the bus reach the host as `tIIILDD…\\r` while the channel is open. `unplug()` closes the
+    pty (the host sees the device vanish) and removes the stable link; `replug()` makes a new one.
+    """
+
+    def __init__(self, link: str | None = None) -> None:
+        self.link = link
+        self._lock = threading.Lock()
+        self.master: int | None = None
+        self.slave: int | None = None
+        self._path: str | None = None
+        self._buf = bytearray()
+        self.opened = False
+        self.bitrate: int | None = None
+        self.commands: deque[str] = deque(maxlen=64)
+        self.sent = 0
+        self.overflows = 0
+        self.plug()
+
+    @property
+    def path(self) -> str:
+        return self.link or self._path
+
+    def plug(self) -> None:
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        os.set_blocking(master, False)
+        with self._lock:
+            self.master, self.slave = master, slave
+            self._path = os.ttyname(slave)
+            self._buf.clear()
+            self.opened = False
+        if self.link:
+            tmp = self.link + ".tmp"
+            if os.path.lexists(tmp):
+                os.unlink(tmp)
+            os.symlink(self._path, tmp)
+            os.replace(tmp, self.link)
+
+    def unplug(self) -> None:
+        with self._lock:
+            fds = (self.master, self.slave)
+            self.master = self.slave = None
+            self.opened = False
+        if self.link and os.path.lexists(self.link):
+            os.unlink(self.link)
+        for fd in fds:
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+
+    def _write(self, data: bytes) -> bool:
+        with self._lock:
+            fd = self.master
+            if fd is None:
+                return False
+            try:
+                n = os.write(fd, data)
+            except (BlockingIOError, InterruptedError):
+                self.overflows += 1
+                return False
+            except OSError:
+                return False
+            if n < len(data):
+                self.overflows += 1
+            return n == len(data)
+
+    def send(self, cob: int, data: bytes, *, extended=False, error=False) -> bool:
+        if not self.opened or error:
+            return False     # SLCAN carries no error frames; the host sees nothing
+        line = (f"T{cob:08X}" if extended else f"t{cob:03X}") + f"{len(data)}" + data.hex().upper() + "\r"
+        ok = self._write(line.encode("ascii"))
+        self.sent += ok
+        return ok
+
+    def recv(self, timeout: float):
+        """The next CAN frame the host transmitted (commands are answered on the way), or None."""
+        end = time.monotonic() + timeout
+        while True:
+            frame = self._take_line()
+            if frame is not None:
+                return frame
+            fd = self.master
+            left = end - time.monotonic()
+            if fd is None:
+                time.sleep(max(0.0, min(left, 0.01)))
+                return None
+            if left <= 0:
+                return None
+            try:
+                r, _, _ = select.select([fd], [], [], left)
+            except (OSError, ValueError):
+                return None
+            if not r:
+                return None
+            try:
+                chunk = os.read(fd, 4096)
+            except (BlockingIOError, InterruptedError):
+                continue
+            except OSError:       # the host closed the port: keep the pty, wait for it to reopen
+                time.sleep(0.005)
+                continue
+            self._buf.extend(chunk)
+
+    def _take_line(self):
+        while True:
+            i = self._buf.find(b"\r")
+            if i < 0:
+                return None
+            line = bytes(self._buf[:i]).decode("ascii", "replace").strip("\n")
+            del self._buf[:i + 1]
+            frame = self._command(line)
+            if frame is not None:
+                return frame
+
+    def _command(self, line: str):
+        self.commands.append(line)
+        if not line:
+            self._write(b"\r")
+            return None
+        c = line[0]
+        try:
+            if c == "S" and line in SLCAN_BITRATES:
+                self.bitrate = SLCAN_BITRATES[line]
+            elif c in "OL":
+                self.opened = True
+            elif c == "C":
+                self.opened = False
+            elif c == "V":
+                self._write(b"V1013\r")
+                return None
+            elif c == "N":
+                self._write(b"NTP01\r")
+                return None
+            elif c == "F":
+                self._write(b"F00\r")
+                return None
+            elif c in "Zs":
+                pass
+            elif c in "tT":
+                n = 3 if c == "t" else 8
+                cob = int(line[1:1 + n], 16)
+                dlc = int(line[1 + n])
+                data = bytes.fromhex(line[2 + n:2 + n + 2 * dlc])
+                if len(data) != dlc or dlc > 8:
+                    raise ValueError("length")
+                self._write(b"z\r" if c == "t" else b"Z\r")
+                return (cob, data) if self.opened and c == "t" else None
+            elif c in "rR":
+                self._write(b"z\r" if c == "r" else b"Z\r")
+                return None
+            else:
+                raise ValueError("unknown command")
+        except (ValueError, IndexError):
+            self._write(b"\a")
+            return None
+        self._write(b"\r")
+        return None
+
+    def close(self) -> None:
+        self.unplug()
+
+
+# --- the rig of encoders ------------------------------------------------------------------------------
+class _Node:
+    def __init__(self, node: int) -> None:
+        self.node = node
+        self.state = BOOTUP
+        self.powered = True
+        self.next_hb = 0.0
+
+
+class CanRigEmulator:
+    """A rig of CiA 406 encoders on a CAN transport, driven by a tool motion (module docstring)."""
+
+    def __init__(self, rig: str | Rig = "drill_rail", motion: str = "drill", *, transport: str = "virtual",
+                 channel: str = "toolpuppet-rig", link: str | None = None, bitrate: int | None = None,
+                 mode: str | None = None, rate: float | None = None, heartbeat_ms: float | None = None,
+                 speed: float = 1.0, ik_rate: float = 100.0, start_operational: bool = False,
+                 record: str | None = None, history: int = 20000) -> None:
+        from toolpuppet.drivers.can_encoders import load_rig
+        if isinstance(rig, Rig):
+            self.rig, self.rig_arg = rig, rig.name
+        else:
+            self.rig, _, _ = load_rig(rig)
+            self.rig_arg = str(rig)
+        if transport not in TRANSPORTS:
+            raise ValueError(f"transport must be one of {', '.join(TRANSPORTS)}, not {transport!r}")
+        self.motion = find_motion(motion)
+        self.transport, self.channel, self.link = transport, channel, link
+        self.bitrate = bitrate or self.rig.bus.bitrate
+        self.mode = mode or self.rig.bus.mode
+        if self.mode not in ("sync", "event"):
+            raise ValueError("mode must be sync or event")
+        self.rate = float(rate or self.rig.bus.pdo_hz)
+        self.heartbeat_s = (heartbeat_ms or self.rig.bus.heartbeat_ms) * 1e-3
+        self.speed = speed
+        self.pdo_base = {1: 0x180, 2: 0x280, 3: 0x380, 4: 0x480}[self.rig.bus.pdo]
+        self.t_table, self.q_table, self.period = joint_trajectory(self.rig, self.motion, ik_rate)
+        self.nodes = {j.node: _Node(j.node) for j in self.rig.joints}
+        self.start_operational = start_operational
+        self.history: deque = deque(maxlen=history)
+        self.frames_sent = {"tpdo": 0, "heartbeat": 0, "emcy": 0, "raw": 0, "error": 0}
+        self.frames_received = {"sync": 0, "nmt": 0, "other": 0}
+        self.snapshots = 0
+        self.record = record
+        self._rec = None
+        self._port = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._t0 = 0.0
+        self._inject: deque = deque()
+
+    # --- motion → counts ------------------------------------------------------------------------
+    def joints_at(self, t: float) -> np.ndarray:
+        """Emulated joint values at motion time t (linear in the IK table, periodic)."""
+        u = math.fmod(t, self.period)
+        tt = self.t_table
+        k = int(np.searchsorted(tt, u, side="right") - 1)
+        k = max(0, min(k, len(tt) - 1))
+        k1 = (k + 1) % len(tt)
+        t1 = tt[k1] if k1 else self.period
+        w = 0.0 if t1 <= tt[k] else (u - tt[k]) / (t1 - tt[k])
+        return self.q_table[k] * (1.0 - w) + self.q_table[k1] * w
+
+    def motion_time(self) -> float:
+        return (time.monotonic() - self._t0) * self.speed
+
+    # --- life cycle -----------------------------------------------------------------------------
+    def uri(self) -> str:
+        """The can:// URI a driver opens to read this rig."""
+        q = f"rig={self.rig_arg}&mode={self.mode}&heartbeat_ms={self.heartbeat_s * 1e3:g}"
+        if self.transport == "virtual":
+            return f"can://virtual/{self.channel}?{q}"
+        if self.transport == "slcan":
+            return f"can://slcan/{self._port.path}?bitrate={self.bitrate}&sleep_after_open=0&{q}"
+        return f"can://socketcan/{self.channel}?bitrate={self.bitrate}&{q}"
+
+    def start(self) -> str:
+        if self.transport == "slcan":
+            self._port = _SlcanPort(self.link)
+        else:
+            self._port = _BusPort(self.transport, self.channel, self.bitrate)
+        if self.record:
+            import can
+            self._rec = can.Logger(self.record)
+        self._t0 = time.monotonic()
+        now = 0.0
+        for n in self.nodes.values():
+            n.state = OPERATIONAL if self.start_operational else BOOTUP
+            n.next_hb = now
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._loop, name="toolpuppet-emulate-can", daemon=True)
+        self._thread.start()
+        return self.uri()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+            self._thread = None
+        if self._port is not None:
+            self._port.close()
+            self._port = None
+        if self._rec is not None:
+            self._rec.stop()
+            self._rec = None
+
+    def __enter__(self):
+        self.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # --- faults ---------------------------------------------------------------------------------
+    def stop_node(self, node: int) -> None:
+        """The encoder loses power: no heartbeat, no PDO (the driver must notice)."""
+        with self._lock:
+            self.nodes[node].powered = False
+
+    def revive_node(self, node: int) -> None:
+        """Power returns: boot-up heartbeat, then pre-operational until an NMT start."""
+        with self._lock:
+            n = self.nodes[node]
+            n.powered, n.state, n.next_hb = True, BOOTUP, 0.0
+
+    def send_emcy(self, node: int, code: int = 0x5000, register: int = 0x01, data: bytes = b"") -> None:
+        self.inject(0x080 + node, struct.pack("<HB5s", code, register, data.ljust(5, b"\0")))
+
+    def inject(self, cob: int, data: bytes, *, extended: bool = False) -> None:
+        """Put a raw frame on the bus (wrong DLC, unknown ids …) from the emulator thread."""
+        self._inject.append((cob, bytes(data), extended, False))
+
+    def error_frame(self, bus_off: bool = False) -> None:
+        """An error frame (SocketCAN style: class bits in the id; 0x40 = bus-off). Not on SLCAN."""
+        self._inject.append((0x40 if bus_off else 0x80, bytes(8), True, True))
+
+    def unplug(self) -> None:
+        """SLCAN: the adapter vanishes (the pty closes); the encoders keep running on their bus."""
+        if not isinstance(self._port, _SlcanPort):
+            raise RuntimeError("unplug() needs the slcan transport")
+        self._port.unplug()
+
+    def replug(self) -> str:
+        self._port.plug()
+        return self._port.path
+
+    @property
+    def path(self) -> str | None:
+        return self._port.path if isinstance(self._port, _SlcanPort) else None
+
+    # --- the loop -------------------------------------------------------------------------------
+    def _send(self, cob: int, data: bytes, kind: str, *, extended=False, error=False) -> bool:
+        ok = self._port.send(cob, data, extended=extended, error=error)
+        if ok:
+            self.frames_sent[kind] += 1
+            if self._rec is not None:
+                import can
+                self._rec.on_message_received(can.Message(timestamp=time.time(), arbitration_id=cob, data=data,
+                                                          is_extended_id=extended or error, is_error_frame=error,
+                                                          channel=self.channel))
+        return ok
+
+    def _snapshot(self, counter: int | None) -> None:
+        t = self.motion_time()
+        q = self.joints_at(t)
+        counts = joints_to_counts(self.rig, q)
+        sent = []
+        with self._lock:
+            live = [(i, j.node) for i, j in enumerate(self.rig.joints)
+                    if self.nodes[j.node].powered and self.nodes[j.node].state == OPERATIONAL]
+        if not live:
+            return
+        self.history.append((self.snapshots, counter, t, q, counts))
+        self.snapshots += 1
+        for i, node in live:
+            if self._send(self.pdo_base + node, struct.pack("<I", int(counts[i])), "tpdo"):
+                sent.append(node)
+
+    def _nmt(self, data: bytes) -> None:
+        if len(data) != 2:
+            return
+        cmd, target = data[0], data[1]
+        with self._lock:
+            for n in self.nodes.values():
+                if target not in (0, n.node) or not n.powered:
+                    continue
+                if cmd == 0x01:
+                    n.state = OPERATIONAL
+                elif cmd == 0x02:
+                    n.state = STOPPED
+                elif cmd == 0x80:
+                    n.state = PREOP
+                elif cmd in (0x81, 0x82):
+                    n.state, n.next_hb = BOOTUP, 0.0
+
+    def _heartbeats(self, now: float) -> None:
+        with self._lock:
+            due = [n for n in self.nodes.values() if n.powered and now >= n.next_hb]
+            for n in due:
+                state = n.state
+                if n.state == BOOTUP:
+                    n.state = PREOP
+                n.next_hb = now + self.heartbeat_s if state != BOOTUP else now + 0.002
+                n._hb = state
+        for n in due:
+            self._send(0x700 + n.node, bytes((n._hb,)), "heartbeat")
+
+    def _loop(self) -> None:
+        period = 1.0 / self.rate
+        next_pdo = 0.0
+        try:
+            while not self._stop.is_set():
+                now = time.monotonic() - self._t0
+                while self._inject:
+                    cob, data, ext, err = self._inject.popleft()
+                    self._send(cob, data, "error" if err else ("emcy" if 0x81 <= cob <= 0xFF else "raw"),
+                               extended=ext, error=err)
+                self._heartbeats(now)
+                if self.mode == "event":
+                    while now >= next_pdo:
+                        self._snapshot(None)
+                        next_pdo += period
+                wake = min([n.next_hb for n in self.nodes.values() if n.powered] + [now + 0.01]
+                           + ([next_pdo] if self.mode == "event" else []))
+                frame = self._port.recv(max(0.0, wake - (time.monotonic() - self._t0)))
+                if frame is None:
+                    continue
+                cob, data = frame
+                if self._rec is not None:
+                    import can
+                    self._rec.on_message_received(can.Message(timestamp=time.time(), arbitration_id=cob, data=data,
+                                                              is_extended_id=False, is_rx=False,
+                                                              channel=self.channel))
+                if cob == 0x080:
+                    self.frames_received["sync"] += 1
+                    if self.mode == "sync":
+                        self._snapshot(data[0] if len(data) == 1 else None)
+                elif cob == 0x000:
+                    self.frames_received["nmt"] += 1
+                    self._nmt(data)
+                else:
+                    self.frames_received["other"] += 1
+        except Exception as e:  # keep the emulator's failure visible to the test or the console
+            self.failure = f"{type(e).__name__}: {e}"
+            raise
+
+    failure = ""
+
+
+def run_can_emulator(rig: str = "drill_rail", motion: str = "drill", *, transport: str = "slcan",
+                     channel: str = "toolpuppet-rig", link: str | None = None, bitrate: int | None = None,
+                     mode: str | None = None, rate: float | None = None, heartbeat_ms: float | None = None,
+                     speed: float = 1.0, seconds: float | None = None, record: str | None = None,
+                     out=print) -> int:
+    """`toolpuppet emulate can`: run a rig of CiA 406 encoders until Ctrl-C (or `seconds`).
+
+    transport: slcan (a pty a separate process opens as can://slcan/<path>), socketcan (a real
+    channel, e.g. can0), or virtual (python-can's in-process bus: only useful inside one process).
+    record: a .log / .asc path that receives every frame on the bus (python-can Logger).
+    Returns a process exit code (0 ok, 2 cannot start).
+    """
+    try:
+        emu = CanRigEmulator(rig, motion, transport=transport, channel=channel, link=link, bitrate=bitrate,
+                             mode=mode, rate=rate, heartbeat_ms=heartbeat_ms, speed=speed, record=record)
+        uri = emu.start()
+    except Exception as e:  # a missing socketcan channel, a bad rig file, an unknown motion
+        out(f"cannot start the CAN emulator: {type(e).__name__}: {e}")
+        return 2
+    out(f"emulating rig {emu.rig.name} ({', '.join(f'{j.name}=node {j.node}' for j in emu.rig.joints)}), "
+        f"{emu.mode} mode, on {transport}")
+    out(f"connect with: --source '{uri}'")
+    try:
+        end = math.inf if seconds is None else time.monotonic() + seconds
+        last = time.monotonic()
+        while time.monotonic() < end:
+            time.sleep(min(1.0, max(0.0, end - time.monotonic())))
+            if time.monotonic() - last >= 5.0:
+                last = time.monotonic()
+                out(f"  sent {emu.frames_sent}, received {emu.frames_received}")
+            if emu.failure:
+                out(f"emulator stopped: {emu.failure}")
+                return 1
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emu.close()
+    return 0
+
+
+if __name__ == "__main__":  # python -m toolpuppet.app.emulate_can [rig] [motion] [transport]
+    a = sys.argv[1:]
+    sys.exit(run_can_emulator(*(a[:2] or ["drill_rail", "drill"]), transport=a[2] if len(a) > 2 else "slcan"))
