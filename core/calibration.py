@@ -407,8 +407,9 @@ def static_poses_motion(tool_quats: Sequence[np.ndarray], *, position=(0.5, 0.0,
 class PostureFit:
     """A fitted posture map and how well it fits.
 
-    rms / max_error: per output, at the examples; loo_rms: per output, leave-one-out (each example
-    predicted from the fit to the others; NaN when there are too few examples). `table` holds the
+    rms / max_error: per output, at the examples; loo_rms: per output, leave-one-out over the
+    examples inside the others' range (each predicted from the fit to the others: how the map
+    interpolates; NaN when no example is inside). `table` holds the
     fitted nodes and values (table kind), `constants` the fitted constants (function kind), `model`
     the LearnedMap (learned kind); `notes` what was not fitted and why.
     """
@@ -619,6 +620,8 @@ def fit_posture(kind: str, inputs: Sequence[str], outputs: Sequence[str], X, Y, 
         errs = []
         for i in range(len(X)):
             keep = np.arange(len(X)) != i
+            if np.any(X[i] < X[keep].min(axis=0)) or np.any(X[i] > X[keep].max(axis=0)):
+                continue       # outside the others' range: that would test extrapolation
             try:
                 # A table fitted to fewer examples keeps the full fit's nodes only when given.
                 m_i, _ = fit(X[keep], Y[keep], nodes)
@@ -627,7 +630,7 @@ def fit_posture(kind: str, inputs: Sequence[str], outputs: Sequence[str], X, Y, 
                 errs = []
                 break
         if errs:
-            e = np.array(errs)
+            e = np.array(errs).reshape(-1, len(outputs))
             loo = {o: float(np.sqrt(np.mean(e[:, j] ** 2))) for j, o in enumerate(outputs)}
     res = PostureFit(kind, pm, rms, mx, loo)
     if kind == "table":
