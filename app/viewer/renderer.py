@@ -1,0 +1,428 @@
+"""The scene renderer (moderngl): avatar, tool, ghost, floor with contact shadows, markers, trail.
+
+One `SceneRenderer` draws into any framebuffer: the window's screen or an offscreen one. Headless
+use goes through EGL:
+
+    r = SceneRenderer.headless((1280, 720))          # moderngl.create_standalone_context(backend="egl")
+    r.set_profile(profile)
+    img = r.render_image(SceneFrame(pose))           # (H, W, 3) uint8, rows top-down
+    save_png("out.png", img)
+
+Per frame, in order: contact-shadow map (the primitives seen from below, coverage + height, mipmapped
+so the penumbra widens with height), sky, floor (grid, shadow), opaque avatar + tool + markers,
+trail, the IK-only ghost (depth pre-pass, then one translucent layer), skeleton overlay, and an
+optional HUD callback drawn over the resolved image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import moderngl
+import numpy as np
+
+from toolpuppet.core.rotations import quat_to_matrix
+
+from . import shaders
+from .avatar import AvatarBuilder, Primitives
+from .camera import OrbitCamera
+from .geometry import capsule_template, srgb, uv_sphere
+from .tools import SHADOW_CAPSULES, tool_mesh
+
+MAX_INSTANCES = 256
+SHADOW_SIZE = 256
+SHADOW_RECT = (-1.8, -1.8, 3.6, 3.6)        # floor area (x0, y0, width, height) the shadow map covers
+SHADOW_DIR = np.array([0.18, 0.12])          # horizontal shift per metre of height (light from above-front)
+LIGHT = np.array([-0.45, -0.35, 1.0])        # toward the key light (same tilt as the shadow)
+GHOST_COLOR = srgb("#8fc4ff")
+TRAIL_COLOR = (1.0, 0.55, 0.05)
+ID_BODY, ID_HAND, ID_TOOL, ID_GHOST, ID_MARK = (1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (1, 0, 1)
+
+
+@dataclass
+class SceneFrame:
+    """What one frame shows: frame `index` of `pose` (a core BodyPose), optionally a ghost pose."""
+
+    pose: object
+    index: int = -1
+    ghost: object | None = None
+    ghost_index: int = -1
+    trail: np.ndarray | None = None            # (N, 3) contact-point history, oldest first
+    show_skeleton: bool = False
+    show_ghost: bool = True
+    show_target: bool = True
+    work_target: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+
+
+def save_png(path, img: np.ndarray) -> None:
+    from PIL import Image
+    Image.fromarray(np.ascontiguousarray(img)).save(path)
+
+
+def load_png(path) -> np.ndarray:
+    from PIL import Image
+    return np.asarray(Image.open(path).convert("RGB"))
+
+
+def _mat(m: np.ndarray) -> bytes:
+    return np.ascontiguousarray(m.T, dtype="f4").tobytes()
+
+
+class SceneRenderer:
+    def __init__(self, ctx: moderngl.Context, size=(1280, 720), *, samples: int = 4) -> None:
+        self.ctx = ctx
+        self.samples = samples
+        self.camera = OrbitCamera()
+        self._fbo = self._msaa = None
+        self._size = None
+        self.resize(size)
+        self._profile = None
+        c = ctx
+        lit = shaders.LIT_FS
+        self.p_caps = c.program(vertex_shader=shaders.CAPSULE_VS, fragment_shader=lit)
+        self.p_ell = c.program(vertex_shader=shaders.ELLIPSOID_VS, fragment_shader=lit)
+        self.p_mesh = c.program(vertex_shader=shaders.MESH_VS, fragment_shader=lit)
+        self.p_floor = c.program(vertex_shader=shaders.FLOOR_VS, fragment_shader=shaders.FLOOR_FS)
+        self.p_shadowq = c.program(vertex_shader=shaders.FLOOR_VS, fragment_shader=shaders.SHADOW_FS)
+        self.p_sky = c.program(vertex_shader=shaders.SKY_VS, fragment_shader=shaders.SKY_FS)
+        self.p_trail = c.program(vertex_shader=shaders.TRAIL_VS, fragment_shader=shaders.TRAIL_FS)
+        # Capsule and sphere templates (fine for the view, coarse for the blurred shadow map) drawn
+        # instanced from per-frame instance buffers.
+        self._cap_inst = c.buffer(reserve=MAX_INSTANCES * 11 * 4, dynamic=True)
+        self._ell_inst = c.buffer(reserve=MAX_INSTANCES * 15 * 4, dynamic=True)
+        self.vao_caps, self.vao_ell = self._instanced(capsule_template(5, 14), uv_sphere(12, 18))
+        self.vao_caps_lo, self.vao_ell_lo = self._instanced(capsule_template(2, 8), uv_sphere(5, 8))
+        quad = np.array([[-30, -30], [30, -30], [-30, 30], [30, 30]], dtype="f4") + np.array([1.0, 0.0], dtype="f4")
+        self.vao_floor = c.vertex_array(self.p_floor, [(c.buffer(quad.tobytes()), "2f", "in_xy")])
+        x0, y0, sw, sh = SHADOW_RECT
+        squad = np.array([[x0, y0], [x0 + sw, y0], [x0, y0 + sh], [x0 + sw, y0 + sh]], dtype="f4")
+        self.vao_shadowq = c.vertex_array(self.p_shadowq, [(c.buffer(squad.tobytes()), "2f", "in_xy")])
+        sky = np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], dtype="f4")
+        self.vao_sky = c.vertex_array(self.p_sky, [(c.buffer(sky.tobytes()), "2f", "in_xy")])
+        self._trail_vbo = c.buffer(reserve=4096 * 16, dynamic=True)
+        self.vao_trail = c.vertex_array(self.p_trail, [(self._trail_vbo, "3f 1f", "in_pos", "in_a")])
+        # Contact-shadow map: coverage and height, mipmapped.
+        self.shadow_tex = c.texture((SHADOW_SIZE, SHADOW_SIZE), 2, dtype="f2")
+        self.shadow_tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+        self.shadow_tex.repeat_x = self.shadow_tex.repeat_y = False
+        self._shadow_depth = c.depth_renderbuffer((SHADOW_SIZE, SHADOW_SIZE))
+        self.shadow_fbo = c.framebuffer([self.shadow_tex], self._shadow_depth)
+        self.p_sky["u_top"].value = (0.60, 0.70, 0.82)          # sRGB: interpolated per vertex, no gamma
+        self.p_sky["u_bottom"].value = (0.913, 0.925, 0.937)
+        self.fog = tuple(srgb("#e9ecef"))
+        self.tool_vao = None
+        self.frame_draw_calls = 0
+
+    def _instanced(self, cap, sph):
+        c = self.ctx
+        tmpl, tidx = cap
+        vao_c = c.vertex_array(self.p_caps, [(c.buffer(tmpl.tobytes()), "3f 1f", "in_dir", "in_end"),
+                                             (self._cap_inst, "4f 4f 3f/i", "i_a", "i_b", "i_col")],
+                               c.buffer(tidx.astype("u4").tobytes()))
+        vao_e = c.vertex_array(self.p_ell, [(c.buffer(np.hstack([sph.positions, sph.normals]).astype("f4").tobytes()),
+                                             "3f 3f", "in_pos", "in_n"),
+                                            (self._ell_inst, "3f 3f 3f 3f 3f/i", "i_c", "i_ax", "i_ay", "i_az", "i_col")],
+                               c.buffer(sph.indices.astype("u4").tobytes()))
+        return vao_c, vao_e
+
+    # --- set-up ----------------------------------------------------------------------------------
+    @classmethod
+    def headless(cls, size=(1280, 720), *, samples: int = 4) -> "SceneRenderer":
+        ctx = moderngl.create_standalone_context(backend="egl", require=330)
+        return cls(ctx, size, samples=samples)
+
+    def resize(self, size) -> None:
+        size = (max(1, int(size[0])), max(1, int(size[1])))
+        if size == self._size:
+            return
+        for f in (self._fbo, self._msaa):
+            if f is not None:
+                for a in f.color_attachments:
+                    a.release()
+                f.depth_attachment.release()
+                f.release()
+        c = self.ctx
+        self._size = size
+        self._fbo = c.framebuffer([c.renderbuffer(size, 4)], c.depth_renderbuffer(size))
+        if getattr(self, "_bg", None) is not None:
+            self._bg.color_attachments[0].release()
+            self._bg.release()
+        self._bg = c.framebuffer([c.renderbuffer(size, 4)])
+        self._bg_key = None
+        s = min(self.samples, c.max_samples) if self.samples > 1 else 0
+        self._msaa = (c.framebuffer([c.renderbuffer(size, 4, samples=s)], c.depth_renderbuffer(size, samples=s))
+                      if s > 1 else None)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self._size
+
+    def set_profile(self, profile) -> None:
+        if profile is self._profile:
+            return
+        self._profile = profile
+        self.avatar = AvatarBuilder(profile)
+        self.ghost_avatar = self.avatar
+        mesh = tool_mesh(profile.tool.kind)
+        if self.tool_vao is not None:
+            self.tool_vao.release()
+        vbo = self.ctx.buffer(mesh.interleaved().tobytes())
+        ibo = self.ctx.buffer(mesh.indices.astype("u4").tobytes())
+        self.tool_vao = self.ctx.vertex_array(self.p_mesh, [(vbo, "3f 3f 3f", "in_pos", "in_n", "in_col")], ibo)
+        self.tool_mesh = mesh
+        self._tool_shadow = np.array([[*a, r, *b, r] for a, b, r in SHADOW_CAPSULES[profile.tool.kind]], dtype=float)
+
+    # --- drawing helpers --------------------------------------------------------------------------
+    def _uniforms(self, vp, eye, mode=0, alpha=1.0, tint=(0, 0, 0, 0)) -> None:
+        for p in (self.p_caps, self.p_ell, self.p_mesh):
+            p["u_vp"].write(_mat(vp))
+            p["u_eye"].value = tuple(eye)
+            p["u_light"].value = tuple(LIGHT)
+            p["u_mode"].value = mode
+            p["u_alpha"].value = alpha
+            p["u_tint"].value = tuple(tint)
+
+    def _draw_caps(self, caps: np.ndarray, coarse: bool = False) -> None:
+        n = min(len(caps), MAX_INSTANCES)
+        if n:
+            self._cap_inst.write(np.ascontiguousarray(caps[:n, :11], dtype="f4").tobytes())
+            (self.vao_caps_lo if coarse else self.vao_caps).render(instances=n)
+            self.frame_draw_calls += 1
+
+    def _draw_ells(self, ells: np.ndarray, coarse: bool = False) -> None:
+        n = min(len(ells), MAX_INSTANCES)
+        if n:
+            self._ell_inst.write(np.ascontiguousarray(ells[:n], dtype="f4").tobytes())
+            (self.vao_ell_lo if coarse else self.vao_ell).render(instances=n)
+            self.frame_draw_calls += 1
+
+    def _draw_background(self, vp, eye) -> None:
+        """Sky gradient and floor grid, no depth (everything drawn stands on or above the floor)."""
+        c = self.ctx
+        c.disable(moderngl.DEPTH_TEST)
+        self.p_floor["u_vp"].write(_mat(vp))
+        self.p_floor["u_eye"].value = tuple(eye)
+        self.p_floor["u_fog"].value = self.fog
+        self.vao_sky.render(moderngl.TRIANGLE_STRIP)
+        self.vao_floor.render(moderngl.TRIANGLE_STRIP)
+        self.frame_draw_calls += 2
+
+    def _draw_tool(self, pose, i, override=None) -> None:
+        m = np.eye(4)
+        m[:3, :3] = quat_to_matrix(pose.tool_quat[i])
+        m[:3, 3] = pose.tool_pos[i]
+        self.p_mesh["u_model"].write(_mat(m))
+        self.p_mesh["u_override"].value = 0 if override is None else 1
+        if override is not None:
+            self.p_mesh["u_color_override"].value = tuple(override)
+        self.tool_vao.render()
+        self.frame_draw_calls += 1
+
+    @staticmethod
+    def _colored(caps: np.ndarray, color) -> np.ndarray:
+        out = np.empty((len(caps), 11))
+        out[:, :8] = caps[:, :8]
+        out[:, 8:11] = color
+        return out
+
+    def _markers(self, frame: SceneFrame, pose, i) -> tuple[np.ndarray, np.ndarray]:
+        caps = []
+        t = frame.work_target if frame.work_target is not None else getattr(self._profile, "work_target", None)
+        if frame.show_target and t is not None:
+            t = np.asarray(t, float)
+            red = srgb("#d62f2f")
+            for ax in np.eye(3):
+                caps.append([*(t - 0.05 * ax), 0.0045, *(t + 0.05 * ax), 0.0045, *red])
+            caps.append([*t, 0.012, *t, 0.012, *red])
+        c = pose.contact[i]
+        caps.append([*c, 0.011, *c, 0.011, *srgb("#ffd21a")])
+        return np.array(caps), np.empty((0, 15))
+
+    def _trail_vertices(self, trail: np.ndarray, eye: np.ndarray) -> np.ndarray:
+        n = len(trail)
+        tan = np.gradient(trail, axis=0)
+        view = eye - trail
+        side = np.cross(tan, view)
+        ln = np.linalg.norm(side, axis=-1, keepdims=True)
+        side = np.where(ln > 1e-9, side / np.maximum(ln, 1e-12), 0.0)
+        age = np.linspace(0.0, 1.0, n)
+        w = (0.002 + 0.006 * age)[:, None]
+        a = 0.9 * age ** 1.6
+        v = np.empty((n, 2, 4), dtype="f4")
+        v[:, 0, :3], v[:, 1, :3] = trail + side * w, trail - side * w
+        v[:, :, 3] = a[:, None]
+        return v.reshape(-1, 4)
+
+    # --- the frame ------------------------------------------------------------------------------
+    def view_projection(self) -> np.ndarray:
+        return self.camera.view_projection(*self._size)
+
+    def render(self, frame: SceneFrame, target: moderngl.Framebuffer | None = None, *,
+               id_mode: bool = False, hud: Callable[[], None] | None = None) -> None:
+        """Draw `frame` into `target` (default: the renderer's offscreen framebuffer)."""
+        c = self.ctx
+        self.frame_draw_calls = 0
+        pose, i = frame.pose, frame.index
+        self.set_profile_from(pose)
+        prims = self.avatar.build(pose, i)
+        ghost = None
+        if frame.ghost is not None and frame.show_ghost and not id_mode:
+            ghost = self.ghost_avatar.build(frame.ghost, frame.ghost_index)
+        w, h = self._size
+        vp = self.view_projection()
+        eye = self.camera.eye
+        self._render_shadow(prims, pose, i)
+
+        fbo = self._msaa if (self._msaa is not None and not id_mode) else self._fbo
+        fbo.use()
+        c.viewport = (0, 0, w, h)
+        c.enable_only(moderngl.DEPTH_TEST)
+        fbo.depth_mask = True
+        fbo.color_mask = (True, True, True, True)
+        if id_mode:
+            fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
+        else:
+            if fbo is self._msaa:            # a multisampled target cannot be blitted into: draw it
+                fbo.clear(*self.fog, 1.0, depth=1.0)
+                self._draw_background(vp, eye)
+            else:                            # cached sky + floor, redrawn when the view changes
+                key = (vp.tobytes(), self._size)
+                if key != self._bg_key:
+                    self._bg.use()
+                    self._bg.clear(*self.fog, 1.0)
+                    self._draw_background(vp, eye)
+                    self._bg_key = key
+                c.copy_framebuffer(fbo, self._bg)
+                fbo.use()
+                self._clear_depth(fbo)
+            # Contact shadows multiplied onto the floor, over the shadow map's area only.
+            c.disable(moderngl.DEPTH_TEST)
+            c.enable(moderngl.BLEND)
+            c.blend_func = moderngl.ZERO, moderngl.SRC_COLOR
+            self.p_shadowq["u_vp"].write(_mat(vp))
+            self.p_shadowq["u_shadow_rect"].value = SHADOW_RECT
+            self.shadow_tex.use(0)
+            self.p_shadowq["u_shadow"].value = 0
+            self.vao_shadowq.render(moderngl.TRIANGLE_STRIP)
+            c.disable(moderngl.BLEND)
+            c.enable(moderngl.DEPTH_TEST)
+
+        # Opaque: avatar, tool, markers.
+        self._uniforms(vp, eye, mode=1 if id_mode else 0)
+        caps, ells = prims.capsules, prims.ellipsoids
+        if id_mode:
+            caps = caps.copy()
+            ells = ells.copy()
+            caps[:, 8:11] = np.where(prims.capsule_kind[:, None] == 1, ID_HAND, ID_BODY)
+            ells[:, 12:15] = np.where(prims.ellipsoid_kind[:, None] == 1, ID_HAND, ID_BODY)
+        self._draw_caps(caps)
+        self._draw_ells(ells)
+        self._draw_tool(pose, i, override=ID_TOOL if id_mode else None)
+        if not id_mode:
+            mc, _ = self._markers(frame, pose, i)
+            self._draw_caps(mc)
+
+            if frame.trail is not None and len(frame.trail) >= 2:
+                tv = self._trail_vertices(np.asarray(frame.trail[-2048:], float), eye)
+                self._trail_vbo.write(tv.tobytes())
+                c.enable(moderngl.BLEND)
+                c.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
+                fbo.depth_mask = False
+                self.p_trail["u_vp"].write(_mat(vp))
+                self.p_trail["u_color"].value = TRAIL_COLOR
+                self.vao_trail.render(moderngl.TRIANGLE_STRIP, vertices=len(tv))
+                fbo.depth_mask = True
+                c.disable(moderngl.BLEND)
+
+            if ghost is not None:
+                gc = self._colored(ghost.capsules, GHOST_COLOR)
+                ge = ghost.ellipsoids.copy()
+                ge[:, 12:15] = GHOST_COLOR
+                # Depth pre-pass, so the ghost is one clean translucent layer.
+                fbo.color_mask = (False, False, False, False)
+                self._draw_caps(gc)
+                self._draw_ells(ge)
+                fbo.color_mask = (True, True, True, True)
+                c.depth_func = "<="
+                fbo.depth_mask = False
+                c.enable(moderngl.BLEND)
+                c.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
+                self._uniforms(vp, eye, alpha=0.42)
+                self._draw_caps(gc)
+                self._draw_ells(ge)
+                c.disable(moderngl.BLEND)
+                fbo.depth_mask = True
+                c.depth_func = "<"
+                self._uniforms(vp, eye)
+
+            # X-ray markers: the contact point and T stay visible behind the tool and body.
+            c.disable(moderngl.DEPTH_TEST)
+            c.enable(moderngl.BLEND)
+            c.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
+            self._uniforms(vp, eye, alpha=0.35)
+            self._draw_caps(mc)
+            if frame.show_skeleton:
+                bones = self._colored(self.avatar.bones(pose, i), srgb("#ff7b00"))
+                self._uniforms(vp, eye, alpha=0.95, tint=(*srgb("#ff7b00"), 0.6))
+                self._draw_caps(bones)
+            c.disable(moderngl.BLEND)
+            c.enable(moderngl.DEPTH_TEST)
+            self._uniforms(vp, eye)
+
+        out = target if target is not None else self._fbo
+        if fbo is not out:
+            c.copy_framebuffer(out, fbo)
+        if hud is not None and not id_mode:
+            out.use()
+            c.viewport = (0, 0, w, h)
+            hud()
+
+    def _clear_depth(self, fbo) -> None:
+        fbo.color_mask = (False, False, False, False)
+        fbo.clear(depth=1.0)
+        fbo.color_mask = (True, True, True, True)
+
+    def set_profile_from(self, pose) -> None:
+        if self._profile is None:
+            raise RuntimeError("SceneRenderer.set_profile(profile) first")
+
+    def _render_shadow(self, prims: Primitives, pose, i) -> None:
+        """Primitives seen from below onto the floor (oblique along the light): coverage, height."""
+        c = self.ctx
+        x0, y0, sw, sh = SHADOW_RECT
+        m = np.zeros((4, 4))
+        m[0, 0], m[1, 1] = 2.0 / sw, 2.0 / sh
+        m[0, 2], m[1, 2] = -SHADOW_DIR[0] * 2.0 / sw, -SHADOW_DIR[1] * 2.0 / sh
+        m[0, 3], m[1, 3] = -1.0 - 2.0 * x0 / sw, -1.0 - 2.0 * y0 / sh
+        m[2, 2], m[2, 3] = 2.0 / 3.0, -1.0            # lower z nearer: the lowest surface wins
+        m[3, 3] = 1.0
+        self.shadow_fbo.use()
+        c.viewport = (0, 0, SHADOW_SIZE, SHADOW_SIZE)
+        c.enable_only(moderngl.DEPTH_TEST)
+        self.shadow_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        self._uniforms(m, (0, 0, 0), mode=2)
+        self._draw_caps(prims.capsules, coarse=True)
+        self._draw_ells(prims.ellipsoids, coarse=True)
+        # The tool, from its shadow capsules.
+        rot = quat_to_matrix(pose.tool_quat[i])
+        tc = self._tool_shadow
+        a = pose.tool_pos[i] + tc[:, 0:3] @ rot.T
+        b = pose.tool_pos[i] + tc[:, 4:7] @ rot.T
+        self._draw_caps(np.hstack([a, tc[:, 3:4], b, tc[:, 7:8], np.zeros((len(tc), 3))]), coarse=True)
+        self.shadow_tex.build_mipmaps()
+
+    def read(self, fbo: moderngl.Framebuffer | None = None) -> np.ndarray:
+        """The offscreen image (H, W, 3) uint8, rows top-down."""
+        fbo = fbo or self._fbo
+        w, h = fbo.size
+        img = np.frombuffer(fbo.read(components=3, alignment=1), np.uint8).reshape(h, w, 3)
+        return img[::-1].copy()
+
+    def render_image(self, frame: SceneFrame, *, id_mode: bool = False, hud=None) -> np.ndarray:
+        self.render(frame, id_mode=id_mode, hud=hud)
+        return self.read()
+
+    def release(self) -> None:
+        self.ctx.release()

@@ -1,0 +1,167 @@
+"""GLSL 330 sources of the viewer (lit primitives, floor with contact shadows, sky, trail)."""
+
+LIT_FS = """
+#version 330
+in vec3 v_p; in vec3 v_n; in vec3 v_c;
+uniform vec3 u_eye; uniform vec3 u_light;
+uniform float u_alpha; uniform vec4 u_tint; uniform int u_mode;
+out vec4 f_color;
+void main() {
+    if (u_mode == 1) { f_color = vec4(v_c, 1.0); return; }            // flat id colours (tests)
+    if (u_mode == 2) { f_color = vec4(1.0, v_p.z, 0.0, 1.0); return; } // shadow map: coverage, height
+    vec3 N = normalize(v_n);
+    if (!gl_FrontFacing) N = -N;
+    vec3 V = normalize(u_eye - v_p);
+    vec3 L = normalize(u_light);
+    vec3 albedo = mix(v_c, u_tint.rgb, u_tint.a);
+    vec3 sky = vec3(0.62, 0.70, 0.82), ground = vec3(0.34, 0.31, 0.28);
+    vec3 amb = mix(ground, sky, 0.5 + 0.5 * N.z);
+    float diff = max(dot(N, L), 0.0);
+    vec3 fillL = normalize(vec3(-0.6, 0.7, 0.3));
+    float fill = max(dot(N, fillL), 0.0);
+    vec3 H = normalize(L + V);
+    float spec = pow(max(dot(N, H), 0.0), 40.0) * 0.22 * step(0.0, diff);
+    float rim = pow(1.0 - max(dot(N, V), 0.0), 3.0);
+    vec3 c = albedo * (0.55 * amb + 0.95 * diff * vec3(1.0, 0.96, 0.9) + 0.22 * fill * vec3(0.8, 0.85, 1.0))
+           + spec + 0.18 * rim * sky;
+    f_color = vec4(pow(c, vec3(1.0 / 2.2)), u_alpha);
+}
+"""
+
+CAPSULE_VS = """
+#version 330
+in vec3 in_dir; in float in_end;
+in vec4 i_a; in vec4 i_b; in vec3 i_col;
+uniform mat4 u_vp;
+out vec3 v_p; out vec3 v_n; out vec3 v_c;
+void main() {
+    vec3 ax = i_b.xyz - i_a.xyz;
+    float L = length(ax);
+    vec3 z = L > 1e-6 ? ax / L : vec3(0.0, 0.0, 1.0);
+    vec3 t = abs(z.z) < 0.9 ? vec3(0.0, 0.0, 1.0) : vec3(1.0, 0.0, 0.0);
+    vec3 x = normalize(cross(t, z));
+    vec3 y = cross(z, x);
+    vec3 n = x * in_dir.x + y * in_dir.y + z * in_dir.z;
+    float r = mix(i_a.w, i_b.w, in_end);
+    // Tilt side normals of a tapered capsule toward the thinner end's cone.
+    float slope = L > 1e-6 ? (i_a.w - i_b.w) / L : 0.0;
+    vec3 nn = normalize(n + z * slope * (1.0 - abs(in_dir.z)));
+    v_p = mix(i_a.xyz, i_b.xyz, in_end) + r * n;
+    v_n = nn; v_c = i_col;
+    gl_Position = u_vp * vec4(v_p, 1.0);
+}
+"""
+
+ELLIPSOID_VS = """
+#version 330
+in vec3 in_pos; in vec3 in_n;
+in vec3 i_c; in vec3 i_ax; in vec3 i_ay; in vec3 i_az; in vec3 i_col;
+uniform mat4 u_vp;
+out vec3 v_p; out vec3 v_n; out vec3 v_c;
+void main() {
+    mat3 A = mat3(i_ax, i_ay, i_az);
+    v_p = i_c + A * in_pos;
+    v_n = normalize(transpose(inverse(A)) * in_n);
+    v_c = i_col;
+    gl_Position = u_vp * vec4(v_p, 1.0);
+}
+"""
+
+MESH_VS = """
+#version 330
+in vec3 in_pos; in vec3 in_n; in vec3 in_col;
+uniform mat4 u_vp; uniform mat4 u_model; uniform vec3 u_color_override; uniform int u_override;
+out vec3 v_p; out vec3 v_n; out vec3 v_c;
+void main() {
+    vec4 p = u_model * vec4(in_pos, 1.0);
+    v_p = p.xyz;
+    v_n = mat3(u_model) * in_n;
+    v_c = u_override == 1 ? u_color_override : in_col;
+    gl_Position = u_vp * p;
+}
+"""
+
+FLOOR_VS = """
+#version 330
+in vec2 in_xy;
+uniform mat4 u_vp;
+out vec3 v_p;
+void main() { v_p = vec3(in_xy, 0.0); gl_Position = u_vp * vec4(v_p, 1.0); }
+"""
+
+FLOOR_FS = """
+#version 330
+in vec3 v_p;
+uniform vec3 u_eye; uniform vec3 u_fog;
+out vec4 f_color;
+float grid(vec2 p, float spacing, float width) {
+    vec2 g = p / spacing;
+    vec2 w = fwidth(g);
+    vec2 f = abs(fract(g - 0.5) - 0.5) / max(w, 1e-5);
+    return (1.0 - min(min(f.x, f.y) / width, 1.0)) * clamp(1.5 - 2.0 * max(w.x, w.y), 0.0, 1.0);
+}
+void main() {
+    vec3 base = vec3(0.80, 0.78, 0.74);
+    float minor = grid(v_p.xy, 0.25, 1.0);
+    float major = grid(v_p.xy, 1.0, 1.6);
+    vec3 c = base * (1.0 - 0.10 * minor - 0.22 * major);
+    vec2 axis_w = fwidth(v_p.xy) * 1.5;
+    c = mix(c, vec3(0.75, 0.33, 0.30), 0.55 * (1.0 - smoothstep(0.0, axis_w.y, abs(v_p.y))) * step(0.0, v_p.x));
+    c = mix(c, vec3(0.33, 0.62, 0.35), 0.55 * (1.0 - smoothstep(0.0, axis_w.x, abs(v_p.x))) * step(0.0, v_p.y));
+    float d = length(v_p.xy - u_eye.xy);
+    c = mix(c, u_fog, smoothstep(6.0, 20.0, d));
+    f_color = vec4(pow(c, vec3(1.0 / 2.2)), 1.0);
+}
+"""
+
+SHADOW_FS = """
+#version 330
+in vec3 v_p;
+uniform sampler2D u_shadow; uniform vec4 u_shadow_rect;
+out vec4 f_color;
+void main() {
+    vec2 uv = (v_p.xy - u_shadow_rect.xy) / u_shadow_rect.zw;
+    vec2 wide = textureLod(u_shadow, uv, 4.0).rg;
+    float h = wide.r > 1e-3 ? wide.g / wide.r : 0.0;
+    float lod = clamp(log2(1.0 + h * 45.0), 0.0, 5.0);
+    vec2 s = textureLod(u_shadow, uv, lod).rg;
+    vec2 near_s = textureLod(u_shadow, uv, 0.8).rg;
+    float hn = near_s.r > 1e-3 ? near_s.g / near_s.r : 1.0;
+    float occ = 0.55 * s.r * clamp(1.15 - 0.45 * h, 0.25, 1.0)
+              + 0.45 * near_s.r * (1.0 - smoothstep(0.0, 0.12, hn));
+    vec2 e = min(uv, 1.0 - uv);
+    occ *= smoothstep(0.0, 0.06, min(e.x, e.y));
+    f_color = vec4(vec3(1.0 - clamp(occ, 0.0, 0.8)), 1.0);      // multiplied onto the floor
+}
+"""
+
+SKY_VS = """
+#version 330
+in vec2 in_xy;
+uniform vec3 u_top; uniform vec3 u_bottom;
+out vec3 v_c;
+void main() { v_c = mix(u_bottom, u_top, clamp(in_xy.y * 0.5 + 0.5, 0.0, 1.0)); gl_Position = vec4(in_xy, 0.9999, 1.0); }
+"""
+
+SKY_FS = """
+#version 330
+in vec3 v_c;
+out vec4 f_color;
+void main() { f_color = vec4(v_c, 1.0); }
+"""
+
+TRAIL_VS = """
+#version 330
+in vec3 in_pos; in float in_a;
+uniform mat4 u_vp;
+out float v_a;
+void main() { v_a = in_a; gl_Position = u_vp * vec4(in_pos, 1.0); }
+"""
+
+TRAIL_FS = """
+#version 330
+in float v_a;
+uniform vec3 u_color;
+out vec4 f_color;
+void main() { f_color = vec4(u_color, v_a); }
+"""
