@@ -1,0 +1,109 @@
+"""VMC protocol sender: the avatar's pose as OSC over UDP (protocol.vmc.info, Performer → Marionette).
+
+    sender = VmcSender("127.0.0.1", 39539)      # a UDP client: it sends, it never listens
+    sender.send_frame(pose, i, t)               # one bundle per frame
+    sender.close()
+
+Each frame is one OSC bundle:
+  /VMC/Ext/Root/Pos  "root"  0 0 0  0 0 0 1          (the avatar root at the origin)
+  /VMC/Ext/Bone/Pos  <HumanBodyBones name>  p.x p.y p.z  q.x q.y q.z q.w   for every humanoid bone
+  /VMC/Ext/T  <seconds>       /VMC/Ext/OK 1
+Bone values are *local* poses (as the reference sender sends `Transform.localPosition/
+localRotation`) in Unity's left-handed frame (Y up, Z forward, X right; metres), against a
+T-pose rest whose bone frames are world-aligned (VRM's normalised humanoid): `Hips` carries the
+pelvis's world position, every other bone its T-pose offset from its parent. Bone names are the
+Unity `HumanBodyBones` names of retarget.HUMANOID_BONES. OSC floats are float32.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from toolpuppet.core.errors import ToolpuppetError
+from toolpuppet.core.rotations import matrix_to_quat
+
+from .retarget import HUMANOID_BONES, UNITY_FROM_WORLD, convert_rotations, tpose_local, tpose_offsets
+
+DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 39539
+
+
+def parse_hostport(text: str) -> tuple[str, int]:
+    """"HOST:PORT", "HOST" or ":PORT" → (host, port), defaults 127.0.0.1:39539."""
+    host, sep, port = (text or "").rpartition(":")
+    if not sep:
+        host, port = text, ""
+    host = host.strip("[]") or DEFAULT_HOST
+    try:
+        p = int(port) if port else DEFAULT_PORT
+    except ValueError:
+        raise ToolpuppetError(f"--vmc {text!r}: the port must be a number (HOST:PORT, e.g. 127.0.0.1:39539)") from None
+    if not 0 < p < 65536:
+        raise ToolpuppetError(f"--vmc {text!r}: port {p} is outside 1–65535")
+    return host, p
+
+
+def vmc_bones(pose) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """Humanoid bone names, local positions (N, B, 3) and local quaternions (N, B, 4), Unity frame."""
+    skel = pose.skeleton
+    idx = [skel.index(j) for j in HUMANOID_BONES if j in skel.names]
+    names = [HUMANOID_BONES[skel.names[j]] for j in idx]
+    off, _ = tpose_offsets(skel)
+    local = tpose_local(skel, pose.local_matrices)[:, idx]
+    q = matrix_to_quat(convert_rotations(local, UNITY_FROM_WORLD))
+    pos = np.broadcast_to(off[idx] @ UNITY_FROM_WORLD.T, (len(pose), len(idx), 3)).copy()
+    root = int(np.flatnonzero(skel.parents < 0)[0])
+    pos[:, idx.index(root)] = pose.positions[:, root] @ UNITY_FROM_WORLD.T
+    return names, pos, q
+
+
+class VmcSender:
+    """Sends frames of a BodyPose over VMC (OSC/UDP) with python-osc; a client only."""
+
+    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT) -> None:
+        try:
+            from pythonosc.udp_client import SimpleUDPClient
+        except ImportError:
+            raise ToolpuppetError("VMC streaming needs python-osc: pip install 'python-osc>=1.8'") from None
+        self.host, self.port = host, port
+        try:
+            self.client = SimpleUDPClient(host, port)
+        except OSError as e:
+            raise ToolpuppetError(f"cannot send VMC to {host}:{port}: {e}") from None
+        self.sent = 0
+        self._cache = None
+
+    def send_frame(self, pose, i: int, t: float) -> None:
+        """Frame `i` of `pose` as one bundle (Root, every bone, T, OK)."""
+        if self._cache is None or self._cache[0] is not pose:
+            self._cache = (pose, *vmc_bones(pose))
+        _, names, pos, q = self._cache
+        self.send_values(names, pos[i], q[i], t)
+
+    def send_values(self, names, pos: np.ndarray, q: np.ndarray, t: float) -> None:
+        from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
+        from pythonosc.osc_message_builder import OscMessageBuilder
+
+        b = OscBundleBuilder(IMMEDIATELY)
+
+        def msg(address: str, *args) -> None:
+            m = OscMessageBuilder(address=address)
+            for a in args:
+                m.add_arg(a, "s" if isinstance(a, str) else ("i" if isinstance(a, int) else "f"))
+            b.add_content(m.build())
+
+        msg("/VMC/Ext/Root/Pos", "root", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+        for name, p, r in zip(names, pos.tolist(), q.tolist()):
+            msg("/VMC/Ext/Bone/Pos", name, *p, *r)
+        msg("/VMC/Ext/T", float(t))
+        msg("/VMC/Ext/OK", 1)
+        try:
+            self.client.send(b.build())
+        except OSError as e:     # nobody listening is not an error for UDP; a bad route is
+            raise ToolpuppetError(f"VMC send to {self.host}:{self.port} failed: {e}") from None
+        self.sent += 1
+
+    def close(self) -> None:
+        try:
+            self.client._sock.close()
+        except Exception:
+            pass
