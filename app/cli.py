@@ -41,6 +41,14 @@ def _cmd_live(args: argparse.Namespace) -> int:
     return run_live(args.source, args.tool, args.seconds, args.record)
 
 
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from .replay import run_replay
+
+    return run_replay(args.session, tool=args.tool, speed=args.speed, fast=args.fast, headless=args.headless,
+                      t_from=getattr(args, "from"), t_to=args.to, exports=args.export, vmc=args.vmc,
+                      report=args.report, video=args.video, rate=args.rate, bvh_units=args.bvh_units)
+
+
 def _cmd_emulate(args: argparse.Namespace) -> int:
     if args.device == "serial":
         from .emulate_serial import run_serial_emulator
@@ -81,6 +89,25 @@ def build_parser() -> argparse.ArgumentParser:
     lv.add_argument("--seconds", type=float, help="stop after this long")
     lv.add_argument("--record", metavar="DIR", help="record the raw input to a session directory")
     lv.set_defaults(func=_cmd_live)
+
+    rp = sub.add_parser("replay", help="replay a recorded session: exports, report, VMC, video")
+    rp.add_argument("session", help="session directory (recorded with live --record)")
+    pace = rp.add_mutually_exclusive_group()
+    pace.add_argument("--speed", type=float, default=1.0, help="pace of what is streamed or shown (default 1)")
+    pace.add_argument("--fast", action="store_true", help="stream as fast as possible")
+    rp.add_argument("--headless", action="store_true", help="no window")
+    rp.add_argument("--from", type=float, metavar="S", help="start, seconds from the session's start")
+    rp.add_argument("--to", type=float, metavar="S", help="end, seconds from the session's start")
+    rp.add_argument("--export", action="append", metavar="PATH", help="write .bvh, .glb, .csv or .npz (repeatable)")
+    rp.add_argument("--bvh-units", choices=["m", "cm"], default="m",
+                    help="BVH units: m for Blender's default import (default), cm for MotionBuilder")
+    rp.add_argument("--vmc", metavar="HOST:PORT", nargs="?", const="127.0.0.1:39539",
+                    help="stream over VMC (OSC/UDP; default 127.0.0.1:39539)")
+    rp.add_argument("--report", metavar="DIR", help="write the quality table and plots into DIR")
+    rp.add_argument("--video", metavar="OUT.mp4", help="render headless to a video (needs ffmpeg)")
+    rp.add_argument("--tool", help="tool profile (default: the session's)")
+    rp.add_argument("--rate", type=float, help="frame rate, Hz (default: the session's sample rate)")
+    rp.set_defaults(func=_cmd_replay)
 
     em = sub.add_parser("emulate", help="emulate a device with its real wire protocol (no hardware)")
     em_sub = em.add_subparsers(dest="device", required=True)
