@@ -136,8 +136,8 @@ class TagDetection:
     margin: float = 0.0
 
     def to_dict(self) -> dict:
-        return {"id": self.id, "corners": np.round(self.corners, 6).tolist(), "hamming": self.hamming,
-                "margin": round(float(self.margin), 4)}
+        return {"id": self.id, "corners": self.corners.tolist(), "hamming": self.hamming,
+                "margin": float(self.margin)}
 
     @classmethod
     def from_dict(cls, d: dict) -> "TagDetection":
@@ -168,7 +168,7 @@ class SpatialPoint:
         return np.array([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, 1.0])
 
     def to_dict(self) -> dict:
-        return {"tag": self.tag_id, "roi": list(self.roi), "xyz_mm": np.round(self.xyz_mm, 3).tolist(), "n": self.pixels}
+        return {"tag": self.tag_id, "roi": list(self.roi), "xyz_mm": self.xyz_mm.tolist(), "n": self.pixels}
 
     @classmethod
     def from_dict(cls, d: dict) -> "SpatialPoint":
@@ -495,9 +495,11 @@ class CameraRig:
     def to_dict(self) -> dict:
         return {"tag_id": self.tag_id, "tag_size": self.tag_size,
                 "camera_to_world": {"position": self.t_world_cam.tolist(),
-                                    "quat_xyzw": matrix_to_quat(self.R_world_cam).tolist()},
+                                    "quat_xyzw": matrix_to_quat(self.R_world_cam).tolist(),
+                                    "matrix": self.R_world_cam.tolist()},
                 "tag_in_tool": {"position": self.t_tool_tag.tolist(),
-                                "quat_xyzw": matrix_to_quat(self.R_tool_tag).tolist()}}
+                                "quat_xyzw": matrix_to_quat(self.R_tool_tag).tolist(),
+                                "matrix": self.R_tool_tag.tolist()}}
 
     @classmethod
     def from_dict(cls, d: dict) -> "CameraRig":
@@ -507,6 +509,11 @@ class CameraRig:
             q = np.asarray(e.get("quat_xyzw", [0, 0, 0, 1]), float)
             if p.shape != (3,) or q.shape != (4,) or not np.all(np.isfinite(p)) or not abs(np.linalg.norm(q) - 1) < 1e-3:
                 raise ValueError(f"{key}: needs position [x, y, z] and a unit quat_xyzw")
+            if "matrix" in e:      # the exact matrix, so a replay computes bit-for-bit what live did
+                M = np.asarray(e["matrix"], float)
+                if M.shape != (3, 3) or not np.allclose(M @ M.T, np.eye(3), atol=1e-6) or np.linalg.det(M) < 0:
+                    raise ValueError(f"{key}: matrix must be a 3x3 rotation")
+                return M, p
             return quat_to_matrix(q / np.linalg.norm(q)), p
         Rw, tw = pose("camera_to_world")
         Rt, tt = pose("tag_in_tool")
