@@ -63,7 +63,8 @@ def _hierarchy(skel: Skeleton, offsets: np.ndarray, ends: dict[str, np.ndarray],
     out = ["HIERARCHY"]
 
     def vec(v) -> str:
-        g = BVH_AXES @ np.asarray(v, float) * scale + 0.0
+        g = BVH_AXES @ np.asarray(v, float) * scale
+        g = np.where(np.abs(g) < 5e-7, 0.0, g)
         return " ".join(f"{x:.6f}" for x in g)
 
     def joint(j: int, depth: int) -> None:
