@@ -38,7 +38,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def _cmd_live(args: argparse.Namespace) -> int:
     from .live import run_live
 
-    return run_live(args.source, args.tool, args.seconds, args.record)
+    return run_live(args.source, args.tool, args.seconds, args.record, vmc=args.vmc)
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
@@ -88,6 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
     lv.add_argument("--tool", default="hammer", help="profile name from calibration/ or a profile file")
     lv.add_argument("--seconds", type=float, help="stop after this long")
     lv.add_argument("--record", metavar="DIR", help="record the raw input to a session directory")
+    lv.add_argument("--vmc", metavar="HOST:PORT", nargs="?", const="127.0.0.1:39539",
+                    help="stream the pose over VMC (OSC/UDP; default 127.0.0.1:39539)")
     lv.set_defaults(func=_cmd_live)
 
     rp = sub.add_parser("replay", help="replay a recorded session: exports, report, VMC, video")

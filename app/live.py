@@ -30,7 +30,7 @@ def calibration_snapshot(tool: str) -> dict:
 
 
 def run_live(source_uri: str, tool: str, seconds: float | None = None, record_dir: str | None = None, *,
-             delay_ms: float = 20.0, fps: float = 60.0, out=print) -> int:
+             delay_ms: float = 20.0, fps: float = 60.0, out=print, vmc: str | None = None) -> int:
     """Run `source_uri` for `tool` (a profile name or file) until Ctrl-C, `seconds`, or a file ends.
 
     Each frame the pose `delay_ms` in the past is interpolated from the ring buffer (smooth at any
@@ -61,6 +61,14 @@ def run_live(source_uri: str, tool: str, seconds: float | None = None, record_di
     except ImportError as e:    # the arm IK may still be under construction
         animator = None
         out(f"animator unavailable ({e}); running the source without animating")
+    sender = None
+    if vmc is not None:      # VMC over OSC/UDP (app/vmc.py): a sender only, nothing listens
+        from .vmc import VmcSender, parse_hostport
+        try:
+            sender = VmcSender(*parse_hostport(vmc))
+        except Exception as e:
+            out(str(e))
+            return 2
     ring = RingBuffer(4096)
     frames = 0
     try:
@@ -85,6 +93,8 @@ def run_live(source_uri: str, tool: str, seconds: float | None = None, record_di
                 body = animator.animate(s.position[None], s.orientation[None], np.array([now - t_start]),
                                         valid=np.array([s.valid]))
                 hand_err += [float(v[0]) for v in body.hand_pos_err.values()]
+                if sender is not None:
+                    sender.send_frame(body, 0, now - t_start)
                 frames += 1
             if now >= next_print:
                 line = drv.status().line()
@@ -101,6 +111,8 @@ def run_live(source_uri: str, tool: str, seconds: float | None = None, record_di
         pass
     finally:
         drv.close()
+        if sender is not None:
+            sender.close()
         if rec is not None:
             rec.close()
             out(f"recorded {record_dir}")

@@ -1,0 +1,114 @@
+"""VMC streaming: a python-osc server on loopback receives the bundles; addresses, humanoid bone
+names, Unity's left-handed Y-up values, and `replay --vmc` / `live --vmc` end to end."""
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from toolpuppet.app.profiles import load_profile
+from toolpuppet.app.retarget import HUMANOID_BONES, UNITY_FROM_WORLD
+from toolpuppet.app.vmc import VmcSender, parse_hostport, vmc_bones
+from toolpuppet.core import Animator, motion
+from toolpuppet.core.errors import ToolpuppetError
+
+pytest.importorskip("pythonosc")
+from pythonosc.dispatcher import Dispatcher  # noqa: E402
+from pythonosc.osc_server import ThreadingOSCUDPServer  # noqa: E402
+
+LOGS = Path(__file__).resolve().parents[1] / "replay_logs"
+
+
+@pytest.fixture
+def receiver():
+    got = []
+    lock = threading.Lock()
+
+    def handler(address, *args):
+        with lock:
+            got.append((address, args))
+
+    disp = Dispatcher()
+    disp.set_default_handler(handler)
+    server = ThreadingOSCUDPServer(("127.0.0.1", 0), disp)
+    th = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True)
+    th.start()
+    try:
+        yield server.server_address[1], got
+    finally:
+        server.shutdown()
+        server.server_close()
+        th.join(2)
+
+
+def wait_for(cond, timeout=5.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and not cond():
+        time.sleep(0.01)
+    return cond()
+
+
+def test_parse_hostport():
+    assert parse_hostport("127.0.0.1:39539") == ("127.0.0.1", 39539)
+    assert parse_hostport(":40000") == ("127.0.0.1", 40000)
+    assert parse_hostport("localhost") == ("localhost", 39539)
+    with pytest.raises(ToolpuppetError):
+        parse_hostport("host:0")
+
+
+def test_frame_received_decoded_and_in_unity_frame(receiver):
+    port, got = receiver
+    prof = load_profile("bat")
+    t = np.arange(5) / 60
+    pos, q = motion(prof.motions[0])(t)
+    pose = Animator(prof).animate(pos, q, t)
+    sender = VmcSender("127.0.0.1", port)
+    sender.send_frame(pose, 3, 0.05)
+    sender.close()
+    n_bones = len(HUMANOID_BONES)
+    assert wait_for(lambda: len(got) >= n_bones + 3)
+    addrs = [a for a, _ in got]
+    assert addrs[0] == "/VMC/Ext/Root/Pos" and got[0][1][0] == "root" and len(got[0][1]) == 8
+    bones = {args[0]: np.array(args[1:], float) for a, args in got if a == "/VMC/Ext/Bone/Pos"}
+    assert set(bones) == set(HUMANOID_BONES.values())
+    assert {"Hips", "Spine", "Chest", "Neck", "Head", "LeftUpperArm", "RightHand", "LeftFoot"} <= set(bones)
+    assert all(len(v) == 7 for v in bones.values())
+    assert ("/VMC/Ext/OK", (1,)) in got and any(a == "/VMC/Ext/T" for a in addrs)
+    # Hips: the pelvis's world position in Unity's frame (x right = −y, y up = z, z forward = x)
+    pel = pose.positions[3, pose.skeleton.index("pelvis")]
+    np.testing.assert_allclose(bones["Hips"][:3], [-pel[1], pel[2], pel[0]], atol=1e-6)
+    assert 0.8 < bones["Hips"][1] < 1.1                           # metres, Y up
+    for v in bones.values():
+        assert abs(np.linalg.norm(v[3:]) - 1.0) < 1e-5            # unit quaternions (float32)
+    names, p, r = vmc_bones(pose)
+    np.testing.assert_allclose(bones["RightLowerArm"][3:], r[3, names.index("RightLowerArm")], atol=1e-6)
+    # FK of the received local poses (Unity frame) reproduces the wrist's world position
+    skel = pose.skeleton
+    from toolpuppet.core.rotations import quat_to_matrix
+    chain = ["pelvis", "spine1", "spine2", "spine3", "r_clavicle", "r_shoulder", "r_elbow", "r_wrist"]
+    m, x = np.eye(3), np.zeros(3)
+    for j in chain:
+        b = bones[HUMANOID_BONES[j]]
+        x = x + m @ b[:3]
+        m = m @ quat_to_matrix(b[3:])
+    np.testing.assert_allclose(x, UNITY_FROM_WORLD @ pose.positions[3, skel.index("r_wrist")], atol=1e-5)
+
+
+def test_replay_streams_every_frame(receiver):
+    from toolpuppet.app.replay import run_replay
+    port, got = receiver
+    lines = []
+    assert run_replay(str(LOGS / "serial_hammer"), headless=True, t_to=0.3, vmc=f"127.0.0.1:{port}", fast=True,
+                      out=lines.append) == 0
+    assert "sent 31 VMC frames" in lines[-1]
+    assert wait_for(lambda: sum(a == "/VMC/Ext/OK" for a, _ in got) == 31)
+
+
+def test_live_streams_vmc(receiver):
+    from toolpuppet.app.live import run_live
+    port, got = receiver
+    assert run_live("sim://hammer_strikes", "hammer", 1.0, vmc=f"127.0.0.1:{port}", out=lambda s: None) == 0
+    assert wait_for(lambda: sum(a == "/VMC/Ext/OK" for a, _ in got) > 10)
+    assert any(a == "/VMC/Ext/Bone/Pos" and args[0] == "RightHand" for a, args in got)
