@@ -303,6 +303,11 @@ class _Geom:
         self.im0 = tuple(1.0 / m for m in _MARGIN)
         self.im0_arr = np.asarray(self.im0)
         self.w_margin = _W_MARGIN
+        rows = list(_COEF_ORDER)
+        self.mid9 = (0.5 * (self.lo_arr + self.hi_arr))[rows][:, None, None]
+        self.hr9 = (0.5 * (self.hi_arr - self.lo_arr))[rows][:, None, None]
+        self.im9 = self.im0_arr[rows][:, None, None]
+        self.feas_t = 1.0 + 1e-12 * min(self.im0)
         self.right = arm_chain("right", U, F, H) if chain.side != "right" else chain
 
 
@@ -556,98 +561,238 @@ _WARM_OFFSETS = tuple(math.radians(v) for v in (0.0, 0.25, -0.25, 0.5, -0.5, 1.0
                                                 6.5, -6.5, 9.0, -9.0, 12.0, -12.0))
 
 
-def _offsets() -> np.ndarray:
-    near = np.array([0.25, 0.5, 1.0, 2.0, 3.0, 4.5, 6.0, 8.0, 10.5, 13.5, 17.0, 21.0, 25.5, 30.5])
-    far = np.arange(36.0, 180.1, 6.0)
-    mags = np.concatenate([near, far])
-    off = np.empty(2 * mags.size + 1)
-    off[0] = 0.0
-    off[1::2] = mags
-    off[2::2] = -mags
-    return np.radians(off)
+class _Ring:
+    """A set of swivel offsets evaluated together: T = [1; cos o; sin o] (3, C), o^2, and the least
+    o^2 of every later ring (the search stops for a target once its best cost is below it)."""
+
+    def __init__(self, offsets, bound_next):
+        self.off = np.asarray(offsets, float)
+        self.T = np.stack([np.ones_like(self.off), np.cos(self.off), np.sin(self.off)])
+        self.d2 = self.off * self.off
+        self.bound_next = bound_next
 
 
-_OFFSETS = _offsets()
-_FINE = np.radians(np.arange(-180.0, 180.0, 0.5))
-_GRID = np.radians(np.arange(-180.0, 180.0, 5.0))  # uniform: the cold search (parabolic refinement)
-_ZERO_OFF = np.zeros(1)
+def _rings(offsets, edges_deg):
+    """Split `offsets` into rings by |o| (ascending, the negative one first at equal |o|)."""
+    o = np.asarray(offsets, float)
+    o = o[np.lexsort((o, np.abs(o)))]
+    cuts = [0] + [int(np.searchsorted(np.abs(o), math.radians(e), side="right")) for e in edges_deg] + [o.size]
+    parts = [o[a:b] for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
+    return tuple(_Ring(p, (parts[i + 1][0] ** 2 if i + 1 < len(parts) else math.inf)) for i, p in enumerate(parts))
 
 
-def _barrier(lo, hi, im0, pairs):
-    """Sum over joints of the margin barrier (1 - m_j / m0_j)_+^2 (numpy); pairs = ((j, q_j), ...)."""
-    b = 0.0
-    for j, qj in pairs:
-        t = 1.0 - np.minimum(qj - lo[j], hi[j] - qj) * im0[j]
-        b = b + np.where(t > 0.0, t * t, 0.0)
-    return b
+_GRID_STEP = math.radians(5.0)
+_GRID = _rings(np.radians(np.arange(-180.0, 180.0, 5.0)), (30.0, 60.0, 90.0))  # the cold search (parabolic refinement)
+_FINE = _rings(np.radians(np.arange(-180.0, 180.0, 0.5)), ())
+_ZERO = _rings(np.zeros(1), ())
+_COEF_ORDER = (0, 1, 2, 0, 1, 2, 4, 5, 6)  # joint of each row of the 9-row joint array
 
 
-def _select(g, n, basis, c, r, cq4, sq4, rt, phi_pref, offsets, branch_penalty, need_margin=False):
-    """Evaluate candidate swivels phi_pref + offsets (both branches) and pick the feasible one of least
-    cost J = offset^2 + w_margin * barrier + branch penalty (see _MARGIN); else the least violating.
-    When `offsets` is a uniform grid the pick is refined by one parabolic step on J.
+def _coeff_array(g, n, basis, c, r, cq4, sq4, rt, phi_pref=None):
+    """(11, M, 3) coefficients (C, A, B) of the swivel quantities of `_scalar_coeffs` (each
+    C + A cos phi + B sin phi), numpy. With phi_pref (M,) absorbed: C + A' cos o + B' sin o at
+    phi = phi_pref + o (A' = A cos p + B sin p, B' = B cos p - A sin p)."""
+    t = _scalar_coeffs(g, n, basis, c, r, cq4, sq4, rt)
+    K = np.empty((11, c.shape[0], 3))
+    for i, trip in enumerate(t):
+        K[i, :, 0], K[i, :, 1], K[i, :, 2] = trip
+    if phi_pref is not None and np.any(phi_pref != 0.0):
+        _absorb(K, phi_pref)
+    return K
 
-    All per-target inputs are (M, 1); returns (q (M, 7) without q4, phi (M,), feasible (M,), violation
-    (M,)). need_margin: count as feasible only picks with zero barrier (the fast first stage)."""
-    phi = phi_pref + offsets[None, :]
-    q1, q2, q3, q1b, q2b, q3b, q5, q6, q7 = _swivel_solutions(_A, g, n, basis, c, r, cq4, sq4, rt, phi)
-    lo, hi, im0 = g.lo, g.hi, g.im0
-    vw = _violation(lo, hi, ((4, q5), (5, q6), (6, q7)))
-    v1 = vw + _violation(lo, hi, ((0, q1), (1, q2), (2, q3)))
-    v2 = vw + _violation(lo, hi, ((0, q1b), (1, q2b), (2, q3b)))
-    bw = _barrier(lo, hi, im0, ((4, q5), (5, q6), (6, q7)))
-    b1 = bw + _barrier(lo, hi, im0, ((0, q1), (1, q2), (2, q3)))
-    b2 = bw + _barrier(lo, hi, im0, ((0, q1b), (1, q2b), (2, q3b)))
-    d2 = (offsets * offsets)[None, :]
+
+def _absorb(K, phi_pref):
+    cp, sp = np.cos(phi_pref), np.sin(phi_pref)
+    A = K[:, :, 1].copy()
+    B = K[:, :, 2]
+    K[:, :, 1] = A * cp + B * sp
+    K[:, :, 2] = B * cp - A * sp
+
+
+def _joint_rows(V):
+    """Swivel quantities V (11, M, C) -> joint angles (9, M, C): q1, q2, q3 (branch 1), q1b, q2b,
+    q3b (branch 2), q5, q6, q7. q6 and q2 have a non-negative cosine argument: arctan of the ratio."""
+    ux, uy, uz, xx, xy, xz, m01, m11, m21, m20, m22 = V
+    Q = np.empty((9,) + ux.shape)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = m20 * m20
+        s += m22 * m22
+        np.sqrt(s, out=s)
+        np.divide(m21, s, out=s)
+        np.arctan(s, out=Q[7])
+        h = ux * ux
+        h += uz * uz
+        np.sqrt(h, out=h)
+        np.divide(uy, h, out=h)
+        np.arctan(h, out=h)
+        np.negative(h, out=Q[1])
+    np.arctan2(m20, m22, out=Q[8])
+    np.arctan2(m01, m11, out=Q[6])
+    np.negative(Q[6], out=Q[6])
+    np.negative(uz, out=h)
+    np.arctan2(ux, h, out=Q[0])
+    # q3 = atan2(x_s . Y, x_s . X) (X, Y: R1 R2's axes), both multiplied by hypot(u_x, u_z) >= 0; the
+    # numerator is not simplified with x_s . u = 0 (that would lose precision near q2 = +-90 deg)
+    np.multiply(xz, ux, out=h)
+    h -= xx * uz
+    num = xx * ux
+    num += xz * uz
+    num *= uy
+    np.negative(num, out=num)
+    hy2 = ux * ux
+    hy2 += uz * uz
+    hy2 *= xy
+    num += hy2
+    np.arctan2(num, h, out=Q[2])
+    gimbal = hy2 == 0.0
+    if gimbal.any():  # u_x = u_z = 0 exactly (q2 = +-90 deg, e.g. a straight arm): X, Y from q1 itself
+        q1g, s2 = Q[0][gimbal], -uy[gimbal]
+        c1, s1 = np.cos(q1g), np.sin(q1g)
+        Q[2][gimbal] = np.arctan2((xx[gimbal] * s1 - xz[gimbal] * c1) * s2, xx[gimbal] * c1 + xz[gimbal] * s1)
+    np.copysign(_PI, Q[0], out=Q[3])
+    np.subtract(Q[0], Q[3], out=Q[3])
+    np.subtract(_PI, Q[1], out=Q[4])
+    np.copysign(_PI, Q[2], out=Q[5])
+    np.subtract(Q[2], Q[5], out=Q[5])
+    return Q
+
+
+def _scores(g, Q):
+    """Joint angles (9, M, C) -> (feasible, barrier), each (2, M, C), of both branches.
+    t_j = 1 - m_j / m0_j with m_j = half range - |q_j - mid| the margin to the nearer limit:
+    feasible iff every t_j <= 1, barrier = sum_j max(t_j, 0)^2."""
+    t = Q - g.mid9
+    np.abs(t, out=t)
+    t -= g.hr9
+    t *= g.im9
+    t += 1.0
+    tw = np.maximum(np.maximum(t[6], t[7]), t[8])
+    feas = np.empty((2,) + tw.shape, dtype=bool)
+    np.less_equal(np.maximum(np.maximum(np.maximum(t[0], t[1]), t[2]), tw), g.feas_t, out=feas[0])
+    np.less_equal(np.maximum(np.maximum(np.maximum(t[3], t[4]), t[5]), tw), g.feas_t, out=feas[1])
+    np.maximum(t, 0.0, out=t)
+    t *= t
+    bw = t[6] + t[7] + t[8]
+    bar = np.empty((2,) + tw.shape)
+    np.add(t[0] + t[1] + t[2], bw, out=bar[0])
+    np.add(t[3] + t[4] + t[5], bw, out=bar[1])
+    return feas, bar
+
+
+def _violation_rows(g, Q):
+    """Sum of the distances outside the limits (2, M, C) of both branches (the fallback pick)."""
+    v = np.maximum(np.abs(Q - g.mid9) - g.hr9, 0.0)
+    vw = v[6] + v[7] + v[8]
+    return np.stack([v[0] + v[1] + v[2] + vw, v[3] + v[4] + v[5] + vw])
+
+
+def _eval_at(g, K, off):
+    """Joint angles (9, M, C'), feasibility and barrier (2, M, C') at per-target offsets off (M, C')."""
+    co, so = np.cos(off), np.sin(off)
+    V = K[:, :, 0:1] + K[:, :, 1:2] * co + K[:, :, 2:3] * so
+    Q = _joint_rows(V)
+    feas, bar = _scores(g, Q)
+    return Q, feas, bar
+
+
+def _search(g, K, phi_pref, pen, rings, refine=False, need_margin=False):
+    """Candidate swivels phi_pref + o, o over `rings` (both branches): the feasible one of least cost
+    J = o^2 + w_margin * barrier + branch penalty (see _MARGIN), else the least violating. A target
+    stops after the ring where its best J is below every later ring's o^2 (so the answer is that of
+    the whole grid). refine: one parabolic step on J about the pick (uniform 5 deg grid).
+
+    K (11, M, 3) coefficients with phi_pref absorbed; pen (M, 2). Returns q (M, 7) without q4 (the
+    4th column is left 0), phi (M,), feasible (M,), violation (M,) (0 where feasible). need_margin:
+    count as feasible only picks with zero barrier (the fast first stage)."""
+    M = K.shape[1]
     wm = g.w_margin
-    feas = np.concatenate([v1 <= 1e-12, v2 <= 1e-12], axis=1)
-    bar = np.concatenate([b1, b2], axis=1)
-    cost = np.concatenate([d2 + branch_penalty[:, :1], d2 + branch_penalty[:, 1:]], axis=1) + wm * bar
-    viol = np.concatenate([v1, v2], axis=1)
-    cost = np.where(feas, cost, np.inf)
-    rows = np.arange(cost.shape[0])
-    k = np.argmin(cost, axis=1)
-    ok = np.isfinite(cost[rows, k])
-    if need_margin:
-        ok &= bar[rows, k] == 0.0
-    kv = np.argmin(viol + 1e-6 * np.concatenate([d2, d2], axis=1), axis=1)
-    k = np.where(ok, k, kv)
-    C = offsets.size
-    j = k % C
-    b2m = k >= C
-    pick = lambda a1, a2: np.where(b2m, a2[rows, j], a1[rows, j])  # noqa: E731
-    qs = np.stack([pick(q1, q1b), pick(q2, q2b), pick(q3, q3b), q5[rows, j], q6[rows, j], q7[rows, j]], axis=1)
-    phis = phi[rows, j]
-    vk = viol[rows, k]
-    if C >= 8 and offsets is _GRID:  # parabolic refinement on the uniform grid
-        h = offsets[1] - offsets[0]
-        base = np.where(b2m, C, 0)
-        jm, jp = base + (j - 1) % C, base + (j + 1) % C
-        c0, cm, cp = cost[rows, k], cost[rows, jm], cost[rows, jp]
-        fin = ok & np.isfinite(cm) & np.isfinite(cp) & (j > 0) & (j < C - 1)
-        cm, cp = np.where(fin, cm, 0.0), np.where(fin, cp, 0.0)
+    best_c = np.full(M, np.inf)
+    best_o = np.zeros(M)
+    best_b = np.zeros(M, dtype=np.intp)
+    pen_min = pen.min(axis=1)
+    act = None  # None: all targets
+    for ring in rings:
+        Ka = K if act is None else K[:, act]
+        m = Ka.shape[1]
+        C = ring.off.size
+        V = (Ka.reshape(11 * m, 3) @ ring.T).reshape(11, m, C)
+        feas, bar = _scores(g, _joint_rows(V))
+        bar *= wm
+        bar += ring.d2
+        np.putmask(bar, ~feas, np.inf)
+        pa = pen if act is None else pen[act]
+        k1 = np.argmin(bar[0], axis=1)
+        k2 = np.argmin(bar[1], axis=1)
+        rr = np.arange(m)
+        c1 = bar[0, rr, k1] + pa[:, 0]
+        c2 = bar[1, rr, k2] + pa[:, 1]
+        b2 = c2 < c1
+        ck = np.where(b2, c2, c1)
+        kk = np.where(b2, k2, k1)
+        idx = rr if act is None else act
+        up = ck < best_c[idx]
+        iu = idx[up]
+        best_c[iu], best_o[iu], best_b[iu] = ck[up], ring.off[kk[up]], b2[up]
+        if ring.bound_next == math.inf:
+            break
+        cont = ~(best_c[idx] < ring.bound_next + pen_min[idx])
+        act = idx[cont]
+        if act.size == 0:
+            break
+    ok = np.isfinite(best_c)
+    o, br = best_o, best_b
+    viol = np.zeros(M)
+    if not ok.all():  # least violating over the whole grid
+        nf = np.flatnonzero(~ok)
+        offs = np.concatenate([ring.off for ring in rings])
+        Kf = K[:, nf]
+        V = (Kf.reshape(11 * nf.size, 3) @ np.concatenate([ring.T for ring in rings], axis=1)).reshape(11, nf.size, -1)
+        vs = _violation_rows(g, _joint_rows(V)) + 1e-6 * offs * offs
+        vs = np.concatenate([vs[0], vs[1]], axis=1)
+        kv = np.argmin(vs, axis=1)
+        viol[nf] = vs[np.arange(nf.size), kv]
+        o[nf], br[nf] = offs[kv % offs.size], kv // offs.size
+    rows = np.arange(M)
+    if refine and ok.any():
+        h = _GRID_STEP
+        o3 = np.stack([o, o - h, o + h], axis=1)
+        Q3, f3, b3 = _eval_at(g, K, o3)
+        fb, bb = f3[br, rows], b3[br, rows]  # (M, 3)
+        c3 = np.where(fb, o3 * o3 + wm * bb + pen[rows, br][:, None], np.inf)
+        fin = ok & np.isfinite(c3[:, 1]) & np.isfinite(c3[:, 2])
+        c0, cm, cp = (np.where(fin, x, 0.0) for x in (best_c, c3[:, 1], c3[:, 2]))
         den = cm - 2.0 * c0 + cp
         good = fin & (den > 0.0)
+        q = Q3[:, :, 0]
+        if need_margin:
+            ok &= bb[:, 0] == 0.0
         if good.any():
-            idx = np.flatnonzero(good)
-            delta = np.clip(0.5 * h * (cm[idx] - cp[idx]) / den[idx], -0.5 * h, 0.5 * h)
-            off_t = offsets[j[idx]] + delta
-            col = lambda a: a[idx]  # noqa: E731
-            ph_t = phi_pref[idx] + off_t[:, None]
-            s = _swivel_solutions(_A, g, tuple(map(col, n)), tuple(map(col, basis)), col(c), col(r), col(cq4),
-                                  col(sq4), tuple(map(col, rt)), ph_t)
-            s = [a[:, 0] for a in s]
-            br2 = b2m[idx]
-            t1, t2, t3 = (np.where(br2, s[i + 3], s[i]) for i in range(3))
-            pairs = ((0, t1), (1, t2), (2, t3), (4, s[6]), (5, s[7]), (6, s[8]))
-            vt = _violation(lo, hi, pairs)
-            ct = off_t * off_t + np.where(br2, branch_penalty[idx, 1], branch_penalty[idx, 0]) + wm * _barrier(lo, hi, im0, pairs)
-            acc = (vt <= 1e-12) & (ct < c0[idx])
-            if acc.any():
-                ia = idx[acc]
-                qs[ia] = np.stack([t1, t2, t3, s[6], s[7], s[8]], axis=1)[acc]
-                phis[ia] = ph_t[acc, 0]
-    return qs, phis, ok, vk
+            ig = np.flatnonzero(good)
+            delta = np.clip(0.5 * h * (cm[ig] - cp[ig]) / den[ig], -0.5 * h, 0.5 * h)
+            ot = o[ig] + delta
+            Qt, ft, bt = _eval_at(g, K[:, ig], ot[:, None])
+            bri = br[ig]
+            r_ = np.arange(ig.size)
+            ct = ot * ot + wm * bt[bri, r_, 0] + pen[ig, bri]
+            acc = ft[bri, r_, 0] & (ct < c0[ig])
+            ia = ig[acc]
+            q[:, ia] = Qt[:, acc, 0]
+            o[ia] = ot[acc]
+    else:
+        Q1, f1, b1 = _eval_at(g, K, o[:, None])
+        q = Q1[:, :, 0]
+        if need_margin:
+            ok &= b1[br, rows, 0] == 0.0
+    b2 = br == 1
+    out = np.empty((M, 7))
+    out[:, 0] = np.where(b2, q[3], q[0])
+    out[:, 1] = np.where(b2, q[4], q[1])
+    out[:, 2] = np.where(b2, q[5], q[2])
+    out[:, 3] = 0.0
+    out[:, 4:] = q[6:].T
+    phi = phi_pref + o
+    phi = (phi + _PI) % _TWO_PI - _PI
+    return out, phi, ok, viol
 
 
 def _position_first(g, p, rt, w, dd, nvec):
@@ -684,6 +829,50 @@ def _position_first(g, p, rt, w, dd, nvec):
         Q[anti] = 2.0 * ax[:, :, None] * ax[:, None, :] - np.eye(3)
     r2 = Q @ rt
     return p2, r2, w2
+
+
+def _straight_arm(g, p, rt):
+    """Straight arm (q4 = q6 = q7 = 0) along the shoulder -> target line, tip at full reach, the hand
+    rolled toward the target orientation (right-arm frame, (M, 3), (M, 3, 3) -> q (M, 7)).
+
+    u = p / |p| = (sin q1 cos q2, -sin q2, -cos q1 cos q2) (both shoulder branches, q1, q2 clipped to
+    the limits where the line is outside them); the hand is R0 Rz(rho) with R0 = R1 R2 and the roll
+    rho = q3 + q5, so trace(R_t^T R0 Rz(rho)) = (M00 + M11) cos rho + (M01 - M10) sin rho + M22
+    (M = R_t^T R0) is largest at rho* = atan2(M01 - M10, M00 + M11), taken to the nearer end of
+    [lo3 + lo5, hi3 + hi5] when outside; rho is split between q3 and q5 in proportion to their ranges.
+    Of the two branches, the smaller clipping, then the smaller orientation error, wins."""
+    lo, hi = g.lo_arr, g.hi_arr
+    m = p.shape[0]
+    u = p / np.maximum(np.linalg.norm(p, axis=1, keepdims=True), 1e-12)
+    q1a = np.arctan2(u[:, 0], -u[:, 2])
+    q2a = np.arctan2(-u[:, 1], np.hypot(u[:, 0], u[:, 2]))
+    rlo, rhi = lo[2] + lo[4], hi[2] + hi[4]
+    rmid, rhalf = 0.5 * (rlo + rhi), 0.5 * (rhi - rlo)
+    share = (hi[2] - lo[2]) / (rhi - rlo)
+    best = None
+    for q1, q2 in ((q1a, q2a), (np.where(q1a > 0.0, q1a - _PI, q1a + _PI), _PI - q2a)):
+        c1, c2 = np.clip(q1, lo[0], hi[0]), np.clip(q2, lo[1], hi[1])
+        clip = np.abs(c1 - q1) + np.abs(c2 - q2)
+        z = np.zeros(m)
+        _, cols = _fk_components(_A, g, c1, c2, z, z, z, z, z)
+        x0, y0, z0 = np.stack(cols[0:3], 1), np.stack(cols[3:6], 1), np.stack(cols[6:9], 1)
+        t = lambda i, col: np.sum(rt[:, :, i] * col, axis=1)  # noqa: E731  M_ij = R_t[:, i] . R0[:, j]
+        a_, b_ = t(0, x0) + t(1, y0), t(0, y0) - t(1, x0)
+        rho = np.arctan2(b_, a_)
+        off = (rho - rmid + _PI) % _TWO_PI - _PI
+        rho = rmid + np.where(np.abs(off) <= rhalf, off, np.sign(off) * rhalf)
+        ce = 0.5 * (a_ * np.cos(rho) + b_ * np.sin(rho) + t(2, z0) - 1.0)
+        err = np.arccos(np.clip(ce, -1.0, 1.0))
+        q3 = lo[2] + (rho - rlo) * share
+        q = np.stack([c1, c2, q3, z, rho - q3, z, z], axis=1)
+        q = np.clip(q, lo, hi)
+        key = clip * 1e3 + err
+        if best is None:
+            best, best_key = q, key
+        else:
+            take = key < best_key - 1e-12
+            best = np.where(take[:, None], q, best)
+    return best
 
 
 def _sr_loop(g, q, p, rt, q_ref, rot_w, tol_pos, tol_rot, max_iter, lam0, w0, null_gain):
@@ -809,7 +998,9 @@ def solve_arm_ik(
     dd = np.linalg.norm(w, axis=1)
     far = dd > g.dmax
     p_solve, rt_solve = p, rt
+    line = np.zeros(n_t, dtype=bool)  # the tip itself is beyond reach: the arm along the line
     if far.any():
+        line[far] = np.linalg.norm(p[far], axis=1) > _soft_reach(_A, dd[far], g.dmax, g.band) + H
         p_solve, rt_solve = p.copy(), rt.copy()
         p2, r2, w2 = _position_first(g, p[far], rt[far], w[far], dd[far], None)
         p_solve[far], rt_solve[far], w = p2, r2, w.copy()
@@ -848,40 +1039,42 @@ def solve_arm_ik(
     else:
         pen[:, 1] = 0.05
 
-    rtc = tuple(rt_solve[:, i // 3, i % 3][:, None] for i in range(9))
-    col = lambda a: a[:, None]  # noqa: E731
-    nn = (col(nx), col(ny), col(nz))
-    bb = tuple(col(v) for v in basis)
-    # stage 1: the preferred swivel alone; stage 2: candidate vector; stage 3: fine grid
-    first_grid = tried_pref and not far[0]
-    q_sh, phi, ok, viol = _select(g, nn, bb, col(c), col(r), col(cq4), col(sq4), rtc, col(phi_pref),
-                                  _GRID if first_grid else _ZERO_OFF, pen, need_margin=not first_grid)
+    rtv = tuple(rt_solve[:, i // 3, i % 3] for i in range(9))
+    nvc = (nx, ny, nz)
+    K = _coeff_array(g, nvc, basis, c, r, cq4, sq4, rtv, phi_pref)
+    # stage 1: the preferred swivel alone (with full margins); stage 2: the 5 deg grid; stage 3: fine grid
+    q_sh, phi, ok, viol = _search(g, K, phi_pref, pen, _ZERO, need_margin=True)
 
-    def stages(cand, geo):
-        """Retry the candidate vector, then the fine grid, on targets `cand` with geometry `geo`."""
-        for offs in (_GRID, _FINE):
-            keep = ~ok[cand] & ~(far[cand] & (offs is _FINE))
-            redo, geo_r = cand[keep], tuple(v[keep] for v in geo)
+    def stages(cand, Kc, q4c):
+        """Retry the grid, then the fine grid, on targets `cand` (coefficients Kc, elbow q4c)."""
+        for rings in (_GRID, _FINE):
+            keep = ~ok[cand] & ~(far[cand] & (rings is _FINE))
+            redo = cand[keep]
             if redo.size == 0:
                 break
-            sub = lambda a: a[redo]  # noqa: E731
-            q2_, phi2, ok2, viol2 = _select(
-                g, tuple(map(sub, nn)), tuple(map(sub, bb)), col(geo_r[3]), col(geo_r[4]), col(geo_r[1]),
-                col(geo_r[2]), tuple(map(sub, rtc)), col(phi_pref)[redo], offs, pen[redo],
-            )
+            q2_, phi2, ok2, viol2 = _search(g, Kc[:, keep], phi_pref[redo], pen[redo], rings, refine=rings is _GRID)
             better = ok2 | (viol2 < viol[redo])
             idx = redo[better]
             q_sh[idx], phi[idx], ok[idx], viol[idx] = q2_[better], phi2[better], ok2[better], viol2[better]
-            q4[idx] = geo_r[0][better]
+            q4[idx] = q4c[keep][better]
 
     rest = np.flatnonzero(~ok)
     if rest.size:
-        stages(rest, tuple(v[rest] for v in (q4, cq4, sq4, c, r)))
+        stages(rest, K[:, rest], q4[rest])
     # inside the soft band a slightly bent elbow may be infeasible where the exact reach is not
     rest = np.flatnonzero(~ok & ~far & (dd > g.dmax - g.band))
     if rest.size:
-        stages(rest, _arm_geometry(_A, g, np.minimum(dd[rest], g.dmax)))
-    q = np.concatenate([q_sh[:, :3], q4[:, None], q_sh[:, 3:]], axis=1)
+        q4r, cq4r, sq4r, cr, rr = _arm_geometry(_A, g, np.minimum(dd[rest], g.dmax))
+        sub = lambda a: a[rest]  # noqa: E731
+        Kr = _coeff_array(g, tuple(map(sub, nvc)), tuple(map(sub, basis)), cr, rr, cq4r, sq4r,
+                          tuple(map(sub, rtv)), phi_pref[rest])
+        stages(rest, Kr, q4r)
+    q = q_sh
+    q[:, 3] = q4
+    # tip beyond reach and no swivel meets the turned hand: the straight arm, closed form
+    sa = np.flatnonzero(line & ~ok)
+    if sa.size:
+        q[sa] = _straight_arm(g, p[sa], rt[sa])
     q = np.minimum(np.maximum(q, g.lo_arr), g.hi_arr)
 
     # verify against the original target
@@ -890,7 +1083,7 @@ def solve_arm_ik(
     iters = np.zeros(n_t, dtype=int)
     hit = (pe < tol_pos) & (re < tol_rot)
     # refine: infeasible swivels (clipped), and anything reachable that is not met
-    loop = ~hit & (~ok | ~far) & ~bad_in
+    loop = ~hit & (~ok | ~far) & ~bad_in & ~line
     if loop.any() and max_iter > 0:
         idx = np.flatnonzero(loop)
         rot_w = np.where(far[idx], 0.1, 1.0)
