@@ -206,3 +206,26 @@ def test_posture_examples_for_another_tool_or_map_refused(tmp_path):
     ex = write_examples(tmp_path / "ex.toml", "drill", ["Z"], ["bend"], X, np.ones((3, 1)))
     assert calibrate_posture(str(prof), str(ex), out=out) == 2 and "'squat'" in text[-1]
     assert prof.read_bytes() == before
+
+
+def test_grip_can_encoder_rig_calibrate_save_live(tmp_path, monkeypatch):
+    # The 6-joint measuring arm of calibration/rigs on a virtual CAN bus: encoders, no noise.
+    from toolpuppet.app.emulate_can import CanRigEmulator
+
+    monkeypatch.setitem(MOTIONS, "calib_pivot_can", pivot_rocking_motion(GRIP_P, [0.45, -0.25, 1.05], hold_quat=GUIDED_TOOL,
+                                                                          tool="drill"))
+    prof = copy_profile(tmp_path, "drill")
+    emu = CanRigEmulator("measuring_arm6", "calib_pivot_can", transport="virtual", channel="calib-e2e", speed=2.0)
+    uri = emu.start()
+    try:
+        text, out = lines()
+        rc = calibrate_grip(str(prof), uri, hand="right", seconds=3.6, still_s=0.5, timeout_s=10, out=out)
+        assert rc == 0, "\n".join(text)
+        g = load_profile(prof).grips["right"]
+        assert np.linalg.norm(g.position - GRIP_P) <= 0.002
+        assert np.degrees(quat_angle(g.rotation, GRIP_Q)) < 1.0
+        text, out = lines()
+        assert run_live(uri, str(prof), seconds=1.3, out=out) == 0
+        assert any("animated" in t for t in text), text
+    finally:
+        emu.close()
