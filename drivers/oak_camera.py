@@ -333,7 +333,7 @@ class OakSource(Driver):
                         self._emit(s)
                     return                                  # emulator finished or stop
                 except Exception as e:                      # QueueException, XLinkError, device lost …
-                    if self._emulator is not None:
+                    if not self._reconnectable():
                         raise
                     self._error(f"OAK lost: {type(e).__name__}: {e}")
                     self._set_state("disconnected")
@@ -349,6 +349,9 @@ class OakSource(Driver):
                         break
                     except SourceError as e:
                         self._error(str(e))
+
+    def _reconnectable(self) -> bool:
+        return self._emulator is None          # an emulator's errors are bugs: let them stop the driver
 
     def extra_status(self) -> dict:
         return {"device": self.device_info, "frames": self.frames_seen, "imu_packets": self.imu_packets,

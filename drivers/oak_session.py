@@ -52,7 +52,7 @@ class OakSessionWriter:
     recorder's writer thread does the I/O; compression happens on the calling thread)."""
 
     def __init__(self, recorder, uri: str, *, rig: CameraRig, intrinsics: Intrinsics, record_frames: bool = False,
-                 family: str = "tag36h11", settings: PoseSettings | None = None, compress_level: int = 6) -> None:
+                 family: str = "tag36h11", settings: PoseSettings | None = None, compress_level: int = 1) -> None:
         info = {"uri": uri, "intrinsics": intrinsics.to_dict(), "rig": rig.to_dict(), "family": family,
                 "settings": dataclasses.asdict(settings or PoseSettings())}
         self.samples = recorder.open_stream("oak", "samples", uri=uri)

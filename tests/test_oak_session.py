@@ -1,0 +1,123 @@
+"""OAK recordings: frames replay through the depthai host nodes into the same samples; detections
+replay without them; the generic replay:// reads the samples; damage is refused; calibration."""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("depthai")
+
+from toolpuppet.app.calibrate_camera import calibrate_camera, emulated_calibration_frames  # noqa: E402
+from toolpuppet.core.pnp import rotation_angle  # noqa: E402
+from toolpuppet.core.rotations import matrix_to_quat  # noqa: E402
+from toolpuppet.drivers import RingBuffer, SourceError, open_source  # noqa: E402
+from toolpuppet.drivers.oak_camera import load_extrinsics  # noqa: E402
+from toolpuppet.drivers.oak_session import open_oak_session, replay_oak  # noqa: E402
+from toolpuppet.drivers.session import Recorder, SessionError, replay_samples  # noqa: E402
+
+SHIPPED = Path(__file__).resolve().parent.parent / "replay_logs" / "camera_rag"
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    d = tmp_path_factory.mktemp("oak") / "take"
+    drv = open_source("oak://?emulate=rag_wipe&seconds=0.4&fps=10&record_frames=1")
+    rec = Recorder(d, source_uri=drv.name, tool="rag")
+    drv.record_to(rec)
+    ring = RingBuffer()
+    drv.start(ring)
+    assert drv.join(30)
+    drv.close()
+    rec.close()
+    return d, ring.read_new()
+
+
+def test_frames_recording_replays_into_the_same_samples(recorded):
+    d, live = recorded
+    assert len(live) >= 2          # real-time emulation may skip frames on a slow machine
+    again = replay_oak(d, "frames")
+    assert len(again) == len(live)
+    assert all(a.same_as(b) for a, b in zip(live, again))
+    dets = replay_oak(d, "detections")
+    assert all(a.same_as(b) for a, b in zip(live, dets))
+    generic = replay_samples(d)                      # replay:// of the recorded samples stream
+    assert all(a.same_as(b) for a, b in zip(live, generic))
+
+
+def test_replay_via_uri(recorded):
+    d, live = recorded
+    src = open_source(f"oak://?replay={d}&rerun=detections&speed=max")
+    ring = RingBuffer()
+    src.start(ring)
+    assert src.join(20)
+    src.close()
+    got = ring.read_new()
+    assert [s.seq for s in got] == [s.seq for s in live]
+
+
+def test_manifest_and_damage(recorded, tmp_path):
+    d, _ = recorded
+    m = json.loads((d / "manifest.json").read_text())
+    kinds = {s["name"]: s["kind"] for s in m["streams"]}
+    assert kinds == {"oak": "samples", "oak_detections": "oak-detections", "oak_frames": "oak-frames"}
+    sess = open_oak_session(d)
+    assert sess.intrinsics.width == 640 and sess.rig.tag_id == 3
+    # a detections-only copy cannot rerun frames
+    import shutil
+    c = tmp_path / "nof"
+    shutil.copytree(d, c)
+    (c / "oak_frames.tprec").unlink()
+    mm = json.loads((c / "manifest.json").read_text())
+    mm["streams"] = [s for s in mm["streams"] if s["kind"] != "oak-frames"]
+    (c / "manifest.json").write_text(json.dumps(mm))
+    with pytest.raises(SourceError, match="record-frames"):
+        replay_oak(c, "frames")
+    assert len(replay_oak(c, "auto")) > 0
+    # a flipped byte inside a frame record is refused, naming the offset
+    b = tmp_path / "bad"
+    shutil.copytree(d, b)
+    f = b / "oak_frames.tprec"
+    raw = bytearray(f.read_bytes())
+    raw[200] ^= 0xFF
+    f.write_bytes(bytes(raw))
+    with pytest.raises(SessionError, match="byte offset"):
+        replay_oak(b, "frames")
+
+
+def test_shipped_session_replays():
+    if not SHIPPED.exists():
+        pytest.skip("replay_logs/camera_rag not generated")
+    size = sum(p.stat().st_size for p in SHIPPED.iterdir())
+    assert size < 6_000_000
+    recorded = replay_samples(SHIPPED)
+    again = replay_oak(SHIPPED, "frames")
+    assert len(again) == len(recorded) > 0
+    assert all(a.same_as(b) for a, b in zip(recorded, again))
+
+
+def test_calibration_recovers_known_camera_pose(tmp_path):
+    cfg, frames = emulated_calibration_frames(0.8, fps=15, seed=2)
+    wt = cfg.world_tag
+    out = tmp_path / "calibration" / "camera_test.json"
+    cal = calibrate_camera(frames=frames, world_tag_id=wt.tag_id, world_tag_size=wt.size, world_tag_position=wt.t,
+                           world_tag_quat=matrix_to_quat(wt.R), out=out)
+    assert np.linalg.norm(cal.t_world_cam - np.asarray(cfg.camera_eye)) <= 0.005
+    assert np.degrees(rotation_angle(cal.R_world_cam, cfg.R_world_cam())) <= 0.5
+    assert cal.frames_used >= 5 and cal.position_rms_m > 0 and math.isfinite(cal.rotation_rms_deg)
+    assert "residual" in cal.report() and out.exists() and not out.with_name(out.name + ".tmp").exists()
+    R, t, data = load_extrinsics(out)
+    assert np.allclose(t, cal.t_world_cam) and data["residual"]["reprojection_rms_px"] < 1
+    # the driver takes it
+    drv = open_source(f"oak://?emulate=rag_wipe&extrinsics={out}")
+    drv.open()
+    assert np.allclose(drv.rig.t_world_cam, cal.t_world_cam)
+    drv.close()
+
+
+def test_calibration_without_the_world_tag_says_so():
+    cfg, frames = emulated_calibration_frames(0.4, fps=10)
+    with pytest.raises(SourceError, match="world tag 9"):
+        calibrate_camera(frames=frames, world_tag_id=9, save=False)
