@@ -89,14 +89,16 @@ class _BusPort:
 
     def __init__(self, interface: str, channel: str, bitrate: int | None) -> None:
         import can
-        kw = {} if interface == "virtual" else {"bitrate": bitrate}
+        # virtual: frames keep the time the emulator stamps them with (the encoders' sampling
+        # instant), as a kernel stamps them on arrival on a real bus
+        kw = {"preserve_timestamps": True} if interface == "virtual" else {"bitrate": bitrate}
         self.can = can
         self.bus = can.Bus(interface=interface, channel=channel, **kw)
         self.sent = 0
 
-    def send(self, cob: int, data: bytes, *, extended=False, error=False) -> bool:
+    def send(self, cob: int, data: bytes, *, extended=False, error=False, timestamp: float | None = None) -> bool:
         msg = self.can.Message(arbitration_id=cob, data=data, is_extended_id=extended or error, is_error_frame=error,
-                               dlc=len(data))
+                               dlc=len(data), timestamp=time.time() if timestamp is None else timestamp)
         try:
             self.bus.send(msg)
         except self.can.CanError:
@@ -191,7 +193,7 @@ class _SlcanPort:
                 self.overflows += 1
             return n == len(data)
 
-    def send(self, cob: int, data: bytes, *, extended=False, error=False) -> bool:
+    def send(self, cob: int, data: bytes, *, extended=False, error=False, timestamp=None) -> bool:
         if not self.opened or error:
             return False     # SLCAN carries no error frames; the host sees nothing
         line = (f"T{cob:08X}" if extended else f"t{cob:03X}") + f"{len(data)}" + data.hex().upper() + "\r"
@@ -438,18 +440,20 @@ class CanRigEmulator:
         return self._port.path if isinstance(self._port, _SlcanPort) else None
 
     # --- the loop -------------------------------------------------------------------------------
-    def _send(self, cob: int, data: bytes, kind: str, *, extended=False, error=False) -> bool:
-        ok = self._port.send(cob, data, extended=extended, error=error)
+    def _send(self, cob: int, data: bytes, kind: str, *, extended=False, error=False, timestamp=None) -> bool:
+        ts = time.time() if timestamp is None else timestamp
+        ok = self._port.send(cob, data, extended=extended, error=error, timestamp=ts)
         if ok:
             self.frames_sent[kind] += 1
             if self._rec is not None:
                 import can
-                self._rec.on_message_received(can.Message(timestamp=time.time(), arbitration_id=cob, data=data,
+                self._rec.on_message_received(can.Message(timestamp=ts, arbitration_id=cob, data=data,
                                                           is_extended_id=extended or error, is_error_frame=error,
                                                           channel=self.channel))
         return ok
 
     def _snapshot(self, counter: int | None) -> None:
+        stamp = time.time()          # the encoders latch their position now
         t = self.motion_time()
         q = self.joints_at(t)
         counts = joints_to_counts(self.rig, q)
@@ -462,7 +466,7 @@ class CanRigEmulator:
         self.history.append((self.snapshots, counter, t, q, counts))
         self.snapshots += 1
         for i, node in live:
-            if self._send(self.pdo_base + node, struct.pack("<I", int(counts[i])), "tpdo"):
+            if self._send(self.pdo_base + node, struct.pack("<I", int(counts[i])), "tpdo", timestamp=stamp):
                 sent.append(node)
 
     def _nmt(self, data: bytes) -> None:
@@ -576,6 +580,25 @@ def run_can_emulator(rig: str = "drill_rail", motion: str = "drill", *, transpor
     return 0
 
 
-if __name__ == "__main__":  # python -m toolpuppet.app.emulate_can [rig] [motion] [transport]
-    a = sys.argv[1:]
-    sys.exit(run_can_emulator(*(a[:2] or ["drill_rail", "drill"]), transport=a[2] if len(a) > 2 else "slcan"))
+def add_arguments(p) -> None:
+    """The arguments of `toolpuppet emulate can` (for app.cli), named as run_can_emulator's."""
+    p.add_argument("--rig", default="drill_rail", help="rig name in calibration/rigs (drill_rail, measuring_arm6) or a file")
+    p.add_argument("--motion", default="drill", help="core motion or tool name (drill, hammer, …), or home")
+    p.add_argument("--transport", default="slcan", choices=TRANSPORTS)
+    p.add_argument("--channel", default="toolpuppet-rig", help="virtual/socketcan channel (e.g. can0)")
+    p.add_argument("--link", help="slcan: a stable symlink to the pty (e.g. /tmp/ttySLCAN)")
+    p.add_argument("--bitrate", type=int)
+    p.add_argument("--mode", choices=("sync", "event"))
+    p.add_argument("--rate", type=float, help="event mode: PDOs per second per encoder")
+    p.add_argument("--heartbeat-ms", type=float, dest="heartbeat_ms")
+    p.add_argument("--speed", type=float, default=1.0)
+    p.add_argument("--seconds", type=float)
+    p.add_argument("--record", help="keep every frame on the bus in a .log (candump) or .asc file")
+
+
+if __name__ == "__main__":  # python -m toolpuppet.app.emulate_can --rig drill_rail --motion drill --link /tmp/tty
+    import argparse
+    ap = argparse.ArgumentParser(prog="python -m toolpuppet.app.emulate_can", description=run_can_emulator.__doc__)
+    add_arguments(ap)
+    args = vars(ap.parse_args())
+    sys.exit(run_can_emulator(args.pop("rig"), args.pop("motion"), **args, out=lambda s: print(s, flush=True)))

@@ -355,3 +355,91 @@ def rig_from_dict(data: Mapping) -> Rig:
     joints = tuple(j[0] for j in joints)
     rd.done()
     return Rig(name, description, joints, base_pos, base_rot, tool_pos, tool_rot, bus, np.array(seeds))
+
+
+# --- one frame, fast: the live decoder's path -------------------------------------------------------
+def _mm(a, b):
+    """3x3 row-major tuples: a · b."""
+    return (a[0] * b[0] + a[1] * b[3] + a[2] * b[6], a[0] * b[1] + a[1] * b[4] + a[2] * b[7],
+            a[0] * b[2] + a[1] * b[5] + a[2] * b[8],
+            a[3] * b[0] + a[4] * b[3] + a[5] * b[6], a[3] * b[1] + a[4] * b[4] + a[5] * b[7],
+            a[3] * b[2] + a[4] * b[5] + a[5] * b[8],
+            a[6] * b[0] + a[7] * b[3] + a[8] * b[6], a[6] * b[1] + a[7] * b[4] + a[8] * b[7],
+            a[6] * b[2] + a[7] * b[5] + a[8] * b[8])
+
+
+def _mv(a, v):
+    return (a[0] * v[0] + a[1] * v[1] + a[2] * v[2], a[3] * v[0] + a[4] * v[1] + a[5] * v[2],
+            a[6] * v[0] + a[7] * v[1] + a[8] * v[2])
+
+
+class RigKernel:
+    """The same maths as `counts_to_joints`, `within_limits` and `rig_fk` for one frame, in plain
+    floats: numpy's per-call overhead dominates 3x3 products, and a live decoder turns every SYNC
+    into one pose. Tested equal to the batched functions."""
+
+    def __init__(self, rig: Rig) -> None:
+        self.rig = rig
+        flat = lambda m: tuple(float(x) for x in np.asarray(m).reshape(9))
+        self.base = (flat(rig.base_rot), tuple(float(x) for x in rig.base_pos))
+        self.joints = []
+        for j in rig.joints:
+            x, y, z = (float(v) for v in j.axis)
+            k = (0.0, -z, y, z, 0.0, -x, -y, x, 0.0)
+            kk = _mm(k, k)
+            self.joints.append((j.kind == "revolute", flat(j.origin_rot), tuple(float(v) for v in j.origin),
+                                (x, y, z), k, kk))
+        self.tool = (flat(rig.tool_rot), tuple(float(v) for v in rig.tool_pos))
+        self.enc = [(j.zero, j.range, j.range // 2, j.direction / j.scale, j.home) for j in rig.joints]
+        self.limits = [(j.lower - LIMIT_MARGIN_DEFAULT * (j.upper - j.lower),
+                        j.upper + LIMIT_MARGIN_DEFAULT * (j.upper - j.lower)) for j in rig.joints]
+
+    def counts_to_joints(self, counts) -> list[float]:
+        return [home + k * (((c - zero + half) % rng) - half)
+                for c, (zero, rng, half, k, home) in zip(counts, self.enc)]
+
+    def within_limits(self, q) -> bool:
+        return all(lo <= v <= hi for v, (lo, hi) in zip(q, self.limits))
+
+    def fk(self, q) -> tuple[tuple, tuple]:
+        """(position (x, y, z), quaternion (x, y, z, w)) of the tool for joint values q."""
+        R, p = self.base
+        for (revolute, Ro, o, a, k, kk), v in zip(self.joints, q):
+            op = _mv(R, o)
+            p = (p[0] + op[0], p[1] + op[1], p[2] + op[2])
+            R = _mm(R, Ro)
+            if revolute:
+                s, c1 = math.sin(v), 1.0 - math.cos(v)
+                M = (1.0 + c1 * kk[0], s * k[1] + c1 * kk[1], s * k[2] + c1 * kk[2],
+                     s * k[3] + c1 * kk[3], 1.0 + c1 * kk[4], s * k[5] + c1 * kk[5],
+                     s * k[6] + c1 * kk[6], s * k[7] + c1 * kk[7], 1.0 + c1 * kk[8])
+                R = _mm(R, M)
+            else:
+                wa = _mv(R, a)
+                p = (p[0] + wa[0] * v, p[1] + wa[1] * v, p[2] + wa[2] * v)
+        Rt, pt = self.tool
+        op = _mv(R, pt)
+        p = (p[0] + op[0], p[1] + op[1], p[2] + op[2])
+        return p, _quat_of(_mm(R, Rt))
+
+
+LIMIT_MARGIN_DEFAULT = 0.05
+
+
+def _quat_of(m) -> tuple:
+    """Shepperd's method on a row-major 3x3 tuple; w ≥ 0 (as rotations.matrix_to_quat)."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
+    tr = m00 + m11 + m22
+    piv = max(tr, m00, m11, m22)
+    if piv == tr:
+        q = (m21 - m12, m02 - m20, m10 - m01, 1.0 + tr)
+    elif piv == m00:
+        q = (1.0 + m00 - m11 - m22, m01 + m10, m02 + m20, m21 - m12)
+    elif piv == m11:
+        q = (m01 + m10, 1.0 - m00 + m11 - m22, m12 + m21, m02 - m20)
+    else:
+        q = (m02 + m20, m12 + m21, 1.0 - m00 - m11 + m22, m10 - m01)
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if q[3] < 0.0:
+        n = -n
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)

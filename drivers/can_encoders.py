@@ -14,8 +14,10 @@ heartbeats (0x700 + node) are watched and EMCY frames (0x080 + node) logged.
 
 Grouping, one reading per encoder into a consistent joint vector:
   * `mode=sync` — the TPDOs answering one SYNC (0x080) form the vector; the driver is the SYNC
-    producer at `sync` Hz (`sync=0`: another node produces it). A SYNC whose answers are not all
-    in before the next SYNC yields no pose (counted `incomplete`, a device drop).
+    producer at `sync` Hz (`sync=0`: another node produces it). Answers are matched to SYNCs by
+    bus order (a node repeating starts the next SYNC's answers), tolerating up to 50 ms of
+    adapter latency; a SYNC not answered by every node yields no pose (`incomplete`, a device
+    drop).
   * `mode=event` — encoders send on their own timer; the newest reading of every node, all within
     `window_ms` of each other, form the vector; each reading is used once.
 Counts become joint values (resolution, direction, zero, home; core.rig.counts_to_joints) and the
@@ -50,7 +52,7 @@ from pathlib import Path
 import numpy as np
 
 from toolpuppet.core.errors import ConfigError
-from toolpuppet.core.rig import Rig, counts_to_joints, rig_fk, rig_from_dict, within_limits
+from toolpuppet.core.rig import LIMIT_MARGIN_DEFAULT, Rig, RigKernel, rig_from_dict
 
 from . import canopen as co
 from .base import Driver, Option, SourceError
@@ -58,8 +60,10 @@ from .sample import ToolSample, invalid_sample
 
 RIGS_DIR = Path(__file__).resolve().parent.parent / "calibration" / "rigs"
 DEFAULT_RIG = "drill_rail"
-LIMIT_MARGIN = 0.05          # fraction of a joint's span a reading may exceed its limits by
+LIMIT_MARGIN = LIMIT_MARGIN_DEFAULT   # fraction of a joint's span a reading may exceed its limits by
 HEARTBEAT_TIMEOUT = 2.5      # heartbeat periods without one before a node counts as lost
+SYNC_LATENCY_S = 0.05        # answers to a SYNC may reach us this long after it (adapter / host latency)
+SYNC_PENDING_MAX = 16        # SYNCs awaiting answers kept at most
 LOG_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".csv", ".log.gz", ".asc.gz")
 
 # SocketCAN error-frame classes (linux/can/error.h), carried in the error frame's id bits.
@@ -176,6 +180,7 @@ class CanDecoder:
     def __init__(self, rig: Rig, source: str = "", *, mode: str | None = None, window_ms: float | None = None,
                  heartbeat_ms: float | None = None, pdo: int | None = None) -> None:
         self.rig = rig
+        self.kernel = RigKernel(rig)
         self.source = source
         self.mode = mode or rig.bus.mode
         if self.mode not in ("sync", "event"):
@@ -195,6 +200,8 @@ class CanDecoder:
         self.pending_starts: list[int] = []
         self.on_group = None
         self.seq = -1
+        self.sync_index = -1
+        self.pending: deque = deque()      # SYNCs (index, time, counter) whose answers are awaited
         self.group: Group | None = None
         self.valid = False          # the newest sample pushed was valid
         self.bus_off = False        # set by a bus-off error frame; the driver clears it after a restart
@@ -219,8 +226,9 @@ class CanDecoder:
         return [n for n in self.nodes if self.node[n].lost]
 
     def reset_groups(self) -> None:
-        """Forget a half-gathered vector (the bus was re-opened)."""
+        """Forget a half-gathered vector and the SYNCs awaiting answers (the bus was re-opened)."""
         self.group = None
+        self.pending.clear()
 
     # --- time -------------------------------------------------------------------------------------
     def tick(self, now: float, host_ns: int = 0) -> list[ToolSample]:
@@ -244,7 +252,7 @@ class CanDecoder:
                 what = "never heard" if not math.isfinite(st.last_heartbeat) else "heartbeat lost"
                 self._problem(f"node {n} ({self.rig.joints[self._order[n]].name}): {what} "
                               f"(no heartbeat for {now - last:.3f} s, period {self.heartbeat_s:.3f} s); pose invalid")
-                self.group = None if self.mode == "sync" else self.group
+                self.group = None
                 out += self._invalid(host_ns)
         return out
 
@@ -328,14 +336,46 @@ class CanDecoder:
     def _sync(self, counter: int | None, ts: float, host_ns: int) -> list[ToolSample]:
         if self.mode != "sync":
             return []
+        self.sync_index += 1
+        self.pending.append((self.sync_index, ts, counter))
+        out: list[ToolSample] = []
+        while len(self.pending) > SYNC_PENDING_MAX:
+            self.pending.popleft()
+            out += self._incomplete(host_ns)
+        return out
+
+    def _incomplete(self, host_ns: int) -> list[ToolSample]:
+        """A SYNC that got no complete answer: no pose (start-up ones are counted apart)."""
+        self.counters["incomplete" if self.first_valid_seq is not None else "startup_incomplete"] += 1
+        return self._invalid(host_ns)
+
+    def _sync_round(self, node: int, counts: int, ts: float, host_ns: int) -> list[ToolSample]:
+        """Sync mode. Frames keep their bus order, and on the bus every node answers SYNC k before
+        SYNC k+1 goes out, so the answers to one SYNC are a run in which no node repeats: a node
+        that repeats starts the next SYNC's run (the previous one stays incomplete). Each run is
+        matched with the oldest SYNC sent or seen within SYNC_LATENCY_S before it (host-side
+        latency, e.g. a USB adapter, can put our next SYNC ahead of the answers to the last)."""
+        c = self.counters
         out: list[ToolSample] = []
         g = self.group
-        if g is not None and g.readings is not None:
-            # no pose for the previous SYNC; before the first complete vector that is start-up
-            self.counters["incomplete" if self.first_valid_seq is not None else "startup_incomplete"] += 1
-            out += self._invalid(host_ns)
-        self.seq += 1
-        self.group = Group(self.seq, ts, counter)
+        if g is not None and node in g.readings:
+            c["replaced"] += 1
+            self.group = g = None
+            out += self._incomplete(host_ns)
+        if g is None:
+            while self.pending and ts - self.pending[0][1] > SYNC_LATENCY_S:
+                self.pending.popleft()
+                out += self._incomplete(host_ns)
+            if not self.pending:
+                c["before_sync"] += 1
+                return out
+            index, t_sync, counter = self.pending.popleft()
+            self.seq = index
+            g = self.group = Group(index, t_sync, counter)
+        g.readings[node] = (counts, ts)
+        if len(g.readings) == len(self.nodes):
+            self.group = None
+            out += self._complete(g, g.time, host_ns)
         return out
 
     def _tpdo(self, node: int, counts: int, ts: float, host_ns: int) -> list[ToolSample]:
@@ -346,19 +386,7 @@ class CanDecoder:
         st.counts = counts
         st.last_pdo = ts
         if self.mode == "sync":
-            g = self.group
-            if g is None:
-                c["before_sync"] += 1
-                return []
-            if g.readings is None:          # this SYNC's vector is already out: a second answer
-                c["replaced"] += 1
-                return []
-            if node in g.readings:
-                c["replaced"] += 1
-            g.readings[node] = (counts, ts)
-            if len(g.readings) < len(self.nodes):
-                return []
-            return self._complete(g, g.time, host_ns)
+            return self._sync_round(node, counts, ts, host_ns)
         # event mode: newest reading per node, all within the window of the newest
         g = self.group
         if g is None:
@@ -381,22 +409,21 @@ class CanDecoder:
         g.readings = None                    # used once
         if self.lost_nodes:
             return []
-        counts = np.array([readings[n][0] for n in self.nodes], dtype=np.int64)
-        q = counts_to_joints(self.rig, counts)
-        if not within_limits(self.rig, q, LIMIT_MARGIN):
+        counts = [readings[n][0] for n in self.nodes]
+        q = self.kernel.counts_to_joints(counts)
+        if not self.kernel.within_limits(q):
             self.counters["out_of_limits"] += 1
-            bad = [j.name for j, v, lo, hi in zip(self.rig.joints, q, self.rig.lower, self.rig.upper)
-                   if not (lo - LIMIT_MARGIN * (hi - lo) <= v <= hi + LIMIT_MARGIN * (hi - lo))]
+            bad = [j.name for j, v, (lo, hi) in zip(self.rig.joints, q, self.kernel.limits) if not lo <= v <= hi]
             self._problem(f"joint vector {g.index} outside the limits of {', '.join(bad)}; refused")
             return self._invalid(host_ns)
-        pos, quat = rig_fk(self.rig, q)
+        pos, quat = self.kernel.fk(q)
         self.counters["groups"] += 1
         self.valid = True
         if self.first_valid_seq is None:
             self.first_valid_seq = g.index
         if self.on_group is not None:
             self.on_group(g.index, counts, q)
-        return [ToolSample(pos, quat, True, g.index, t, host_ns, self.source)]
+        return [ToolSample(np.array(pos), np.array(quat), True, g.index, t, host_ns, self.source)]
 
     # --- status -----------------------------------------------------------------------------------
     @property

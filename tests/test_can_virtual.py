@@ -134,7 +134,7 @@ def test_event_mode_4_encoders_1khz_no_frame_lost(no_leftover_threads):
         emu.start()
         time.sleep(2.0)
         emu.close()                                        # stop sending, then let the driver drain
-        time.sleep(0.1)
+        assert wait_for(lambda: drv.status().detail["tpdo"] >= emu.frames_sent["tpdo"], 3.0)
         st = drv.status()
     finally:
         drv.close()

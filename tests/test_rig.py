@@ -168,3 +168,21 @@ def test_rig_file_errors(tmp_path):
     assert ei.value.file == str(bad) and "not valid TOML" in ei.value.reason
     with pytest.raises(ConfigError, match="joint: missing required key"):
         rig_from_text("schema = 1\nname = 'x'\n", "x.toml")
+
+
+@pytest.mark.parametrize("name", RIGS)
+def test_kernel_equals_batched_functions(name):
+    from toolpuppet.core.rig import RigKernel
+    rig, _, _ = load_rig(name)
+    k = RigKernel(rig)
+    rng = np.random.default_rng(11)
+    q = random_q(rig, rng, 30)
+    P, Q = rig_fk(rig, q)
+    C = joints_to_counts(rig, q)
+    for i in range(30):
+        p, qq = k.fk(list(q[i]))
+        assert np.allclose(p, P[i], atol=1e-12) and np.allclose(qq, Q[i], atol=1e-12)
+        assert np.allclose(k.counts_to_joints([int(c) for c in C[i]]), counts_to_joints(rig, C[i]), atol=1e-12)
+        assert k.within_limits(list(q[i]))
+    far = rig.upper + 0.2 * (rig.upper - rig.lower)
+    assert not k.within_limits(list(far)) and not within_limits(rig, far, 0.05)
