@@ -393,3 +393,17 @@ def run_oak_emulator(motion: str = "rag_wipe", seconds: float = 2.0, *, fps: flo
 
 if __name__ == "__main__":   # python -m toolpuppet.app.emulate_oak
     print(run_oak_emulator("rag_wipe", 3.0).summary())
+
+
+def record_emulated_session(directory, motion: str = "rag_wipe", seconds: float = 1.2, *, fps: float = 5.0,
+                            seed: int = 0, record_frames: bool = True) -> EmulatorResult:
+    """Record an emulated OAK session (as `toolpuppet live --record --record-frames` would) into
+    `directory`; replay_logs/camera_rag was made with the defaults."""
+    from toolpuppet.drivers.session import Recorder
+    cfg = EmulatorConfig(motion=motion, fps=fps, seed=seed)
+    rec = Recorder(directory, source_uri=f"oak://?emulate={motion}", tool=resolve_motion(motion).tool,
+                   extra={"emulator": {"motion": motion, "fps": fps, "seed": seed, "seconds": seconds}})
+    try:
+        return run_oak_emulator(motion, seconds, config=cfg, recorder=rec, record_frames=record_frames)
+    finally:
+        rec.close()
