@@ -352,10 +352,11 @@ def render_video(rep: Replay, path: str | os.PathLike, ffmpeg: str, *, width: in
     """Render every frame headless and pipe it to ffmpeg (H.264, yuv420p) at the session's rate."""
     import subprocess
 
-    from .viewer import SceneRenderer
+    from .viewer import SceneFrame, SceneRenderer
 
     try:
-        renderer = SceneRenderer(rep.profile, width=width, height=height)
+        renderer = SceneRenderer.headless((width, height))
+        renderer.set_profile(rep.profile)
     except Exception as e:
         raise ToolpuppetError(f"--video: the headless renderer could not start: {type(e).__name__}: {e}") from None
     cmd = [ffmpeg, "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{width}x{height}",
@@ -364,7 +365,7 @@ def render_video(rep: Replay, path: str | os.PathLike, ffmpeg: str, *, width: in
     bar = Progress(len(rep.pose), "video", enabled=progress)
     try:
         for i in range(len(rep.pose)):
-            img = renderer.render(rep.pose, i)
+            img = renderer.render_image(SceneFrame(rep.pose, i, work_target=rep.profile.work_target))
             proc.stdin.write(np.ascontiguousarray(np.asarray(img)[..., :3], np.uint8).tobytes())
             bar.update(1)
     finally:

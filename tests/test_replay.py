@@ -175,3 +175,19 @@ def test_sigkilled_recording_replays_up_to_its_last_half_second(tmp_path):
     assert (kill_ns - samples[-1].host_time_ns) * 1e-9 <= 0.5       # CLOCK_MONOTONIC is system-wide
     rep = replay_session(d)
     assert np.all(np.isfinite(rep.pose.positions)) and len(rep.pose) > 100
+
+
+def test_video_renders_headless_at_the_session_rate(tmp_path):
+    import shutil
+    if shutil.which("ffmpeg") is None or shutil.which("ffprobe") is None:
+        pytest.skip("ffmpeg is not installed")
+    try:
+        from toolpuppet.app.viewer import SceneRenderer
+        SceneRenderer.headless((64, 48)).ctx.release()
+    except Exception as e:
+        pytest.skip(f"no headless GL here: {e}")
+    out = tmp_path / "a.mp4"
+    assert run_replay(str(LOGS / "serial_hammer"), headless=True, t_to=0.3, video=str(out), out=lambda s: None) == 0
+    r = subprocess.run(["ffprobe", "-v", "error", "-show_entries", "stream=r_frame_rate,nb_frames", "-of", "csv=p=0",
+                        str(out)], capture_output=True, text=True)
+    assert r.stdout.strip() == "100/1,31"
