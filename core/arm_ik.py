@@ -308,6 +308,8 @@ class _Geom:
         self.hr9 = (0.5 * (self.hi_arr - self.lo_arr))[rows][:, None, None]
         self.im9 = self.im0_arr[rows][:, None, None]
         self.feas_t = 1.0 + 1e-12 * min(self.im0)
+        self.mid = tuple(0.5 * (a + b) for a, b in zip(self.lo, self.hi))
+        self.hr = tuple(0.5 * (b - a) for a, b in zip(self.lo, self.hi))
         self.right = arm_chain("right", U, F, H) if chain.side != "right" else chain
 
 
@@ -484,11 +486,40 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
         return (q1, q2, q3, q4, q5, q6, q7), br, b
 
     phi = phi_pref
+    if not warm:
+        # the batched path's choice for one target: the preferred swivel when its cheaper branch has
+        # full margins, else the ring search over the 5 deg grid (the same numpy code, M = 1)
+        a1, a2 = attempt(phi, 1), attempt(phi, 2)
+        wm = g.w_margin
+        c1 = wm * a1[2] if a1 is not None else math.inf
+        c2 = _COLD_PEN2 + wm * a2[2] if a2 is not None else math.inf
+        first = a2 if c2 < c1 else a1
+        if first is not None and first[2] == 0.0:
+            q = first[0]
+        else:
+            co = _scalar_coeffs(g, n, basis, c, r, cq4, sq4, rt)
+            if phi_pref != 0.0:
+                cp_, sp_ = cos(phi_pref), sin(phi_pref)
+                co = tuple((C, A * cp_ + B * sp_, B * cp_ - A * sp_) for C, A, B in co)
+            found = _search_scalar(g, co, 0.0, _COLD_PEN2)
+            if found is None:
+                return None
+            qg, o = found
+            q = tuple(lo[j] if v < lo[j] else (hi[j] if v > hi[j] else v)
+                      for j, v in enumerate((qg[0], qg[1], qg[2], q4, qg[3], qg[4], qg[5])))
+            phi = phi_pref + o
+        tip, cols = _fk_components(S, g, *q)
+        pe, re = _pose_error(S, tip, cols, p, rt)
+        if not (pe < tol_pos and re < tol_rot):
+            return None
+        if phi > _PI:
+            phi -= _TWO_PI
+        elif phi < -_PI:
+            phi += _TWO_PI
+        return q, phi, pe, re
     first = attempt(phi)
     if first is not None and first[2] == 0.0:
         q = first[0]
-    elif not warm:
-        return None
     else:
         if first is None:  # nearest feasible swivel, bisected toward the preferred one
             prev_off = {1.0: 0.0, -1.0: 0.0}
@@ -557,6 +588,118 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
     return q, phi, pe, re
 
 
+def _eval_scalar(g, k, co, so):
+    """One swivel column on floats, as `_joint_rows` + `_scores`: (q (9), feasible 1, feasible 2,
+    barrier 1, barrier 2), or None when the wrist is outside its limits (both branches infeasible)."""
+    (uxc, uxa, uxb), (uyc, uya, uyb), (uzc, uza, uzb), (xxc, xxa, xxb), (xyc, xya, xyb), (xzc, xza, xzb), \
+        (m01c, m01a, m01b), (m11c, m11a, m11b), (m21c, m21a, m21b), (m20c, m20a, m20b), (m22c, m22a, m22b) = k
+    mid, hr, im0, ft = g.mid, g.hr, g.im0, g.feas_t
+    m20 = m20c + m20a * co + m20b * so
+    m22 = m22c + m22a * co + m22b * so
+    m21 = m21c + m21a * co + m21b * so
+    s = math.sqrt(m20 * m20 + m22 * m22)
+    q6 = math.atan(m21 / s) if s > 0.0 else math.copysign(0.5 * _PI, m21)
+    t6 = (abs(q6 - mid[5]) - hr[5]) * im0[5] + 1.0
+    if not t6 <= ft:
+        return None
+    q7 = math.atan2(m20, m22)
+    t7 = (abs(q7 - mid[6]) - hr[6]) * im0[6] + 1.0
+    if not t7 <= ft:
+        return None
+    q5 = -math.atan2(m01c + m01a * co + m01b * so, m11c + m11a * co + m11b * so)
+    t5 = (abs(q5 - mid[4]) - hr[4]) * im0[4] + 1.0
+    if not t5 <= ft:
+        return None
+    bw = (t5 * t5 if t5 > 0.0 else 0.0) + (t6 * t6 if t6 > 0.0 else 0.0) + (t7 * t7 if t7 > 0.0 else 0.0)
+    ux = uxc + uxa * co + uxb * so
+    uy = uyc + uya * co + uyb * so
+    uz = uzc + uza * co + uzb * so
+    xx = xxc + xxa * co + xxb * so
+    xy = xyc + xya * co + xyb * so
+    xz = xzc + xza * co + xzb * so
+    hyp2 = ux * ux + uz * uz
+    hyp = math.sqrt(hyp2)
+    q2 = -math.atan(uy / hyp) if hyp > 0.0 else -math.copysign(0.5 * _PI, uy)
+    q1 = math.atan2(ux, -uz)
+    if hyp2 * xy == 0.0:
+        c1, s1 = math.cos(q1), math.sin(q1)
+        q3 = math.atan2((xx * s1 - xz * c1) * -uy, xx * c1 + xz * s1)
+    else:
+        q3 = math.atan2(-((xx * ux + xz * uz) * uy) + hyp2 * xy, xz * ux - xx * uz)
+    q1b = q1 - math.copysign(_PI, q1)
+    q2b = _PI - q2
+    q3b = q3 - math.copysign(_PI, q3)
+    res = []
+    for a_, b_, c_ in ((q1, q2, q3), (q1b, q2b, q3b)):
+        ta = (abs(a_ - mid[0]) - hr[0]) * im0[0] + 1.0
+        tb = (abs(b_ - mid[1]) - hr[1]) * im0[1] + 1.0
+        tc = (abs(c_ - mid[2]) - hr[2]) * im0[2] + 1.0
+        if ta <= ft and tb <= ft and tc <= ft:
+            res.append((ta * ta if ta > 0.0 else 0.0) + (tb * tb if tb > 0.0 else 0.0)
+                       + (tc * tc if tc > 0.0 else 0.0) + bw)
+        else:
+            res.append(None)
+    return (q1, q2, q3, q1b, q2b, q3b, q5, q6, q7), res[0], res[1]
+
+
+def _search_scalar(g, k, pen1, pen2):
+    """`_search` (rings over the 5 deg grid, exact early stop, parabolic refinement) for one target on
+    floats; k: the 11 coefficient triples with the preferred swivel absorbed. Returns (q1, q2, q3,
+    q5, q6, q7) and the offset, or None when no grid swivel is feasible."""
+    wm = g.w_margin
+    pen_min = pen1 if pen1 < pen2 else pen2
+    best_c, best_o, best_b = math.inf, 0.0, 0
+    for cols, bound in _GRID_S:
+        c1 = c2 = math.inf
+        o1 = o2 = 0.0
+        for o, co, so, d2 in cols:
+            e = _eval_scalar(g, k, co, so)
+            if e is None:
+                continue
+            if e[1] is not None:
+                cc = wm * e[1] + d2
+                if cc < c1:
+                    c1, o1 = cc, o
+            if e[2] is not None:
+                cc = wm * e[2] + d2
+                if cc < c2:
+                    c2, o2 = cc, o
+        c1 += pen1
+        c2 += pen2
+        ck, ok_, bk = (c2, o2, 1) if c2 < c1 else (c1, o1, 0)
+        if ck < best_c:
+            best_c, best_o, best_b = ck, ok_, bk
+        if bound == math.inf or best_c < bound + pen_min:
+            break
+    if best_c == math.inf:
+        return None
+    o, br = best_o, best_b
+    pen = pen2 if br else pen1
+    h = _GRID_STEP
+
+    def cost_at(x):
+        e = _eval_scalar(g, k, math.cos(x), math.sin(x))
+        if e is None or e[1 + br] is None:
+            return math.inf, e
+        return x * x + wm * e[1 + br] + pen, e
+
+    _, e0 = cost_at(o)
+    q = e0[0]
+    cm, _ = cost_at(o - h)
+    cp, _ = cost_at(o + h)
+    if cm != math.inf and cp != math.inf:
+        den = cm - 2.0 * best_c + cp
+        if den > 0.0:
+            delta = 0.5 * h * (cm - cp) / den
+            delta = -0.5 * h if delta < -0.5 * h else (0.5 * h if delta > 0.5 * h else delta)
+            ct, et = cost_at(o + delta)
+            if ct < best_c:
+                q, o = et[0], o + delta
+    if br:
+        return (q[3], q[4], q[5], q[6], q[7], q[8]), o
+    return (q[0], q[1], q[2], q[6], q[7], q[8]), o
+
+
 _WARM_OFFSETS = tuple(math.radians(v) for v in (0.0, 0.25, -0.25, 0.5, -0.5, 1.0, -1.0, 2.0, -2.0, 3.0, -3.0, 4.5, -4.5,
                                                 6.5, -6.5, 9.0, -9.0, 12.0, -12.0))
 
@@ -582,9 +725,13 @@ def _rings(offsets, edges_deg):
 
 
 _GRID_STEP = math.radians(5.0)
+_COLD_PEN2 = 0.05  # branch-2 penalty of an unseeded solve
+_COLD_PEN = np.array([[0.0, _COLD_PEN2]])
 _GRID = _rings(np.radians(np.arange(-180.0, 180.0, 5.0)), (30.0, 60.0, 90.0))  # the cold search (parabolic refinement)
 _FINE = _rings(np.radians(np.arange(-180.0, 180.0, 0.5)), ())
 _ZERO = _rings(np.zeros(1), ())
+_GRID_S = tuple((tuple(zip(r.off.tolist(), np.cos(r.off).tolist(), np.sin(r.off).tolist(), r.d2.tolist())), r.bound_next)
+                for r in _GRID)
 _COEF_ORDER = (0, 1, 2, 0, 1, 2, 4, 5, 6)  # joint of each row of the 9-row joint array
 
 
@@ -1037,7 +1184,7 @@ def solve_arm_ik(
         pen[:, 0] = np.where(b2, 0.1, 0.0)
         pen[:, 1] = np.where(b2, 0.0, 0.1)
     else:
-        pen[:, 1] = 0.05
+        pen[:, 1] = _COLD_PEN2
 
     rtv = tuple(rt_solve[:, i // 3, i % 3] for i in range(9))
     nvc = (nx, ny, nz)
