@@ -29,14 +29,56 @@ def _cmd_quality(args: argparse.Namespace) -> int:
     return 0
 
 
+def _parse_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+        if w > 0 and h > 0:
+            return w, h
+    except ValueError:
+        pass
+    raise argparse.ArgumentTypeError(f"size {text!r} is not WIDTHxHEIGHT (e.g. 1280x720)")
+
+
+def _add_view_flags(p: argparse.ArgumentParser, seconds: bool = True) -> None:
+    """The viewer's flags (app/viewer): window by default, --headless renders offscreen via EGL."""
+    p.add_argument("--headless", action="store_true", help="render offscreen through EGL (no window)")
+    p.add_argument("--frames", type=int, help="stop after N frames")
+    if seconds:
+        p.add_argument("--seconds", type=float, help="stop after S seconds")
+    p.add_argument("--screenshot", metavar="PNG", help="save the last frame as a PNG")
+    p.add_argument("--size", type=_parse_size, default=(1280, 720), help="WxH (default 1280x720)")
+    p.add_argument("--no-ghost", action="store_true", help="hide the IK-only baseline ghost (key G)")
+    p.add_argument("--skeleton", action="store_true", help="show the skeleton overlay (key K)")
+    p.add_argument("--no-hud", action="store_true", help="hide the HUD (key H)")
+    p.add_argument("--msaa", type=int, help="multisamples (default 4 headless or on a GPU, 0 on a software GL window)")
+    p.add_argument("--delay-ms", type=float, default=10.0, help="interpolate this far behind the newest sample (default 10)")
+    p.add_argument("--predict-ms", type=float, default=0.0, help="predict ahead, at most 30 ms (default 0)")
+
+
+def _view(args: argparse.Namespace, playlist, cycle_s=None) -> int:
+    from .viewer.app import ViewOptions, run_viewer
+
+    opts = ViewOptions(ghost=not args.no_ghost, skeleton=args.skeleton)
+    return run_viewer(playlist, headless=args.headless, frames=args.frames, seconds=args.seconds, size=args.size,
+                      screenshot=args.screenshot, cycle_s=cycle_s, options=opts, samples=args.msaa,
+                      loop_kwargs={"delay_ms": args.delay_ms, "predict_ms": args.predict_ms}, hud=not args.no_hud)
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
-    print("toolpuppet demo: every tool profile animated by its built-in motion, blend+IK against the IK-only baseline")
-    args.motion, args.seconds, args.fps = None, None, 60.0
-    return _cmd_quality(args)
+    from toolpuppet.core.motions import MOTIONS
+
+    from .profiles import load_profile, profile_names
+
+    tools = [args.tool] if args.tool else profile_names()
+    playlist = [(f"sim://{load_profile(t).motions[0]}", t) for t in tools]
+    cycle = args.cycle if args.cycle is not None else max(MOTIONS[playlist[0][0][len("sim://"):]].period, 8.0)
+    return _view(args, playlist, cycle_s=cycle)
 
 
 def _cmd_live(args: argparse.Namespace) -> int:
-    from .live import run_live
+    if not (args.console or args.record or args.vmc):
+        return _view(args, [(args.source, args.tool)])
+    from .live import run_live   # recording and VMC streaming run without the window for now
 
     return run_live(args.source, args.tool, args.seconds, args.record, vmc=args.vmc)
 
@@ -90,6 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
     lv.add_argument("--record", metavar="DIR", help="record the raw input to a session directory")
     lv.add_argument("--vmc", metavar="HOST:PORT", nargs="?", const="127.0.0.1:39539",
                     help="stream the pose over VMC (OSC/UDP; default 127.0.0.1:39539)")
+    lv.add_argument("--console", action="store_true", help="no window: print the source status each second")
+    _add_view_flags(lv, seconds=False)
     lv.set_defaults(func=_cmd_live)
 
     rp = sub.add_parser("replay", help="replay a recorded session: exports, report, VMC, video")
@@ -136,8 +180,10 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--no-save", action="store_true", help="do not save to the device's flash")
     si.set_defaults(func=_cmd_setup_imu)
 
-    d = sub.add_parser("demo", help="the embedded default: every tool, no hardware")
+    d = sub.add_parser("demo", help="the embedded default: every tool on the sim:// source, in the window")
     d.add_argument("--tool", help="only this profile")
+    d.add_argument("--cycle", type=float, help="seconds per tool when cycling (default: a motion period, at least 8)")
+    _add_view_flags(d)
     d.set_defaults(func=_cmd_demo)
     return parser
 

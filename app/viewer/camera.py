@@ -42,7 +42,7 @@ def perspective(fov_y_deg: float, aspect: float, near: float, far: float) -> np.
 class OrbitCamera:
     """Looks at `target` from `distance` at azimuth `yaw_deg` (from +X toward +Y) and `pitch_deg`."""
 
-    target: np.ndarray = field(default_factory=lambda: np.array([0.25, -0.05, 0.88]))
+    target: np.ndarray = field(default_factory=lambda: np.array([0.2, 0.3, 0.85]))
     distance: float = 3.0
     yaw_deg: float = -58.0
     pitch_deg: float = 12.0

@@ -86,13 +86,14 @@ class SceneRenderer:
         self.p_mesh = c.program(vertex_shader=shaders.MESH_VS, fragment_shader=lit)
         self.p_floor = c.program(vertex_shader=shaders.FLOOR_VS, fragment_shader=shaders.FLOOR_FS)
         self.p_shadowq = c.program(vertex_shader=shaders.FLOOR_VS, fragment_shader=shaders.SHADOW_FS)
+        self.p_resolve = c.program(vertex_shader=shaders.UV_VS, fragment_shader=shaders.SHADOW_RESOLVE_FS)
         self.p_sky = c.program(vertex_shader=shaders.SKY_VS, fragment_shader=shaders.SKY_FS)
         self.p_trail = c.program(vertex_shader=shaders.TRAIL_VS, fragment_shader=shaders.TRAIL_FS)
         # Capsule and sphere templates (fine for the view, coarse for the blurred shadow map) drawn
         # instanced from per-frame instance buffers.
         self._cap_inst = c.buffer(reserve=MAX_INSTANCES * 11 * 4, dynamic=True)
         self._ell_inst = c.buffer(reserve=MAX_INSTANCES * 15 * 4, dynamic=True)
-        self.vao_caps, self.vao_ell = self._instanced(capsule_template(5, 14), uv_sphere(12, 18))
+        self.vao_caps, self.vao_ell = self._instanced(capsule_template(4, 12), uv_sphere(10, 16))
         self.vao_caps_lo, self.vao_ell_lo = self._instanced(capsule_template(2, 8), uv_sphere(5, 8))
         quad = np.array([[-30, -30], [30, -30], [-30, 30], [30, 30]], dtype="f4") + np.array([1.0, 0.0], dtype="f4")
         self.vao_floor = c.vertex_array(self.p_floor, [(c.buffer(quad.tobytes()), "2f", "in_xy")])
@@ -101,6 +102,7 @@ class SceneRenderer:
         self.vao_shadowq = c.vertex_array(self.p_shadowq, [(c.buffer(squad.tobytes()), "2f", "in_xy")])
         sky = np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], dtype="f4")
         self.vao_sky = c.vertex_array(self.p_sky, [(c.buffer(sky.tobytes()), "2f", "in_xy")])
+        self.vao_resolve = c.vertex_array(self.p_resolve, [(c.buffer(sky.tobytes()), "2f", "in_xy")])
         self._trail_vbo = c.buffer(reserve=4096 * 16, dynamic=True)
         self.vao_trail = c.vertex_array(self.p_trail, [(self._trail_vbo, "3f 1f", "in_pos", "in_a")])
         # Contact-shadow map: coverage and height, mipmapped.
@@ -109,8 +111,11 @@ class SceneRenderer:
         self.shadow_tex.repeat_x = self.shadow_tex.repeat_y = False
         self._shadow_depth = c.depth_renderbuffer((SHADOW_SIZE, SHADOW_SIZE))
         self.shadow_fbo = c.framebuffer([self.shadow_tex], self._shadow_depth)
-        self.p_sky["u_top"].value = (0.60, 0.70, 0.82)          # sRGB: interpolated per vertex, no gamma
-        self.p_sky["u_bottom"].value = (0.913, 0.925, 0.937)
+        self.occ_tex = c.texture((SHADOW_SIZE, SHADOW_SIZE), 1)          # resolved: floor brightness factor
+        self.occ_tex.repeat_x = self.occ_tex.repeat_y = False
+        self.occ_fbo = c.framebuffer([self.occ_tex])
+        self.p_sky["u_top"].value = (0.56, 0.67, 0.80)          # sRGB
+        self.p_sky["u_bottom"].value = (0.913, 0.925, 0.937)    # the fog's colour at the horizon
         self.fog = tuple(srgb("#e9ecef"))
         self.tool_vao = None
         self.frame_draw_calls = 0
@@ -205,6 +210,9 @@ class SceneRenderer:
         self.p_floor["u_vp"].write(_mat(vp))
         self.p_floor["u_eye"].value = tuple(eye)
         self.p_floor["u_fog"].value = self.fog
+        far = eye + 500.0 * np.array([*(self.camera.target - eye)[:2], 0.0])
+        hz = vp @ np.array([*far, 1.0])
+        self.p_sky["u_horizon"].value = float(np.clip(hz[1] / hz[3], -1.0, 1.0)) if hz[3] > 0 else -1.0
         self.vao_sky.render(moderngl.TRIANGLE_STRIP)
         self.vao_floor.render(moderngl.TRIANGLE_STRIP)
         self.frame_draw_calls += 2
@@ -303,8 +311,8 @@ class SceneRenderer:
             c.blend_func = moderngl.ZERO, moderngl.SRC_COLOR
             self.p_shadowq["u_vp"].write(_mat(vp))
             self.p_shadowq["u_shadow_rect"].value = SHADOW_RECT
-            self.shadow_tex.use(0)
-            self.p_shadowq["u_shadow"].value = 0
+            self.occ_tex.use(0)
+            self.p_shadowq["u_occ"].value = 0
             self.vao_shadowq.render(moderngl.TRIANGLE_STRIP)
             c.disable(moderngl.BLEND)
             c.enable(moderngl.DEPTH_TEST)
@@ -340,7 +348,8 @@ class SceneRenderer:
                 gc = self._colored(ghost.capsules, GHOST_COLOR)
                 ge = ghost.ellipsoids.copy()
                 ge[:, 12:15] = GHOST_COLOR
-                # Depth pre-pass, so the ghost is one clean translucent layer.
+                # One translucent layer: depth pre-pass at the coarse tessellation, then colour where
+                # the ghost is the nearest of its own surfaces.
                 fbo.color_mask = (False, False, False, False)
                 self._draw_caps(gc)
                 self._draw_ells(ge)
@@ -349,7 +358,7 @@ class SceneRenderer:
                 fbo.depth_mask = False
                 c.enable(moderngl.BLEND)
                 c.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
-                self._uniforms(vp, eye, alpha=0.42)
+                self._uniforms(vp, eye, alpha=0.3)
                 self._draw_caps(gc)
                 self._draw_ells(ge)
                 c.disable(moderngl.BLEND)
@@ -412,6 +421,12 @@ class SceneRenderer:
         b = pose.tool_pos[i] + tc[:, 4:7] @ rot.T
         self._draw_caps(np.hstack([a, tc[:, 3:4], b, tc[:, 7:8], np.zeros((len(tc), 3))]), coarse=True)
         self.shadow_tex.build_mipmaps()
+        # Resolve once per frame at the map's resolution: penumbra widening with height, contact term.
+        self.occ_fbo.use()
+        c.disable(moderngl.DEPTH_TEST)
+        self.shadow_tex.use(0)
+        self.p_resolve["u_shadow"].value = 0
+        self.vao_resolve.render(moderngl.TRIANGLE_STRIP)
 
     def read(self, fbo: moderngl.Framebuffer | None = None) -> np.ndarray:
         """The offscreen image (H, W, 3) uint8, rows top-down."""

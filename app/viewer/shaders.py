@@ -114,13 +114,13 @@ void main() {
 }
 """
 
-SHADOW_FS = """
+SHADOW_RESOLVE_FS = """
 #version 330
-in vec3 v_p;
-uniform sampler2D u_shadow; uniform vec4 u_shadow_rect;
+in vec2 v_uv;
+uniform sampler2D u_shadow;
 out vec4 f_color;
 void main() {
-    vec2 uv = (v_p.xy - u_shadow_rect.xy) / u_shadow_rect.zw;
+    vec2 uv = v_uv;
     vec2 wide = textureLod(u_shadow, uv, 4.0).rg;
     float h = wide.r > 1e-3 ? wide.g / wide.r : 0.0;
     float lod = clamp(log2(1.0 + h * 45.0), 0.0, 5.0);
@@ -131,23 +131,41 @@ void main() {
               + 0.45 * near_s.r * (1.0 - smoothstep(0.0, 0.12, hn));
     vec2 e = min(uv, 1.0 - uv);
     occ *= smoothstep(0.0, 0.06, min(e.x, e.y));
-    f_color = vec4(vec3(1.0 - clamp(occ, 0.0, 0.8)), 1.0);      // multiplied onto the floor
+    f_color = vec4(1.0 - clamp(occ, 0.0, 0.8), 0.0, 0.0, 1.0);
+}
+"""
+
+UV_VS = """
+#version 330
+in vec2 in_xy;
+out vec2 v_uv;
+void main() { v_uv = in_xy * 0.5 + 0.5; gl_Position = vec4(in_xy, 0.0, 1.0); }
+"""
+
+SHADOW_FS = """
+#version 330
+in vec3 v_p;
+uniform sampler2D u_occ; uniform vec4 u_shadow_rect;
+out vec4 f_color;
+void main() {
+    float k = texture(u_occ, (v_p.xy - u_shadow_rect.xy) / u_shadow_rect.zw).r;
+    f_color = vec4(k, k, k, 1.0);      // multiplied onto the floor
 }
 """
 
 SKY_VS = """
 #version 330
 in vec2 in_xy;
-uniform vec3 u_top; uniform vec3 u_bottom;
-out vec3 v_c;
-void main() { v_c = mix(u_bottom, u_top, clamp(in_xy.y * 0.5 + 0.5, 0.0, 1.0)); gl_Position = vec4(in_xy, 0.9999, 1.0); }
+out float v_y;
+void main() { v_y = in_xy.y; gl_Position = vec4(in_xy, 0.9999, 1.0); }
 """
 
 SKY_FS = """
 #version 330
-in vec3 v_c;
+in float v_y;
+uniform vec3 u_top; uniform vec3 u_bottom; uniform float u_horizon;
 out vec4 f_color;
-void main() { f_color = vec4(v_c, 1.0); }
+void main() { f_color = vec4(mix(u_bottom, u_top, smoothstep(u_horizon, u_horizon + 1.2, v_y)), 1.0); }
 """
 
 TRAIL_VS = """

@@ -1,0 +1,188 @@
+"""The viewer application: a LiveLoop drawn in a glfw window or headless (EGL), with the HUD.
+
+    run_viewer([("sim://hammer_strikes", "hammer")], headless=True, frames=60, screenshot="out.png")
+
+Window controls: left drag orbit, right (or shift+left) drag pan, wheel zoom; keys: Space pause,
+. or → single step (while paused), R reset view, K skeleton, G IK-only ghost, H HUD, N next tool,
+Esc / Q quit. Closing the window stops the driver thread (LiveLoop.close joins it).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..live_loop import LiveLoop
+from .camera import project
+from .renderer import SceneFrame, SceneRenderer, save_png
+
+KEYS_HELP = "drag orbit | right-drag pan | wheel zoom | Space pause | . step | R view | K skeleton | G ghost | H HUD | N next tool | Esc quit"
+
+
+@dataclass
+class ViewOptions:
+    ghost: bool = True
+    skeleton: bool = False
+    hud: bool = True
+    paused: bool = False
+    step: bool = False
+
+
+def _software_renderer(ctx) -> bool:
+    r = ctx.info.get("GL_RENDERER", "").lower()
+    return any(k in r for k in ("llvmpipe", "softpipe", "swrast", "software"))
+
+
+class Viewer:
+    """Runs a playlist of (source URI, tool) through LiveLoop and draws each frame."""
+
+    def __init__(self, ctx, size, playlist, *, cycle_s: float | None = None, options: ViewOptions | None = None,
+                 samples: int | None = None, loop_kwargs: dict | None = None, hud: bool = True, out=print) -> None:
+        self.ctx = ctx
+        if samples is None:
+            samples = 0 if _software_renderer(ctx) else 4
+        self.renderer = SceneRenderer(ctx, size, samples=samples)
+        self.options = options or ViewOptions()
+        self.hud = None
+        if hud:
+            from .hud import ImGuiRenderer
+            self.hud = ImGuiRenderer(ctx)
+        self.playlist = list(playlist)
+        self.cycle_s = cycle_s
+        self.loop_kwargs = loop_kwargs or {}
+        self.out = out
+        self.loop: LiveLoop | None = None
+        self._k = -1
+        self._since = 0.0
+        self.last: object | None = None
+        self.display_size = size
+        self.frames = 0
+        self._last_draw_s = float("nan")
+        self.next_tool()
+
+    # --- playlist -------------------------------------------------------------------------------
+    def next_tool(self) -> None:
+        if self.loop is not None:
+            self.loop.close()
+        self._k = (self._k + 1) % len(self.playlist)
+        uri, tool = self.playlist[self._k]
+        self.loop = LiveLoop(uri, tool, ghost=self.options.ghost, **self.loop_kwargs)
+        self.loop.start()
+        self.loop.wait_first_sample(2.0)
+        self.renderer.set_profile(self.loop.profile)
+        self._since = time.monotonic()
+        self.last = None
+
+    def close(self) -> None:
+        if self.loop is not None:
+            self.loop.close()
+            self.loop = None
+        if self.hud is not None:
+            self.hud.release()
+            self.hud = None
+
+    # --- one frame --------------------------------------------------------------------------------
+    def frame(self, target=None, dt: float = 1 / 60, fb_size=None):
+        """Advance (unless paused) and draw one frame into `target` (None: the offscreen fbo)."""
+        if self.cycle_s and len(self.playlist) > 1 and time.monotonic() - self._since > self.cycle_s:
+            self.next_tool()
+        loop = self.loop
+        loop.ghost_enabled = self.options.ghost
+        o = self.options
+        if not o.paused or o.step or self.last is None:
+            f = loop.step()
+            if f is not None:
+                self.last = f
+            o.step = False
+        f = self.last
+        if f is None:
+            return None
+        if fb_size is not None:
+            self.renderer.resize(fb_size)
+        scene = SceneFrame(f.pose, 0, ghost=f.ghost, trail=np.array(loop.trail), show_skeleton=o.skeleton,
+                           show_ghost=o.ghost and f.ghost is not None)
+        t0 = time.perf_counter()
+        hud = self._hud_callback(f, dt) if (self.hud is not None and o.hud) else None
+        self.renderer.render(scene, target, hud=hud)
+        self.ctx.finish()
+        self._last_draw_s = time.perf_counter() - t0
+        loop.frame_drawn(f, draw_s=self._last_draw_s)
+        self.frames += 1
+        return f
+
+    def _hud_callback(self, f, dt):
+        loop = self.loop
+        st = loop.stats
+        w, h = self.renderer.size
+        dw, dh = self.display_size
+        vp = self.renderer.view_projection()
+        pts = [f.pose.contact[0]]
+        names = [("contact", (1.0, 0.85, 0.2, 1.0))]
+        if loop.profile.work_target is not None:
+            pts.append(np.asarray(loop.profile.work_target, float))
+            names.append(("T", (1.0, 0.35, 0.3, 1.0)))
+        px, front = project(vp, np.array(pts), dw, dh)
+        labels = [(float(x), float(y), n, c) for (x, y), ok, (n, c) in zip(px, front, names) if ok]
+        params = {k: list(v) for k, v in loop.params.items()}
+        state = {
+            "tool": loop.tool, "profile_desc": getattr(loop.profile, "description", ""),
+            "fps": st.fps, "core": float(np.mean(st.core_s)) if st.core_s else np.nan,
+            "draw": float(np.mean(st.draw_s)) if st.draw_s else np.nan,
+            "latency_p50": st.pct(st.latency_s, 50), "latency_p99": st.pct(st.latency_s, 99),
+            "tracking": f.tracking, "status": f.status_line, "params": params, "keys": KEYS_HELP,
+            "paused": self.options.paused,
+        }
+
+        def draw():
+            from .hud import draw_hud
+            self.hud.new_frame(self.display_size, (w, h), dt)
+            draw_hud(state, labels)
+            self.hud.render()
+        return draw
+
+
+def run_viewer(playlist, *, headless: bool = False, frames: int | None = None, seconds: float | None = None,
+               size=(1280, 720), screenshot: str | None = None, cycle_s: float | None = None,
+               options: ViewOptions | None = None, samples: int | None = None, fps: float = 60.0,
+               loop_kwargs: dict | None = None, hud: bool = True, out=print) -> int:
+    """Run until the window closes, `frames` are drawn or `seconds` pass; 0 on success."""
+    if headless:
+        return _run_headless(playlist, frames, seconds, size, screenshot, cycle_s, options, samples, fps, loop_kwargs, hud, out)
+    from .window import run_window
+    return run_window(playlist, frames=frames, seconds=seconds, size=size, screenshot=screenshot, cycle_s=cycle_s,
+                      options=options, samples=samples, loop_kwargs=loop_kwargs, hud=hud, out=out)
+
+
+def _run_headless(playlist, frames, seconds, size, screenshot, cycle_s, options, samples, fps, loop_kwargs, hud, out) -> int:
+    import moderngl
+    ctx = moderngl.create_standalone_context(backend="egl", require=330)
+    v = Viewer(ctx, size, playlist, cycle_s=cycle_s, options=options, samples=samples,
+               loop_kwargs=loop_kwargs, hud=hud, out=out)
+    if frames is None and seconds is None:
+        frames = 1 if screenshot else 60
+    end = time.monotonic() + seconds if seconds is not None else float("inf")
+    period = 1.0 / fps
+    try:
+        t_next = time.monotonic()
+        while (frames is None or v.frames < frames) and time.monotonic() < end:
+            v.frame(dt=period)
+            t_next += period
+            time.sleep(max(0.0, t_next - time.monotonic()))     # real-time pace: the sources are real-time
+        if screenshot:
+            if samples is None and v.renderer.samples < 4:   # the still gets antialiasing even on a software GL
+                v.renderer.samples = 4
+                v.renderer._size = None
+                v.renderer.resize(size)
+                v.options.paused = True
+                v.frame(dt=period)
+            save_png(screenshot, v.renderer.read())
+            out(f"wrote {screenshot} ({size[0]}×{size[1]}, {v.frames} frames, {v.loop.tool})")
+        st = v.loop.stats
+        out(f"headless: {v.frames} frames, core {np.mean(st.core_s) * 1e3:.1f} ms, draw {np.mean(st.draw_s) * 1e3:.1f} ms, "
+            f"latency p99 {st.pct(st.latency_s, 99) * 1e3:.1f} ms; {v.loop.driver.status().line()}")
+    finally:
+        v.close()
+        ctx.release()
+    return 0
