@@ -580,6 +580,48 @@ def run_can_emulator(rig: str = "drill_rail", motion: str = "drill", *, transpor
     return 0
 
 
+def record_can_session(directory: str, rig: str = "drill_rail", motion: str = "drill", *, seconds: float = 3.0,
+                       mode: str | None = None, faults: bool = True, channel: str | None = None) -> dict:
+    """Emulator → virtual bus → can:// driver with a session Recorder: a replayable CAN session.
+
+    With `faults`, the middle of the take has what a lab bus shows: a frame with a wrong DLC, an
+    unknown id, an EMCY and an encoder (the last joint) that stops and comes back (boot-up, NMT
+    start). Returns the driver's final status detail.
+    """
+    from toolpuppet.drivers.can_encoders import CanEncoderSource  # noqa: F401  (registers nothing; clarity)
+    from toolpuppet.drivers.ring import RingBuffer
+    from toolpuppet.drivers.session import Recorder
+    from toolpuppet.drivers.uri import open_source
+
+    emu = CanRigEmulator(rig, motion, channel=channel or f"record-{os.getpid()}-{time.monotonic_ns()}", mode=mode)
+    drv = open_source(emu.uri())
+    rec = Recorder(directory, source_uri=drv.name, tool=getattr(emu.motion, "tool", None),
+                   extra={"emulated": True, "rig": emu.rig.name, "motion": getattr(emu.motion, "name", "home")})
+    drv.record_to(rec)
+    ring = RingBuffer(1 << 15)
+    try:
+        drv.start(ring)
+        emu.start()
+        if faults:
+            time.sleep(seconds * 0.3)
+            emu.inject(0x180 + emu.rig.joints[0].node, b"\x01\x02")
+            emu.inject(0x123, b"\x00\x01")
+            emu.send_emcy(emu.rig.joints[1].node, 0x8110, 0x11)
+            last = emu.rig.joints[-1].node
+            emu.stop_node(last)
+            time.sleep(0.4)
+            emu.revive_node(last)
+            time.sleep(max(0.0, seconds * 0.7 - 0.4))
+        else:
+            time.sleep(seconds)
+        detail = drv.status().detail
+    finally:
+        drv.close()
+        emu.close()
+        rec.close()
+    return detail
+
+
 def add_arguments(p) -> None:
     """The arguments of `toolpuppet emulate can` (for app.cli), named as run_can_emulator's."""
     p.add_argument("--rig", default="drill_rail", help="rig name in calibration/rigs (drill_rail, measuring_arm6) or a file")
