@@ -174,7 +174,8 @@ class CanDecoder:
     completes; `tick(now, host_ns)` advances the heartbeat watch to frame-clock time `now` (the
     live driver calls it between frames; `feed` calls it with each frame's timestamp).
     `pending_starts` collects nodes that sent a boot-up (the driver sends them NMT start).
-    `on_group(seq, counts, q)` (optional) sees every joint vector used for a valid sample.
+    `on_group(seq, counts, q)` (optional) sees every joint vector used for a valid sample,
+    `on_vector(seq, counts)` every complete vector before the limit check (encoder zeroing).
     """
 
     def __init__(self, rig: Rig, source: str = "", *, mode: str | None = None, window_ms: float | None = None,
@@ -199,6 +200,7 @@ class CanDecoder:
         self.problems: deque[str] = deque(maxlen=16)
         self.pending_starts: list[int] = []
         self.on_group = None
+        self.on_vector = None       # (seq, counts) of every complete vector, before the limit check
         self.seq = -1
         self.sync_index = -1
         self.pending: deque = deque()      # SYNCs (index, time, counter) whose answers are awaited
@@ -410,6 +412,8 @@ class CanDecoder:
         if self.lost_nodes:
             return []
         counts = [readings[n][0] for n in self.nodes]
+        if self.on_vector is not None:
+            self.on_vector(g.index, counts)
         q = self.kernel.counts_to_joints(counts)
         if not self.kernel.within_limits(q):
             self.counters["out_of_limits"] += 1
