@@ -113,6 +113,8 @@ class _ArrayOps:
 
 _TRUE1 = np.ones(1, dtype=bool)
 _TRUE1.setflags(write=False)
+_FALSE1 = np.zeros(1, dtype=bool)
+_FALSE1.setflags(write=False)
 _ZERO1 = np.zeros(1, dtype=int)
 _ZERO1.setflags(write=False)
 
@@ -414,10 +416,36 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
     H = g.H
     wx, wy, wz = px + H * rt[2], py + H * rt[5], pz + H * rt[8]
     dd = math.sqrt(wx * wx + wy * wy + wz * wz)
-    if dd > g.dmax or dd < g.dmin:
+    far = dd > g.dmax
+    if far:  # tip beyond reach (cold only): solve for the tip at reach on the line, hand turned least
+        if warm:
+            return None
+        P = math.sqrt(px * px + py * py + pz * pz)
+        rho = _soft_reach(S, dd, g.dmax, g.band)
+        if not P > rho + H:
+            return None
+        ex, ey, ez = px / P, py / P, pz / P
+        z1x, z1y, z1z = rt[2], rt[5], rt[8]
+        kx, ky, kz = -(z1y * ez - z1z * ey), -(z1z * ex - z1x * ez), -(z1x * ey - z1y * ex)  # z1 x (-e)
+        cth = -(z1x * ex + z1y * ey + z1z * ez)
+        if cth <= -1.0 + 1e-9:
+            return None
+        f = 1.0 / (1.0 + cth)
+        k2 = kx * kx + ky * ky + kz * kz
+        Qm = (1.0 + (kx * kx - k2) * f, -kz + kx * ky * f, ky + kx * kz * f,
+              kz + ky * kx * f, 1.0 + (ky * ky - k2) * f, -kx + ky * kz * f,
+              -ky + kz * kx * f, kx + kz * ky * f, 1.0 + (kz * kz - k2) * f)
+        p0, rt0 = p, rt
+        rt = [Qm[3 * i] * rt0[j] + Qm[3 * i + 1] * rt0[3 + j] + Qm[3 * i + 2] * rt0[6 + j] for i in range(3) for j in range(3)]
+        p = [(rho + H) * ex, (rho + H) * ey, (rho + H) * ez]
+        wx, wy, wz = rho * ex, rho * ey, rho * ez
+        dd = math.sqrt(wx * wx + wy * wy + wz * wz)
+        d = dd if dd > g.dmin else g.dmin
+    elif dd < g.dmin:
         return None
+    else:
+        d = _soft_reach(S, dd, g.dmax, g.band)
     nx, ny, nz = wx / dd, wy / dd, wz / dd
-    d = _soft_reach(S, dd, g.dmax, g.band)
     q4, cq4, sq4, c, r = _arm_geometry(S, g, d)
     basis = _basis(S, nx, ny, nz)
     if phi_pref is None:
@@ -502,16 +530,22 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
                 cp_, sp_ = cos(phi_pref), sin(phi_pref)
                 co = tuple((C, A * cp_ + B * sp_, B * cp_ - A * sp_) for C, A, B in co)
             found = _search_scalar(g, co, 0.0, _COLD_PEN2)
-            if found is None:
+            if found is not None:
+                qg, o = found
+                q = tuple(lo[j] if v < lo[j] else (hi[j] if v > hi[j] else v)
+                          for j, v in enumerate((qg[0], qg[1], qg[2], q4, qg[3], qg[4], qg[5])))
+                phi = phi_pref + o
+            elif far:
+                q = _straight_arm_s(g, p0, rt0)
+            else:
                 return None
-            qg, o = found
-            q = tuple(lo[j] if v < lo[j] else (hi[j] if v > hi[j] else v)
-                      for j, v in enumerate((qg[0], qg[1], qg[2], q4, qg[3], qg[4], qg[5])))
-            phi = phi_pref + o
         tip, cols = _fk_components(S, g, *q)
-        pe, re = _pose_error(S, tip, cols, p, rt)
-        if not (pe < tol_pos and re < tol_rot):
-            return None
+        if far:
+            pe, re = _pose_error(S, tip, cols, p0, rt0)
+        else:
+            pe, re = _pose_error(S, tip, cols, p, rt)
+            if not (pe < tol_pos and re < tol_rot):
+                return None
         if phi > _PI:
             phi -= _TWO_PI
         elif phi < -_PI:
@@ -1022,6 +1056,39 @@ def _straight_arm(g, p, rt):
     return best
 
 
+def _straight_arm_s(g, p, rt):
+    """`_straight_arm` for one target on floats (p (3), rt row-major (9)) -> q (7)."""
+    lo, hi = g.lo, g.hi
+    P = math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
+    ux, uy, uz = p[0] / P, p[1] / P, p[2] / P
+    q1a = math.atan2(ux, -uz)
+    q2a = math.atan2(-uy, math.hypot(ux, uz))
+    rlo, rhi = lo[2] + lo[4], hi[2] + hi[4]
+    rmid, rhalf = 0.5 * (rlo + rhi), 0.5 * (rhi - rlo)
+    share = (hi[2] - lo[2]) / (rhi - rlo)
+    best, best_key = None, math.inf
+    for q1, q2 in ((q1a, q2a), (q1a - _PI if q1a > 0.0 else q1a + _PI, _PI - q2a)):
+        c1 = min(max(q1, lo[0]), hi[0])
+        c2 = min(max(q2, lo[1]), hi[1])
+        clip = abs(c1 - q1) + abs(c2 - q2)
+        _, cols = _fk_components(_S, g, c1, c2, 0.0, 0.0, 0.0, 0.0, 0.0)
+        x0, y0, z0 = cols[0:3], cols[3:6], cols[6:9]
+        t = lambda i, col: rt[i] * col[0] + rt[3 + i] * col[1] + rt[6 + i] * col[2]  # noqa: E731
+        a_, b_ = t(0, x0) + t(1, y0), t(0, y0) - t(1, x0)
+        rho = math.atan2(b_, a_)
+        off = (rho - rmid + _PI) % _TWO_PI - _PI
+        rho = rmid + (off if abs(off) <= rhalf else math.copysign(rhalf, off))
+        ce = 0.5 * (a_ * math.cos(rho) + b_ * math.sin(rho) + t(2, z0) - 1.0)
+        err = math.acos(min(max(ce, -1.0), 1.0))
+        q3 = lo[2] + (rho - rlo) * share
+        q = (c1, c2, q3, 0.0, rho - q3, 0.0, 0.0)
+        q = tuple(min(max(v, lo[j]), hi[j]) for j, v in enumerate(q))
+        key = clip * 1e3 + err
+        if best is None or key < best_key - 1e-12:
+            best, best_key = q, key
+    return best
+
+
 def _sr_loop(g, q, p, rt, q_ref, rot_w, tol_pos, tol_rot, max_iter, lam0, w0, null_gain):
     """Limit-clipped SR-inverse loop (right-arm frame). Keeps each target's best iterate."""
     chain = g.right
@@ -1128,7 +1195,8 @@ def solve_arm_ik(
         if out is not None:
             q, phi, pe, re = out
             buf = np.array((*q, phi, pe, re))
-            return ArmIKResult(buf[None, :7], buf[7:8], buf[8:9], buf[9:10], _TRUE1, _TRUE1, _ZERO1)
+            reach = _TRUE1 if pe < tol_pos and re < tol_rot else _FALSE1
+            return ArmIKResult(buf[None, :7], buf[7:8], buf[8:9], buf[9:10], reach, _TRUE1, _ZERO1)
 
     # ---- batched path
     p = p_in.copy()
@@ -1222,6 +1290,7 @@ def solve_arm_ik(
     sa = np.flatnonzero(line & ~ok)
     if sa.size:
         q[sa] = _straight_arm(g, p[sa], rt[sa])
+        phi[sa] = (phi_pref[sa] + _PI) % _TWO_PI - _PI
     q = np.minimum(np.maximum(q, g.lo_arr), g.hi_arr)
 
     # verify against the original target
