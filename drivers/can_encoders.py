@@ -276,8 +276,9 @@ class CanDecoder:
         kind, node = co.classify(cob)
         try:
             if kind == "sync":
+                counter = co.decode_sync(data)
                 c["sync"] += 1
-                out += self._sync(co.decode_sync(data), ts, host_ns)
+                out += self._sync(counter, ts, host_ns)
             elif node in self.node and kind == f"tpdo{self.pdo}":
                 out += self._tpdo(node, co.decode_position(data), ts, host_ns)
             elif node in self.node and kind == "heartbeat":
@@ -288,8 +289,8 @@ class CanDecoder:
                 self.node[node].emcy += 1
                 self.emcy_log.append(f"{ts:.6f} {e.text()}")
             elif kind == "nmt":
-                c["nmt"] += 1
                 co.decode_nmt(data)
+                c["nmt"] += 1
             elif kind in ("sdo_tx", "sdo_rx"):
                 c["sdo"] += 1
             elif kind.startswith("rpdo"):
