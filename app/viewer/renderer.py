@@ -287,8 +287,8 @@ class SceneRenderer:
         fbo.use()
         c.viewport = (0, 0, w, h)
         c.enable_only(moderngl.DEPTH_TEST)
-        fbo.depth_mask = True
-        fbo.color_mask = (True, True, True, True)
+        self._masks(fbo, depth=True)
+        self._masks(fbo, color=True)
         if id_mode:
             fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
         else:
@@ -337,11 +337,11 @@ class SceneRenderer:
                 self._trail_vbo.write(tv.tobytes())
                 c.enable(moderngl.BLEND)
                 c.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
-                fbo.depth_mask = False
+                self._masks(fbo, depth=False)
                 self.p_trail["u_vp"].write(_mat(vp))
                 self.p_trail["u_color"].value = TRAIL_COLOR
                 self.vao_trail.render(moderngl.TRIANGLE_STRIP, vertices=len(tv))
-                fbo.depth_mask = True
+                self._masks(fbo, depth=True)
                 c.disable(moderngl.BLEND)
 
             if ghost is not None:
@@ -350,19 +350,19 @@ class SceneRenderer:
                 ge[:, 12:15] = GHOST_COLOR
                 # One translucent layer: depth pre-pass at the coarse tessellation, then colour where
                 # the ghost is the nearest of its own surfaces.
-                fbo.color_mask = (False, False, False, False)
+                self._masks(fbo, color=False)
                 self._draw_caps(gc)
                 self._draw_ells(ge)
-                fbo.color_mask = (True, True, True, True)
+                self._masks(fbo, color=True)
                 c.depth_func = "<="
-                fbo.depth_mask = False
+                self._masks(fbo, depth=False)
                 c.enable(moderngl.BLEND)
                 c.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
                 self._uniforms(vp, eye, alpha=0.3)
                 self._draw_caps(gc)
                 self._draw_ells(ge)
                 c.disable(moderngl.BLEND)
-                fbo.depth_mask = True
+                self._masks(fbo, depth=True)
                 c.depth_func = "<"
                 self._uniforms(vp, eye)
 
@@ -388,10 +388,19 @@ class SceneRenderer:
             c.viewport = (0, 0, w, h)
             hud()
 
+    @staticmethod
+    def _masks(fbo, color: bool | None = None, depth: bool | None = None) -> None:
+        """Set write masks and re-bind, so GL state follows even after a framebuffer blit."""
+        if color is not None:
+            fbo.color_mask = (color,) * 4
+        if depth is not None:
+            fbo.depth_mask = depth
+        fbo.use()
+
     def _clear_depth(self, fbo) -> None:
-        fbo.color_mask = (False, False, False, False)
+        self._masks(fbo, color=False)
         fbo.clear(depth=1.0)
-        fbo.color_mask = (True, True, True, True)
+        self._masks(fbo, color=True)
 
     def set_profile_from(self, pose) -> None:
         if self._profile is None:
