@@ -28,8 +28,8 @@ def test_hold_then_ease_back_without_snap():
     steps = np.linalg.norm(np.diff(pos, axis=0), axis=-1)
     gap = np.linalg.norm(np.array([0.5 + 0.5 * 120 * dt + 0.3, 0, 1]) - pos[119])       # 0.8 m at the return
     # Eased over 0.3 s (18 frames): at most smoothstep's peak slope 1.5 × gap / 18 per frame, no snap.
-    assert steps.max() < 1.5 * gap / 18 + 0.01 and steps.max() < 0.1
-    assert np.linalg.norm(np.diff(pos[75:118], axis=0), axis=-1).max() < 1e-6     # held still
+    assert steps.max() < 1.5 * (gap + 0.5 * 0.3) / 18 + 0.01 and steps.max() < 0.1   # live keeps moving 0.5 m/s
+    assert np.linalg.norm(np.diff(pos[75:118], axis=0), axis=-1).max() < 2e-5     # coasted to a stop, held
     np.testing.assert_allclose(pos[-1], [0.5 + 0.5 * 199 * dt + 0.3, 0, 1], atol=1e-9)   # back on live
     rot_steps = np.degrees(quat_angle(np.array([o[1] for o in outs[1:]]), np.array([o[1] for o in outs[:-1]])))
     assert rot_steps.max() < 2.0
