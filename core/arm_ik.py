@@ -513,6 +513,50 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
                 b += t * t
         return (q1, q2, q3, q4, q5, q6, q7), br, b
 
+    def partial(phi, br, act):
+        """Barrier sum over the joints `act` at swivel phi on branch br (inf where one is outside)."""
+        cp, sp = cos(phi), sin(phi)
+        b = 0.0
+        for j in act:
+            if j >= 4:
+                if j == 4:
+                    v = -atan2(m01c + m01a * cp + m01b * sp, m11c + m11a * cp + m11b * sp)
+                else:
+                    m20 = m20c + m20a * cp + m20b * sp
+                    m22 = m22c + m22a * cp + m22b * sp
+                    if j == 5:
+                        v = atan2(m21c + m21a * cp + m21b * sp, sqrt(m20 * m20 + m22 * m22))
+                    else:
+                        v = atan2(m20, m22)
+            else:
+                ux = uxc + uxa * cp + uxb * sp
+                uy = uyc + uya * cp + uyb * sp
+                uz = uzc + uza * cp + uzb * sp
+                if j == 1:
+                    v = atan2(-uy, sqrt(ux * ux + uz * uz))
+                    if br == 2:
+                        v = _PI - v
+                else:
+                    q1 = atan2(ux, -uz)
+                    if j == 0:
+                        v = q1
+                    else:
+                        c1, s1 = cos(q1), sin(q1)
+                        xx = xxc + xxa * cp + xxb * sp
+                        xy = xyc + xya * cp + xyb * sp
+                        xz = xzc + xza * cp + xzb * sp
+                        v = atan2(-(xx * s1 - xz * c1) * uy + xy * sqrt(ux * ux + uz * uz), xx * c1 + xz * s1)
+                    if br == 2:
+                        v = v - _PI if v > 0.0 else v + _PI
+            m = v - lo[j]
+            m2 = hi[j] - v
+            if m < 0.0 or m2 < 0.0:
+                return math.inf
+            t = 1.0 - (m if m < m2 else m2) * im0[j]
+            if t > 0.0:
+                b += t * t
+        return b
+
     phi = phi_pref
     if not warm:
         # the batched path's choice for one target: the preferred swivel when its cheaper branch has
@@ -586,9 +630,12 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
         for _ in range(_DESCENT_ITERS):
             if b0 == 0.0 and phi == phi_pref:
                 break
-            am, ap = attempt(phi - h, br), attempt(phi + h, br)
-            jm = cost(phi - h, am[2]) if am is not None else math.inf
-            jp = cost(phi + h, ap[2]) if ap is not None else math.inf
+            # finite differences of J on the joints with a barrier term only (the others are >= m0
+            # from their limits: their terms stay 0 and they stay feasible over +-h, bar fast spins
+            # near q2 = +-90 deg, which the line search below still checks on the full solution)
+            act = _active(g, q)
+            jm = cost(phi - h, partial(phi - h, br, act))
+            jp = cost(phi + h, partial(phi + h, br, act))
             if jm == math.inf and jp == math.inf:
                 break
             if jm == math.inf or jp == math.inf:
@@ -620,6 +667,12 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
     elif phi < -_PI:
         phi += _TWO_PI
     return q, phi, pe, re
+
+
+def _active(g, q):
+    """Joints (not the elbow) closer than m0 to a limit."""
+    lo, hi, m0 = g.lo, g.hi, g.m0
+    return [j for j in (0, 1, 2, 4, 5, 6) if q[j] - lo[j] < m0[j] or hi[j] - q[j] < m0[j]]
 
 
 def _eval_scalar(g, k, co, so):
@@ -1157,6 +1210,34 @@ def solve_arm_ik(
     natural elbow (swivel 0). q_seed also picks the shoulder branch. See the module docstring."""
     g = _geom(chain, soft_reach)
     mirror = chain.side == "left"
+    # ---- fast path: one target on floats (numpy's per-call cost would dominate)
+    if (type(target_pos) is np.ndarray and type(target_rot) is np.ndarray and target_pos.size == 3
+            and target_rot.size == 9 and elbow_hint is None):
+        p = target_pos.ravel().tolist()
+        rt = target_rot.ravel().tolist()
+        if math.isfinite(sum(p) + sum(rt)):
+            if mirror:
+                p[1] = -p[1]
+                rt[1], rt[3], rt[5], rt[7] = -rt[1], -rt[3], -rt[5], -rt[7]
+            pref_branch = 1
+            phi = None
+            if q_seed is not None:
+                qv = np.asarray(q_seed, dtype=float).ravel()
+                q1s, q2s = qv[:2].tolist()
+                c2 = math.cos(q2s)
+                pref_branch = 1 if c2 >= 0.0 else 2
+                phi = (math.sin(q1s) * c2, -math.sin(q2s), -math.cos(q1s) * c2)
+            if swivel_seed is not None:
+                phi = float(np.asarray(swivel_seed, dtype=float).ravel()[0])
+            out = _scalar_try(g, p, rt, phi, pref_branch, tol_pos, tol_rot, q_seed is not None or swivel_seed is not None)
+            if out is not None:
+                q, phi, pe, re = out
+                buf = np.array((*q, phi, pe, re))
+                res = object.__new__(ArmIKResult)  # frozen dataclass: fill its fields without __init__
+                res.__dict__.update(q=buf[None, :7], swivel=buf[7:8], pos_err=buf[8:9], rot_err=buf[9:10],
+                                    reachable=_TRUE1 if pe < tol_pos and re < tol_rot else _FALSE1,
+                                    within_limits=_TRUE1, iterations=_ZERO1)
+                return res
     p_in = np.asarray(target_pos, dtype=float).reshape(-1, 3)
     r_in = np.asarray(target_rot, dtype=float).reshape(-1, 3, 3)
     n_t = p_in.shape[0]
@@ -1165,38 +1246,6 @@ def solve_arm_ik(
     qs = None if q_seed is None else np.asarray(q_seed, dtype=float).reshape(-1, 7)
     ss = None if swivel_seed is None else np.asarray(swivel_seed, dtype=float).reshape(-1)
     eh = None if elbow_hint is None else np.asarray(elbow_hint, dtype=float).reshape(-1, 3)
-
-    # ---- fast path: one target, preferred swivel, on floats
-    tried_pref = False
-    if n_t == 1:
-        p = p_in[0].tolist()
-        rt = r_in[0].ravel().tolist()
-    if n_t == 1 and math.isfinite(sum(p) + sum(rt)):
-        if mirror:
-            p[1] = -p[1]
-            rt[1], rt[3], rt[5], rt[7] = -rt[1], -rt[3], -rt[5], -rt[7]
-        pref_branch = 1
-        if qs is not None:
-            q1s, q2s = float(qs[0, 0]), float(qs[0, 1])
-            pref_branch = 1 if math.cos(q2s) >= 0.0 else 2
-        if ss is not None:
-            phi = float(ss[0])
-        elif qs is not None:
-            c2 = math.cos(q2s)
-            phi = (math.sin(q1s) * c2, -math.sin(q2s), -math.cos(q1s) * c2)
-        elif eh is not None:
-            h = eh[0].tolist()
-            phi = (h[0], -h[1], h[2]) if mirror else tuple(h)
-        else:
-            phi = None
-        seeded = ss is not None or qs is not None
-        out = _scalar_try(g, p, rt, phi, pref_branch, tol_pos, tol_rot, seeded)
-        tried_pref = True
-        if out is not None:
-            q, phi, pe, re = out
-            buf = np.array((*q, phi, pe, re))
-            reach = _TRUE1 if pe < tol_pos and re < tol_rot else _FALSE1
-            return ArmIKResult(buf[None, :7], buf[7:8], buf[8:9], buf[9:10], reach, _TRUE1, _ZERO1)
 
     # ---- batched path
     p = p_in.copy()
