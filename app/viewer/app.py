@@ -84,14 +84,14 @@ class Viewer:
             self.hud = None
 
     # --- one frame --------------------------------------------------------------------------------
-    def frame(self, target=None, dt: float = 1 / 60, fb_size=None):
+    def frame(self, target=None, dt: float = 1 / 60, fb_size=None, advance: bool = True):
         """Advance (unless paused) and draw one frame into `target` (None: the offscreen fbo)."""
         if self.cycle_s and len(self.playlist) > 1 and time.monotonic() - self._since > self.cycle_s:
             self.next_tool()
         loop = self.loop
         loop.ghost_enabled = self.options.ghost
         o = self.options
-        if not o.paused or o.step or self.last is None:
+        if advance and (not o.paused or o.step) or self.last is None:
             f = loop.step()
             if f is not None:
                 self.last = f
@@ -175,8 +175,7 @@ def _run_headless(playlist, frames, seconds, size, screenshot, cycle_s, options,
                 v.renderer.samples = 4
                 v.renderer._size = None
                 v.renderer.resize(size)
-                v.options.paused = True
-                v.frame(dt=period)
+                v.frame(dt=period, advance=False)
             save_png(screenshot, v.renderer.read())
             out(f"wrote {screenshot} ({size[0]}×{size[1]}, {v.frames} frames, {v.loop.tool})")
         st = v.loop.stats
