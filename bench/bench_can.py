@@ -66,13 +66,13 @@ def live(rig_name: str, rate: float, seconds: float) -> int:
     emu.start()
     t0 = time.monotonic()
     while time.monotonic() - t0 < seconds:
-        time.sleep(min(1.0, seconds - (time.monotonic() - t0)))
-        ring.read_new()
+        time.sleep(min(0.05, seconds - (time.monotonic() - t0)))
+        ring.read_new_arrays()                  # a consumer, as the render loop is
     emu.close()
     end = time.monotonic() + 5
     while drv.status().detail["tpdo"] < emu.frames_sent["tpdo"] and time.monotonic() < end:
         time.sleep(0.01)
-    ring.read_new()
+    ring.read_new_arrays()
     st = drv.status()
     drv.close()
     d = st.detail
@@ -93,7 +93,13 @@ def main(argv=None) -> int:
     ap.add_argument("--rate", type=float, default=1000.0, help="TPDOs per second per encoder")
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--skip-decode", action="store_true")
+    ap.add_argument("--switch-interval-ms", type=float, default=None,
+                    help="sys.setswitchinterval for the run (CPython default 5 ms): the emulator, the driver and "
+                         "the consumer share one interpreter here, so a thread may wait that long for the GIL")
     a = ap.parse_args(argv)
+    if a.switch_interval_ms is not None:
+        sys.setswitchinterval(a.switch_interval_ms * 1e-3)
+    print(f"python {sys.version.split()[0]}, GIL switch interval {sys.getswitchinterval() * 1e3:g} ms")
     if not a.skip_decode:
         decode_throughput(a.rig)
     return live(a.rig, a.rate, a.seconds)
