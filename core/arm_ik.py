@@ -310,6 +310,8 @@ class _Geom:
         self.hr9 = (0.5 * (self.hi_arr - self.lo_arr))[rows][:, None, None]
         self.im9 = self.im0_arr[rows][:, None, None]
         self.feas_t = 1.0 + 1e-12 * min(self.im0)
+        # q3, q5, q7 limits inside +-90 deg: `_joint_rows` may use arctan of ratios for them
+        self.wide = not all(-0.5 * math.pi <= self.lo[j] and self.hi[j] <= 0.5 * math.pi for j in (2, 4, 6))
         self.mid = tuple(0.5 * (a + b) for a, b in zip(self.lo, self.hi))
         self.hr = tuple(0.5 * (b - a) for a, b in zip(self.lo, self.hi))
         self.right = arm_chain("right", U, F, H) if chain.side != "right" else chain
@@ -812,6 +814,8 @@ def _rings(offsets, edges_deg):
 
 
 _GRID_STEP = math.radians(5.0)
+_FAR = 10.0  # rad: pushes an angle outside every limit
+_CHUNK = 1200  # largest batch solved at once
 _COLD_PEN2 = 0.05  # branch-2 penalty of an unseeded solve
 _COLD_PEN = np.array([[0.0, _COLD_PEN2]])
 _GRID = _rings(np.radians(np.arange(-180.0, 180.0, 5.0)), (30.0, 60.0, 90.0))  # the cold search (parabolic refinement)
@@ -843,9 +847,12 @@ def _absorb(K, phi_pref):
     K[:, :, 2] = B * cp - A * sp
 
 
-def _joint_rows(V):
+def _joint_rows(V, exact=False):
     """Swivel quantities V (11, M, C) -> joint angles (9, M, C): q1, q2, q3 (branch 1), q1b, q2b,
-    q3b (branch 2), q5, q6, q7. q6 and q2 have a non-negative cosine argument: arctan of the ratio."""
+    q3b (branch 2), q5, q6, q7. q6 and q2 have a non-negative cosine argument: arctan of the ratio.
+    Unless `exact`, q5, q7 and q3 / q3b (whose limits lie inside +-90 deg) are arctan of the ratio
+    too, pushed _FAR outside the limits where the cosine argument has the wrong sign (so feasibility
+    and barrier are unchanged; the fallback's violation distances need `exact`)."""
     ux, uy, uz, xx, xy, xz, m01, m11, m21, m20, m22 = V
     Q = np.empty((9,) + ux.shape)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -860,34 +867,52 @@ def _joint_rows(V):
         np.divide(uy, h, out=h)
         np.arctan(h, out=h)
         np.negative(h, out=Q[1])
-    np.arctan2(m20, m22, out=Q[8])
-    np.arctan2(m01, m11, out=Q[6])
-    np.negative(Q[6], out=Q[6])
-    np.negative(uz, out=h)
-    np.arctan2(ux, h, out=Q[0])
-    # q3 = atan2(x_s . Y, x_s . X) (X, Y: R1 R2's axes), both multiplied by hypot(u_x, u_z) >= 0; the
-    # numerator is not simplified with x_s . u = 0 (that would lose precision near q2 = +-90 deg)
-    np.multiply(xz, ux, out=h)
-    h -= xx * uz
-    num = xx * ux
-    num += xz * uz
-    num *= uy
-    np.negative(num, out=num)
-    hy2 = ux * ux
-    hy2 += uz * uz
-    hy2 *= xy
-    num += hy2
-    np.arctan2(num, h, out=Q[2])
+        if exact:
+            np.arctan2(m20, m22, out=Q[8])
+            np.arctan2(m01, m11, out=Q[6])
+            np.negative(Q[6], out=Q[6])
+        else:
+            np.divide(m20, m22, out=Q[8])
+            np.arctan(Q[8], out=Q[8])
+            np.add(Q[8], _FAR, out=Q[8], where=m22 <= 0.0)
+            np.divide(m01, m11, out=Q[6])
+            np.arctan(Q[6], out=Q[6])
+            np.negative(Q[6], out=Q[6])
+            np.add(Q[6], _FAR, out=Q[6], where=m11 <= 0.0)
+        np.negative(uz, out=h)
+        np.arctan2(ux, h, out=Q[0])
+        # q3 = atan2(x_s . Y, x_s . X) (X, Y: R1 R2's axes), both multiplied by hypot(u_x, u_z) >= 0;
+        # the numerator is not simplified with x_s . u = 0 (that would lose precision near q2 = +-90 deg)
+        np.multiply(xz, ux, out=h)
+        h -= xx * uz
+        num = xx * ux
+        num += xz * uz
+        num *= uy
+        np.negative(num, out=num)
+        hy2 = ux * ux
+        hy2 += uz * uz
+        hy2 *= xy
+        num += hy2
+        if exact:
+            np.arctan2(num, h, out=Q[2])
+            np.copysign(_PI, Q[2], out=Q[5])
+            np.subtract(Q[2], Q[5], out=Q[5])
+        else:
+            np.divide(num, h, out=num)
+            np.arctan(num, out=Q[2])
+            Q[5] = Q[2]
+            np.add(Q[2], _FAR, out=Q[2], where=h <= 0.0)
+            np.add(Q[5], _FAR, out=Q[5], where=h > 0.0)
     gimbal = hy2 == 0.0
     if gimbal.any():  # u_x = u_z = 0 exactly (q2 = +-90 deg, e.g. a straight arm): X, Y from q1 itself
         q1g, s2 = Q[0][gimbal], -uy[gimbal]
         c1, s1 = np.cos(q1g), np.sin(q1g)
-        Q[2][gimbal] = np.arctan2((xx[gimbal] * s1 - xz[gimbal] * c1) * s2, xx[gimbal] * c1 + xz[gimbal] * s1)
+        q3g = np.arctan2((xx[gimbal] * s1 - xz[gimbal] * c1) * s2, xx[gimbal] * c1 + xz[gimbal] * s1)
+        Q[2][gimbal] = q3g
+        Q[5][gimbal] = q3g - np.copysign(_PI, q3g)
     np.copysign(_PI, Q[0], out=Q[3])
     np.subtract(Q[0], Q[3], out=Q[3])
     np.subtract(_PI, Q[1], out=Q[4])
-    np.copysign(_PI, Q[2], out=Q[5])
-    np.subtract(Q[2], Q[5], out=Q[5])
     return Q
 
 
@@ -924,7 +949,7 @@ def _eval_at(g, K, off):
     """Joint angles (9, M, C'), feasibility and barrier (2, M, C') at per-target offsets off (M, C')."""
     co, so = np.cos(off), np.sin(off)
     V = K[:, :, 0:1] + K[:, :, 1:2] * co + K[:, :, 2:3] * so
-    Q = _joint_rows(V)
+    Q = _joint_rows(V, exact=True)  # few columns; the fallback picks need true angles
     feas, bar = _scores(g, Q)
     return Q, feas, bar
 
@@ -950,7 +975,7 @@ def _search(g, K, phi_pref, pen, rings, refine=False, need_margin=False):
         m = Ka.shape[1]
         C = ring.off.size
         V = (Ka.reshape(11 * m, 3) @ ring.T).reshape(11, m, C)
-        feas, bar = _scores(g, _joint_rows(V))
+        feas, bar = _scores(g, _joint_rows(V, g.wide))
         bar *= wm
         bar += ring.d2
         np.putmask(bar, ~feas, np.inf)
@@ -981,7 +1006,7 @@ def _search(g, K, phi_pref, pen, rings, refine=False, need_margin=False):
         offs = np.concatenate([ring.off for ring in rings])
         Kf = K[:, nf]
         V = (Kf.reshape(11 * nf.size, 3) @ np.concatenate([ring.T for ring in rings], axis=1)).reshape(11, nf.size, -1)
-        vs = _violation_rows(g, _joint_rows(V)) + 1e-6 * offs * offs
+        vs = _violation_rows(g, _joint_rows(V, exact=True)) + 1e-6 * offs * offs
         vs = np.concatenate([vs[0], vs[1]], axis=1)
         kv = np.argmin(vs, axis=1)
         viol[nf] = vs[np.arange(nf.size), kv]
@@ -1243,6 +1268,19 @@ def solve_arm_ik(
     n_t = p_in.shape[0]
     if r_in.shape[0] != n_t:
         raise ValueError("target_pos and target_rot must have the same batch size")
+    if n_t > _CHUNK:  # blocks that keep the (9, M, C) search arrays in cache; targets are independent
+        kw = dict(elbow_hint=None, tol_pos=tol_pos, tol_rot=tol_rot, max_iter=max_iter, soft_reach=soft_reach,
+                  lambda0=lambda0, w0=w0, null_gain=null_gain)
+        parts = []
+        for s in range(0, n_t, _CHUNK):
+            sl = slice(s, s + _CHUNK)
+            pick = lambda a, w: None if a is None else (  # noqa: E731
+                np.broadcast_to(np.asarray(a, dtype=float).reshape(-1, w), (n_t, w))[sl] if w > 1 else
+                np.broadcast_to(np.asarray(a, dtype=float).reshape(-1), (n_t,))[sl])
+            kw["elbow_hint"] = pick(elbow_hint, 3)
+            parts.append(solve_arm_ik(chain, p_in[sl], r_in[sl], pick(q_seed, 7), pick(swivel_seed, 1), **kw))
+        return ArmIKResult(*(np.concatenate([getattr(r, f) for r in parts]) for f in
+                             ("q", "swivel", "pos_err", "rot_err", "reachable", "within_limits", "iterations")))
     qs = None if q_seed is None else np.asarray(q_seed, dtype=float).reshape(-1, 7)
     ss = None if swivel_seed is None else np.asarray(swivel_seed, dtype=float).reshape(-1)
     eh = None if elbow_hint is None else np.asarray(elbow_hint, dtype=float).reshape(-1, 3)
