@@ -588,7 +588,6 @@ def record_can_session(directory: str, rig: str = "drill_rail", motion: str = "d
     unknown id, an EMCY and an encoder (the last joint) that stops and comes back (boot-up, NMT
     start). Returns the driver's final status detail.
     """
-    from toolpuppet.drivers.can_encoders import CanEncoderSource  # noqa: F401  (registers nothing; clarity)
     from toolpuppet.drivers.ring import RingBuffer
     from toolpuppet.drivers.session import Recorder
     from toolpuppet.drivers.uri import open_source

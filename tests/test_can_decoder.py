@@ -1,7 +1,6 @@
 """CANopen frames (drivers.canopen) and the rig decoder (CanDecoder) from hand-built frames."""
 
 import math
-from types import SimpleNamespace
 
 import can
 import numpy as np

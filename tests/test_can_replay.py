@@ -1,7 +1,6 @@
 """Recorded CAN sessions and standard logs (candump .log, Vector .asc) through the same decoder."""
 
 import json
-import math
 import time
 from pathlib import Path
 

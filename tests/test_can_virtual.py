@@ -1,6 +1,5 @@
 """Emulator → python-can virtual bus → can:// driver → ring buffer, with the faults of issue 4."""
 
-import math
 import time
 
 import numpy as np

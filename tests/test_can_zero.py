@@ -3,7 +3,6 @@
 import shutil
 
 import numpy as np
-import pytest
 
 from toolpuppet.app.calibrate_can import can_zero, set_zeros_in_text
 from toolpuppet.app.emulate_can import CanRigEmulator

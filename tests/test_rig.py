@@ -1,7 +1,6 @@
 """Rig kinematics (core.rig): FK, Jacobian against finite differences, IK, counts, rig files."""
 
 import math
-import shutil
 
 import numpy as np
 import pytest
@@ -10,7 +9,7 @@ from toolpuppet.core.errors import ConfigError
 from toolpuppet.core.motions import MOTIONS
 from toolpuppet.core.rig import (counts_to_joints, joints_to_counts, rig_fk, rig_fk_matrix, rig_ik, rig_jacobian,
                                  rotation_log, within_limits)
-from toolpuppet.core.rotations import quat_angle, quat_to_matrix
+from toolpuppet.core.rotations import quat_angle
 from toolpuppet.drivers.can_encoders import RIGS_DIR, load_rig, rig_from_text, rig_names
 
 RIGS = ["drill_rail", "measuring_arm6"]
