@@ -818,7 +818,7 @@ _FAR = 10.0  # rad: pushes an angle outside every limit
 _CHUNK = 1200  # largest batch solved at once
 _COLD_PEN2 = 0.05  # branch-2 penalty of an unseeded solve
 _COLD_PEN = np.array([[0.0, _COLD_PEN2]])
-_GRID = _rings(np.radians(np.arange(-180.0, 180.0, 5.0)), (30.0, 60.0, 90.0))  # the cold search (parabolic refinement)
+_GRID = _rings(np.radians(np.arange(-180.0, 180.0, 5.0)), (20.0, 40.0, 60.0, 90.0, 130.0))  # the cold search (parabolic refinement)
 _FINE = _rings(np.radians(np.arange(-180.0, 180.0, 0.5)), ())
 _ZERO = _rings(np.zeros(1), ())
 _GRID_S = tuple((tuple(zip(r.off.tolist(), np.cos(r.off).tolist(), np.sin(r.off).tolist(), r.d2.tolist())), r.bound_next)
@@ -879,8 +879,18 @@ def _joint_rows(V, exact=False):
             np.arctan(Q[6], out=Q[6])
             np.negative(Q[6], out=Q[6])
             np.add(Q[6], _FAR, out=Q[6], where=m11 <= 0.0)
-        np.negative(uz, out=h)
-        np.arctan2(ux, h, out=Q[0])
+        if exact:
+            np.negative(uz, out=h)
+            np.arctan2(ux, h, out=Q[0])
+        else:  # half-angle form: q1 = 2 atan(u_x / (hypot(u_x, u_z) - u_z))
+            np.multiply(ux, ux, out=h)
+            h += uz * uz
+            np.sqrt(h, out=h)
+            h -= uz
+            np.divide(ux, h, out=Q[0])
+            np.arctan(Q[0], out=Q[0])
+            Q[0] *= 2.0
+            np.copyto(Q[0], _PI, where=h == 0.0)  # u_x = 0, u_z > 0: q1 = pi (0 / 0 above)
         # q3 = atan2(x_s . Y, x_s . X) (X, Y: R1 R2's axes), both multiplied by hypot(u_x, u_z) >= 0;
         # the numerator is not simplified with x_s . u = 0 (that would lose precision near q2 = +-90 deg)
         np.multiply(xz, ux, out=h)
