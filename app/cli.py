@@ -98,7 +98,47 @@ def _cmd_emulate(args: argparse.Namespace) -> int:
         return run_serial_emulator(args.protocol, args.motion, args.rate, args.noise, args.dropouts, args.garbage,
                                    corrupt=args.corrupt, baud=args.baud, seconds=args.seconds, link=args.link,
                                    seed=args.seed)
-    raise ToolpuppetError(f"no emulator for {args.device!r}")
+    if args.device == "can":
+        from .emulate_can import run_can_emulator
+
+        return run_can_emulator(args.rig, args.motion, transport=args.transport, channel=args.channel, link=args.link,
+                                bitrate=args.bitrate, mode=args.mode, rate=args.rate, speed=args.speed,
+                                seconds=args.seconds, record=args.record)
+    from .emulate_oak import record_emulated_session, run_oak_emulator
+
+    if args.record:
+        result = record_emulated_session(args.record, args.motion, args.seconds, fps=args.fps, seed=args.seed,
+                                         record_frames=args.record_frames)
+        print(f"recorded {args.record}")
+    else:
+        result = run_oak_emulator(args.motion, args.seconds, fps=args.fps, seed=args.seed)
+    print(result.summary())
+    return 0
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from . import calibrate
+
+    if args.what == "grip":
+        return calibrate.calibrate_grip(args.tool, args.source, args.hand, args.grip, args.output,
+                                        seconds=args.seconds, force=args.force)
+    if args.what == "imu-mount":
+        return calibrate.calibrate_imu_mount(args.tool, args.source, args.output, poses=tuple(args.poses.split(",")),
+                                             heading=not args.no_heading, force=args.force)
+    if args.what == "posture":
+        return calibrate.calibrate_posture(args.tool, args.examples, args.output, nodes=args.nodes,
+                                           kernel=args.kernel, smoothing=args.smoothing, force=args.force)
+    if args.what == "can-zero":
+        from .calibrate_can import can_zero
+
+        return can_zero(args.source, args.rig, output=args.output, samples=args.samples, dry_run=args.dry_run)
+    from .calibrate_camera import calibrate_camera
+
+    calib = calibrate_camera(args.source, world_tag_id=args.tag_id, world_tag_size=args.tag_size,
+                             world_tag_position=tuple(args.tag_position), seconds=args.seconds, out=args.output,
+                             name=args.name)
+    print(calib.report())
+    return 0
 
 
 def _cmd_setup_imu(args: argparse.Namespace) -> int:
@@ -170,6 +210,68 @@ def build_parser() -> argparse.ArgumentParser:
     es.add_argument("--link", help="also make this symlink to the pty (survives unplug/replug)")
     es.add_argument("--seed", type=int, default=0)
     es.set_defaults(func=_cmd_emulate)
+
+    ec = em_sub.add_parser("can", help="a rig of CiA 406 encoders (SLCAN pty, socketcan or virtual bus)")
+    ec.add_argument("--rig", default="drill_rail", help="rig description from calibration/rigs (default drill_rail)")
+    ec.add_argument("--motion", default="drill", help="tool motion or tool name (default drill)")
+    ec.add_argument("--transport", choices=["slcan", "socketcan", "virtual"], default="slcan",
+                    help="slcan: a pty another process opens as can://slcan/<pty> (default)")
+    ec.add_argument("--channel", default="toolpuppet-rig", help="socketcan or virtual channel name")
+    ec.add_argument("--link", help="also make this symlink to the SLCAN pty")
+    ec.add_argument("--bitrate", type=int, help="bus bitrate (default: the rig file's)")
+    ec.add_argument("--mode", choices=["sync", "event"], help="SYNC-driven or event-driven PDOs (default: the rig file's)")
+    ec.add_argument("--rate", type=float, help="PDO rate, Hz")
+    ec.add_argument("--speed", type=float, default=1.0, help="motion playback speed")
+    ec.add_argument("--seconds", type=float, help="stop after this long")
+    ec.add_argument("--record", metavar="LOG", help="also log every frame (.asc or .log, python-can formats)")
+    ec.set_defaults(func=_cmd_emulate)
+    eo = em_sub.add_parser("oak", help="render what an OAK-D sees of a tagged tool and run the host tag chain")
+    eo.add_argument("--motion", default="rag", help="tool motion or tool name (default rag)")
+    eo.add_argument("--seconds", type=float, default=2.0, help="how long (default 2)")
+    eo.add_argument("--fps", type=float, default=30.0, help="camera frame rate (default 30)")
+    eo.add_argument("--seed", type=int, default=0)
+    eo.add_argument("--record", metavar="DIR", help="record the emulated session (detections) to DIR")
+    eo.add_argument("--record-frames", action="store_true", help="with --record: keep the mono and depth frames too")
+    eo.set_defaults(func=_cmd_emulate)
+
+    ca = sub.add_parser("calibrate", help="calibrate grips, IMU mounting, posture maps, CAN zero or camera extrinsics")
+    ca_sub = ca.add_subparsers(dest="what", required=True)
+    cg = ca_sub.add_parser("grip", help="grip point by pivoting the tool about the held grip, then its orientation")
+    cg.add_argument("--source", required=True, help="source URI tracking the tool")
+    cg.add_argument("--hand", choices=["left", "right"], help="which hand's grip (default: the profile's first)")
+    cg.add_argument("--grip", choices=["guided", "keep", "overhand", "underhand", "pistol", "two-handed"],
+                    help="grip orientation: from a guided pose, kept, or a named grip")
+    cg.add_argument("--seconds", type=float, default=8.0, help="how long to rock the tool (default 8)")
+    ci = ca_sub.add_parser("imu-mount", help="IMU-to-tool rotation from the tool held still in known orientations")
+    ci.add_argument("--source", required=True, help="serial://… source of the IMU")
+    ci.add_argument("--poses", default="flat,upright,side", help="poses to hold, in order (default flat,upright,side)")
+    ci.add_argument("--no-heading", action="store_true", help="do not store the heading (it resets at power-up)")
+    cp = ca_sub.add_parser("posture", help="fit the profile's posture map to example (blend → posture) pairs")
+    cp.add_argument("--from", dest="examples", required=True, help="EXAMPLES.toml with the example pairs")
+    cp.add_argument("--nodes", choices=["examples", "keep"], default="examples", help="table nodes: at the examples or kept")
+    cp.add_argument("--kernel", default="thin_plate", help="learned map kernel (default thin_plate)")
+    cp.add_argument("--smoothing", type=float, default=0.0, help="learned map ridge term (0 interpolates)")
+    for c in (cg, ci, cp):
+        c.add_argument("--tool", required=True, help="profile name from calibration/ or a profile file")
+        c.add_argument("--output", help="write the calibrated profile here (default: over the profile)")
+        c.add_argument("--force", action="store_true", help="write even when the fit is not good enough")
+    cz = ca_sub.add_parser("can-zero", help="record the rig encoders' current counts as its home pose")
+    cz.add_argument("--source", required=True, help="can://… source of the rig")
+    cz.add_argument("--rig", default="drill_rail", help="rig description (default drill_rail)")
+    cz.add_argument("--output", help="write the rig file here (default: over the rig file)")
+    cz.add_argument("--samples", type=int, default=20, help="readings to average (default 20)")
+    cz.add_argument("--dry-run", action="store_true", help="show the counts, write nothing")
+    cc = ca_sub.add_parser("camera", help="camera→world extrinsics from a world tag of known pose")
+    cc.add_argument("--source", default="oak://", help="oak:// source (default oak://; oak://?emulate=rag_wipe to try)")
+    cc.add_argument("--tag-id", type=int, default=0, help="the world tag's id (default 0)")
+    cc.add_argument("--tag-size", type=float, default=0.16, help="its printed size, m (default 0.16)")
+    cc.add_argument("--tag-position", type=float, nargs=3, default=(0.519, -0.70, 1.45), metavar=("X", "Y", "Z"),
+                    help="its centre in the world, m")
+    cc.add_argument("--seconds", type=float, default=3.0, help="how long to watch it (default 3)")
+    cc.add_argument("--name", default="oak", help="calibration name: calibration/camera_<name>.json")
+    cc.add_argument("--output", help="write here instead")
+    for c in (cg, ci, cp, cz, cc):
+        c.set_defaults(func=_cmd_calibrate)
 
     si = sub.add_parser("setup-imu", help="configure a serial IMU (rate, baud, quaternion output) and save")
     si.add_argument("port", help="serial device, e.g. /dev/ttyUSB0")

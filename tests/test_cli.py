@@ -20,7 +20,7 @@ def test_unknown_tool_and_motion_are_clear_errors(capsys):
 
 
 def test_live_runs_the_simulator_and_reports_status(capsys):
-    assert main(["live", "--source", "sim://bat_swing", "--tool", "bat", "--seconds", "1.2"]) == 0
+    assert main(["live", "--console", "--source", "sim://bat_swing", "--tool", "bat", "--seconds", "1.2"]) == 0
     out = capsys.readouterr().out
     assert "sim://bat_swing: connected" in out and "hand error" in out
 

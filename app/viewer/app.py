@@ -9,6 +9,7 @@ Esc / Q quit. Closing the window stops the driver thread (LiveLoop.close joins i
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 
@@ -147,7 +148,18 @@ def run_viewer(playlist, *, headless: bool = False, frames: int | None = None, s
                size=(1280, 720), screenshot: str | None = None, cycle_s: float | None = None,
                options: ViewOptions | None = None, samples: int | None = None, fps: float = 60.0,
                loop_kwargs: dict | None = None, hud: bool = True, out=print) -> int:
-    """Run until the window closes, `frames` are drawn or `seconds` pass; 0 on success."""
+    """Run until the window closes, `frames` are drawn or `seconds` pass; 0 on success.
+
+    Without a display (no DISPLAY or WAYLAND_DISPLAY, e.g. over ssh or on a server) the window
+    cannot open: the run goes headless instead, saying so, and keeps a screenshot of what it drew.
+    """
+    if not headless and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        screenshot = screenshot or "toolpuppet-view.png"
+        if frames is None and seconds is None:
+            seconds = 4.0
+        out(f"no display found (DISPLAY is not set): rendering offscreen instead, {seconds or frames} "
+            f"{'s' if seconds else 'frames'}, last frame to {screenshot}; set DISPLAY for the window")
+        headless = True
     if headless:
         return _run_headless(playlist, frames, seconds, size, screenshot, cycle_s, options, samples, fps, loop_kwargs, hud, out)
     from .window import run_window

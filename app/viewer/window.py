@@ -6,12 +6,14 @@ import time
 
 import numpy as np
 
+from toolpuppet.core.errors import ToolpuppetError
+
 from .app import ViewOptions, Viewer
 from .renderer import save_png
 
 
-class WindowError(RuntimeError):
-    pass
+class WindowError(ToolpuppetError):
+    """The window cannot open (no display, no OpenGL 3.3): the message says what to do."""
 
 
 def run_window(playlist, *, frames=None, seconds=None, size=(1280, 720), screenshot=None, cycle_s=None,
