@@ -445,11 +445,21 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
         d = dd if dd > g.dmin else g.dmin
     elif dd < g.dmin:
         return None
-    else:
+    elif dd > g.dmax - g.band:
         d = _soft_reach(S, dd, g.dmax, g.band)
+    else:
+        d = dd
     nx, ny, nz = wx / dd, wy / dd, wz / dd
-    q4, cq4, sq4, c, r = _arm_geometry(S, g, d)
-    basis = _basis(S, nx, ny, nz)
+    # _arm_geometry and _basis on floats, inlined
+    cq4 = (d * d - g.U2F2) * g.i2UF
+    cq4 = g.cq4min if cq4 < g.cq4min else (1.0 if cq4 > 1.0 else cq4)
+    q4 = math.acos(cq4)
+    sq4 = math.sqrt(max(1.0 - cq4 * cq4, 0.0))
+    c = (g.U2mF2 + d * d) / (2.0 * d)
+    r = math.sqrt(max(g.U * g.U - c * c, 0.0))
+    kb = (nx * _T0x + ny * _T0y + nz * _T0z) / max(1.0 + nx * _B0x + ny * _B0y + nz * _B0z, 1e-9)
+    ax_, ay_, az_ = _T0x - kb * (_B0x + nx), _T0y - kb * (_B0y + ny), _T0z - kb * (_B0z + nz)
+    basis = (ax_, ay_, az_, ny * az_ - nz * ay_, nz * ax_ - nx * az_, nx * ay_ - ny * ax_)
     if phi_pref is None:
         phi_pref = 0.0
     elif not isinstance(phi_pref, float):  # an elbow vector
@@ -464,6 +474,8 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
     atan2, sqrt, cos, sin = math.atan2, math.sqrt, math.cos, math.sin
     lo0, lo1, lo2, lo4, lo5, lo6 = lo[0], lo[1], lo[2], lo[4], lo[5], lo[6]
     hi0, hi1, hi2, hi4, hi5, hi6 = hi[0], hi[1], hi[2], hi[4], hi[5], hi[6]
+    m00, m01, m02, _, m04, m05, m06 = g.m0
+    im00, im01, im02, _, im04, im05, im06 = im0
 
     def attempt(phi, br=0):
         """(q, branch, barrier) at swivel phi on branch br (0: the preferred feasible one), or None."""
@@ -486,7 +498,10 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
         hyp = sqrt(ux * ux + uz * uz)
         q2 = atan2(-uy, hyp)
         q1 = atan2(ux, -uz)
-        c1, s1 = cos(q1), sin(q1)
+        if hyp > 0.0:  # (cos q1, sin q1)
+            c1, s1 = -uz / hyp, ux / hyp
+        else:
+            c1, s1 = cos(q1), sin(q1)
         xx = xxc + xxa * cp + xxb * sp
         xy = xyc + xya * cp + xyb * sp
         xz = xzc + xza * cp + xzb * sp
@@ -507,12 +522,30 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
         if br == 2:
             q1, q2, q3 = q1b, q2b, q3b
         b = 0.0
-        for j, v in ((0, q1), (1, q2), (2, q3), (4, q5), (5, q6), (6, q7)):
-            m = v - lo[j]
-            m2 = hi[j] - v
-            t = 1.0 - (m if m < m2 else m2) * im0[j]
-            if t > 0.0:
-                b += t * t
+        m = q1 - lo0 if q1 - lo0 < hi0 - q1 else hi0 - q1
+        if m < m00:
+            t = 1.0 - m * im00
+            b += t * t
+        m = q2 - lo1 if q2 - lo1 < hi1 - q2 else hi1 - q2
+        if m < m01:
+            t = 1.0 - m * im01
+            b += t * t
+        m = q3 - lo2 if q3 - lo2 < hi2 - q3 else hi2 - q3
+        if m < m02:
+            t = 1.0 - m * im02
+            b += t * t
+        m = q5 - lo4 if q5 - lo4 < hi4 - q5 else hi4 - q5
+        if m < m04:
+            t = 1.0 - m * im04
+            b += t * t
+        m = q6 - lo5 if q6 - lo5 < hi5 - q6 else hi5 - q6
+        if m < m05:
+            t = 1.0 - m * im05
+            b += t * t
+        m = q7 - lo6 if q7 - lo6 < hi6 - q7 else hi6 - q7
+        if m < m06:
+            t = 1.0 - m * im06
+            b += t * t
         return (q1, q2, q3, q4, q5, q6, q7), br, b
 
     def partial(phi, br, act):
