@@ -293,6 +293,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
+    if args.command in ("live", "demo", "calibrate"):
+        # Driver threads then get the interpreter within 0.5 ms of a frame arriving instead of
+        # Python's default 5 ms: the difference between p99 8.6 ms and 1.4 ms from a CAN frame to
+        # its sample (bench/bench_can.py --switch-interval-ms).
+        sys.setswitchinterval(0.0005)
     try:
         return func(args)
     except ToolpuppetError as e:
