@@ -318,9 +318,13 @@ class _Geom:
 
 
 _GEOM_CACHE: dict = {}
+_GEOM_LAST: list = [None]  # the last chain's constants (one-target calls come in runs)
 
 
 def _geom(chain: ArmChain, soft_reach: float) -> _Geom:
+    last = _GEOM_LAST[0]
+    if last is not None and last.chain is chain and last.soft_reach == soft_reach:
+        return last
     key = (id(chain), soft_reach)
     g = _GEOM_CACHE.get(key)
     if g is None or g.chain is not chain:
@@ -329,6 +333,8 @@ def _geom(chain: ArmChain, soft_reach: float) -> _Geom:
         if len(_GEOM_CACHE) > 64:
             _GEOM_CACHE.clear()
         _GEOM_CACHE[key] = g
+    g.soft_reach = soft_reach
+    _GEOM_LAST[0] = g
     return g
 
 
@@ -1290,13 +1296,16 @@ def solve_arm_ik(
             pref_branch = 1
             phi = None
             if q_seed is not None:
-                qv = np.asarray(q_seed, dtype=float).ravel()
-                q1s, q2s = qv[:2].tolist()
+                if type(q_seed) is np.ndarray:
+                    q1s, q2s = float(q_seed.item(0)), float(q_seed.item(1))
+                else:
+                    q1s, q2s = np.asarray(q_seed, dtype=float).ravel()[:2].tolist()
                 c2 = math.cos(q2s)
                 pref_branch = 1 if c2 >= 0.0 else 2
                 phi = (math.sin(q1s) * c2, -math.sin(q2s), -math.cos(q1s) * c2)
             if swivel_seed is not None:
-                phi = float(np.asarray(swivel_seed, dtype=float).ravel()[0])
+                phi = float(swivel_seed.item(0) if type(swivel_seed) is np.ndarray else
+                            np.asarray(swivel_seed, dtype=float).ravel()[0])
             out = _scalar_try(g, p, rt, phi, pref_branch, tol_pos, tol_rot, q_seed is not None or swivel_seed is not None)
             if out is not None:
                 q, phi, pe, re = out
