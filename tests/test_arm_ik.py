@@ -302,3 +302,74 @@ def test_natural_elbow_hint_continuous_and_perpendicular():
     assert np.allclose(left, h * [1, -1, 1])
     a, b = swivel_basis(n)
     assert np.allclose(np.cross(n, a), b)
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_single_and_batched_agree_beyond_reach(side):
+    """The one-target float path (tip at reach on the line, ring search, straight-arm fallback) gives
+    the batched answer, just beyond reach and far beyond it."""
+    chain = arm_chain(side)
+    rng = np.random.default_rng(11)
+    d = rng.normal(size=(60, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    r = np.array([axis_rotation(v / np.linalg.norm(v), np.linalg.norm(v)) for v in rng.normal(0, 1, (60, 3))])
+    for scale in (1.01, 1.5, 10.0):
+        p = d * scale * chain.reach
+        batch = solve_arm_ik(chain, p, r)
+        assert _in_limits(chain, batch.q) and not batch.reachable.any()
+        for i in range(len(p)):
+            one = solve_arm_ik(chain, p[i : i + 1], r[i : i + 1])
+            assert np.allclose(one.q, batch.q[i : i + 1], atol=1e-9), (scale, i)
+            assert np.allclose(one.pos_err, batch.pos_err[i], atol=1e-9) and not one.reachable[0]
+
+
+def test_unreachable_straight_arm_roll_is_best():
+    """Tips beyond reach: the straight arm's roll (q3 + q5) is the best the limits allow."""
+    rng = np.random.default_rng(12)
+    d = rng.normal(size=(80, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    r = np.array([axis_rotation(v / np.linalg.norm(v), np.linalg.norm(v)) for v in rng.normal(0, 1.5, (80, 3))])
+    res = solve_arm_ik(RIGHT, d * 1.5 * RIGHT.reach, r)
+    assert _in_limits(RIGHT, res.q)
+    for k in np.flatnonzero(res.q[:, 3] < 1e-6):  # straight arms
+        for j in (2, 4):
+            for dq in np.radians([-5.0, -1.0, 1.0, 5.0]):
+                q = res.q[k].copy()
+                q[j] = np.clip(q[j] + dq, RIGHT.lower[j], RIGHT.upper[j])
+                tr = np.trace(r[k].T @ arm_fk(RIGHT, q).tip_rot[0])
+                assert math.acos(np.clip(0.5 * (tr - 1), -1, 1)) >= res.rot_err[k] - 1e-9
+
+
+def test_blocks_of_a_long_batch_match_one_block(monkeypatch):
+    """Long batches are solved in blocks; the answer is the one-block answer (targets independent)."""
+    from toolpuppet.core import arm_ik
+
+    rng = np.random.default_rng(13)
+    q = rng.uniform(RIGHT.lower, RIGHT.upper, (350, 7))
+    fk = arm_fk(RIGHT, q)
+    p, r = fk.points[:, 3], fk.tip_rot
+    p[::50] *= 1.6  # some beyond reach
+    whole = solve_arm_ik(RIGHT, p, r, q_seed=q)
+    monkeypatch.setattr(arm_ik, "_CHUNK", 100)
+    blocks = solve_arm_ik(RIGHT, p, r, q_seed=q)
+    for f in ("q", "swivel", "pos_err", "rot_err", "reachable", "within_limits", "iterations"):
+        assert np.allclose(getattr(blocks, f), getattr(whole, f), atol=1e-12), f
+
+
+def test_fast_joint_rows_match_exact():
+    """The ring search's joint angles (arctan of ratios, half-angle q1) equal atan2's wherever the
+    limits can be met, and lie outside the limits (+-90 deg) elsewhere."""
+    from toolpuppet.core import arm_ik
+
+    rng = np.random.default_rng(14)
+    V = rng.normal(size=(11, 3000, 5))
+    V[0, :20] = 0.0  # u_x = 0 with u_z > 0 (q1 = pi)
+    V[2, :20] = np.abs(V[2, :20])
+    fast, exact = arm_ik._joint_rows(V), arm_ik._joint_rows(V, exact=True)
+    wrap = np.angle(np.exp(1j * (fast - exact)))
+    for row in (0, 1, 3, 4, 7):  # q1, q2, q1b, q2b, q6: all angles
+        assert np.abs(wrap[row]).max() < 1e-11
+    for row in (2, 5, 6, 8):  # q3, q3b, q5, q7: exact inside +-90 deg, pushed out beyond
+        inside = np.abs(exact[row]) < 0.5 * np.pi
+        assert np.abs(fast[row] - exact[row])[inside].max() < 1e-12
+        assert np.all(np.abs(fast[row][~inside]) > 0.5 * np.pi)
