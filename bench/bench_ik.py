@@ -13,7 +13,8 @@ Pinocchio's loop is the tuned one of IK_ANCHORS.md: DT = 1, damping 1e-6, <= 100
 clipped to the URDF limits each step, error log6(oMf^-1 oMdes) in the tip's LOCAL frame with the
 LOCAL frame Jacobian mapped through Jlog6, on the URDF exported from our chain.
 
-Run: .venv/bin/python bench/bench_ik.py   (prints figures; not a test). Timings are per solve, one
+Run: .venv/bin/python bench/bench_ik.py [--before REV --repeats 2]   (prints figures; not a test).
+With --before the solver of that git revision runs in the same process, interleaved. Timings are per solve, one
 target at a time (N = 1), medians and p99 in microseconds; the machine is noisy, quote ratios.
 """
 
@@ -133,7 +134,7 @@ def _stats(ts):
     return float(np.median(ts)), float(np.percentile(ts, 99))
 
 
-def _bench_ours(chain, pc, rc, pw, rw, qw, pu, ru):
+def _bench_ours(chain, pc, rc, pw, rw, qw, pu, ru, solve_arm_ik=solve_arm_ik):
     out = {}
     # cold: no seed at all
     qs, ts = [], []
@@ -211,7 +212,7 @@ def _bench_pin(chain, pc, rc, pw, rw, qw, pu, ru):
     return out
 
 
-def _bench_batched(chain, pc, rc, pw, rw, warm_q):
+def _bench_batched(chain, pc, rc, pw, rw, warm_q, solve_arm_ik=solve_arm_ik):
     out = {}
     p36, r36 = cold_targets(chain, 3600, 1)  # the animator's batch size (one minute at 60 Hz)
     solve_arm_ik(chain, p36, r36)
@@ -239,18 +240,55 @@ def _bench_batched(chain, pc, rc, pw, rw, warm_q):
     return out
 
 
+def load_solver(rev: str):
+    """solve_arm_ik of core/arm_ik.py at git revision `rev` (for a same-run before/after)."""
+    import importlib.util
+    import pathlib
+    import subprocess
+    import tempfile
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    text = subprocess.run(["git", "show", f"{rev}:core/arm_ik.py"], cwd=root, check=True, capture_output=True,
+                          text=True).stdout
+    path = pathlib.Path(tempfile.mkdtemp()) / "arm_ik_before.py"
+    path.write_text(text)
+    spec = importlib.util.spec_from_file_location("toolpuppet.core._arm_ik_before", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.solve_arm_ik
+
+
+def _best(a: dict, b: dict) -> dict:
+    """Per figure, the better of two repeats (times: lower; rates: higher; the rest: the latest)."""
+    out = dict(b)
+    for k, v in a.items():
+        if k.endswith("_us"):
+            out[k] = min(v, b[k])
+        elif k.endswith("_per_s"):
+            out[k] = max(v, b[k])
+    return out
+
+
 def run_ik_bench(n_cold: int = 1000, n_warm: int = 1000, n_unreach: int = 100, seed: int = 0,
-                 with_pinocchio: bool = True) -> dict:
-    """Run the protocol; returns a dict of figures (ours_*, pin_*, ratios, batched_*)."""
+                 with_pinocchio: bool = True, before: str | None = None, repeats: int = 1) -> dict:
+    """Run the protocol; returns a dict of figures (ours_*, pin_*, ratios, batched_*). With `before`
+    (a git revision) that revision's solver runs too, interleaved with ours (before_* figures),
+    `repeats` times each with the better figure of the repeats kept: the machine is noisy."""
     chain = arm_chain("right", 0.30, 0.27, 0.08)
     pc, rc = cold_targets(chain, n_cold, seed)
     pw, rw, qw = walk_targets(chain, n_warm, seed)
     pu, ru = unreachable_targets(chain, n_unreach, seed)
-    solve_arm_ik(chain, pc[:1], rc[:1])  # warm caches
-    ours = _bench_ours(chain, pc, rc, pw, rw, qw, pu, ru)
-    warm_q = ours.pop("_warm_q")
-    figures = {f"ours_{k}": v for k, v in ours.items()}
-    figures.update(_bench_batched(chain, pc, rc, pw, rw, warm_q))
+    solvers = [("ours", solve_arm_ik)] + ([("before", load_solver(before))] if before else [])
+    figures: dict = {}
+    for _ in range(max(repeats, 1)):
+        for tag, solver in solvers:
+            solver(chain, pc[:1], rc[:1])  # warm caches
+            res = _bench_ours(chain, pc, rc, pw, rw, qw, pu, ru, solver)
+            warm_q = res.pop("_warm_q")
+            res.update(_bench_batched(chain, pc, rc, pw, rw, warm_q, solver))
+            f = {(k if (tag == "ours" and k.startswith("batched_")) else f"{tag}_{k}"): v for k, v in res.items()}
+            seen = all(k in figures for k in f)
+            figures.update(_best({k: figures[k] for k in f}, f) if seen else f)
     figures["pinocchio"] = "skipped"
     if with_pinocchio:
         try:
@@ -262,21 +300,18 @@ def run_ik_bench(n_cold: int = 1000, n_warm: int = 1000, n_unreach: int = 100, s
             figures["pinocchio"] = f"pinocchio {pinocchio.__version__}"
             figures.update({f"pin_{k}": v for k, v in pin.items()})
             for k in ("cold", "warm", "unreach"):
-                figures[f"ratio_{k}_pin_over_ours"] = pin[f"{k}_us"] / ours[f"{k}_us"]
+                figures[f"ratio_{k}_pin_over_ours"] = pin[f"{k}_us"] / figures[f"ours_{k}_us"]
     return figures
 
 
-# Figures of the solver before the joint-limit-margin swivel cost (commit cc16b5a, this machine, same
-# run conditions: 2 noisy cores, Pinocchio 4.1 in the same run), for the before/after table.
-BEFORE = {"ours_cold_us": 1001.3, "ours_cold_p99_us": 1095.8, "ours_cold_success": 1.0,
-          "ours_warm_us": 46.3, "ours_warm_p99_us": 180.4, "ours_warm_success": 1.0,
-          "ours_unreach_us": 1945.6, "ours_unreach_p99_us": 80752.4, "ours_warm_max_swivel_step_deg": 10.5,
-          "batched_cold_targets_per_s": 33400.0, "pin_cold_us": 2240.1, "pin_warm_us": 203.7,
-          "pin_unreach_us": 7953.0, "motion_flips": 3}
-
-
 def main() -> None:
-    f = run_ik_bench()
+    import argparse
+
+    ap = argparse.ArgumentParser(description="arm IK benchmark: ours vs Pinocchio (and a git revision)")
+    ap.add_argument("--before", metavar="REV", help="also run core/arm_ik.py of this git revision, same run")
+    ap.add_argument("--repeats", type=int, default=1, help="runs of each solver (interleaved), best kept")
+    args = ap.parse_args()
+    f = run_ik_bench(before=args.before, repeats=args.repeats)
     print("arm IK benchmark (chain 0.30/0.27/0.08 m, N=1 per solve, us per solve)")
     print(f"  pinocchio: {f['pinocchio']}")
     rows = [("cold", "cold"), ("warm", "warm"), ("unreach", "unreachable")]
@@ -299,15 +334,19 @@ def main() -> None:
           f"seeded {f['batched_warm_targets_per_s']:,.0f} targets/s ({f['batched_warm_success']:.1%} success)")
     print(f"  batched N=3600: cold {f['batched_cold3600_targets_per_s']:,.0f} targets/s "
           f"({f['batched_cold3600_success']:.1%} success)")
-    print("  before (commit cc16b5a) -> now, medians us [p99]; pin = Pinocchio in the same run:")
-    b = BEFORE
-    for k in ("cold", "warm", "unreach"):
-        print(f"    {k:8s} ours {b['ours_' + k + '_us']:8.1f} [{b['ours_' + k + '_p99_us']:8.1f}] -> "
-              f"{f['ours_' + k + '_us']:8.1f} [{f['ours_' + k + '_p99_us']:8.1f}]   pin {b['pin_' + k + '_us']:8.1f} -> "
-              f"{f.get('pin_' + k + '_us', float('nan')):8.1f}")
-    print(f"    batched cold N=1000 {b['batched_cold_targets_per_s']:,.0f} -> {f['batched_cold_targets_per_s']:,.0f} targets/s; "
-          f"warm walk largest swivel step {b['ours_warm_max_swivel_step_deg']:.1f} -> {f['ours_warm_max_swivel_step_deg']:.1f} deg; "
-          f"tool-motion frames with max |dq| > 15 deg: {b['motion_flips']} -> 0 (see tests/ and the report)")
+    if args.before:
+        print(f"  before ({args.before}, same run, interleaved, best of {args.repeats}) -> now, medians us [p99]:")
+        for k in ("cold", "warm", "unreach"):
+            print(f"    {k:8s} {f['before_' + k + '_us']:8.1f} [{f['before_' + k + '_p99_us']:9.1f}] -> "
+                  f"{f['ours_' + k + '_us']:8.1f} [{f['ours_' + k + '_p99_us']:9.1f}]   x{f['before_' + k + '_us'] / f['ours_' + k + '_us']:.1f}")
+        for k, label in (("batched_cold3600_targets_per_s", "batched cold N=3600"),
+                         ("batched_cold_targets_per_s", "batched cold N=1000"),
+                         ("batched_warm_targets_per_s", "batched seeded N=1000")):
+            print(f"    {label:22s} {f['before_' + k]:9,.0f} -> {f[k]:9,.0f} targets/s   x{f[k] / f['before_' + k]:.1f}")
+        print(f"    success before: cold {f['before_cold_success']:.1%}, warm {f['before_warm_success']:.1%}, "
+              f"N=3600 {f['before_batched_cold3600_success']:.1%}; unreachable error median "
+              f"{f['before_unreach_pos_err_mm_median']:.1f} mm; warm largest swivel step "
+              f"{f['before_warm_max_swivel_step_deg']:.1f} deg")
 
 
 if __name__ == "__main__":
