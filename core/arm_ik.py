@@ -268,6 +268,34 @@ def _fk_components(xp, g, q1, q2, q3, q4, q5, q6, q7):
     return (wx - H * hzx, wy - H * hzy, wz - H * hzz), (hxx, hxy, hxz, hyx, hyy, hyz, hzx, hzy, hzz)
 
 
+def _pose_error_s(g, q, p, rt):
+    """`_fk_components` + `_pose_error` for one arm on floats (math functions bound locally)."""
+    cos, sin = math.cos, math.sin
+    q1, q2, q3, q4, q5, q6, q7 = q
+    c1, s1, c2, s2, c3, s3, c4, s4 = cos(q1), sin(q1), cos(q2), sin(q2), cos(q3), sin(q3), cos(q4), sin(q4)
+    yx, yz = s1 * s2, -c1 * s2
+    zx, zy, zz = -s1 * c2, s2, c1 * c2
+    sxx, sxy, sxz = c3 * c1 + s3 * yx, s3 * c2, c3 * s1 + s3 * yz
+    syx, syy, syz = -s3 * c1 + c3 * yx, c3 * c2, -s3 * s1 + c3 * yz
+    exx, exy, exz = c4 * sxx + s4 * zx, c4 * sxy + s4 * zy, c4 * sxz + s4 * zz
+    ezx, ezy, ezz = -s4 * sxx + c4 * zx, -s4 * sxy + c4 * zy, -s4 * sxz + c4 * zz
+    U, F, H = g.U, g.F, g.H
+    c5, s5, c6, s6, c7, s7 = cos(q5), sin(q5), cos(q6), sin(q6), cos(q7), sin(q7)
+    ax_, ay_, az_ = c5 * exx + s5 * syx, c5 * exy + s5 * syy, c5 * exz + s5 * syz
+    bx_, by_, bz_ = -s5 * exx + c5 * syx, -s5 * exy + c5 * syy, -s5 * exz + c5 * syz
+    hyx, hyy, hyz = c6 * bx_ + s6 * ezx, c6 * by_ + s6 * ezy, c6 * bz_ + s6 * ezz
+    zpx, zpy, zpz = -s6 * bx_ + c6 * ezx, -s6 * by_ + c6 * ezy, -s6 * bz_ + c6 * ezz
+    hxx, hxy, hxz = c7 * ax_ + s7 * zpx, c7 * ay_ + s7 * zpy, c7 * az_ + s7 * zpz
+    hzx, hzy, hzz = -s7 * ax_ + c7 * zpx, -s7 * ay_ + c7 * zpy, -s7 * az_ + c7 * zpz
+    dx = -U * zx - F * ezx - H * hzx - p[0]
+    dy = -U * zy - F * ezy - H * hzy - p[1]
+    dz = -U * zz - F * ezz - H * hzz - p[2]
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rt
+    tr = (hxx * r00 + hxy * r10 + hxz * r20) + (hyx * r01 + hyy * r11 + hyz * r21) + (hzx * r02 + hzy * r12 + hzz * r22)
+    ce = 0.5 * (tr - 1.0)
+    return math.sqrt(dx * dx + dy * dy + dz * dz), math.acos(1.0 if ce > 1.0 else (-1.0 if ce < -1.0 else ce))
+
+
 def _pose_error(xp, tip, cols, p, rt):
     """Position error |tip - p| and rotation angle of R_t^T R (from the trace)."""
     dx, dy, dz = tip[0] - p[0], tip[1] - p[1], tip[2] - p[2]
@@ -624,11 +652,10 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
                 q = _straight_arm_s(g, p0, rt0)
             else:
                 return None
-        tip, cols = _fk_components(S, g, *q)
         if far:
-            pe, re = _pose_error(S, tip, cols, p0, rt0)
+            pe, re = _pose_error_s(g, q, p0, rt0)
         else:
-            pe, re = _pose_error(S, tip, cols, p, rt)
+            pe, re = _pose_error_s(g, q, p, rt)
             if not (pe < tol_pos and re < tol_rot):
                 return None
         if phi > _PI:
@@ -699,8 +726,7 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
                 step *= 0.5
             if not moved or abs(step) < 1e-4:
                 break
-    tip, cols = _fk_components(S, g, *q)
-    pe, re = _pose_error(S, tip, cols, p, rt)
+    pe, re = _pose_error_s(g, q, p, rt)
     if not (pe < tol_pos and re < tol_rot):
         return None
     if phi > _PI:
