@@ -556,31 +556,38 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
         if br == 2:
             q1, q2, q3 = q1b, q2b, q3b
         b = 0.0
+        act = 0
         m = q1 - lo0 if q1 - lo0 < hi0 - q1 else hi0 - q1
         if m < m00:
             t = 1.0 - m * im00
             b += t * t
+            act |= 1
         m = q2 - lo1 if q2 - lo1 < hi1 - q2 else hi1 - q2
         if m < m01:
             t = 1.0 - m * im01
             b += t * t
+            act |= 2
         m = q3 - lo2 if q3 - lo2 < hi2 - q3 else hi2 - q3
         if m < m02:
             t = 1.0 - m * im02
             b += t * t
+            act |= 4
         m = q5 - lo4 if q5 - lo4 < hi4 - q5 else hi4 - q5
         if m < m04:
             t = 1.0 - m * im04
             b += t * t
+            act |= 8
         m = q6 - lo5 if q6 - lo5 < hi5 - q6 else hi5 - q6
         if m < m05:
             t = 1.0 - m * im05
             b += t * t
+            act |= 16
         m = q7 - lo6 if q7 - lo6 < hi6 - q7 else hi6 - q7
         if m < m06:
             t = 1.0 - m * im06
             b += t * t
-        return (q1, q2, q3, q4, q5, q6, q7), br, b
+            act |= 32
+        return (q1, q2, q3, q4, q5, q6, q7), br, b, act
 
     def partial(phi, br, act):
         """Barrier sum over the joints `act` at swivel phi on branch br (inf where one is outside)."""
@@ -686,7 +693,7 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
                 prev_off[1.0 if off >= 0.0 else -1.0] = off
             if first is None:
                 return None
-        q, br, b0 = first
+        q, br, b0, act_mask = first
         wm = g.w_margin
 
         def cost(ph, b):
@@ -701,7 +708,7 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
             # finite differences of J on the joints with a barrier term only (the others are >= m0
             # from their limits: their terms stay 0 and they stay feasible over +-h, bar fast spins
             # near q2 = +-90 deg, which the line search below still checks on the full solution)
-            act = _active(g, q)
+            act = _ACT_JOINTS[act_mask]
             jm = cost(phi - h, partial(phi - h, br, act))
             jp = cost(phi + h, partial(phi + h, br, act))
             if jm == math.inf and jp == math.inf:
@@ -721,7 +728,7 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
                 if at is not None:
                     jt = cost(phi + step, at[2])
                     if jt < j0:
-                        phi, q, b0, j0, moved = phi + step, at[0], at[2], jt, True
+                        phi, q, b0, act_mask, j0, moved = phi + step, at[0], at[2], at[3], jt, True
                         break
                 step *= 0.5
             if not moved or abs(step) < 1e-4:
@@ -736,10 +743,8 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
     return q, phi, pe, re
 
 
-def _active(g, q):
-    """Joints (not the elbow) closer than m0 to a limit."""
-    lo, hi, m0 = g.lo, g.hi, g.m0
-    return [j for j in (0, 1, 2, 4, 5, 6) if q[j] - lo[j] < m0[j] or hi[j] - q[j] < m0[j]]
+_ACT_JOINTS = tuple(tuple(j for bit, j in zip((1, 2, 4, 8, 16, 32), (0, 1, 2, 4, 5, 6)) if mask & bit)
+                    for mask in range(64))  # joints of a bit mask of the barrier-active ones
 
 
 def _eval_scalar(g, k, co, so):
