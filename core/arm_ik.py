@@ -24,12 +24,20 @@ the nearest reachable one). phi = 0 is the natural elbow (`natural_elbow_hint`):
 front or at the side, rotating smoothly to down-and-back as the hand comes low in front or crosses
 the body, and forward-outward overhead.
 
-The solver picks, among the swivels whose seven joints all lie inside the limits, the one closest
-to the preferred swivel (warm: the previous swivel or the seed's elbow; cold: the elbow hint),
-trying the preferred swivel alone first (fast path), then a vector of candidate swivels at once.
-Where no swivel is feasible it takes the least-violating clipped solution and refines it with the
-Jacobian SR-inverse loop (Nakamura & Hanafusa 1986), limit-clipped each step, damping
-lam = lam0 (1 - w / w0)^2 below manipulability w0, with a null-space pull toward the seed.
+Every swivel quantity is C + A cos phi + B sin phi with per-target coefficients (u, x_s and the five
+entries of (R_s R4)^T R_t the wrist angles need), so a candidate set of swivels costs one small matrix
+product [C A B] [1; cos o; sin o] and the arctangents. The solver picks, among the swivels whose
+seven joints all lie inside the limits, the one of least cost J = wrap(phi - phi_pref)^2 +
+w sum_j (1 - m_j / m0)_+^2 (m_j the margin of joint j to its nearer limit) plus a small branch
+penalty: the preferred swivel alone first (warm: the previous swivel or the seed's elbow; cold: the
+elbow hint), accepted when it has full margins; then the 5 deg grid of offsets, evaluated in rings of
+growing |offset| -- a target stops after the ring where its best J is below every later ring's
+offset^2, so the pick is the whole grid's -- refined by one parabolic step; then a 0.5 deg grid.
+Warm one-target solves instead descend J from the preferred swivel (finite differences on the joints
+within m0 of a limit, a bounded Newton step, a line search on the full solution). Where no swivel is
+feasible the least-violating clipped solution is refined with the Jacobian SR-inverse loop
+(Nakamura & Hanafusa 1986), limit-clipped each step, damping lam = lam0 (1 - w / w0)^2 below
+manipulability w0, with a null-space pull toward the seed.
 
 Reach: the wrist distance is softly clamped in the last 1 % of the reach with a sharp knee
 d' = k + s t / (1 + t^8)^(1/8) (t = (d - k) / s), so it deviates by at most 0.47 mm at full reach
@@ -38,10 +46,15 @@ Targets whose wrist centre lies beyond reach are solved position first: the wris
 sphere of radius `hand` about the target to the reachable radius (tip exactly on target, hand turned
 as little as needed), or, when the tip itself is out of reach, the straight arm points along the
 shoulder -> target line with the tip at full reach and the hand rolled as close to the target
-orientation as that allows. Such targets are flagged reachable=False; nothing returns NaN.
+orientation as that allows: that turned target is solved like any other, and when no swivel meets
+it, the straight arm (q4 = q6 = q7 = 0) along the line is taken in closed form, its roll q3 + q5 the
+maximiser of trace(R_t^T R0 Rz(rho)) within the limits (`_straight_arm`): no iterative loop. Such
+targets are flagged reachable=False; nothing returns NaN.
 
-The hot path for one target (N = 1) runs on Python floats (the same formula code as the batched
-numpy path, on a float namespace): numpy's per-call overhead (~1 us) would dominate a 6x7 problem.
+One target (N = 1) is solved on Python floats -- the same choices as the batched path (first stage,
+ring search, straight arm), agreeing with it to rounding -- since numpy's per-call overhead (~1 us)
+would dominate a 6x7 problem; it falls back to the batched path only where the grid has no feasible
+swivel. Long batches are solved in blocks of `_CHUNK` targets so the search arrays stay in cache.
 """
 
 from __future__ import annotations
@@ -175,67 +188,6 @@ def _arm_geometry(xp, g, d):
     c = (g.U2mF2 + d * d) / (2.0 * d)
     r = xp.sqrt(xp.maximum(U * U - c * c, 0.0))
     return q4, cq4, sq4, c, r
-
-
-def _swivel_solutions(xp, g, n, basis, c, r, cq4, sq4, rt, phi):
-    """Joint angles at swivel phi for both shoulder branches (the wrist is common to both).
-
-    Returns q1, q2, q3 (branch 1), q1b, q2b, q3b (branch 2), q5, q6, q7."""
-    nx, ny, nz = n
-    ax, ay, az, bx, by, bz = basis
-    cp = xp.cos(phi)
-    sp = xp.sin(phi)
-    mx = cp * ax + sp * bx
-    my = cp * ay + sp * by
-    mz = cp * az + sp * bz
-    iU = g.iU
-    ux = (c * nx + r * mx) * iU
-    uy = (c * ny + r * my) * iU
-    uz = (c * nz + r * mz) * iU
-    xx = (r * nx - c * mx) * iU
-    xy = (r * ny - c * my) * iU
-    xz = (r * nz - c * mz) * iU
-    # y_s = z_s x x_s = x_s x u
-    yx = xy * uz - xz * uy
-    yy = xz * ux - xx * uz
-    yz = xx * uy - xy * ux
-    # shoulder, branch 1 (cos q2 >= 0)
-    hyp = xp.sqrt(ux * ux + uz * uz)
-    q2 = xp.atan2(-uy, hyp)
-    q1 = xp.atan2(ux, -uz)
-    c1 = xp.cos(q1)
-    s1 = xp.sin(q1)
-    s2 = -uy
-    q3 = xp.atan2(xx * s1 * s2 + xy * hyp - xz * c1 * s2, xx * c1 + xz * s1)
-    # branch 2: (q1 + pi, pi - q2, q3 + pi), wrapped
-    q1b = xp.where(q1 > 0.0, q1 - _PI, q1 + _PI)
-    q2b = _PI - q2
-    q3b = xp.where(q3 > 0.0, q3 - _PI, q3 + _PI)
-    # elbow frame E = R_s R4: E_x = c4 x_s - s4 u, E_y = y_s, E_z = -s4 x_s - c4 u
-    ex = cq4 * xx - sq4 * ux
-    ey = cq4 * xy - sq4 * uy
-    ez = cq4 * xz - sq4 * uz
-    zx = -sq4 * xx - cq4 * ux
-    zy = -sq4 * xy - cq4 * uy
-    zz = -sq4 * xz - cq4 * uz
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rt
-    m01 = ex * r01 + ey * r11 + ez * r21
-    m11 = yx * r01 + yy * r11 + yz * r21
-    m21 = zx * r01 + zy * r11 + zz * r21
-    m20 = zx * r00 + zy * r10 + zz * r20
-    m22 = zx * r02 + zy * r12 + zz * r22
-    q6 = xp.atan2(m21, xp.sqrt(m20 * m20 + m22 * m22))
-    q5 = xp.atan2(-m01, m11)
-    q7 = xp.atan2(m20, m22)
-    return q1, q2, q3, q1b, q2b, q3b, q5, q6, q7
-
-
-def _violation(lo, hi, pairs):
-    """Sum over joints of the distance outside [lo_j, hi_j] (numpy); pairs = ((j, q_j), ...)."""
-    v = 0.0
-    for j, qj in pairs:
-        v = v + np.maximum(lo[j] - qj, 0.0) + np.maximum(qj - hi[j], 0.0)
-    return v
 
 
 def _fk_components(xp, g, q1, q2, q3, q4, q5, q6, q7):
@@ -400,8 +352,8 @@ def natural_elbow_hint(chain: ArmChain, wrist_pos: np.ndarray) -> np.ndarray:
 
 
 def _scalar_coeffs(g, n, basis, c, r, cq4, sq4, rt):
-    """Per-target coefficients of the swivel solution on floats: every quantity _swivel_solutions
-    forms is C + A cos(phi) + B sin(phi) (m = cos a + sin b; u, x linear in m; y_s = n x m =
+    """Per-target coefficients of the swivel solution on floats: every quantity of the swivel
+    solution is C + A cos(phi) + B sin(phi) (m = cos a + sin b; u, x linear in m; y_s = n x m =
     cos b - sin a; the wrist products are dot products of those with columns of R_t). Returns 11
     triples (C, A, B): u (3), x (3), m01, m11, m21, m20, m22."""
     nx, ny, nz = n
