@@ -25,7 +25,7 @@ from .blend_params import blend_parameters, blend_points
 from .legs import LegSolver
 from .profile import ToolProfile
 from .rotations import axis_rotation, matrix_to_quat, quat_to_matrix
-from .skeleton import Skeleton, forward_kinematics
+from .skeleton import Skeleton, chain_levels, forward_kinematics
 
 SIDE_PREFIX = {"left": "l_", "right": "r_"}
 
@@ -129,6 +129,8 @@ class Animator:
         self.ik_weight_halflife = ik_weight_halflife
         self.tol_pos, self.tol_rot = tol_pos, tol_rot
         self.swivel_step, self.swivel_return_halflife = swivel_step, swivel_return_halflife
+        self.warm_window = 120
+        self._shoulder_levels = chain_levels(skel, ["l_shoulder", "r_shoulder"])
         self._arm_idx = {s: skel.indices([p + "shoulder", p + "elbow", p + "wrist"]) for s, p in SIDE_PREFIX.items()}
         self._clav_idx = {s: skel.index(p + "clavicle") for s, p in SIDE_PREFIX.items()}
         self._hand_idx = skel.indices([SIDE_PREFIX[s] + "hand" for s in profile.hands])
@@ -197,7 +199,7 @@ class Animator:
         local = quat_to_matrix(quats)
         root = self.legs.plant(self.rest_pelvis + root_off, local, np.broadcast_to(prof.ankles, (n, 2, 3)),
                                np.broadcast_to(self.foot_rot, (n, 2, 3, 3)))
-        pos, rot = forward_kinematics(skel, root, local)
+        pos, rot = forward_kinematics(skel, root, local, self._shoulder_levels if n > 32 else None)
 
         # S106: arm IK from the trunk-placed shoulders, in each clavicle's frame; then the rest.
         pose = BodyPose(skel, pos, rot, local, tool_pos, tool_quat, contact, valid, blend, posture)
@@ -248,35 +250,55 @@ class Animator:
 
         Every frame is first solved cold (batched). Walking forward, a frame keeps its cold answer
         when that continues the previous frame's (same shoulder branch, swivel within
-        `swivel_step`); otherwise it is re-solved warm, preferring the previous swivel eased toward
-        the natural elbow (swivel 0) with half-life `swivel_return_halflife`. So elbows never flip
-        between neighbouring frames, yet return to the natural elbow when the hand allows.
+        `swivel_step`). Where it would not — the elbow would jump to another feasible swivel —
+        the frames ahead are solved in one batch seeded with the previous swivel, eased toward the
+        natural elbow (swivel 0) with half-life `swivel_return_halflife`, and kept while they
+        continue; a frame neither answer continues is solved warm on its own. So elbows never
+        flip between neighbouring frames, yet return to the natural elbow when the hand allows.
+        One frame (live) is always solved warm from the previous one.
         """
         tol = dict(tol_pos=self.tol_pos, tol_rot=self.tol_rot)
         prev_q, prev_s = self._q_prev.get(side), self._swivel_prev.get(side)
         n = p_local.shape[0]
+        keep = np.exp(-np.log(2.0) * dt / self.swivel_return_halflife)
         if n == 1 and prev_q is not None:
             res = solve_arm_ik(chain, p_local, r_local, q_seed=prev_q[None],
-                               swivel_seed=np.array([prev_s * np.exp(-np.log(2.0) * dt[0] / self.swivel_return_halflife)]), **tol)
+                               swivel_seed=np.array([prev_s * keep[0]]), **tol)
             q, swivel, reachable = res.q, res.swivel, res.reachable
         else:
-            res = solve_arm_ik(chain, p_local, r_local, **tol)
-            q, swivel, reachable = res.q.copy(), res.swivel.copy(), res.reachable.copy()
-            keep = np.exp(-np.log(2.0) * dt / self.swivel_return_halflife).tolist()
-            cos_q2 = np.cos(q[:, 1]).tolist()
-            sw = swivel.tolist()
-            for i in range(n):
-                if prev_q is not None:
-                    pref = prev_s * keep[i]
-                    same_branch = cos_q2[i] * np.cos(prev_q[1]) > 0.0
-                    if not (same_branch and abs(_wrap(sw[i] - pref)) < self.swivel_step):
-                        r = solve_arm_ik(chain, p_local[i:i + 1], r_local[i:i + 1], q_seed=prev_q[None],
-                                         swivel_seed=np.array([pref]), **tol)
-                        q[i], swivel[i], reachable[i] = r.q[0], r.swivel[0], r.reachable[0]
-                        sw[i] = float(r.swivel[0])
-                prev_q, prev_s = q[i], sw[i]
+            cold = solve_arm_ik(chain, p_local, r_local, **tol)
+            q, swivel, reachable = cold.q.copy(), cold.swivel.copy(), cold.reachable.copy()
+            cold_sw, cold_c2 = cold.swivel.tolist(), np.cos(cold.q[:, 1]).tolist()
+            i = 0
+            while i < n:
+                if prev_q is None or self._continues(cold_sw[i], cold_c2[i], prev_s * keep[i], prev_q):
+                    prev_q, prev_s = cold.q[i], cold_sw[i]
+                    i += 1
+                    continue
+                # The elbow would jump here: follow the previous swivel over a window ahead.
+                end = min(n, i + self.warm_window)
+                seeds = prev_s * np.cumprod(keep[i:end])
+                warm = solve_arm_ik(chain, p_local[i:end], r_local[i:end], q_seed=np.broadcast_to(prev_q, (end - i, 7)),
+                                    swivel_seed=seeds, **tol)
+                w_sw, w_c2 = warm.swivel.tolist(), np.cos(warm.q[:, 1]).tolist()
+                k = i
+                while k < end and not (k > i and self._continues(cold_sw[k], cold_c2[k], prev_s * keep[k], prev_q)):
+                    if self._continues(w_sw[k - i], w_c2[k - i], prev_s * keep[k], prev_q):
+                        m = k - i
+                        q[k], swivel[k], reachable[k] = warm.q[m], warm.swivel[m], warm.reachable[m]
+                    else:
+                        r = solve_arm_ik(chain, p_local[k:k + 1], r_local[k:k + 1], q_seed=prev_q[None],
+                                         swivel_seed=np.array([prev_s * keep[k]]), **tol)
+                        q[k], swivel[k], reachable[k] = r.q[0], r.swivel[0], r.reachable[0]
+                    prev_q, prev_s = q[k], float(swivel[k])
+                    k += 1
+                i = k
         self._q_prev[side], self._swivel_prev[side] = q[-1].copy(), float(swivel[-1])
         return q, reachable
+
+    def _continues(self, swivel: float, cos_q2: float, pref: float, prev_q: np.ndarray) -> bool:
+        """Whether an answer continues the previous frame's: same shoulder branch, swivel close."""
+        return cos_q2 * np.cos(prev_q[1]) > 0.0 and abs(_wrap(swivel - pref)) < self.swivel_step
 
 
 def _wrap(a: float) -> float:
