@@ -72,7 +72,14 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     tools = [args.tool] if args.tool else profile_names()
     playlist = [(f"sim://{load_profile(t).motions[0]}", t) for t in tools]
     cycle = args.cycle if args.cycle is not None else max(MOTIONS[playlist[0][0][len("sim://"):]].period, 8.0)
-    return _view(args, playlist, cycle_s=cycle)
+    try:
+        return _view(args, playlist, cycle_s=cycle)
+    except Exception as e:  # no OpenGL at all here (no EGL/Mesa, no display): show the numbers instead
+        print(f"toolpuppet demo: cannot render ({type(e).__name__}: {e}); headless rendering needs Mesa's EGL "
+              "(Debian: apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri). Showing the quality table instead.",
+              file=sys.stderr)
+        args.motion, args.seconds, args.fps = None, None, 60.0
+        return _cmd_quality(args)
 
 
 def _cmd_live(args: argparse.Namespace) -> int:

@@ -34,3 +34,15 @@ def test_bad_source_uri_lists_the_valid_ones(capsys):
 def test_console_script_is_installed():
     r = subprocess.run([sys.executable, "-m", "toolpuppet.app.cli", "--help"], capture_output=True, text=True)
     assert r.returncode == 0 and "quality" in r.stdout and "live" in r.stdout
+
+
+def test_demo_without_any_opengl_falls_back_to_the_quality_table(capsys, monkeypatch):
+    import toolpuppet.app.cli as cli
+
+    def no_gl(*a, **k):
+        raise RuntimeError("eglGetDisplay failed")
+
+    monkeypatch.setattr(cli, "_view", no_gl)
+    assert main(["demo", "--tool", "bat"]) == 0
+    captured = capsys.readouterr()
+    assert "libegl1" in captured.err and "blend+IK" in captured.out
