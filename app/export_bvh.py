@@ -33,7 +33,7 @@ import numpy as np
 
 from toolpuppet.core.skeleton import Skeleton
 
-from .retarget import GLTF_FROM_WORLD, convert_rotations, tpose_local, tpose_offsets
+from .retarget import GLTF_FROM_WORLD, tpose_corrections, tpose_offsets
 
 UNITS = {"m": 1.0, "cm": 100.0}
 BVH_AXES = GLTF_FROM_WORLD          # the same Y-up, +Z-forward, right-handed frame as glTF
@@ -46,13 +46,25 @@ def euler_zxy_deg(m: np.ndarray) -> np.ndarray:
     m[2,0] = −cos b sin c, m[2,2] = cos b cos c. At cos b ≈ 0 (gimbal lock) c is set to 0 and a
     absorbs the rest: a = atan2(m[1,0], m[0,0]).
     """
-    sb = np.clip(m[..., 2, 1], -1.0, 1.0)
-    b = np.arcsin(sb)
-    cb = np.sqrt(np.maximum(0.0, 1.0 - sb * sb))
-    lock = cb < 1e-9
-    a = np.where(lock, np.arctan2(m[..., 1, 0], m[..., 0, 0]), np.arctan2(-m[..., 0, 1], m[..., 1, 1]))
-    c = np.where(lock, 0.0, np.arctan2(-m[..., 2, 0], m[..., 2, 2]))
-    return np.degrees(np.stack([a, b, c], axis=-1))
+    m = np.asarray(m, float)
+    return np.degrees(_euler_zxy(m[..., 2, 1], m[..., 0, 1], m[..., 1, 1], m[..., 2, 0], m[..., 2, 2],
+                                 lambda: (m[..., 1, 0], m[..., 0, 0])))
+
+
+def _euler_zxy(m21, m01, m11, m20, m22, lock_entries) -> np.ndarray:
+    """The ZXY angles (…, 3) in radians from the five entries they need, and (m[1,0], m[0,0]) from
+    `lock_entries()`, asked for only where some frame is in gimbal lock."""
+    sb = np.clip(m21, -1.0, 1.0)
+    out = np.empty(np.shape(sb) + (3,))
+    np.arcsin(sb, out=out[..., 1])
+    np.arctan2(-m01, m11, out=out[..., 0])
+    np.arctan2(-m20, m22, out=out[..., 2])
+    lock = np.sqrt(np.maximum(0.0, 1.0 - sb * sb)) < 1e-9
+    if lock.any():
+        m10, m00 = lock_entries()
+        out[..., 0] = np.where(lock, np.arctan2(m10, m00), out[..., 0])
+        out[..., 2] = np.where(lock, 0.0, out[..., 2])
+    return out
 
 
 def _hierarchy(skel: Skeleton, offsets: np.ndarray, ends: dict[str, np.ndarray], scale: float) -> str:
@@ -108,15 +120,107 @@ def _joint_order(skel: Skeleton) -> list[int]:
     return order
 
 
+# Entries of a 3×3 rotation (row-major index) the ZXY angles read: m21 m01 m11 m20 m22, then m10 m00.
+_EULER_ENTRIES = np.array([7, 1, 4, 6, 8, 3, 0])
+
+
+def _unwrap_deg(rad: np.ndarray) -> np.ndarray:
+    """np.degrees(np.unwrap(np.radians(np.degrees(rad)), axis=0)), computed only on the columns
+    that have a step of π or more (np.unwrap leaves the others exactly as they are)."""
+    r = np.radians(np.degrees(rad))
+    if len(r) > 1:
+        step = np.abs(np.diff(r, axis=0)).max(axis=0) >= np.pi
+        if step.any():
+            cols = np.flatnonzero(step)
+            r[:, cols] = np.unwrap(r[:, cols], axis=0)
+    return np.degrees(r, out=r)
+
+
 def motion_channels(skel: Skeleton, positions: np.ndarray, local: np.ndarray, scale: float = 1.0) -> np.ndarray:
-    """The MOTION values (N, 6 + 3·(J−1)): root position (file units) and ZXY Euler degrees per joint."""
-    lt = convert_rotations(tpose_local(skel, local), BVH_AXES)
-    eul = euler_zxy_deg(lt)                                     # (N, J, 3)
-    eul = np.degrees(np.unwrap(np.radians(eul), axis=0))        # continuous over time, same matrices
+    """The MOTION values (N, 6 + 3·(J−1)): root position (file units) and ZXY Euler degrees per joint.
+
+    Per joint j the BVH rotation is A (C_p L_j C_jᵀ) Aᵀ (retarget.tpose_local, then
+    convert_rotations to the BVH axes A) = P_j L_j Q_jᵀ with P_j = A C_p, Q_j = A C_j; its entry
+    (a, d) is Σ_bc P_ab Q_dc L_bc, so the seven entries the angles need are one (7, 9) matrix
+    (rows of kron(P_j, Q_j)) applied to the flattened L_j, joint by joint.
+    """
+    n, nj = local.shape[0], skel.n_joints
     order = _joint_order(skel)
-    root = order[0]
-    pos = positions[:, root] @ BVH_AXES.T * scale
-    return np.concatenate([pos, eul[:, order].reshape(len(eul), -1)], axis=1)
+    c = tpose_corrections(skel)
+    cp = c[np.where(skel.parents < 0, 0, skel.parents)]
+    cp[skel.parents < 0] = np.eye(3)
+    P, Q = BVH_AXES @ cp, BVH_AXES @ c                                  # (J, 3, 3)
+    K = np.einsum("jab,jdc->jadbc", P, Q).reshape(nj, 9, 9)[:, _EULER_ENTRIES]   # (J, 7, 9)
+    flat = np.asarray(local, float).reshape(n, nj, 9)
+    rad = np.empty((n, len(order), 3))
+    for k, j in enumerate(order):
+        e = flat[:, j] @ K[j, :5].T                                      # (N, 5)
+        rad[:, k] = _euler_zxy(e[:, 0], e[:, 1], e[:, 2], e[:, 3], e[:, 4],
+                               lambda j=j: (flat[:, j] @ K[j, 5], flat[:, j] @ K[j, 6]))
+    eul = _unwrap_deg(rad.reshape(n, -1))                               # continuous over time, same matrices
+    out = np.empty((n, 3 + eul.shape[1]))
+    np.matmul(positions[:, order[0]], BVH_AXES.T, out=out[:, :3])
+    out[:, :3] *= scale
+    out[:, 3:] = eul
+    return out
+
+
+def format_fixed(values: np.ndarray, decimals: int = 6, *, block: int = 4096) -> str:
+    """Rows of `values` (N, K) as text: each value as Python's ``"%.{decimals}f"``, one space
+    between values, ``\n`` after each row — byte for byte what ``fmt % tuple(row)`` gives, built
+    with array arithmetic instead of one string operation per number.
+
+    Each value is |x|·10^decimals rounded to an integer whose digits are written as bytes. Where
+    that product lies within its rounding error of a half (the only place the float product could
+    round differently from Python's exactly rounded decimal), the integer is taken from Python's
+    own formatting of that value. Non-finite values, or magnitudes past 2^52 / 10^decimals,
+    take the plain per-row path.
+    """
+    values = np.asarray(values, float)
+    n = values.shape[0]
+    if values.ndim != 2 or n == 0 or values.shape[1] == 0:
+        return "".join(" ".join(f"%.{decimals}f" % x for x in row) + "\n" for row in values.tolist())
+    scale = 10.0 ** decimals
+    if not np.isfinite(values).all() or np.abs(values).max() * scale >= 2.0 ** 52:
+        fmt = " ".join([f"%.{decimals}f"] * values.shape[1]) + "\n"
+        return "".join(fmt % tuple(row) for row in values.tolist())
+    return "".join(_format_block(values[s:s + block], decimals, scale) for s in range(0, n, block))
+
+
+def _format_block(x: np.ndarray, decimals: int, scale: float) -> str:
+    y = np.abs(x) * scale
+    mag = np.rint(y)
+    fl = np.floor(y)
+    ambiguous = np.abs((y - fl) - 0.5) <= y * 2.0 ** -50            # the product's error bound, ×8
+    mag = mag.astype(np.int64)
+    if ambiguous.any():
+        f = f"%.{decimals}f"
+        for i, k in zip(*np.nonzero(ambiguous)):
+            mag[i, k] = int((f % x[i, k]).lstrip("-").replace(".", ""))
+    ip, fp = np.divmod(mag, np.int64(10 ** decimals))
+    nd = np.ones(ip.shape, np.int64)                                   # digits of the integer part
+    p = 10
+    while p <= ip.max():
+        nd += ip >= p
+        p *= 10
+    d = int(nd.max())
+    width = 1 + d + 1 + decimals + 1                                   # sign, digits, '.', decimals, separator
+    buf = np.zeros(x.shape + (width,), np.uint8)                       # 0: no byte
+    buf[..., 0] = np.where(np.signbit(x), ord("-"), 0)
+    q = ip
+    for k in range(d):                                                 # integer digits, right to left
+        q, r = np.divmod(q, 10)
+        col = d - k
+        buf[..., col] = np.where(nd > k, r + 48, 0)
+    buf[..., 1 + d] = ord(".")
+    q = fp
+    for k in range(decimals):
+        q, r = np.divmod(q, 10)
+        buf[..., 1 + d + decimals - k] = r + 48
+    buf[..., -1] = ord(" ")
+    buf[:, -1, -1] = ord("\n")
+    flat = buf.reshape(-1)
+    return flat[flat != 0].tobytes().decode("ascii")
 
 
 def bvh_text(skel: Skeleton, positions: np.ndarray, local: np.ndarray, rate: float, *, units: str = "m") -> str:
@@ -131,8 +235,7 @@ def bvh_text(skel: Skeleton, positions: np.ndarray, local: np.ndarray, rate: flo
     buf.write(_hierarchy(skel, offsets, ends, scale))
     buf.write(f"MOTION\nFrames: {len(values)}\nFrame Time: {1.0 / rate:.8f}\n")
     if len(values):
-        fmt = " ".join(["%.6f"] * values.shape[1]) + "\n"
-        buf.write("".join(fmt % tuple(row) for row in values.tolist()))
+        buf.write(format_fixed(values, 6))
     return buf.getvalue()
 
 

@@ -80,3 +80,32 @@ def test_bvh_text_is_deterministic(drill_pose):
     a = bvh_text(drill_pose.skeleton, drill_pose.positions, drill_pose.local_matrices, 50.0)
     b = bvh_text(drill_pose.skeleton, drill_pose.positions.copy(), drill_pose.local_matrices.copy(), 50.0)
     assert a == b and "-0.000000" not in a
+
+
+def test_format_fixed_is_byte_identical_to_percent_formatting():
+    from toolpuppet.app.export_bvh import format_fixed
+
+    rng = np.random.default_rng(11)
+    halves = rng.integers(-4_000_000, 4_000_000, (500, 6)) * 5e-7          # exact and near decimal ties
+    v = np.concatenate([rng.normal(0.0, 200.0, (2000, 6)), halves, halves + 1e-13,
+                        rng.uniform(-5e-6, 5e-6, (200, 6)),
+                        [[-0.0, 0.0, 1e9, -1e9, 123456.7890125, -0.0000005]]])
+    fmt = " ".join(["%.6f"] * 6) + "\n"
+    assert format_fixed(v, 6, block=333) == "".join(fmt % tuple(r) for r in v.tolist())
+    assert format_fixed(v[:, :1], 3) == "".join("%.3f\n" % x for x in v[:, 0].tolist())
+    odd = np.array([[1.0, np.nan], [np.inf, -2.5e20]])                   # the plain path
+    assert format_fixed(odd) == "".join("%.6f %.6f\n" % tuple(r) for r in odd.tolist())
+    assert format_fixed(np.zeros((0, 4))) == ""
+
+
+def test_motion_channels_match_the_matrix_route(drill_pose):
+    """The joint-by-joint (7, 9) entry maps give the angles of tpose_local + convert_rotations."""
+    from toolpuppet.app.export_bvh import _joint_order, motion_channels
+    from toolpuppet.app.retarget import convert_rotations, tpose_local
+
+    skel, pose = drill_pose.skeleton, drill_pose
+    ref = euler_zxy_deg(convert_rotations(tpose_local(skel, pose.local_matrices), BVH_AXES))
+    ref = np.degrees(np.unwrap(np.radians(ref), axis=0))[:, _joint_order(skel)].reshape(len(pose), -1)
+    got = motion_channels(skel, pose.positions, pose.local_matrices, 100.0)
+    np.testing.assert_allclose(got[:, 3:], ref, atol=1e-9)
+    np.testing.assert_allclose(got[:, :3], pose.positions[:, 0] @ BVH_AXES.T * 100.0, atol=1e-12)
