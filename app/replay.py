@@ -142,29 +142,15 @@ def resample(host_s: np.ndarray, pos: np.ndarray, quat: np.ndarray, ok: np.ndarr
     return t, p, q, valid
 
 
-def _can_source(directory):
-    try:
-        from toolpuppet.drivers.can_encoders import CanLogSource
-    except ImportError as e:
-        raise ToolpuppetError(f"{directory}: CAN sessions need the CAN driver: {e}") from None
-    return CanLogSource(str(directory), None, speed=math.inf)
-
-
 def load_session(directory: str | os.PathLike, *, rate: float | None = None) -> SessionFrames:
-    """Decode a recorded session through its driver's parser and resample it to frames."""
+    """Decode a recorded session through its driver's parser and resample it to frames.
+
+    The stream and its decoder are chosen by kind exactly as `replay://DIR` chooses them
+    (drivers.session.REPLAY_KINDS: serial bytes, CAN frames, OAK frames/detections, samples)."""
     from toolpuppet.drivers.base import SourceError
     from toolpuppet.drivers.session import ReplaySource, SessionTruncatedWarning
 
-    from toolpuppet.drivers.session import read_manifest
-
-    try:
-        kinds = {st.get("kind") for st in read_manifest(directory)["streams"]}
-    except Exception as e:
-        raise ToolpuppetError(str(e)) from None
-    if "can-frames" in kinds and not kinds & {"serial-bytes", "samples"}:
-        src = _can_source(directory)         # the CAN driver's own log replay (can://log/DIR)
-    else:
-        src = ReplaySource(str(directory), speed=math.inf)
+    src = ReplaySource(str(directory), speed=math.inf)
     try:
         src.open()
     except SourceError as e:
@@ -179,12 +165,6 @@ def load_session(directory: str | os.PathLike, *, rate: float | None = None) -> 
             raise ToolpuppetError(str(e)) from None
     status = src.status()
     src.close()
-    if getattr(src, "manifest", None) is None:
-        src.manifest = read_manifest(directory)
-    if not hasattr(src, "truncated"):
-        src.truncated = None
-    if not hasattr(src, "stream"):
-        src.stream = next(st for st in src.manifest["streams"] if st.get("kind") == "can-frames")
     if len(samples) < 2:
         raise ToolpuppetError(f"{directory}: the session holds {len(samples)} samples; nothing to replay")
     host = np.array([s.host_time_ns for s in samples], np.int64)

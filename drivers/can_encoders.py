@@ -809,6 +809,13 @@ def _safe_log_name(name) -> bool:
             and name.lower().endswith(LOG_SUFFIXES))
 
 
+def open_replay_stream(directory: str, stream: dict, *, speed: float = 1.0, name: str | None = None):
+    """`replay://DIR` of a CAN session (drivers.session.REPLAY_KINDS, kind `can-frames`): the
+    session's log through CanDecoder with the rig, nodes and mode kept in the manifest, as
+    `can://log/DIR` does."""
+    return CanLogSource(directory, None, speed=speed, name=name)
+
+
 class CanLogSource(Driver):
     """`can://log/<session dir | .log | .asc …>?speed=1|max&rig=…` — frames from a log through CanDecoder.
 

@@ -3,8 +3,8 @@
 A recording uses the session directory, manifest and CRC'd record files of drivers/session.py and
 adds three streams:
 
-    oak              kind "samples"          the tool samples as the live run produced them, so
-                                             `replay://DIR` (the generic replay) works unchanged
+    oak              kind "samples"          the tool samples as the live run produced them
+                                             (`replay://DIR&stream=oak` replays them as recorded)
     oak_detections   kind "oak-detections"   per frame, one RX record: the JSON FrameObservation
                                              (tags, corners, spatial locations, seq, both timestamps)
     oak_frames       kind "oak-frames"       with --record-frames: per frame the rectified mono and
@@ -16,6 +16,9 @@ world, tag on the tool, tag id and size), the tag family and the pose settings.
 
     samples = replay_oak("replay_logs/camera_rag")                    # frames → depthai nodes again
     samples = replay_oak("replay_logs/camera_rag", rerun="detections")  # recorded detections only
+
+`replay://DIR` dispatches here by stream kind (`open_replay_stream`): frames when recorded, else
+the detections, as `rerun=auto` does.
 """
 
 from __future__ import annotations
@@ -205,6 +208,14 @@ def _rerun(text: str) -> str:
     if text not in ("auto", "frames", "detections"):
         raise ValueError("must be auto, frames or detections")
     return text
+
+
+def open_replay_stream(directory: str, stream: dict, *, speed: float = 1.0, name: str | None = None):
+    """`replay://DIR` of an OAK session (drivers.session.REPLAY_KINDS): an `oak-frames` stream
+    reruns the frames through the host depthai nodes, an `oak-detections` stream the recorded
+    detections (as `oak://?replay=DIR&rerun=frames|detections`)."""
+    rerun = {KIND_FRAMES: "frames", KIND_DETECTIONS: "detections"}[stream["kind"]]
+    return OakReplaySource(directory, rerun=rerun, speed=speed, name=name)
 
 
 class OakReplaySource(Driver):
