@@ -20,12 +20,13 @@ import numpy as np
 
 from .arm import ArmChain, arm_chain, segment_rotations
 from .arm_ik import solve_arm_ik
-from .blend import ClipBlend, TrunkBlend, blend_ratio, critically_damped, upper_body_weights
-from .blend_params import blend_parameters, blend_points
+from .blend import ClipBlend, TrunkBlend, blend_ratio, critically_damped, spring_step, upper_body_weights
+from .blend_params import blend_parameter_components
 from .legs import LegSolver
 from .profile import ToolProfile
-from .rotations import axis_rotation, matrix_to_quat, quat_to_matrix
-from .skeleton import Skeleton, chain_levels, forward_kinematics
+from .rotations import (ArrayOps, FloatOps, axis_rotation, c_axes_rotations, c_matmul, c_matvec, c_quat_to_matrix,
+                        c_tmatmul, c_tmatvec, matrix_to_quat)
+from .skeleton import Skeleton, chain_levels, forward_kinematics, rest_local_rotations
 
 SIDE_PREFIX = {"left": "l_", "right": "r_"}
 
@@ -89,24 +90,49 @@ def arm_chains(skel: Skeleton) -> dict[str, ArmChain]:
     }
 
 
+def _comps(a: np.ndarray, one: bool) -> tuple:
+    """Components of a batch (N, …): floats of its one frame, or the trailing entries' (N,) arrays."""
+    if one:
+        return tuple(a.reshape(-1).tolist())
+    return tuple(a.reshape(a.shape[0], -1).T)
+
+
 class HandTargets:
-    """Grip offsets of a profile as arrays: tool pose (N, 3), (N, 3, 3) → every hand at once."""
+    """Grip offsets of a profile: tool pose → every hand's target, on components.
+
+    p_h = p_t + R_t p_g, R_h = R_t R_g, wrist = p_h + hand · R_h ẑ (the wrist centre sits `hand`
+    along the hand frame's +z from the grip point), contact = p_t + R_t c.
+    """
 
     def __init__(self, profile: ToolProfile) -> None:
         skel = profile.skeleton
         self.sides = profile.hands
-        self.grip_pos = np.stack([profile.grips[s].position for s in self.sides])          # (H, 3)
-        self.grip_rot = quat_to_matrix(np.stack([profile.grips[s].rotation for s in self.sides]))
-        # The wrist centre sits `hand` along the hand frame's +z from the grip point.
-        self.hand_len = np.array([skel.length(SIDE_PREFIX[s] + "hand") for s in self.sides])[:, None]
+        self._grips = tuple(
+            (tuple(profile.grips[s].position.tolist()),
+             tuple(c_quat_to_matrix(*profile.grips[s].rotation.tolist())),
+             skel.length(SIDE_PREFIX[s] + "hand"))
+            for s in self.sides)
         self.contact = profile.tool.contact
+        self._contact = tuple(self.contact.tolist())
+
+    def components(self, p, r):
+        """Per hand (position (3), rotation (9), wrist (3)) and the contact point (3) for the tool
+        at p (3) with rotation r (9) (floats or arrays (N,))."""
+        out = []
+        for gp, gr, hl in self._grips:
+            ox, oy, oz = c_matvec(r, gp)
+            hx, hy, hz = p[0] + ox, p[1] + oy, p[2] + oz
+            rot = c_matmul(r, gr)
+            out.append(((hx, hy, hz), rot, (hx + hl * rot[2], hy + hl * rot[5], hz + hl * rot[8])))
+        cx, cy, cz = c_matvec(r, self._contact)
+        return out, (p[0] + cx, p[1] + cy, p[2] + cz)
 
     def __call__(self, tool_pos: np.ndarray, tool_rot: np.ndarray):
-        hands = tool_pos[:, None] + np.einsum("nij,hj->nhi", tool_rot, self.grip_pos)
-        rots = tool_rot[:, None] @ self.grip_rot
-        wrists = hands + self.hand_len * rots[..., :, 2]
-        contact = tool_pos + tool_rot @ self.contact
-        return hands, rots, wrists, contact
+        """Arrays: hands (N, H, 3), rotations (N, H, 3, 3), wrists (N, H, 3), contact (N, 3)."""
+        n = tool_pos.shape[0]
+        hands, contact = self.components(_comps(tool_pos, False), _comps(tool_rot, False))
+        pack = lambda k, shape: np.stack([np.stack(h[k], axis=-1) for h in hands], axis=1).reshape((n, len(hands)) + shape)  # noqa: E731
+        return pack(0, (3,)), pack(1, (3, 3)), pack(2, (3,)), np.stack(contact, axis=-1)
 
 
 class Animator:
@@ -134,7 +160,28 @@ class Animator:
         self._arm_idx = {s: skel.indices([p + "shoulder", p + "elbow", p + "wrist"]) for s, p in SIDE_PREFIX.items()}
         self._clav_idx = {s: skel.index(p + "clavicle") for s, p in SIDE_PREFIX.items()}
         self._hand_idx = skel.indices([SIDE_PREFIX[s] + "hand" for s in profile.hands])
+        # Constants of the one-frame path as floats.
+        self._ankles = tuple(tuple(a) for a in profile.ankles.tolist())
+        self._foot_rot = tuple(tuple(m.reshape(-1).tolist()) for m in self.foot_rot)
+        self._feet_mid_t = tuple(self.feet_mid.tolist())
+        self._target_t = tuple(np.asarray(profile.work_target, dtype=float).tolist())
+        self._rest_pelvis_t = tuple(self.rest_pelvis.tolist())
+        self._offsets = [tuple(o) for o in skel.offsets.tolist()]
+        self._parents = skel.parents.tolist()
+        need = sorted({j for s in SIDE_PREFIX for j in self._ancestors(self._arm_idx[s][0])})
+        self._pre_chain = need                       # ancestors of both shoulders, parents first
+        self._arm_axes = {s: [(int(np.flatnonzero(a)[0]), float(a[np.flatnonzero(a)[0]])) for a in c.axes]
+                          for s, c in self.chains.items()}
+        self._ident_local = rest_local_rotations(skel, 1)
+        self._scatter: dict[tuple, np.ndarray] = {}
         self.reset()
+
+    def _ancestors(self, j: int) -> list[int]:
+        out = []
+        while j >= 0:
+            out.append(j)
+            j = self._parents[j]
+        return out
 
     def reset(self) -> None:
         """Forget the previous frame (smoothing, warm starts, last valid tool pose)."""
@@ -178,36 +225,124 @@ class Animator:
         dt = np.diff(t, prepend=t[0] if self._last_t is None else self._last_t)
         self._last_t = float(t[-1])
 
-        # S102: hand targets from the grips.
-        hands, hand_rot, wrists, contact = self.targets(tool_pos, quat_to_matrix(tool_quat))
+        one = n == 1
+        xp = FloatOps if one else ArrayOps
+
+        # S102: hand targets from the grips (components: floats for one frame, (N,) arrays else).
+        tp = _comps(tool_pos, one)
+        hands_c, contact_c = self.targets.components(tp, c_quat_to_matrix(*_comps(tool_quat, one)))
+        nh = len(hands_c)
+        mid = lambda k: tuple(sum(h[k][i] for h in hands_c) / nh for i in range(3))  # noqa: E731
+        points = {"wrist_mid": mid(2), "hand_mid": mid(0), "contact": contact_c, "tool": tp}
 
         # S104: blend parameters → posture parameters, smoothed over time.
-        points = blend_points(wrists, hands, contact, tool_pos)
-        blend = blend_parameters(prof.blend, points, self.feet_mid, prof.work_target)
-        raw = prof.posture(blend)
-        names = list(raw)
-        stacked = np.stack([np.broadcast_to(raw[k], (n,)) for k in names], axis=-1)
-        x0, v0 = self._smooth_state if self._smooth_state is not None else (None, None)
-        smooth, x, v = critically_damped(stacked, dt, prof.smoothing_halflife, x0, v0)
-        self._smooth_state = (x, v)
-        posture = {k: smooth[:, i] for i, k in enumerate(names)}
+        blend = blend_parameter_components(xp, prof.blend, points, self._feet_mid_t, self._target_t)
+        if one:
+            raw = prof.posture.call_floats(blend)
+            names = list(raw)
+            goal = [raw[k] for k in names]
+            if self._smooth_state is None or prof.smoothing_halflife <= 0.0:
+                xs, vs = list(goal), [0.0] * len(goal)
+            else:
+                xs, vs = (list(np.asarray(a, dtype=float).tolist()) for a in self._smooth_state)
+            if prof.smoothing_halflife > 0.0:
+                spring_step(xs, vs, goal, float(dt[0]), 2.0 * np.log(2.0) / prof.smoothing_halflife)
+            self._smooth_state = (xs, vs)
+            posture = dict(zip(names, xs))
+        else:
+            raw = prof.posture(blend)
+            names = list(raw)
+            stacked = np.stack([np.broadcast_to(raw[k], (n,)) for k in names], axis=-1)
+            x0, v0 = self._smooth_state if self._smooth_state is not None else (None, None)
+            smooth, x, v = critically_damped(stacked, dt, prof.smoothing_halflife, x0, v0)
+            self._smooth_state = (x, v)
+            posture = {k: smooth[:, i] for i, k in enumerate(names)}
 
         # S105: blend each half between its extremes, join at the lumbar spine, plant the feet.
         u, lo = prof.upper, prof.lower
-        root_off, quats = self.trunk(blend_ratio(posture[u.param], u.p_min, u.p_max),
-                                     blend_ratio(posture[lo.param], lo.p_min, lo.p_max), t)
-        local = quat_to_matrix(quats)
-        root = self.legs.plant(self.rest_pelvis + root_off, local, np.broadcast_to(prof.ankles, (n, 2, 3)),
-                               np.broadcast_to(self.foot_rot, (n, 2, 3, 3)))
-        pos, rot = forward_kinematics(skel, root, local, self._shoulder_levels if n > 32 else None)
+        ru, rl = blend_ratio(posture[u.param], u.p_min, u.p_max), blend_ratio(posture[lo.param], lo.p_min, lo.p_max)
+        trunk = self.trunk
+        if trunk.static:
+            root_off, quats = trunk.components(xp, ru, rl)
+        else:
+            root_a, q_a = trunk(np.atleast_1d(ru), np.atleast_1d(rl), t)
+            root_off = _comps(root_a, one)
+            quats = {k: _comps(q_a[:, k], one) for k in trunk.active}
+        loc = {k: c_quat_to_matrix(*q) for k, q in quats.items()}     # local rotations ≠ identity
+        ident = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+        pelvis_r = loc.get(0, ident)
+        rp = self._rest_pelvis_t
+        root, legs = self.legs.plant_components(xp, (rp[0] + root_off[0], rp[1] + root_off[1], rp[2] + root_off[2]),
+                                                pelvis_r, self._ankles, self._foot_rot)
+        ls = self.legs
+        for k, rots in enumerate(legs):
+            for idx, r in zip((ls.hip[k], ls.knee[k], ls.ankle[k]), rots):
+                loc[int(idx)] = r
 
-        # S106: arm IK from the trunk-placed shoulders, in each clavicle's frame; then the rest.
+        # Trunk FK of the shoulders' ancestors only (world rotation, position per joint).
+        wr, wp = {}, {}
+        for j in self._pre_chain:
+            par = self._parents[j]
+            if par < 0:
+                wr[j], wp[j] = pelvis_r, root
+                continue
+            o = c_matvec(wr[par], self._offsets[j])
+            pp = wp[par]
+            wp[j] = (pp[0] + o[0], pp[1] + o[1], pp[2] + o[2])
+            wr[j] = c_matmul(wr[par], loc[j]) if j in loc else wr[par]
+
+        # S106: arm IK from the trunk-placed shoulders, in each clavicle's frame.
+        arm_q, reach, ikw = {}, {}, {}
+        for side, (hp, hr, _) in zip(prof.hands, hands_c):
+            i_sh, i_el, i_wr = self._arm_idx[side]
+            rc = wr[self._clav_idx[side]]
+            ps = wp[int(i_sh)]
+            p_local = c_tmatvec(rc, (hp[0] - ps[0], hp[1] - ps[1], hp[2] - ps[2]))
+            r_local = c_tmatmul(rc, hr)
+            if one:
+                p_arr, r_arr = np.array([p_local]), np.array(r_local).reshape(1, 3, 3)
+            else:
+                p_arr, r_arr = np.stack(p_local, axis=-1), np.stack(r_local, axis=-1).reshape(n, 3, 3)
+            q, reachable = self._continuous_ik(side, self.chains[side], p_arr, r_arr, dt)
+            w = self._ik_weights(side, gripping, n, dt)
+            if w.min() < 1.0:
+                q = q * w[:, None]
+            qc = _comps(q, one)
+            ax = self._arm_axes[side]
+            loc[int(i_sh)] = c_axes_rotations(xp, ax[0:3], qc[0:3])
+            loc[int(i_el)] = c_axes_rotations(xp, ax[3:4], qc[3:4])
+            loc[int(i_wr)] = c_axes_rotations(xp, ax[4:7], qc[4:7])
+            arm_q[side], reach[side], ikw[side] = q, reachable, w
+
+        # The local rotations as one array (identity where not set), then FK of everything.
+        if one:
+            local = self._ident_local.copy()
+            key = tuple(loc)
+            idx = self._scatter.get(key)
+            if idx is None:
+                idx = self._scatter[key] = np.array([9 * j + c for j in key for c in range(9)], dtype=np.intp)
+            local.reshape(-1)[idx] = [x for m in loc.values() for x in m]
+            root_arr = np.array([root])
+            hands = np.array([h[0] for h in hands_c]).reshape(1, nh, 3)
+            hand_rot = np.array([h[1] for h in hands_c]).reshape(1, nh, 3, 3)
+            contact = np.array([contact_c])
+            blend = {k: np.array([v]) for k, v in blend.items()}
+            posture = {k: np.array([v]) for k, v in posture.items()}
+        else:
+            local = rest_local_rotations(skel, n)
+            flat = local.reshape(n, -1)
+            for j, m in loc.items():
+                for c in range(9):
+                    flat[:, 9 * j + c] = m[c]
+            root_arr = np.stack(np.broadcast_arrays(*root), axis=-1)
+            hands = np.stack([np.stack(h[0], axis=-1) for h in hands_c], axis=1)
+            hand_rot = np.stack([np.stack(h[1], axis=-1) for h in hands_c], axis=1).reshape(n, nh, 3, 3)
+            contact = np.stack(contact_c, axis=-1)
+        pos, rot = forward_kinematics(skel, root_arr, local)
         pose = BodyPose(skel, pos, rot, local, tool_pos, tool_quat, contact, valid, blend, posture)
         for h, side in enumerate(prof.hands):
             pose.hand_targets[side] = (hands[:, h], hand_rot[:, h])
-            self._solve_arm(side, pose, hands[:, h], hand_rot[:, h], gripping, dt)
-        pos, rot = forward_kinematics(skel, root, local)
-        pose.positions, pose.world_matrices = pos, rot
+            pose.arm_q[side], pose.reachable[side], pose.ik_weight[side] = arm_q[side], reach[side], ikw[side]
         err_p = np.sqrt(np.sum((pos[:, self._hand_idx] - hands) ** 2, axis=-1))
         err_r = rotation_angle(rot[:, self._hand_idx], hand_rot)
         for h, side in enumerate(prof.hands):

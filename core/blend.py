@@ -17,7 +17,8 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .errors import ConfigError
-from .rotations import quat_conj, quat_from_rotvec, quat_mul, quat_slerp, quat_to_rotvec
+from .rotations import (ArrayOps, c_quat_mul, c_quat_slerp, quat_conj, quat_from_rotvec, quat_mul, quat_slerp,
+                        quat_to_rotvec)
 from .skeleton import LOWER_BODY, UPPER_BODY, Skeleton
 
 
@@ -93,8 +94,11 @@ def clip_from_config(skel: Skeleton, name: str, cfg: Mapping) -> Clip:
     return Clip(name, np.array(roots), np.array(rots), float(fps))
 
 
-def blend_ratio(p: np.ndarray, p_min: float, p_max: float) -> np.ndarray:
-    """r = (p − p_min)/(p_max − p_min), clamped to [0, 1]."""
+def blend_ratio(p, p_min: float, p_max: float):
+    """r = (p − p_min)/(p_max − p_min), clamped to [0, 1] (a float for a float p)."""
+    if type(p) is float:
+        r = (p - p_min) / (p_max - p_min)
+        return 0.0 if r < 0.0 else (1.0 if r > 1.0 else r)
     return np.clip((np.asarray(p, dtype=float) - p_min) / (p_max - p_min), 0.0, 1.0)
 
 
@@ -183,6 +187,48 @@ class TrunkBlend:
             self.from_upper[s] = False
             self.angle = np.linalg.norm(log, axis=-1)
             self.axis = log / np.where(self.angle > 0.0, self.angle, 1.0)[:, None]
+        # The joints whose blended rotation can differ from the identity; every other joint's is
+        # exactly the identity. Static halves: per joint (qa, axis, angle) of its own half's
+        # qa ⊗ exp(r·θ/2 n̂) as floats, and for a shared joint both halves'.
+        j = self.weight.size
+        ident = np.array([0.0, 0.0, 0.0, 1.0])
+
+        def moving(clips, joint):
+            return any(not np.all(c.rotations[:, joint] == ident) for c in clips)
+
+        halves = (lower.a, lower.b), (upper.a, upper.b)
+        self.active: tuple[int, ...] = tuple(
+            k for k in range(j)
+            if (self.weight[k] < 1.0 and moving(halves[0], k)) or (self.weight[k] > 0.0 and moving(halves[1], k)))
+        if self.static:
+            def term(i):
+                return tuple(self.qa[i].tolist()), tuple(self.axis[i].tolist()), float(self.angle[i])
+            shared = {int(s): j + m for m, s in enumerate(self.shared.tolist())}
+            self._terms = tuple(
+                (k, bool(self.from_upper[k]), term(k), term(shared[k]) if k in shared else None, float(self.weight[k]))
+                for k in self.active)
+        self._root = (tuple(lower.root_a.tolist()), tuple(lower.root_ab.tolist())) if lower.static else None
+
+    def components(self, xp, r_upper, r_lower):
+        """Static halves on components (floats for one frame, arrays (N,) for a batch): pelvis
+        offset (3) and {joint: quaternion (4)} of the `active` joints (every other joint is the
+        identity). Per joint qa ⊗ (n̂ sin(r θ/2), cos(r θ/2)) from its half; a shared joint's
+        other half likewise (the upper's), then slerp(lower, upper, w).
+        """
+        quats = {}
+        sin, cos = xp.sin, xp.cos
+        for k, up, (qa, (nx, ny, nz), angle), other, w in self._terms:
+            half = 0.5 * (r_upper if up else r_lower) * angle
+            sh = sin(half)
+            q = c_quat_mul(qa, (nx * sh, ny * sh, nz * sh, cos(half)))
+            if other is not None:
+                qb, (mx, my, mz), angle = other
+                half = 0.5 * r_upper * angle
+                sh = sin(half)
+                q = c_quat_slerp(xp, q, c_quat_mul(qb, (mx * sh, my * sh, mz * sh, cos(half))), w)
+            quats[k] = q
+        (ax, ay, az), (bx, by, bz) = self._root
+        return (ax + r_lower * bx, ay + r_lower * by, az + r_lower * bz), quats
 
     def __call__(self, r_upper: np.ndarray, r_lower: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pelvis offsets (N, 3) and local quaternions (N, J, 4)."""
@@ -190,16 +236,14 @@ class TrunkBlend:
             _, q_upper = self.upper(r_upper, t)
             root, q_lower = self.lower(r_lower, t)
             return root, join_halves(q_lower, q_upper, self.weight)
-        r = np.where(self.from_upper, r_upper[:, None], r_lower[:, None])
-        half = 0.5 * r * self.angle
-        rel = np.concatenate([self.axis * np.sin(half)[..., None], np.cos(half)[..., None]], axis=-1)
-        quats = quat_mul(self.qa, rel)
-        j = self.weight.size
-        if self.shared.size:
-            s = self.shared
-            quats[:, s] = quat_slerp(quats[:, s], quats[:, j:], np.broadcast_to(self.weight[s], (quats.shape[0], s.size)))
-        root = self.lower.root_a + r_lower[:, None] * self.lower.root_ab
-        return root, quats[:, :j]
+        r_upper, r_lower = np.asarray(r_upper, dtype=float), np.asarray(r_lower, dtype=float)
+        n = np.broadcast_shapes(r_upper.shape, r_lower.shape)[0]
+        root, active = self.components(ArrayOps, r_upper, r_lower)
+        quats = np.zeros((n, self.weight.size, 4))
+        quats[..., 3] = 1.0
+        for k, q in active.items():
+            quats[:, k] = np.stack(np.broadcast_arrays(*q), axis=-1)
+        return np.stack(np.broadcast_arrays(*root), axis=-1), quats
 
 
 def critically_damped(targets: np.ndarray, dt: np.ndarray, halflife: float,
@@ -223,11 +267,18 @@ def critically_damped(targets: np.ndarray, dt: np.ndarray, halflife: float,
     out = np.empty_like(targets)
     rows = targets.tolist()
     for i, (g, h) in enumerate(zip(rows, dt.tolist())):
-        e = math.exp(-y * h)
-        for c in range(k):
-            j0 = xs[c] - g[c]
-            j1 = vs[c] + j0 * y
-            xs[c] = e * (j0 + j1 * h) + g[c]
-            vs[c] = e * (vs[c] - j1 * y * h)
+        spring_step(xs, vs, g, h, y)
         out[i] = xs
     return out, np.array(xs), np.array(vs)
+
+
+def spring_step(xs: list, vs: list, goal, h: float, y: float) -> None:
+    """One exact step of `critically_damped` over dt = h on float lists, in place:
+    j0 = x − g, j1 = v + y j0, x ← e^(−y h)(j0 + j1 h) + g, v ← e^(−y h)(v − j1 y h)."""
+    e = math.exp(-y * h)
+    for c in range(len(xs)):
+        g = goal[c]
+        j0 = xs[c] - g
+        j1 = vs[c] + j0 * y
+        xs[c] = e * (j0 + j1 * h) + g
+        vs[c] = e * (vs[c] - j1 * y * h)

@@ -42,11 +42,22 @@ def blend_points(wrists: np.ndarray, hands: np.ndarray, contact: np.ndarray,
 def blend_parameters(defs: tuple[BlendParam, ...], points: dict[str, np.ndarray],
                      feet_mid: np.ndarray, target: np.ndarray) -> dict[str, np.ndarray]:
     """Every blend parameter (N,) by name."""
+    comps = {k: tuple(np.asarray(v, dtype=float)[..., i] for i in range(3)) for k, v in points.items()}
+    return blend_parameter_components(np, defs, comps, tuple(np.asarray(feet_mid, float).tolist()),
+                                      tuple(np.asarray(target, float).tolist()))
+
+
+def blend_parameter_components(xp, defs: tuple[BlendParam, ...], points: dict[str, tuple],
+                               feet_mid: tuple, target: tuple) -> dict:
+    """`blend_parameters` on components: points as (x, y, z) of floats (one frame) or arrays (N,);
+    axis: (p − feet_mid − origin) · axis; target_distance: sqrt((p − T)_x² + (p − T)_y²)."""
     out = {}
     for d in defs:
-        p = points[d.point]
+        px, py, pz = points[d.point]
         if d.measure == "axis":
-            out[d.name] = (p - feet_mid - d.origin) @ d.axis
+            (ox, oy, oz), (ax, ay, az) = d.origin.tolist(), d.axis.tolist()
+            out[d.name] = (px - feet_mid[0] - ox) * ax + (py - feet_mid[1] - oy) * ay + (pz - feet_mid[2] - oz) * az
         else:
-            out[d.name] = np.linalg.norm((p - target)[..., :2], axis=-1)
+            dx, dy = px - target[0], py - target[1]
+            out[d.name] = xp.sqrt(dx * dx + dy * dy)
     return out

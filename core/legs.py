@@ -14,15 +14,37 @@ from __future__ import annotations
 
 import numpy as np
 
-from .rotations import cross
+from .rotations import ArrayOps, c_matvec, c_tmatmul
 from .skeleton import Skeleton
 
-_UP = np.array([0.0, 0.0, 1.0])
+
+def _unpack(a: np.ndarray) -> tuple:
+    return tuple(a[..., i] for i in range(a.shape[-1]))
 
 
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a · b over the last axis, keeping it (…, 1): a matmul, cheaper than a reduction."""
-    return (a[..., None, :] @ b[..., :, None])[..., 0]
+def c_leg_frames(xp, hip, ankle, thigh: float, shank: float, forward):
+    """`leg_frames` on components (floats for one leg, arrays for a batch): knee (3), r_thigh (9),
+    r_shank (9), matrices row-major."""
+    hx, hy, hz = hip
+    ax, ay, az = ankle
+    dx, dy, dz = ax - hx, ay - hy, az - hz
+    d = xp.sqrt(dx * dx + dy * dy + dz * dz)
+    ux, uy, uz = dx / d, dy / d, dz / d
+    d = xp.clip(d, abs(thigh - shank) + 1e-6, thigh + shank - 1e-6)
+    fx, fy, fz = forward
+    k = fx * ux + fy * uy + fz * uz
+    fx, fy, fz = fx - k * ux, fy - k * uy, fz - k * uz
+    k = xp.sqrt(fx * fx + fy * fy + fz * fz)
+    fx, fy, fz = fx / k, fy / k, fz / k
+    cos_a = xp.clip((thigh**2 + d * d - shank**2) / (2 * thigh * d), -1.0, 1.0)
+    sin_a = xp.sqrt(1.0 - cos_a * cos_a)
+    tx, ty, tz = cos_a * ux + sin_a * fx, cos_a * uy + sin_a * fy, cos_a * uz + sin_a * fz
+    kx, ky, kz = hx + thigh * tx, hy + thigh * ty, hz + thigh * tz
+    sx, sy, sz = (ax - kx) / shank, (ay - ky) / shank, (az - kz) / shank
+    nx, ny, nz = fy * uz - fz * uy, fz * ux - fx * uz, fx * uy - fy * ux
+    r_thigh = (ty * nz - tz * ny, nx, -tx, tz * nx - tx * nz, ny, -ty, tx * ny - ty * nx, nz, -tz)
+    r_shank = (sy * nz - sz * ny, nx, -sx, sz * nx - sx * nz, ny, -sy, sx * ny - sy * nx, nz, -sz)
+    return (kx, ky, kz), r_thigh, r_shank
 
 
 def leg_frames(hip: np.ndarray, ankle: np.ndarray, thigh: float, shank: float,
@@ -34,21 +56,13 @@ def leg_frames(hip: np.ndarray, ankle: np.ndarray, thigh: float, shank: float,
     leaves H along t = cos α u + sin α f, cos α = (a² + d² − b²) / (2 a d) (d clamped just inside
     [|a − b|, a + b]). Both bones lie in the plane with normal n = f × u, so their frames are
     [t × n, n, −t] and [s × n, n, −s] (bones hang along −z; x points forward in the leg's plane).
+    Evaluated on components (`c_leg_frames`).
     """
-    ha = ankle - hip
-    d = np.sqrt(_dot(ha, ha))
-    u = ha / d
-    d = np.clip(d, abs(thigh - shank) + 1e-6, thigh + shank - 1e-6)
-    f = forward - _dot(forward, u) * u
-    f = f / np.sqrt(_dot(f, f))
-    cos_a = np.clip((thigh**2 + d * d - shank**2) / (2 * thigh * d), -1.0, 1.0)
-    t = cos_a * u + np.sqrt(1.0 - cos_a * cos_a) * f
-    knee = hip + thigh * t
-    s = (ankle - knee) / shank
-    n = cross(f, u)
-    r_thigh = np.stack([cross(t, n), n, -t], axis=-1)
-    r_shank = np.stack([cross(s, n), n, -s], axis=-1)
-    return knee, r_thigh, r_shank
+    hip, ankle, forward = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (hip, ankle, forward)))
+    knee, r_thigh, r_shank = c_leg_frames(ArrayOps, _unpack(hip), _unpack(ankle), thigh, shank, _unpack(forward))
+    shape = hip.shape[:-1]
+    return (np.stack(knee, axis=-1), np.stack(r_thigh, axis=-1).reshape(shape + (3, 3)),
+            np.stack(r_shank, axis=-1).reshape(shape + (3, 3)))
 
 
 class LegSolver:
@@ -57,9 +71,34 @@ class LegSolver:
     def __init__(self, skel: Skeleton, max_extension: float = 0.995) -> None:
         self.hip, self.knee, self.ankle = (skel.indices(["l_" + j, "r_" + j]) for j in ("hip", "knee", "ankle"))
         self.hip_offsets = skel.offsets[self.hip][..., None]          # (2, 3, 1)
+        self._hip_off = tuple(tuple(o) for o in skel.offsets[self.hip].tolist())
         self.thigh = skel.length("l_knee")
         self.shank = skel.length("l_ankle")
         self.reach = max_extension * (self.thigh + self.shank)
+
+    def plant_components(self, xp, pelvis_pos, pelvis_rot, ankles, foot_rot):
+        """`plant` on components: pelvis position (3) and rotation (9), the two ankles' positions
+        ((3), (3)) and planted foot rotations ((9), (9)); floats for one frame, arrays for N.
+
+        Returns the (lowered) pelvis position and, per leg, the hip, knee and ankle local
+        rotations (9-tuples)."""
+        px, py, pz = pelvis_pos
+        r2 = self.reach**2
+        hips = []
+        drop = 0.0
+        for off, ank in zip(self._hip_off, ankles):
+            ox, oy, oz = c_matvec(pelvis_rot, off)
+            hx, hy, hz = px + ox, py + oy, pz + oz
+            hips.append((hx, hy, hz))
+            dx, dy = hx - ank[0], hy - ank[1]
+            h2 = xp.minimum(dx * dx + dy * dy, r2)
+            drop = xp.maximum(drop, hz - ank[2] - xp.sqrt(r2 - h2))
+        forward = (pelvis_rot[0], pelvis_rot[3], pelvis_rot[6])
+        out = []
+        for (hx, hy, hz), ank, foot in zip(hips, ankles, foot_rot):
+            _, r_thigh, r_shank = c_leg_frames(xp, (hx, hy, hz - drop), ank, self.thigh, self.shank, forward)
+            out.append((c_tmatmul(pelvis_rot, r_thigh), c_tmatmul(r_thigh, r_shank), c_tmatmul(r_shank, foot)))
+        return (px, py, pz - drop), out
 
     def plant(self, pelvis_pos: np.ndarray, local_rot: np.ndarray, ankles: np.ndarray,
               foot_rot: np.ndarray) -> np.ndarray:
@@ -68,16 +107,13 @@ class LegSolver:
         `pelvis_pos` (N, 3) and `local_rot[:, 0]` place the pelvis; `ankles` (N, 2, 3) and
         `foot_rot` (N, 2, 3, 3) are the planted ankles and feet, left then right.
         """
-        pelvis_r = local_rot[:, :1]                                   # (N, 1, 3, 3)
-        hips = pelvis_pos[:, None] + (pelvis_r @ self.hip_offsets)[..., 0]
-        d = hips - ankles
-        h2 = np.minimum(_dot(d[..., :2], d[..., :2])[..., 0], self.reach**2)
-        drop = np.maximum(np.max(d[..., 2] - np.sqrt(self.reach**2 - h2), axis=-1), 0.0)
-        if drop.any():
-            pelvis_pos = pelvis_pos - drop[:, None] * _UP
-            hips = hips - drop[:, None, None] * _UP
-        _, r_thigh, r_shank = leg_frames(hips, ankles, self.thigh, self.shank, pelvis_r[..., :, 0])
-        local_rot[:, self.hip] = np.swapaxes(pelvis_r, -1, -2) @ r_thigh
-        local_rot[:, self.knee] = np.swapaxes(r_thigh, -1, -2) @ r_shank
-        local_rot[:, self.ankle] = np.swapaxes(r_shank, -1, -2) @ foot_rot
-        return pelvis_pos
+        n = local_rot.shape[0]
+        ankles = np.broadcast_to(ankles, (n, 2, 3))
+        foot_rot = np.broadcast_to(foot_rot, (n, 2, 3, 3)).reshape(n, 2, 9)
+        pelvis, legs = self.plant_components(
+            ArrayOps, _unpack(np.broadcast_to(pelvis_pos, (n, 3))), _unpack(local_rot[:, 0].reshape(n, 9)),
+            [_unpack(ankles[:, k]) for k in range(2)], [_unpack(foot_rot[:, k]) for k in range(2)])
+        for k, rots in enumerate(legs):
+            for idx, r in zip((self.hip[k], self.knee[k], self.ankle[k]), rots):
+                local_rot[:, idx] = np.stack(r, axis=-1).reshape(n, 3, 3)
+        return np.stack(pelvis, axis=-1)

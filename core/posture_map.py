@@ -27,6 +27,7 @@ from __future__ import annotations
 import abc
 import os
 import zipfile
+from bisect import bisect_right
 from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
@@ -71,6 +72,15 @@ class PostureMap(abc.ABC):
             )
         arrays = np.broadcast_arrays(*(np.asarray(params[n], dtype=float) for n in self.inputs))
         return self._evaluate(arrays)
+
+    def call_floats(self, params: Mapping[str, float]) -> dict[str, float]:
+        """One frame on Python floats: like calling the map, with floats in and out (the live
+        path, where the arrays' per-call overhead would dominate)."""
+        return self._evaluate_floats([params[n] for n in self.inputs])
+
+    def _evaluate_floats(self, x: list[float]) -> dict[str, float]:
+        """Outputs as floats for float inputs (one frame); subclasses may skip the arrays."""
+        return {k: float(np.ravel(v)[0]) for k, v in self._evaluate([np.array([v]) for v in x]).items()}
 
     @abc.abstractmethod
     def _evaluate(self, x: list[np.ndarray]) -> dict[str, np.ndarray]:
@@ -172,6 +182,27 @@ class TableMap(PostureMap):
             self.values[name] = a
         for a in self.nodes:
             a.setflags(write=False)
+        self._node_lists = [a.tolist() for a in self.nodes]
+        self._value_lists = {k: v.tolist() for k, v in self.values.items()}
+
+    def _evaluate_floats(self, x):
+        """`_evaluate` on floats: the cell by bisection, the same lerp."""
+        cells = []
+        for nodes, v in zip(self._node_lists, x):
+            lo, hi = nodes[0], nodes[-1]
+            xc = lo if v < lo else (hi if v > hi else v)
+            i = min(max(bisect_right(nodes, xc) - 1, 0), len(nodes) - 2)
+            cells.append((i, (xc - nodes[i]) / (nodes[i + 1] - nodes[i])))
+        if len(cells) == 1:
+            (i, t), = cells
+            s = 1.0 - t
+            return {k: s * v[i] + t * v[i + 1] for k, v in self._value_lists.items()}
+        (i, tx), (j, ty) = cells
+        sx, sy = 1.0 - tx, 1.0 - ty
+        return {
+            k: sy * (sx * v[i][j] + tx * v[i + 1][j]) + ty * (sx * v[i][j + 1] + tx * v[i + 1][j + 1])
+            for k, v in self._value_lists.items()
+        }
 
     def _evaluate(self, x):
         if len(self.nodes) == 1:
@@ -216,6 +247,12 @@ class FunctionMap(PostureMap):
     def _evaluate(self, x):
         env = dict(zip(self.inputs, x))
         return {k: e.evaluate(env) for k, e in self.expressions.items()}
+
+    def _evaluate_floats(self, x):
+        # The compiled expression tree over scalars (what Expression.evaluate runs, minus the
+        # array wrapping and broadcast checks, which one frame of floats does not need).
+        env = dict(zip(self.inputs, x))
+        return {k: float(e._fn(env)) for k, e in self.expressions.items()}
 
 
 # ----------------------------------------------------------------------------------------------

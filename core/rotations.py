@@ -198,3 +198,149 @@ def look_rotation(forward: np.ndarray, up: np.ndarray) -> np.ndarray:
     u = u / np.linalg.norm(u, axis=-1, keepdims=True)
     left = cross(u, f)
     return np.stack([f, left, u], axis=-1)
+
+
+# ----------------------------------------------------------------------------------------------
+# Component formulas: vectors and matrices passed as tuples of components, each a float (one
+# frame, evaluated with `math`) or an array (N,) (a batch, evaluated with numpy). The same code
+# serves both: numpy's per-call overhead would dominate one frame's few dozen flops.
+# A 3x3 matrix is a 9-tuple, row-major (m00, m01, m02, m10, ..., m22).
+
+
+class FloatOps:
+    """Float namespace for the component formulas (one frame)."""
+
+    import math as _m
+    sqrt = staticmethod(_m.sqrt)
+    sin = staticmethod(_m.sin)
+    cos = staticmethod(_m.cos)
+    acos = staticmethod(_m.acos)
+    exp = staticmethod(_m.exp)
+    atan2 = staticmethod(_m.atan2)
+    del _m
+
+    @staticmethod
+    def minimum(a, b):
+        return a if a < b else b
+
+    @staticmethod
+    def maximum(a, b):
+        return a if a > b else b
+
+    @staticmethod
+    def clip(a, lo, hi):
+        return lo if a < lo else (hi if a > hi else a)
+
+    @staticmethod
+    def where(c, a, b):
+        return a if c else b
+
+
+class ArrayOps:
+    """numpy namespace for the component formulas (a batch)."""
+
+    sqrt = staticmethod(np.sqrt)
+    sin = staticmethod(np.sin)
+    cos = staticmethod(np.cos)
+    acos = staticmethod(np.arccos)
+    exp = staticmethod(np.exp)
+    atan2 = staticmethod(np.arctan2)
+    minimum = staticmethod(np.minimum)
+    maximum = staticmethod(np.maximum)
+    where = staticmethod(np.where)
+
+    @staticmethod
+    def clip(a, lo, hi):
+        return np.minimum(np.maximum(a, lo), hi)
+
+
+def c_matmul(a, b):
+    """a b for 3x3 component tuples."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
+    return (a0 * b0 + a1 * b3 + a2 * b6, a0 * b1 + a1 * b4 + a2 * b7, a0 * b2 + a1 * b5 + a2 * b8,
+            a3 * b0 + a4 * b3 + a5 * b6, a3 * b1 + a4 * b4 + a5 * b7, a3 * b2 + a4 * b5 + a5 * b8,
+            a6 * b0 + a7 * b3 + a8 * b6, a6 * b1 + a7 * b4 + a8 * b7, a6 * b2 + a7 * b5 + a8 * b8)
+
+
+def c_tmatmul(a, b):
+    """aᵀ b for 3x3 component tuples."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
+    return (a0 * b0 + a3 * b3 + a6 * b6, a0 * b1 + a3 * b4 + a6 * b7, a0 * b2 + a3 * b5 + a6 * b8,
+            a1 * b0 + a4 * b3 + a7 * b6, a1 * b1 + a4 * b4 + a7 * b7, a1 * b2 + a4 * b5 + a7 * b8,
+            a2 * b0 + a5 * b3 + a8 * b6, a2 * b1 + a5 * b4 + a8 * b7, a2 * b2 + a5 * b5 + a8 * b8)
+
+
+def c_matvec(m, v):
+    """m v for a 3x3 component tuple and a 3-vector."""
+    x, y, z = v
+    return (m[0] * x + m[1] * y + m[2] * z, m[3] * x + m[4] * y + m[5] * z, m[6] * x + m[7] * y + m[8] * z)
+
+
+def c_tmatvec(m, v):
+    """mᵀ v for a 3x3 component tuple and a 3-vector."""
+    x, y, z = v
+    return (m[0] * x + m[3] * y + m[6] * z, m[1] * x + m[4] * y + m[7] * z, m[2] * x + m[5] * y + m[8] * z)
+
+
+def c_quat_to_matrix(x, y, z, w):
+    """Rotation matrix components of a unit quaternion (x, y, z, w)."""
+    xx, yy, zz, ww = x * x, y * y, z * z, w * w
+    xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
+    return (ww + xx - yy - zz, 2.0 * (xy - wz), 2.0 * (xz + wy),
+            2.0 * (xy + wz), ww - xx + yy - zz, 2.0 * (yz - wx),
+            2.0 * (xz - wy), 2.0 * (yz + wx), ww - xx - yy + zz)
+
+
+def c_quat_mul(a, b):
+    """Hamilton product a ⊗ b of component 4-tuples (x, y, z, w)."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz)
+
+
+def c_quat_slerp(xp, a, b, t):
+    """`quat_slerp` on component 4-tuples: shorter arc, linear weights where sin θ < 1e-6."""
+    d = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+    sgn = xp.where(d < 0.0, -1.0, 1.0)
+    d = d * sgn
+    theta = xp.acos(xp.clip(d, -1.0, 1.0))
+    sin_t = xp.sin(theta)
+    near = sin_t < 1e-6
+    safe = xp.where(near, 1.0, sin_t)
+    wa = xp.where(near, 1.0 - t, xp.sin((1.0 - t) * theta) / safe)
+    wb = xp.where(near, t, xp.sin(t * theta) / safe) * sgn
+    ox, oy, oz, ow = wa * a[0] + wb * b[0], wa * a[1] + wb * b[1], wa * a[2] + wb * b[2], wa * a[3] + wb * b[3]
+    k = 1.0 / xp.sqrt(ox * ox + oy * oy + oz * oz + ow * ow)
+    return ox * k, oy * k, oz * k, ow * k
+
+
+def c_axes_rotations(xp, axes, angles):
+    """Product R(a_1, θ_1) R(a_2, θ_2) … as a 3x3 component tuple, for signed coordinate axes a_i.
+
+    `axes`: per rotation (k, σ) with a = σ e_k; right-multiplying by the rotation about e_k mixes
+    only the columns i, j that follow k cyclically: col_i' = c col_i + s col_j,
+    col_j' = −s col_i + c col_j, with c = cos θ, s = σ sin θ.
+    """
+    cols = None
+    for (k, sigma), q in zip(axes, angles):
+        c, s = xp.cos(q), xp.sin(q)
+        if sigma < 0:
+            s = -s
+        i, j = (k + 1) % 3, (k + 2) % 3
+        if cols is None:
+            e = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+            cols = [tuple(v) for v in e]
+            ci = [0.0, 0.0, 0.0]
+            cj = [0.0, 0.0, 0.0]
+            ci[i], ci[j] = c, s
+            cj[i], cj[j] = -s, c
+            cols[i], cols[j] = tuple(ci), tuple(cj)
+            continue
+        a, b = cols[i], cols[j]
+        cols[i] = (c * a[0] + s * b[0], c * a[1] + s * b[1], c * a[2] + s * b[2])
+        cols[j] = (c * b[0] - s * a[0], c * b[1] - s * a[1], c * b[2] - s * a[2])
+    x, y, z = cols
+    return (x[0], y[0], z[0], x[1], y[1], z[1], x[2], y[2], z[2])
