@@ -12,6 +12,7 @@ of the result are computed only when read.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Mapping
@@ -174,6 +175,7 @@ class Animator:
                           for s, c in self.chains.items()}
         self._ident_local = rest_local_rotations(skel, 1)
         self._scatter: dict[tuple, np.ndarray] = {}
+        self._sides = tuple(profile.hands)
         self.reset()
 
     def _ancestors(self, j: int) -> list[int]:
@@ -216,13 +218,17 @@ class Animator:
         weight to 0 (back to the base pose's arm) and eases back in when it grips again.
         """
         prof, skel = self.profile, self.skel
+        sides = self._sides
         tool_pos = np.atleast_2d(np.asarray(tool_pos, dtype=float))
         tool_quat = np.atleast_2d(np.asarray(tool_quat, dtype=float))
         t = np.atleast_1d(np.asarray(t, dtype=float))
         n = t.shape[0]
         valid = np.ones(n, bool) if valid is None else np.asarray(valid, bool)
         tool_pos, tool_quat = self._hold_invalid(tool_pos, tool_quat, valid)
-        dt = np.diff(t, prepend=t[0] if self._last_t is None else self._last_t)
+        if n == 1:
+            dt = t - (t[0] if self._last_t is None else self._last_t)
+        else:
+            dt = np.diff(t, prepend=t[0] if self._last_t is None else self._last_t)
         self._last_t = float(t[-1])
 
         one = n == 1
@@ -246,7 +252,7 @@ class Animator:
             else:
                 xs, vs = (list(np.asarray(a, dtype=float).tolist()) for a in self._smooth_state)
             if prof.smoothing_halflife > 0.0:
-                spring_step(xs, vs, goal, float(dt[0]), 2.0 * np.log(2.0) / prof.smoothing_halflife)
+                spring_step(xs, vs, goal, float(dt[0]), 2.0 * math.log(2.0) / prof.smoothing_halflife)
             self._smooth_state = (xs, vs)
             posture = dict(zip(names, xs))
         else:
@@ -293,7 +299,7 @@ class Animator:
 
         # S106: arm IK from the trunk-placed shoulders, in each clavicle's frame.
         arm_q, reach, ikw = {}, {}, {}
-        for side, (hp, hr, _) in zip(prof.hands, hands_c):
+        for side, (hp, hr, _) in zip(sides, hands_c):
             i_sh, i_el, i_wr = self._arm_idx[side]
             rc = wr[self._clav_idx[side]]
             ps = wp[int(i_sh)]
@@ -340,12 +346,12 @@ class Animator:
             contact = np.stack(contact_c, axis=-1)
         pos, rot = forward_kinematics(skel, root_arr, local)
         pose = BodyPose(skel, pos, rot, local, tool_pos, tool_quat, contact, valid, blend, posture)
-        for h, side in enumerate(prof.hands):
+        for h, side in enumerate(sides):
             pose.hand_targets[side] = (hands[:, h], hand_rot[:, h])
             pose.arm_q[side], pose.reachable[side], pose.ik_weight[side] = arm_q[side], reach[side], ikw[side]
         err_p = np.sqrt(np.sum((pos[:, self._hand_idx] - hands) ** 2, axis=-1))
         err_r = rotation_angle(rot[:, self._hand_idx], hand_rot)
-        for h, side in enumerate(prof.hands):
+        for h, side in enumerate(sides):
             pose.hand_pos_err[side], pose.hand_rot_err[side] = err_p[:, h], err_r[:, h]
         return pose
 

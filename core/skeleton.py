@@ -154,12 +154,15 @@ def forward_kinematics(skel: Skeleton, root_pos: np.ndarray, local_rot: np.ndarr
     entries are then undefined).
     """
     n, j = local_rot.shape[:2]
-    t = np.zeros((n, j + 1, 4, 4))
+    if n == 1:                           # one frame: copy a prepared transform table
+        t = _fk_template(skel).copy()
+    else:
+        t = np.zeros((n, j + 1, 4, 4))
+        t[:, :j, :3, 3] = skel.offsets
+        t[:, :, 3, 3] = 1.0
+        t[:, j, :3, :3] = np.eye(3)      # index j: the world, an identity ancestor
     t[:, :j, :3, :3] = local_rot
-    t[:, :j, :3, 3] = skel.offsets
     t[:, 0, :3, 3] = root_pos
-    t[:, :, 3, 3] = 1.0
-    t[:, j, :3, :3] = np.eye(3)          # index j: the world, an identity ancestor
     if n <= 32 and levels is None:
         for anc in skel.jumps:
             t[:, :j] = t[:, anc] @ t[:, :j]
@@ -167,6 +170,22 @@ def forward_kinematics(skel: Skeleton, root_pos: np.ndarray, local_rot: np.ndarr
         for idx, par in skel.levels if levels is None else levels:
             t[:, idx] = t[:, par] @ t[:, idx]
     return t[:, :j, :3, 3], t[:, :j, :3, :3]
+
+
+_FK_TEMPLATES: dict[int, tuple[Skeleton, np.ndarray]] = {}
+
+
+def _fk_template(skel: Skeleton) -> np.ndarray:
+    """(1, J + 1, 4, 4) transforms of the rest offsets, with the identity world at index J."""
+    hit = _FK_TEMPLATES.get(id(skel))
+    if hit is None or hit[0] is not skel:
+        j = skel.n_joints
+        t = np.zeros((1, j + 1, 4, 4))
+        t[:, :j, :3, 3] = skel.offsets
+        t[:, :, 3, 3] = 1.0
+        t[:, j, :3, :3] = np.eye(3)
+        hit = _FK_TEMPLATES[id(skel)] = (skel, t)
+    return hit[1]
 
 
 def chain_levels(skel: Skeleton, joints) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
