@@ -359,13 +359,13 @@ def test_blocks_of_a_long_batch_match_one_block(monkeypatch):
 def test_fast_joint_rows_match_exact():
     """The ring search's joint angles (arctan of ratios, half-angle q1) equal atan2's wherever the
     limits can be met, and lie outside the limits (+-90 deg) elsewhere."""
-    from toolpuppet.core import arm_ik
+    from toolpuppet.core.arm_ik_batch import _joint_rows
 
     rng = np.random.default_rng(14)
     V = rng.normal(size=(11, 3000, 5))
     V[0, :20] = 0.0  # u_x = 0 with u_z > 0 (q1 = pi)
     V[2, :20] = np.abs(V[2, :20])
-    fast, exact = arm_ik._joint_rows(V), arm_ik._joint_rows(V, exact=True)
+    fast, exact = _joint_rows(V), _joint_rows(V, exact=True)
     wrap = np.angle(np.exp(1j * (fast - exact)))
     for row in (0, 1, 3, 4, 7):  # q1, q2, q1b, q2b, q6: all angles
         assert np.abs(wrap[row]).max() < 1e-11

@@ -1,0 +1,282 @@
+"""Batched swivel search of core.arm_ik: coefficients, joint angles and costs of candidate swivels.
+
+Every swivel quantity is C + A cos phi + B sin phi with per-target coefficients (`_coeff_array`,
+(11, M, 3)), so a ring of candidate offsets o from the preferred swivel costs one small matrix product
+[C A B] [1; cos o; sin o], then the arctangents (`_joint_rows`) and the limit margins (`_scores`).
+`_search` evaluates the rings in growing |offset| -- a target stops after the ring where its best J
+is below every later ring's offset^2, so the pick is the whole grid's -- and refines the 5 deg grid
+(`_GRID`) by one parabolic step; `_ZERO` is the preferred swivel alone, `_FINE` the 0.5 deg grid.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .arm_swivel import _PI, _TWO_PI, _scalar_coeffs
+
+
+class _Ring:
+    """A set of swivel offsets evaluated together: T = [1; cos o; sin o] (3, C), o^2, and the least
+    o^2 of every later ring (the search stops for a target once its best cost is below it)."""
+
+    def __init__(self, offsets, bound_next):
+        self.off = np.asarray(offsets, float)
+        self.T = np.stack([np.ones_like(self.off), np.cos(self.off), np.sin(self.off)])
+        self.d2 = self.off * self.off
+        self.bound_next = bound_next
+
+
+def _rings(offsets, edges_deg):
+    """Split `offsets` into rings by |o| (ascending, the negative one first at equal |o|)."""
+    o = np.asarray(offsets, float)
+    o = o[np.lexsort((o, np.abs(o)))]
+    cuts = [0] + [int(np.searchsorted(np.abs(o), math.radians(e), side="right")) for e in edges_deg] + [o.size]
+    parts = [o[a:b] for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
+    return tuple(_Ring(p, (parts[i + 1][0] ** 2 if i + 1 < len(parts) else math.inf)) for i, p in enumerate(parts))
+
+
+_GRID_STEP = math.radians(5.0)
+_FAR = 10.0  # rad: pushes an angle outside every limit
+_GRID = _rings(np.radians(np.arange(-180.0, 180.0, 5.0)), (20.0, 40.0, 60.0, 90.0, 130.0))  # the cold search (parabolic refinement)
+_FINE = _rings(np.radians(np.arange(-180.0, 180.0, 0.5)), ())
+_ZERO = _rings(np.zeros(1), ())
+
+
+def _coeff_array(g, n, basis, c, r, cq4, sq4, rt, phi_pref=None):
+    """(11, M, 3) coefficients (C, A, B) of the swivel quantities of `_scalar_coeffs` (each
+    C + A cos phi + B sin phi), numpy. With phi_pref (M,) absorbed: C + A' cos o + B' sin o at
+    phi = phi_pref + o (A' = A cos p + B sin p, B' = B cos p - A sin p)."""
+    t = _scalar_coeffs(g, n, basis, c, r, cq4, sq4, rt)
+    K = np.empty((11, c.shape[0], 3))
+    for i, trip in enumerate(t):
+        K[i, :, 0], K[i, :, 1], K[i, :, 2] = trip
+    if phi_pref is not None and np.any(phi_pref != 0.0):
+        _absorb(K, phi_pref)
+    return K
+
+
+def _absorb(K, phi_pref):
+    cp, sp = np.cos(phi_pref), np.sin(phi_pref)
+    A = K[:, :, 1].copy()
+    B = K[:, :, 2]
+    K[:, :, 1] = A * cp + B * sp
+    K[:, :, 2] = B * cp - A * sp
+
+
+def _joint_rows(V, exact=False):
+    """Swivel quantities V (11, M, C) -> joint angles (9, M, C): q1, q2, q3 (branch 1), q1b, q2b,
+    q3b (branch 2), q5, q6, q7. q6 and q2 have a non-negative cosine argument: arctan of the ratio.
+    Unless `exact`, q5, q7 and q3 / q3b (whose limits lie inside +-90 deg) are arctan of the ratio
+    too, pushed _FAR outside the limits where the cosine argument has the wrong sign (so feasibility
+    and barrier are unchanged; the fallback's violation distances need `exact`)."""
+    ux, uy, uz, xx, xy, xz, m01, m11, m21, m20, m22 = V
+    Q = np.empty((9,) + ux.shape)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = m20 * m20
+        s += m22 * m22
+        np.sqrt(s, out=s)
+        np.divide(m21, s, out=s)
+        np.arctan(s, out=Q[7])
+        h = ux * ux
+        h += uz * uz
+        np.sqrt(h, out=h)
+        np.divide(uy, h, out=h)
+        np.arctan(h, out=h)
+        np.negative(h, out=Q[1])
+        if exact:
+            np.arctan2(m20, m22, out=Q[8])
+            np.arctan2(m01, m11, out=Q[6])
+            np.negative(Q[6], out=Q[6])
+        else:
+            np.divide(m20, m22, out=Q[8])
+            np.arctan(Q[8], out=Q[8])
+            np.add(Q[8], _FAR, out=Q[8], where=m22 <= 0.0)
+            np.divide(m01, m11, out=Q[6])
+            np.arctan(Q[6], out=Q[6])
+            np.negative(Q[6], out=Q[6])
+            np.add(Q[6], _FAR, out=Q[6], where=m11 <= 0.0)
+        if exact:
+            np.negative(uz, out=h)
+            np.arctan2(ux, h, out=Q[0])
+        else:  # half-angle form: q1 = 2 atan(u_x / (hypot(u_x, u_z) - u_z))
+            np.multiply(ux, ux, out=h)
+            h += uz * uz
+            np.sqrt(h, out=h)
+            h -= uz
+            np.divide(ux, h, out=Q[0])
+            np.arctan(Q[0], out=Q[0])
+            Q[0] *= 2.0
+            np.copyto(Q[0], _PI, where=h == 0.0)  # u_x = 0, u_z > 0: q1 = pi (0 / 0 above)
+        # q3 = atan2(x_s . Y, x_s . X) (X, Y: R1 R2's axes), both multiplied by hypot(u_x, u_z) >= 0;
+        # the numerator is not simplified with x_s . u = 0 (that would lose precision near q2 = +-90 deg)
+        np.multiply(xz, ux, out=h)
+        h -= xx * uz
+        num = xx * ux
+        num += xz * uz
+        num *= uy
+        np.negative(num, out=num)
+        hy2 = ux * ux
+        hy2 += uz * uz
+        hy2 *= xy
+        num += hy2
+        if exact:
+            np.arctan2(num, h, out=Q[2])
+            np.copysign(_PI, Q[2], out=Q[5])
+            np.subtract(Q[2], Q[5], out=Q[5])
+        else:
+            np.divide(num, h, out=num)
+            np.arctan(num, out=Q[2])
+            Q[5] = Q[2]
+            np.add(Q[2], _FAR, out=Q[2], where=h <= 0.0)
+            np.add(Q[5], _FAR, out=Q[5], where=h > 0.0)
+    gimbal = hy2 == 0.0
+    if gimbal.any():  # u_x = u_z = 0 exactly (q2 = +-90 deg, e.g. a straight arm): X, Y from q1 itself
+        q1g, s2 = Q[0][gimbal], -uy[gimbal]
+        c1, s1 = np.cos(q1g), np.sin(q1g)
+        q3g = np.arctan2((xx[gimbal] * s1 - xz[gimbal] * c1) * s2, xx[gimbal] * c1 + xz[gimbal] * s1)
+        Q[2][gimbal] = q3g
+        Q[5][gimbal] = q3g - np.copysign(_PI, q3g)
+    np.copysign(_PI, Q[0], out=Q[3])
+    np.subtract(Q[0], Q[3], out=Q[3])
+    np.subtract(_PI, Q[1], out=Q[4])
+    return Q
+
+
+def _scores(g, Q):
+    """Joint angles (9, M, C) -> (feasible, barrier), each (2, M, C), of both branches.
+    t_j = 1 - m_j / m0_j with m_j = half range - |q_j - mid| the margin to the nearer limit:
+    feasible iff every t_j <= 1, barrier = sum_j max(t_j, 0)^2."""
+    t = Q - g.mid9
+    np.abs(t, out=t)
+    t -= g.hr9
+    t *= g.im9
+    t += 1.0
+    tw = np.maximum(np.maximum(t[6], t[7]), t[8])
+    feas = np.empty((2,) + tw.shape, dtype=bool)
+    np.less_equal(np.maximum(np.maximum(np.maximum(t[0], t[1]), t[2]), tw), g.feas_t, out=feas[0])
+    np.less_equal(np.maximum(np.maximum(np.maximum(t[3], t[4]), t[5]), tw), g.feas_t, out=feas[1])
+    np.maximum(t, 0.0, out=t)
+    t *= t
+    bw = t[6] + t[7] + t[8]
+    bar = np.empty((2,) + tw.shape)
+    np.add(t[0] + t[1] + t[2], bw, out=bar[0])
+    np.add(t[3] + t[4] + t[5], bw, out=bar[1])
+    return feas, bar
+
+
+def _violation_rows(g, Q):
+    """Sum of the distances outside the limits (2, M, C) of both branches (the fallback pick)."""
+    v = np.maximum(np.abs(Q - g.mid9) - g.hr9, 0.0)
+    vw = v[6] + v[7] + v[8]
+    return np.stack([v[0] + v[1] + v[2] + vw, v[3] + v[4] + v[5] + vw])
+
+
+def _eval_at(g, K, off):
+    """Joint angles (9, M, C'), feasibility and barrier (2, M, C') at per-target offsets off (M, C')."""
+    co, so = np.cos(off), np.sin(off)
+    V = K[:, :, 0:1] + K[:, :, 1:2] * co + K[:, :, 2:3] * so
+    Q = _joint_rows(V, exact=True)  # few columns; the fallback picks need true angles
+    feas, bar = _scores(g, Q)
+    return Q, feas, bar
+
+
+def _search(g, K, phi_pref, pen, rings, refine=False, need_margin=False):
+    """Candidate swivels phi_pref + o, o over `rings` (both branches): the feasible one of least cost
+    J = o^2 + w_margin * barrier + branch penalty (see _MARGIN), else the least violating. A target
+    stops after the ring where its best J is below every later ring's o^2 (so the answer is that of
+    the whole grid). refine: one parabolic step on J about the pick (uniform 5 deg grid).
+
+    K (11, M, 3) coefficients with phi_pref absorbed; pen (M, 2). Returns q (M, 7) without q4 (the
+    4th column is left 0), phi (M,), feasible (M,), violation (M,) (0 where feasible). need_margin:
+    count as feasible only picks with zero barrier (the fast first stage)."""
+    M = K.shape[1]
+    wm = g.w_margin
+    best_c = np.full(M, np.inf)
+    best_o = np.zeros(M)
+    best_b = np.zeros(M, dtype=np.intp)
+    pen_min = pen.min(axis=1)
+    act = None  # None: all targets
+    for ring in rings:
+        Ka = K if act is None else K[:, act]
+        m = Ka.shape[1]
+        C = ring.off.size
+        V = (Ka.reshape(11 * m, 3) @ ring.T).reshape(11, m, C)
+        feas, bar = _scores(g, _joint_rows(V, g.wide))
+        bar *= wm
+        bar += ring.d2
+        np.putmask(bar, ~feas, np.inf)
+        pa = pen if act is None else pen[act]
+        k1 = np.argmin(bar[0], axis=1)
+        k2 = np.argmin(bar[1], axis=1)
+        rr = np.arange(m)
+        c1 = bar[0, rr, k1] + pa[:, 0]
+        c2 = bar[1, rr, k2] + pa[:, 1]
+        b2 = c2 < c1
+        ck = np.where(b2, c2, c1)
+        kk = np.where(b2, k2, k1)
+        idx = rr if act is None else act
+        up = ck < best_c[idx]
+        iu = idx[up]
+        best_c[iu], best_o[iu], best_b[iu] = ck[up], ring.off[kk[up]], b2[up]
+        if ring.bound_next == math.inf:
+            break
+        cont = ~(best_c[idx] < ring.bound_next + pen_min[idx])
+        act = idx[cont]
+        if act.size == 0:
+            break
+    ok = np.isfinite(best_c)
+    o, br = best_o, best_b
+    viol = np.zeros(M)
+    if not ok.all():  # least violating over the whole grid
+        nf = np.flatnonzero(~ok)
+        offs = np.concatenate([ring.off for ring in rings])
+        Kf = K[:, nf]
+        V = (Kf.reshape(11 * nf.size, 3) @ np.concatenate([ring.T for ring in rings], axis=1)).reshape(11, nf.size, -1)
+        vs = _violation_rows(g, _joint_rows(V, exact=True)) + 1e-6 * offs * offs
+        vs = np.concatenate([vs[0], vs[1]], axis=1)
+        kv = np.argmin(vs, axis=1)
+        viol[nf] = vs[np.arange(nf.size), kv]
+        o[nf], br[nf] = offs[kv % offs.size], kv // offs.size
+    rows = np.arange(M)
+    if refine and ok.any():
+        h = _GRID_STEP
+        o3 = np.stack([o, o - h, o + h], axis=1)
+        Q3, f3, b3 = _eval_at(g, K, o3)
+        fb, bb = f3[br, rows], b3[br, rows]  # (M, 3)
+        c3 = np.where(fb, o3 * o3 + wm * bb + pen[rows, br][:, None], np.inf)
+        fin = ok & np.isfinite(c3[:, 1]) & np.isfinite(c3[:, 2])
+        c0, cm, cp = (np.where(fin, x, 0.0) for x in (best_c, c3[:, 1], c3[:, 2]))
+        den = cm - 2.0 * c0 + cp
+        good = fin & (den > 0.0)
+        q = Q3[:, :, 0]
+        if need_margin:
+            ok &= bb[:, 0] == 0.0
+        if good.any():
+            ig = np.flatnonzero(good)
+            delta = np.clip(0.5 * h * (cm[ig] - cp[ig]) / den[ig], -0.5 * h, 0.5 * h)
+            ot = o[ig] + delta
+            Qt, ft, bt = _eval_at(g, K[:, ig], ot[:, None])
+            bri = br[ig]
+            r_ = np.arange(ig.size)
+            ct = ot * ot + wm * bt[bri, r_, 0] + pen[ig, bri]
+            acc = ft[bri, r_, 0] & (ct < c0[ig])
+            ia = ig[acc]
+            q[:, ia] = Qt[:, acc, 0]
+            o[ia] = ot[acc]
+    else:
+        Q1, f1, b1 = _eval_at(g, K, o[:, None])
+        q = Q1[:, :, 0]
+        if need_margin:
+            ok &= b1[br, rows, 0] == 0.0
+    b2 = br == 1
+    out = np.empty((M, 7))
+    out[:, 0] = np.where(b2, q[3], q[0])
+    out[:, 1] = np.where(b2, q[4], q[1])
+    out[:, 2] = np.where(b2, q[5], q[2])
+    out[:, 3] = 0.0
+    out[:, 4:] = q[6:].T
+    phi = phi_pref + o
+    phi = (phi + _PI) % _TWO_PI - _PI
+    return out, phi, ok, viol

@@ -1,0 +1,509 @@
+"""One-target path of core.arm_ik on Python floats: numpy's ~1 us per call would dominate a 6x7 problem.
+
+Cold, `_scalar_try` makes the batched path's choices -- the preferred swivel with full margins, else
+the ring search over the same 5 deg grid (`_search_scalar`, `_eval_scalar`: `_search`, `_joint_rows`
+and `_scores` of core.arm_ik_batch on floats), else the straight arm (`_straight_arm_s`) -- agreeing
+with it to rounding. Warm, it descends J from the preferred swivel: finite differences on the joints
+within m0 of a limit, a bounded Newton step, a line search on the full solution. It returns None, and
+`solve_arm_ik` takes the batched path, where it finds no feasible swivel or misses the tolerances.
+"""
+
+from __future__ import annotations
+
+import math
+
+from .arm_ik_batch import _GRID, _GRID_STEP
+from .arm_swivel import (_B0x, _B0y, _B0z, _COLD_PEN2, _PI, _S, _T0x, _T0y, _T0z, _TWO_PI, _fk_components,
+                         _scalar_coeffs, _soft_reach)
+
+_FD_STEP = math.radians(0.5)  # warm descent: finite-difference step
+_MAX_STEP = math.radians(2.0)  # warm descent: largest swivel change per solve
+_DESCENT_ITERS = 1
+_WARM_OFFSETS = tuple(math.radians(v) for v in (0.0, 0.25, -0.25, 0.5, -0.5, 1.0, -1.0, 2.0, -2.0, 3.0, -3.0, 4.5, -4.5,
+                                                6.5, -6.5, 9.0, -9.0, 12.0, -12.0))
+# the rings of `_GRID` as float tuples: ((o, cos o, sin o, o^2), ...), bound of the later rings
+_GRID_S = tuple((tuple(zip(r.off.tolist(), r.T[1].tolist(), r.T[2].tolist(), r.d2.tolist())), r.bound_next)
+                for r in _GRID)
+
+
+def _pose_error_s(g, q, p, rt):
+    """`_fk_components` + `_pose_error` for one arm on floats (math functions bound locally)."""
+    cos, sin = math.cos, math.sin
+    q1, q2, q3, q4, q5, q6, q7 = q
+    c1, s1, c2, s2, c3, s3, c4, s4 = cos(q1), sin(q1), cos(q2), sin(q2), cos(q3), sin(q3), cos(q4), sin(q4)
+    yx, yz = s1 * s2, -c1 * s2
+    zx, zy, zz = -s1 * c2, s2, c1 * c2
+    sxx, sxy, sxz = c3 * c1 + s3 * yx, s3 * c2, c3 * s1 + s3 * yz
+    syx, syy, syz = -s3 * c1 + c3 * yx, c3 * c2, -s3 * s1 + c3 * yz
+    exx, exy, exz = c4 * sxx + s4 * zx, c4 * sxy + s4 * zy, c4 * sxz + s4 * zz
+    ezx, ezy, ezz = -s4 * sxx + c4 * zx, -s4 * sxy + c4 * zy, -s4 * sxz + c4 * zz
+    U, F, H = g.U, g.F, g.H
+    c5, s5, c6, s6, c7, s7 = cos(q5), sin(q5), cos(q6), sin(q6), cos(q7), sin(q7)
+    ax_, ay_, az_ = c5 * exx + s5 * syx, c5 * exy + s5 * syy, c5 * exz + s5 * syz
+    bx_, by_, bz_ = -s5 * exx + c5 * syx, -s5 * exy + c5 * syy, -s5 * exz + c5 * syz
+    hyx, hyy, hyz = c6 * bx_ + s6 * ezx, c6 * by_ + s6 * ezy, c6 * bz_ + s6 * ezz
+    zpx, zpy, zpz = -s6 * bx_ + c6 * ezx, -s6 * by_ + c6 * ezy, -s6 * bz_ + c6 * ezz
+    hxx, hxy, hxz = c7 * ax_ + s7 * zpx, c7 * ay_ + s7 * zpy, c7 * az_ + s7 * zpz
+    hzx, hzy, hzz = -s7 * ax_ + c7 * zpx, -s7 * ay_ + c7 * zpy, -s7 * az_ + c7 * zpz
+    dx = -U * zx - F * ezx - H * hzx - p[0]
+    dy = -U * zy - F * ezy - H * hzy - p[1]
+    dz = -U * zz - F * ezz - H * hzz - p[2]
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rt
+    tr = (hxx * r00 + hxy * r10 + hxz * r20) + (hyx * r01 + hyy * r11 + hyz * r21) + (hzx * r02 + hzy * r12 + hzz * r22)
+    ce = 0.5 * (tr - 1.0)
+    return math.sqrt(dx * dx + dy * dy + dz * dz), math.acos(1.0 if ce > 1.0 else (-1.0 if ce < -1.0 else ce))
+
+
+def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
+    """Fast path for one target on floats.
+
+    Cold: the preferred swivel is taken when it is feasible with every joint at least m0 from its
+    limits (then it is the global minimum of the swivel cost, which is >= 0 and 0 there); otherwise
+    None (the batched path searches a grid). Warm: from the preferred swivel (or, when that is
+    infeasible, the nearest feasible swivel found by bisection), a bounded descent on
+    J(phi) = wrap(phi - phi_pref)^2 + w_margin * sum_j b_j(phi) on the same shoulder branch: the
+    elbow moves off the joint limits gradually, staying inside the feasible interval it is in.
+    Returns None to fall back to the batched path."""
+    S = _S
+    px, py, pz = p
+    H = g.H
+    wx, wy, wz = px + H * rt[2], py + H * rt[5], pz + H * rt[8]
+    dd = math.sqrt(wx * wx + wy * wy + wz * wz)
+    far = dd > g.dmax
+    if far:  # tip beyond reach (cold only): solve for the tip at reach on the line, hand turned least
+        if warm:
+            return None
+        P = math.sqrt(px * px + py * py + pz * pz)
+        rho = _soft_reach(S, dd, g.dmax, g.band)
+        if not P > rho + H:
+            return None
+        ex, ey, ez = px / P, py / P, pz / P
+        z1x, z1y, z1z = rt[2], rt[5], rt[8]
+        kx, ky, kz = -(z1y * ez - z1z * ey), -(z1z * ex - z1x * ez), -(z1x * ey - z1y * ex)  # z1 x (-e)
+        cth = -(z1x * ex + z1y * ey + z1z * ez)
+        if cth <= -1.0 + 1e-9:
+            return None
+        f = 1.0 / (1.0 + cth)
+        k2 = kx * kx + ky * ky + kz * kz
+        Qm = (1.0 + (kx * kx - k2) * f, -kz + kx * ky * f, ky + kx * kz * f,
+              kz + ky * kx * f, 1.0 + (ky * ky - k2) * f, -kx + ky * kz * f,
+              -ky + kz * kx * f, kx + kz * ky * f, 1.0 + (kz * kz - k2) * f)
+        p0, rt0 = p, rt
+        rt = [Qm[3 * i] * rt0[j] + Qm[3 * i + 1] * rt0[3 + j] + Qm[3 * i + 2] * rt0[6 + j] for i in range(3) for j in range(3)]
+        p = [(rho + H) * ex, (rho + H) * ey, (rho + H) * ez]
+        wx, wy, wz = rho * ex, rho * ey, rho * ez
+        dd = math.sqrt(wx * wx + wy * wy + wz * wz)
+        d = dd if dd > g.dmin else g.dmin
+    elif dd < g.dmin:
+        return None
+    elif dd > g.dmax - g.band:
+        d = _soft_reach(S, dd, g.dmax, g.band)
+    else:
+        d = dd
+    nx, ny, nz = wx / dd, wy / dd, wz / dd
+    # _arm_geometry and _basis on floats, inlined
+    cq4 = (d * d - g.U2F2) * g.i2UF
+    cq4 = g.cq4min if cq4 < g.cq4min else (1.0 if cq4 > 1.0 else cq4)
+    q4 = math.acos(cq4)
+    sq4 = math.sqrt(max(1.0 - cq4 * cq4, 0.0))
+    c = (g.U2mF2 + d * d) / (2.0 * d)
+    r = math.sqrt(max(g.U * g.U - c * c, 0.0))
+    kb = (nx * _T0x + ny * _T0y + nz * _T0z) / max(1.0 + nx * _B0x + ny * _B0y + nz * _B0z, 1e-9)
+    ax_, ay_, az_ = _T0x - kb * (_B0x + nx), _T0y - kb * (_B0y + ny), _T0z - kb * (_B0z + nz)
+    basis = (ax_, ay_, az_, ny * az_ - nz * ay_, nz * ax_ - nx * az_, nx * ay_ - ny * ax_)
+    if phi_pref is None:
+        phi_pref = 0.0
+    elif not isinstance(phi_pref, float):  # an elbow vector
+        hx, hy, hz = phi_pref
+        phi_pref = math.atan2(hx * basis[3] + hy * basis[4] + hz * basis[5], hx * basis[0] + hy * basis[1] + hz * basis[2])
+    lo, hi, im0 = g.lo, g.hi, g.im0
+    n = (nx, ny, nz)
+
+    (uxc, uxa, uxb), (uyc, uya, uyb), (uzc, uza, uzb), (xxc, xxa, xxb), (xyc, xya, xyb), (xzc, xza, xzb), \
+        (m01c, m01a, m01b), (m11c, m11a, m11b), (m21c, m21a, m21b), (m20c, m20a, m20b), (m22c, m22a, m22b) = \
+        _scalar_coeffs(g, (nx, ny, nz), basis, c, r, cq4, sq4, rt)
+    atan2, sqrt, cos, sin = math.atan2, math.sqrt, math.cos, math.sin
+    lo0, lo1, lo2, lo4, lo5, lo6 = lo[0], lo[1], lo[2], lo[4], lo[5], lo[6]
+    hi0, hi1, hi2, hi4, hi5, hi6 = hi[0], hi[1], hi[2], hi[4], hi[5], hi[6]
+    m00, m01, m02, _, m04, m05, m06 = g.m0
+    im00, im01, im02, _, im04, im05, im06 = im0
+
+    def attempt(phi, br=0):
+        """(q, branch, barrier) at swivel phi on branch br (0: the preferred feasible one), or None."""
+        cp, sp = cos(phi), sin(phi)
+        m21 = m21c + m21a * cp + m21b * sp
+        m20 = m20c + m20a * cp + m20b * sp
+        m22 = m22c + m22a * cp + m22b * sp
+        q6 = atan2(m21, sqrt(m20 * m20 + m22 * m22))
+        if not lo5 <= q6 <= hi5:
+            return None
+        q7 = atan2(m20, m22)
+        if not lo6 <= q7 <= hi6:
+            return None
+        q5 = atan2(-(m01c + m01a * cp + m01b * sp), m11c + m11a * cp + m11b * sp)
+        if not lo4 <= q5 <= hi4:
+            return None
+        ux = uxc + uxa * cp + uxb * sp
+        uy = uyc + uya * cp + uyb * sp
+        uz = uzc + uza * cp + uzb * sp
+        hyp = sqrt(ux * ux + uz * uz)
+        q2 = atan2(-uy, hyp)
+        q1 = atan2(ux, -uz)
+        if hyp > 0.0:  # (cos q1, sin q1)
+            c1, s1 = -uz / hyp, ux / hyp
+        else:
+            c1, s1 = cos(q1), sin(q1)
+        xx = xxc + xxa * cp + xxb * sp
+        xy = xyc + xya * cp + xyb * sp
+        xz = xzc + xza * cp + xzb * sp
+        q3 = atan2(-(xx * s1 - xz * c1) * uy + xy * hyp, xx * c1 + xz * s1)
+        if br != 2:
+            ok1 = lo0 <= q1 <= hi0 and lo1 <= q2 <= hi1 and lo2 <= q3 <= hi2
+        if br != 1:
+            q1b = q1 - _PI if q1 > 0.0 else q1 + _PI
+            q2b = _PI - q2
+            q3b = q3 - _PI if q3 > 0.0 else q3 + _PI
+            ok2 = lo0 <= q1b <= hi0 and lo1 <= q2b <= hi1 and lo2 <= q3b <= hi2
+        if br == 0:
+            br = 1 if ok1 and (pref_branch == 1 or not ok2) else (2 if ok2 else 0)
+        elif not (ok1 if br == 1 else ok2):
+            return None
+        if br == 0:
+            return None
+        if br == 2:
+            q1, q2, q3 = q1b, q2b, q3b
+        b = 0.0
+        act = 0
+        m = q1 - lo0 if q1 - lo0 < hi0 - q1 else hi0 - q1
+        if m < m00:
+            t = 1.0 - m * im00
+            b += t * t
+            act |= 1
+        m = q2 - lo1 if q2 - lo1 < hi1 - q2 else hi1 - q2
+        if m < m01:
+            t = 1.0 - m * im01
+            b += t * t
+            act |= 2
+        m = q3 - lo2 if q3 - lo2 < hi2 - q3 else hi2 - q3
+        if m < m02:
+            t = 1.0 - m * im02
+            b += t * t
+            act |= 4
+        m = q5 - lo4 if q5 - lo4 < hi4 - q5 else hi4 - q5
+        if m < m04:
+            t = 1.0 - m * im04
+            b += t * t
+            act |= 8
+        m = q6 - lo5 if q6 - lo5 < hi5 - q6 else hi5 - q6
+        if m < m05:
+            t = 1.0 - m * im05
+            b += t * t
+            act |= 16
+        m = q7 - lo6 if q7 - lo6 < hi6 - q7 else hi6 - q7
+        if m < m06:
+            t = 1.0 - m * im06
+            b += t * t
+            act |= 32
+        return (q1, q2, q3, q4, q5, q6, q7), br, b, act
+
+    def partial(phi, br, act):
+        """Barrier sum over the joints `act` at swivel phi on branch br (inf where one is outside)."""
+        cp, sp = cos(phi), sin(phi)
+        b = 0.0
+        for j in act:
+            if j >= 4:
+                if j == 4:
+                    v = -atan2(m01c + m01a * cp + m01b * sp, m11c + m11a * cp + m11b * sp)
+                else:
+                    m20 = m20c + m20a * cp + m20b * sp
+                    m22 = m22c + m22a * cp + m22b * sp
+                    if j == 5:
+                        v = atan2(m21c + m21a * cp + m21b * sp, sqrt(m20 * m20 + m22 * m22))
+                    else:
+                        v = atan2(m20, m22)
+            else:
+                ux = uxc + uxa * cp + uxb * sp
+                uy = uyc + uya * cp + uyb * sp
+                uz = uzc + uza * cp + uzb * sp
+                if j == 1:
+                    v = atan2(-uy, sqrt(ux * ux + uz * uz))
+                    if br == 2:
+                        v = _PI - v
+                else:
+                    q1 = atan2(ux, -uz)
+                    if j == 0:
+                        v = q1
+                    else:
+                        c1, s1 = cos(q1), sin(q1)
+                        xx = xxc + xxa * cp + xxb * sp
+                        xy = xyc + xya * cp + xyb * sp
+                        xz = xzc + xza * cp + xzb * sp
+                        v = atan2(-(xx * s1 - xz * c1) * uy + xy * sqrt(ux * ux + uz * uz), xx * c1 + xz * s1)
+                    if br == 2:
+                        v = v - _PI if v > 0.0 else v + _PI
+            m = v - lo[j]
+            m2 = hi[j] - v
+            if m < 0.0 or m2 < 0.0:
+                return math.inf
+            t = 1.0 - (m if m < m2 else m2) * im0[j]
+            if t > 0.0:
+                b += t * t
+        return b
+
+    phi = phi_pref
+    if not warm:
+        # the batched path's choice for one target: the preferred swivel when its cheaper branch has
+        # full margins, else the ring search over the 5 deg grid (the same numpy code, M = 1)
+        a1, a2 = attempt(phi, 1), attempt(phi, 2)
+        wm = g.w_margin
+        c1 = wm * a1[2] if a1 is not None else math.inf
+        c2 = _COLD_PEN2 + wm * a2[2] if a2 is not None else math.inf
+        first = a2 if c2 < c1 else a1
+        if first is not None and first[2] == 0.0:
+            q = first[0]
+        else:
+            co = _scalar_coeffs(g, n, basis, c, r, cq4, sq4, rt)
+            if phi_pref != 0.0:
+                cp_, sp_ = cos(phi_pref), sin(phi_pref)
+                co = tuple((C, A * cp_ + B * sp_, B * cp_ - A * sp_) for C, A, B in co)
+            found = _search_scalar(g, co, 0.0, _COLD_PEN2)
+            if found is not None:
+                qg, o = found
+                q = tuple(lo[j] if v < lo[j] else (hi[j] if v > hi[j] else v)
+                          for j, v in enumerate((qg[0], qg[1], qg[2], q4, qg[3], qg[4], qg[5])))
+                phi = phi_pref + o
+            elif far:
+                q = _straight_arm_s(g, p0, rt0)
+            else:
+                return None
+        if far:
+            pe, re = _pose_error_s(g, q, p0, rt0)
+        else:
+            pe, re = _pose_error_s(g, q, p, rt)
+            if not (pe < tol_pos and re < tol_rot):
+                return None
+        if phi > _PI:
+            phi -= _TWO_PI
+        elif phi < -_PI:
+            phi += _TWO_PI
+        return q, phi, pe, re
+    first = attempt(phi)
+    if first is not None and first[2] == 0.0:
+        q = first[0]
+    else:
+        if first is None:  # nearest feasible swivel, bisected toward the preferred one
+            prev_off = {1.0: 0.0, -1.0: 0.0}
+            for off in _WARM_OFFSETS[1:]:
+                first = attempt(phi_pref + off)
+                if first is not None:
+                    sgn = 1.0 if off > 0.0 else -1.0
+                    a, b = prev_off[sgn], off
+                    for _ in range(4):
+                        mid = 0.5 * (a + b)
+                        fm = attempt(phi_pref + mid)
+                        if fm is None:
+                            a = mid
+                        else:
+                            b, first = mid, fm
+                    phi = phi_pref + b
+                    break
+                prev_off[1.0 if off >= 0.0 else -1.0] = off
+            if first is None:
+                return None
+        q, br, b0, act_mask = first
+        wm = g.w_margin
+
+        def cost(ph, b):
+            e = ph - phi_pref
+            return e * e + wm * b
+
+        j0 = cost(phi, b0)
+        h, dmax = _FD_STEP, _MAX_STEP
+        for _ in range(_DESCENT_ITERS):
+            if b0 == 0.0 and phi == phi_pref:
+                break
+            # finite differences of J on the joints with a barrier term only (the others are >= m0
+            # from their limits: their terms stay 0 and they stay feasible over +-h, bar fast spins
+            # near q2 = +-90 deg, which the line search below still checks on the full solution)
+            act = _ACT_JOINTS[act_mask]
+            jm = cost(phi - h, partial(phi - h, br, act))
+            jp = cost(phi + h, partial(phi + h, br, act))
+            if jm == math.inf and jp == math.inf:
+                break
+            if jm == math.inf or jp == math.inf:
+                step = h if jp < j0 else (-h if jm < j0 else 0.0)
+            else:
+                grad = (jp - jm) / (2.0 * h)
+                curv = (jp - 2.0 * j0 + jm) / (h * h)
+                step = -grad / curv if curv > 0.0 else (-dmax if grad > 0.0 else dmax)
+            step = max(-dmax, min(dmax, step))
+            moved = False
+            for _ in range(3):
+                if abs(step) < 1e-6:
+                    break
+                at = attempt(phi + step, br)
+                if at is not None:
+                    jt = cost(phi + step, at[2])
+                    if jt < j0:
+                        phi, q, b0, act_mask, j0, moved = phi + step, at[0], at[2], at[3], jt, True
+                        break
+                step *= 0.5
+            if not moved or abs(step) < 1e-4:
+                break
+    pe, re = _pose_error_s(g, q, p, rt)
+    if not (pe < tol_pos and re < tol_rot):
+        return None
+    if phi > _PI:
+        phi -= _TWO_PI
+    elif phi < -_PI:
+        phi += _TWO_PI
+    return q, phi, pe, re
+
+
+_ACT_JOINTS = tuple(tuple(j for bit, j in zip((1, 2, 4, 8, 16, 32), (0, 1, 2, 4, 5, 6)) if mask & bit)
+                    for mask in range(64))  # joints of a bit mask of the barrier-active ones
+
+
+def _eval_scalar(g, k, co, so):
+    """One swivel column on floats, as `_joint_rows` + `_scores`: (q (9), feasible 1, feasible 2,
+    barrier 1, barrier 2), or None when the wrist is outside its limits (both branches infeasible)."""
+    (uxc, uxa, uxb), (uyc, uya, uyb), (uzc, uza, uzb), (xxc, xxa, xxb), (xyc, xya, xyb), (xzc, xza, xzb), \
+        (m01c, m01a, m01b), (m11c, m11a, m11b), (m21c, m21a, m21b), (m20c, m20a, m20b), (m22c, m22a, m22b) = k
+    mid, hr, im0, ft = g.mid, g.hr, g.im0, g.feas_t
+    m20 = m20c + m20a * co + m20b * so
+    m22 = m22c + m22a * co + m22b * so
+    m21 = m21c + m21a * co + m21b * so
+    s = math.sqrt(m20 * m20 + m22 * m22)
+    q6 = math.atan(m21 / s) if s > 0.0 else math.copysign(0.5 * _PI, m21)
+    t6 = (abs(q6 - mid[5]) - hr[5]) * im0[5] + 1.0
+    if not t6 <= ft:
+        return None
+    q7 = math.atan2(m20, m22)
+    t7 = (abs(q7 - mid[6]) - hr[6]) * im0[6] + 1.0
+    if not t7 <= ft:
+        return None
+    q5 = -math.atan2(m01c + m01a * co + m01b * so, m11c + m11a * co + m11b * so)
+    t5 = (abs(q5 - mid[4]) - hr[4]) * im0[4] + 1.0
+    if not t5 <= ft:
+        return None
+    bw = (t5 * t5 if t5 > 0.0 else 0.0) + (t6 * t6 if t6 > 0.0 else 0.0) + (t7 * t7 if t7 > 0.0 else 0.0)
+    ux = uxc + uxa * co + uxb * so
+    uy = uyc + uya * co + uyb * so
+    uz = uzc + uza * co + uzb * so
+    xx = xxc + xxa * co + xxb * so
+    xy = xyc + xya * co + xyb * so
+    xz = xzc + xza * co + xzb * so
+    hyp2 = ux * ux + uz * uz
+    hyp = math.sqrt(hyp2)
+    q2 = -math.atan(uy / hyp) if hyp > 0.0 else -math.copysign(0.5 * _PI, uy)
+    q1 = math.atan2(ux, -uz)
+    if hyp2 * xy == 0.0:
+        c1, s1 = math.cos(q1), math.sin(q1)
+        q3 = math.atan2((xx * s1 - xz * c1) * -uy, xx * c1 + xz * s1)
+    else:
+        q3 = math.atan2(-((xx * ux + xz * uz) * uy) + hyp2 * xy, xz * ux - xx * uz)
+    q1b = q1 - math.copysign(_PI, q1)
+    q2b = _PI - q2
+    q3b = q3 - math.copysign(_PI, q3)
+    res = []
+    for a_, b_, c_ in ((q1, q2, q3), (q1b, q2b, q3b)):
+        ta = (abs(a_ - mid[0]) - hr[0]) * im0[0] + 1.0
+        tb = (abs(b_ - mid[1]) - hr[1]) * im0[1] + 1.0
+        tc = (abs(c_ - mid[2]) - hr[2]) * im0[2] + 1.0
+        if ta <= ft and tb <= ft and tc <= ft:
+            res.append((ta * ta if ta > 0.0 else 0.0) + (tb * tb if tb > 0.0 else 0.0)
+                       + (tc * tc if tc > 0.0 else 0.0) + bw)
+        else:
+            res.append(None)
+    return (q1, q2, q3, q1b, q2b, q3b, q5, q6, q7), res[0], res[1]
+
+
+def _search_scalar(g, k, pen1, pen2):
+    """`_search` (rings over the 5 deg grid, exact early stop, parabolic refinement) for one target on
+    floats; k: the 11 coefficient triples with the preferred swivel absorbed. Returns (q1, q2, q3,
+    q5, q6, q7) and the offset, or None when no grid swivel is feasible."""
+    wm = g.w_margin
+    pen_min = pen1 if pen1 < pen2 else pen2
+    best_c, best_o, best_b = math.inf, 0.0, 0
+    for cols, bound in _GRID_S:
+        c1 = c2 = math.inf
+        o1 = o2 = 0.0
+        for o, co, so, d2 in cols:
+            e = _eval_scalar(g, k, co, so)
+            if e is None:
+                continue
+            if e[1] is not None:
+                cc = wm * e[1] + d2
+                if cc < c1:
+                    c1, o1 = cc, o
+            if e[2] is not None:
+                cc = wm * e[2] + d2
+                if cc < c2:
+                    c2, o2 = cc, o
+        c1 += pen1
+        c2 += pen2
+        ck, ok_, bk = (c2, o2, 1) if c2 < c1 else (c1, o1, 0)
+        if ck < best_c:
+            best_c, best_o, best_b = ck, ok_, bk
+        if bound == math.inf or best_c < bound + pen_min:
+            break
+    if best_c == math.inf:
+        return None
+    o, br = best_o, best_b
+    pen = pen2 if br else pen1
+    h = _GRID_STEP
+
+    def cost_at(x):
+        e = _eval_scalar(g, k, math.cos(x), math.sin(x))
+        if e is None or e[1 + br] is None:
+            return math.inf, e
+        return x * x + wm * e[1 + br] + pen, e
+
+    _, e0 = cost_at(o)
+    q = e0[0]
+    cm, _ = cost_at(o - h)
+    cp, _ = cost_at(o + h)
+    if cm != math.inf and cp != math.inf:
+        den = cm - 2.0 * best_c + cp
+        if den > 0.0:
+            delta = 0.5 * h * (cm - cp) / den
+            delta = -0.5 * h if delta < -0.5 * h else (0.5 * h if delta > 0.5 * h else delta)
+            ct, et = cost_at(o + delta)
+            if ct < best_c:
+                q, o = et[0], o + delta
+    if br:
+        return (q[3], q[4], q[5], q[6], q[7], q[8]), o
+    return (q[0], q[1], q[2], q[6], q[7], q[8]), o
+
+
+def _straight_arm_s(g, p, rt):
+    """`core.arm_ik._straight_arm` for one target on floats (p (3), rt row-major (9)) -> q (7)."""
+    lo, hi = g.lo, g.hi
+    P = math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
+    ux, uy, uz = p[0] / P, p[1] / P, p[2] / P
+    q1a = math.atan2(ux, -uz)
+    q2a = math.atan2(-uy, math.hypot(ux, uz))
+    rlo, rhi = lo[2] + lo[4], hi[2] + hi[4]
+    rmid, rhalf = 0.5 * (rlo + rhi), 0.5 * (rhi - rlo)
+    share = (hi[2] - lo[2]) / (rhi - rlo)
+    best, best_key = None, math.inf
+    for q1, q2 in ((q1a, q2a), (q1a - _PI if q1a > 0.0 else q1a + _PI, _PI - q2a)):
+        c1 = min(max(q1, lo[0]), hi[0])
+        c2 = min(max(q2, lo[1]), hi[1])
+        clip = abs(c1 - q1) + abs(c2 - q2)
+        _, cols = _fk_components(_S, g, c1, c2, 0.0, 0.0, 0.0, 0.0, 0.0)
+        x0, y0, z0 = cols[0:3], cols[3:6], cols[6:9]
+        t = lambda i, col: rt[i] * col[0] + rt[3 + i] * col[1] + rt[6 + i] * col[2]  # noqa: E731
+        a_, b_ = t(0, x0) + t(1, y0), t(0, y0) - t(1, x0)
+        rho = math.atan2(b_, a_)
+        off = (rho - rmid + _PI) % _TWO_PI - _PI
+        rho = rmid + (off if abs(off) <= rhalf else math.copysign(rhalf, off))
+        ce = 0.5 * (a_ * math.cos(rho) + b_ * math.sin(rho) + t(2, z0) - 1.0)
+        err = math.acos(min(max(ce, -1.0), 1.0))
+        q3 = lo[2] + (rho - rlo) * share
+        q = (c1, c2, q3, 0.0, rho - q3, 0.0, 0.0)
+        q = tuple(min(max(v, lo[j]), hi[j]) for j, v in enumerate(q))
+        key = clip * 1e3 + err
+        if best is None or key < best_key - 1e-12:
+            best, best_key = q, key
+    return best
