@@ -6,7 +6,9 @@
 
 The scene (world frame: Z up, X forward, Y left): a wall at x = 0.52 m (the rag motion's wall), the
 floor, the tool's tag36h11 tag on a white plate on the back of the rag (`drivers.oak_host.RAG_TAG_*`),
-optionally a world tag on the wall for extrinsics calibration, and an occluder (a hand-sized
+optionally a world tag on the wall for extrinsics calibration (static, so drawn into the background
+once; `oak://?emulate=…` shows it by default: `toolpuppet calibrate camera --source
+'oak://?emulate=rag_wipe'` finds it at the command's default pose), and an occluder (a hand-sized
 sphere) that passes in front of the tag at given times. Every pixel is a ray through an ideal
 pinhole (OpenCV convention, pixel centres at integers); the tags are supersampled 4×4 so edges are
 anti-aliased, then the image is blurred (Gaussian, σ = `blur_px`) and gets pixel noise. Depth is
@@ -16,6 +18,9 @@ Frames may be dropped (a gap in `seq`) with probability `drop_prob`.
 
 `live` runs with no camera through the same driver: ``oak://?emulate=rag_wipe`` (see
 drivers/oak_camera.py), or ``toolpuppet emulate oak --motion rag`` which calls `run_oak_emulator`.
+Besides the core motions the emulator plays `pivot_rock` (CALIBRATION_MOTIONS), the grip
+calibration's rocking and guided pose: ``toolpuppet calibrate grip --tool rag --source
+'oak://?emulate=pivot_rock'``.
 """
 
 from __future__ import annotations
@@ -45,13 +50,39 @@ def look_at_camera(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     return np.stack([x, y, z], axis=1)
 
 
+# What a person does for `toolpuppet calibrate grip` in front of the camera (core.calibration's
+# pivot motion): the rag held by its grip 12 cm in front of the wall patch, rocked about the grip
+# (its tag stays in view), then held in the guided pose. The grip is a little off the rag's centre
+# (PIVOT_GRIP, rag tool frame) and turned as the rag profile's is, so calibrating `rag` from
+# `oak://?emulate=pivot_rock` finds PIVOT_GRIP and about the profile's orientation.
+PIVOT_GRIP = np.array([-0.03, 0.015, -0.02])
+PIVOT_GRIP_RPY_DEG = np.array([-25.6, -85.7, 32.3])
+PIVOT_AT = np.array([RAG_WALL_X - 0.12, -0.22, 1.12])
+
+
+def _pivot_rock():
+    from toolpuppet.core.calibration import GUIDED_HAND_MATRIX, pivot_rocking_motion
+    from toolpuppet.core.profile import rpy_quat
+    from toolpuppet.core.rotations import matrix_to_quat, quat_conj, quat_mul
+    hold = quat_mul(matrix_to_quat(GUIDED_HAND_MATRIX), quat_conj(rpy_quat(PIVOT_GRIP_RPY_DEG)))  # R_hand R_gripᵀ
+    return pivot_rocking_motion(PIVOT_GRIP, PIVOT_AT, base_quat=hold, hold_quat=hold, rock_s=5.0, move_s=0.6,
+                                hold_s=8.0, name="pivot_rock", tool="rag")
+
+
+CALIBRATION_MOTIONS = {"pivot_rock": _pivot_rock}
+"""Calibration motions the emulator plays besides core.motions.MOTIONS (name → factory)."""
+
+
 def resolve_motion(name: str):
     if name in MOTIONS:
         return MOTIONS[name]
     for m in MOTIONS.values():
         if m.tool == name:
             return m
-    raise KeyError(f"unknown motion {name!r}; motions: {', '.join(MOTIONS)} (or a tool name)")
+    if name in CALIBRATION_MOTIONS:
+        return CALIBRATION_MOTIONS[name]()
+    raise KeyError(f"unknown motion {name!r}; motions: {', '.join([*MOTIONS, *CALIBRATION_MOTIONS])} "
+                   "(or a tool name)")
 
 
 @dataclass
@@ -165,6 +196,26 @@ class OakEmulator:
         tex_f = 90 + 20 * np.sin(hit[..., 0] * 11.0 + hit[..., 1] * 7.0)
         mono = np.where(wall, tex_w, tex_f)
         mono = np.where(np.isfinite(lam), mono, 160.0)
+        wt = self.cfg.world_tag
+        if wt is not None:        # static: drawn (supersampled) into the background once
+            R, tt = self.Rwc.T @ wt.R, self.Rwc.T @ (wt.t - self.C)
+            box = self._bbox(R, tt, 0.13)
+            if box is not None:
+                x0, y0, x1, y1 = box
+                base = self._rays_cam[y0:y1, x0:x1]
+                zb = lam[y0:y1, x0:x1]
+                S = 4
+                acc = np.zeros(zb.shape)
+                for dy in (np.arange(S) + 0.5) / S - 0.5:
+                    for dx in (np.arange(S) + 0.5) / S - 0.5:
+                        ll, ab = self._planar(base + np.array([dx / self.intr.fx, dy / self.intr.fy, 0.0]), R, tt)
+                        val, inside = self._tag_shade(self._world_cells, wt.size, ab)
+                        acc += np.where(inside & (ll > 0) & (ll < zb), val, mono[y0:y1, x0:x1])
+                ll, ab = self._planar(base, R, tt)
+                _, inside = self._tag_shade(self._world_cells, wt.size, ab)
+                mono[y0:y1, x0:x1] = acc / (S * S)
+                lam = lam.copy()
+                lam[y0:y1, x0:x1] = np.where(inside & (ll > 0) & (ll < zb), ll, zb)
         return mono, lam          # lam == camera z (rays have z = 1)
 
     def _planar(self, rays_cam, R_cam_p, t_cam_p):
@@ -208,9 +259,6 @@ class OakEmulator:
         objs.append((R_rag, t_cam_tool + R_cam_tool @ np.array([-0.002, 0.0, 0.0]), self._rag))
         if cfg.show_tool_tag:
             objs.append((R_cam_tag, t_cam_tag, lambda ab: self._tag_shade(self._tool_cells, cfg.tag_size, ab)))
-        if cfg.world_tag is not None:
-            wt = cfg.world_tag
-            objs.append((Rcw @ wt.R, Rcw @ (wt.t - self.C), lambda ab: self._tag_shade(self._world_cells, wt.size, ab)))
         return objs, (pw, Rwt, R_cam_tag, t_cam_tag)
 
     def _occluder(self, t: float):

@@ -24,7 +24,13 @@ the ring simply receives nothing, so nothing stale is passed off as fresh).
 
 Emulation: `oak://?emulate=rag_wipe` renders the camera's view with app.emulate_oak and runs the
 same host chain in real time, so `toolpuppet live --source "oak://?emulate=rag_wipe"` works with
-no camera.
+no camera. The emulated scene has a world tag on the wall (id 0, 0.16 m, where `toolpuppet
+calibrate camera` expects it by default; `world_tag=0` removes it), so camera calibration can be
+tried too; `emulate=pivot_rock` plays the grip calibration's rocking and guided pose:
+
+    toolpuppet calibrate camera --source 'oak://?emulate=rag_wipe' --output /tmp/cam.json
+    toolpuppet calibrate grip --tool rag --source 'oak://?emulate=pivot_rock'
+    toolpuppet live --tool rag --source 'oak://?emulate=rag_wipe&extrinsics=/tmp/cam.json'
 """
 
 from __future__ import annotations
@@ -124,6 +130,9 @@ class OakSource(Driver):
         "emulate": Option(str, "", "no camera: emulate one watching this motion (e.g. rag_wipe)"),
         "seconds": Option(_positive, math.inf, "emulate: stop after this much motion time"),
         "seed": Option(int, 0, "emulate: random seed"),
+        "world_tag": Option(lambda s: s not in ("0", "false", "no"), True,
+                            "emulate: show the world tag (tag36h11 id 0, 0.16 m, on the wall) that "
+                            "`calibrate camera` needs (1/0)"),
         "replay": Option(str, "", "replay a recorded OAK session directory"),
         "rerun": Option(_rerun, "auto", "replay: frames (depthai nodes again), detections, or auto"),
         "speed": Option(_speed, 1.0, "replay: playback speed or max"),
@@ -132,13 +141,15 @@ class OakSource(Driver):
     }
 
     def __init__(self, device_id: str = "", *, family="tag36h11", tag=3, tag_size=0.12, fps=30.0, size=(640, 400),
-                 extrinsics="", decimate=2, imu=True, emulate="", seconds=math.inf, seed=0, record_frames=False,
+                 extrinsics="", decimate=2, imu=True, emulate="", seconds=math.inf, seed=0, world_tag=True,
+                 record_frames=False,
                  rig: CameraRig | None = None, settings: PoseSettings | None = None, name: str | None = None,
                  **_ignored) -> None:
         super().__init__(name or f"oak://{device_id}")
         self.device_id, self.family, self.fps, self.size = device_id, family, fps, tuple(size)
         self.decimate, self.use_imu, self.emulate, self.seconds, self.seed = decimate, imu, emulate, seconds, seed
         self.record_frames = record_frames
+        self.world_tag = world_tag
         self.settings = settings or PoseSettings()
         self.rig = rig or CameraRig(tag, tag_size, R_tool_tag=RAG_TAG_R.copy(), t_tool_tag=RAG_TAG_T.copy())
         self.extrinsics_path = extrinsics
@@ -174,10 +185,14 @@ class OakSource(Driver):
             R, t, _ = load_extrinsics(self.extrinsics_path)
             self.rig.R_world_cam, self.rig.t_world_cam = R, t
         if self.emulate:
-            from toolpuppet.app.emulate_oak import EmulatorConfig, OakEmulator
+            from toolpuppet.app.emulate_oak import EmulatorConfig, OakEmulator, WorldTag
+            wt = WorldTag() if self.world_tag else None
+            if wt is not None and wt.tag_id == self.rig.tag_id:
+                wt = None                           # the tool's own tag: never two of one id in view
             try:
                 cfg = EmulatorConfig(motion=self.emulate, fps=self.fps, width=self.size[0], height=self.size[1],
-                                     tag_id=self.rig.tag_id, tag_size=self.rig.tag_size, seed=self.seed)
+                                     tag_id=self.rig.tag_id, tag_size=self.rig.tag_size, seed=self.seed,
+                                     world_tag=wt)
                 self._emulator = OakEmulator(cfg)
             except KeyError as e:
                 raise SourceError(f"oak://?emulate=: {e.args[0]}") from None

@@ -229,3 +229,94 @@ def test_grip_can_encoder_rig_calibrate_save_live(tmp_path, monkeypatch):
         assert any("animated" in t for t in text), text
     finally:
         emu.close()
+
+
+# --- the OAK camera emulator -------------------------------------------------------------------
+
+def _oak_live_samples(uri, profile, seconds=1.5):
+    drv = open_source(uri, profile=profile)
+    ring = RingBuffer(1024)
+    with drv:
+        drv.start(ring)
+        time.sleep(seconds)
+    return [s for s in ring.read_new() if s.valid]
+
+
+def test_grip_oak_emulator_calibrate_save_live(tmp_path):
+    # A person in front of the (emulated) OAK-D rocks the rag about its grip, then holds the guided pose.
+    pytest.importorskip("depthai")
+    from toolpuppet.app.emulate_oak import PIVOT_GRIP, PIVOT_GRIP_RPY_DEG
+    from toolpuppet.core.animator import Animator
+
+    prof = copy_profile(tmp_path, "rag")
+    text, out = lines()
+    rc = calibrate_grip(str(prof), "oak://?emulate=pivot_rock", hand="right", seconds=8.0, still_s=1.5,
+                        timeout_s=15, out=out)
+    assert rc == 0, "\n".join(text)
+    p = load_profile(prof)
+    g = p.grips["right"]
+    assert np.linalg.norm(g.position - PIVOT_GRIP) <= 0.002, g.position          # was [-0.025, 0, 0]
+    assert np.degrees(quat_angle(g.rotation, rpy_quat(PIVOT_GRIP_RPY_DEG))) < 1.0
+    prov = p.extras["provenance"]["grip_right"]
+    assert prov["method"] == "pivot, guided pose" and prov["source"] == "oak://?emulate=pivot_rock"
+    # Live with the saved profile: the camera watches the rag wiping; the avatar's right-hand target
+    # is the true rag pose carrying the true grip point.
+    got = _oak_live_samples("oak://?emulate=rag_wipe", p)
+    assert len(got) >= 5
+    tool_pos, tool_quat = MOTIONS["rag_wipe"](np.array([s.device_time for s in got]))
+    pose = Animator(p).animate(np.array([s.position for s in got]), np.array([s.orientation for s in got]),
+                               np.array([s.device_time for s in got]))
+    hand = pose.hand_targets["right"][0]
+    want = tool_pos + quat_rotate(tool_quat, np.broadcast_to(PIVOT_GRIP, tool_pos.shape))
+    err = np.linalg.norm(hand - want, axis=-1)
+    assert np.median(err) <= 0.003 and err.max() <= 0.006, err
+    text, out = lines()
+    assert run_live("oak://?emulate=rag_wipe", str(prof), seconds=1.3, out=out) == 0
+    assert any("animated" in t for t in text), text
+
+
+def test_camera_extrinsics_oak_emulator_cli_then_live(tmp_path, capsys):
+    # `toolpuppet calibrate camera --source 'oak://?emulate=rag_wipe'`: the emulated scene has the
+    # world tag where the command expects it; the saved extrinsics then place the live tool poses.
+    pytest.importorskip("depthai")
+    import json
+    import sys
+
+    from toolpuppet.app.cli import main
+    from toolpuppet.app.emulate_oak import EmulatorConfig
+    from toolpuppet.core.pnp import rotation_angle
+    from toolpuppet.core.rotations import quat_to_matrix
+
+    switch = sys.getswitchinterval()
+    cam = tmp_path / "camera_test.json"
+    try:
+        rc = main(["calibrate", "camera", "--source", "oak://?emulate=rag_wipe", "--seconds", "2", "--output", str(cam)])
+        printed = capsys.readouterr()
+        assert rc == 0, printed
+        assert "residual" in printed.out and str(cam) in printed.out
+        # without the world tag in the scene, the same command refuses with the reason
+        assert main(["calibrate", "camera", "--source", "oak://?emulate=rag_wipe&world_tag=0", "--seconds", "1",
+                     "--output", str(tmp_path / "none.json")]) == 2
+        assert "world tag 0" in capsys.readouterr().err and not (tmp_path / "none.json").exists()
+    finally:
+        sys.setswitchinterval(switch)
+    cfg = EmulatorConfig()
+    d = json.loads(cam.read_text())
+    t = np.array(d["camera_to_world"]["position"])
+    R = quat_to_matrix(np.array(d["camera_to_world"]["quat_xyzw"]))
+    assert np.linalg.norm(t - np.asarray(cfg.camera_eye)) <= 0.005
+    assert np.degrees(rotation_angle(R, cfg.R_world_cam())) <= 0.5
+
+    def live_error(path):
+        got = _oak_live_samples(f"oak://?emulate=rag_wipe&extrinsics={path}", load_profile("rag"), 1.2)
+        assert len(got) >= 4
+        pos, _ = MOTIONS["rag_wipe"](np.array([s.device_time for s in got]))
+        return np.median(np.linalg.norm(np.array([s.position for s in got]) - pos, axis=-1))
+
+    assert live_error(cam) <= 0.006
+    d["camera_to_world"]["position"] = (t + [0.0, 0.05, 0.0]).tolist()       # a camera 5 cm off
+    (tmp_path / "off.json").write_text(json.dumps(d))
+    assert live_error(tmp_path / "off.json") >= 0.04                           # the saved file is what places it
+    text, out = lines()
+    assert run_live(f"oak://?emulate=rag_wipe&extrinsics={cam}", "rag", seconds=1.3, out=out) == 0
+    assert any("animated" in t for t in text), text
