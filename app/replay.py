@@ -211,31 +211,43 @@ def _select(frames: SessionFrames, t_from: float | None, t_to: float | None) -> 
 
 
 def animate(animator, tool_pos, tool_quat, t, valid, progress: Progress | None = None):
-    """Run `animator` over the frames in CHUNK-frame calls (state carried across), one BodyPose."""
+    """Run `animator` over the frames in CHUNK-frame calls (state carried across), one BodyPose.
+
+    The per-frame arrays of each chunk are copied into arrays allocated once for all N frames as
+    the chunk comes back (then dropped), so the whole clip is never held twice."""
     from toolpuppet.core.animator import BodyPose
 
-    parts = []
-    for s in range(0, len(t), CHUNK):
-        e = min(len(t), s + CHUNK)
-        parts.append(animator.animate(tool_pos[s:e], tool_quat[s:e], t[s:e], valid=valid[s:e]))
+    n = len(t)
+    pose, small = None, []
+    for s in range(0, n, CHUNK):
+        e = min(n, s + CHUNK)
+        p = animator.animate(tool_pos[s:e], tool_quat[s:e], t[s:e], valid=valid[s:e])
         if progress is not None:
             progress.update(e - s)
-    if len(parts) == 1:
-        return parts[0]
-    first = parts[0]
-    cat = lambda get: np.concatenate([get(p) for p in parts], axis=0)  # noqa: E731
-    pose = BodyPose(first.skeleton, cat(lambda p: p.positions), cat(lambda p: p.world_matrices),
-                    cat(lambda p: p.local_matrices), cat(lambda p: p.tool_pos), cat(lambda p: p.tool_quat),
-                    cat(lambda p: p.contact), cat(lambda p: p.valid))
-    n = len(pose)
-    for attr in ("blend", "posture", "arm_q", "hand_pos_err", "hand_rot_err", "reachable", "ik_weight"):
+        if n <= CHUNK:
+            return p
+        if pose is None:
+            big = lambda a: np.empty((n,) + a.shape[1:], a.dtype)  # noqa: E731
+            pose = BodyPose(p.skeleton, big(p.positions), big(p.world_matrices), big(p.local_matrices),
+                            big(p.tool_pos), big(p.tool_quat), big(p.contact), big(p.valid))
+            for side, (hp, hr) in p.hand_targets.items():
+                pose.hand_targets[side] = (big(hp), big(hr))
+        for attr in ("positions", "world_matrices", "local_matrices", "tool_pos", "tool_quat", "contact", "valid"):
+            getattr(pose, attr)[s:e] = getattr(p, attr)
+        for side, (hp, hr) in p.hand_targets.items():
+            pose.hand_targets[side][0][s:e] = hp
+            pose.hand_targets[side][1][s:e] = hr
+        small.append((e - s, {attr: dict(getattr(p, attr)) for attr in
+                              ("blend", "posture", "arm_q", "hand_pos_err", "hand_rot_err", "reachable", "ik_weight")}))
+        del p
+    if pose is None:                       # no frames: what one call on the empty batch gives
+        return animator.animate(tool_pos, tool_quat, t, valid=valid)
+    first = small[0][1]
+    for attr, keys in first.items():
         d = getattr(pose, attr)
-        for k in getattr(first, attr):
-            d[k] = np.concatenate([np.broadcast_to(getattr(p, attr)[k], (len(p),) + np.shape(getattr(p, attr)[k])[1:])
-                                   for p in parts], axis=0)[:n]
-    for side in first.hand_targets:
-        pose.hand_targets[side] = (np.concatenate([p.hand_targets[side][0] for p in parts]),
-                                   np.concatenate([p.hand_targets[side][1] for p in parts]))
+        for k in keys:
+            d[k] = np.concatenate([np.broadcast_to(m[attr][k], (size,) + np.shape(m[attr][k])[1:])
+                                   for size, m in small], axis=0)[:n]
     return pose
 
 

@@ -451,8 +451,9 @@ class RecordStreamReplay(Driver):
                     if rec.payload.startswith(b"connected"):
                         self.decoder.reset()
                 elif rec.type == SAMPLE and self.decoder is None:
-                    s = decode_sample(rec, self.name)
-                    self._emit(ToolSample(s.position, s.orientation, s.valid, s.seq, s.device_time, host, self.name))
+                    v = SAMPLE_PAYLOAD.unpack(rec.payload)         # decode_sample's fields, host time shifted
+                    self._emit(ToolSample(np.array(v[0:3]), np.array(v[3:7]), bool(v[7]), int(v[8]), float(v[9]),
+                                          host, self.name))
         except SessionError as e:
             self._error(str(e))
             self._set_state("disconnected")
