@@ -1,6 +1,8 @@
 """calibrate → save → live, end to end against the emulators: sim:// (a person pivoting the tool,
-then holding the guided pose) and the serial IMU emulator on a pty (static poses for the IMU
-mounting; a guided pose for an orientation-only grip); posture fits from example files."""
+then holding the guided pose), the serial IMU emulator on a pty (static poses for the IMU
+mounting; a guided pose for an orientation-only grip), the CAN measuring arm on a virtual bus
+(pivoting), the OAK camera emulator (`oak://?emulate=pivot_rock` for the grip; the world tag for
+`calibrate camera`, then live poses placed by the saved extrinsics); posture fits from example files."""
 
 import shutil
 import time

@@ -1,5 +1,5 @@
 """OAK recordings: frames replay through the depthai host nodes into the same samples; detections
-replay without them; the generic replay:// reads the samples; damage is refused; calibration."""
+replay without them; the generic replay:// dispatches to the frames replay; damage is refused; calibration."""
 
 import json
 import math
@@ -43,7 +43,7 @@ def test_frames_recording_replays_into_the_same_samples(recorded):
     assert all(a.same_as(b) for a, b in zip(live, again))
     dets = replay_oak(d, "detections")
     assert all(a.same_as(b) for a, b in zip(live, dets))
-    generic = replay_samples(d)                      # replay:// of the recorded samples stream
+    generic = replay_samples(d)                      # replay://: the frames again, by stream kind
     assert all(a.same_as(b) for a, b in zip(live, generic))
 
 
