@@ -56,14 +56,19 @@ class Mesh:
 
 
 def _grid_indices(rows: int, cols: int, wrap: bool = True) -> np.ndarray:
-    """Two triangles per quad of a (rows × cols) vertex grid; columns wrap around if `wrap`."""
+    """Two triangles per quad of a (rows × cols) vertex grid; columns wrap around if `wrap`.
+
+    Counter-clockwise seen from the side (column step) × (row step) points to: for the spheres,
+    capsules and lathes here (rows up the axis, columns around it) that is outward, so GL's default
+    front face is the outside and back faces can be culled.
+    """
     idx = []
     cc = cols if wrap else cols - 1
     for r in range(rows - 1):
         for c in range(cc):
             a, b = r * cols + c, r * cols + (c + 1) % cols
             d, e = a + cols, b + cols
-            idx += [a, d, b, b, d, e]
+            idx += [a, b, d, b, e, d]
     return np.array(idx, dtype=np.uint32)
 
 

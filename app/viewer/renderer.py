@@ -35,6 +35,7 @@ SHADOW_SIZE = 256
 SHADOW_RECT = (-1.8, -1.8, 3.6, 3.6)        # floor area (x0, y0, width, height) the shadow map covers
 SHADOW_DIR = np.array([0.18, 0.12])          # horizontal shift per metre of height (light from above-front)
 LIGHT = np.array([-0.45, -0.35, 1.0])        # toward the key light (same tilt as the shadow)
+LIGHT_T = tuple(float(x) for x in LIGHT)
 GHOST_COLOR = srgb("#8fc4ff")
 TRAIL_COLOR = (1.0, 0.55, 0.05)
 ID_BODY, ID_HAND, ID_TOOL, ID_GHOST, ID_MARK = (1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (1, 0, 1)
@@ -90,16 +91,39 @@ class SceneRenderer:
         self.p_sky = c.program(vertex_shader=shaders.SKY_VS, fragment_shader=shaders.SKY_FS)
         self.p_trail = c.program(vertex_shader=shaders.TRAIL_VS, fragment_shader=shaders.TRAIL_FS)
         # Capsule and sphere templates (fine for the view, coarse for the blurred shadow map) drawn
-        # instanced from per-frame instance buffers.
-        self._cap_inst = c.buffer(reserve=MAX_INSTANCES * 11 * 4, dynamic=True)
-        self._ell_inst = c.buffer(reserve=MAX_INSTANCES * 15 * 4, dynamic=True)
-        self.vao_caps, self.vao_ell = self._instanced(capsule_template(4, 12), uv_sphere(10, 16))
-        self.vao_caps_lo, self.vao_ell_lo = self._instanced(capsule_template(2, 8), uv_sphere(5, 8))
+        # instanced. Each role (body, markers, ghost, bones) has its own instance buffer, written once
+        # per frame before any draw: rewriting a buffer the frame already drew from makes Mesa flush
+        # and wait mid-frame.
+        cap_fine, cap_coarse = capsule_template(4, 12), capsule_template(2, 8)
+        ell_fine, ell_coarse = uv_sphere(10, 16), uv_sphere(5, 8)
+        self._cap_buf = {r: c.buffer(reserve=MAX_INSTANCES * 11 * 4, dynamic=True) for r in ("body", "marks", "ghost", "bones")}
+        self._ell_buf = {r: c.buffer(reserve=MAX_INSTANCES * 15 * 4, dynamic=True) for r in ("body", "ghost")}
+        self._n = {}
+        self._vao_caps = {}
+        self._vao_ell = {}
+        for coarse, tmpl in ((False, cap_fine), (True, cap_coarse)):
+            vbo, ibo = c.buffer(tmpl[0].tobytes()), c.buffer(tmpl[1].astype("u4").tobytes())
+            for role, inst in self._cap_buf.items():
+                if coarse and role != "body":
+                    continue
+                self._vao_caps[role, coarse] = c.vertex_array(
+                    self.p_caps, [(vbo, "3f 1f", "in_dir", "in_end"), (inst, "4f 4f 3f/i", "i_a", "i_b", "i_col")], ibo)
+        for coarse, sph in ((False, ell_fine), (True, ell_coarse)):
+            vbo = c.buffer(np.hstack([sph.positions, sph.normals]).astype("f4").tobytes())
+            ibo = c.buffer(sph.indices.astype("u4").tobytes())
+            for role, inst in self._ell_buf.items():
+                if coarse and role != "body":
+                    continue
+                self._vao_ell[role, coarse] = c.vertex_array(
+                    self.p_ell, [(vbo, "3f 3f", "in_pos", "in_n"),
+                                 (inst, "3f 3f 3f 3f 3f/i", "i_c", "i_ax", "i_ay", "i_az", "i_col")], ibo)
+        self._ucache: dict = {}
         quad = np.array([[-30, -30], [30, -30], [-30, 30], [30, 30]], dtype="f4") + np.array([1.0, 0.0], dtype="f4")
         self.vao_floor = c.vertex_array(self.p_floor, [(c.buffer(quad.tobytes()), "2f", "in_xy")])
         x0, y0, sw, sh = SHADOW_RECT
         squad = np.array([[x0, y0], [x0 + sw, y0], [x0, y0 + sh], [x0 + sw, y0 + sh]], dtype="f4")
-        self.vao_shadowq = c.vertex_array(self.p_shadowq, [(c.buffer(squad.tobytes()), "2f", "in_xy")])
+        self._shadowq_vbo = c.buffer(squad.tobytes(), dynamic=True)      # per frame: the shadow's footprint
+        self.vao_shadowq = c.vertex_array(self.p_shadowq, [(self._shadowq_vbo, "2f", "in_xy")])
         sky = np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], dtype="f4")
         self.vao_sky = c.vertex_array(self.p_sky, [(c.buffer(sky.tobytes()), "2f", "in_xy")])
         self.vao_resolve = c.vertex_array(self.p_resolve, [(c.buffer(sky.tobytes()), "2f", "in_xy")])
@@ -118,19 +142,8 @@ class SceneRenderer:
         self.p_sky["u_bottom"].value = (0.913, 0.925, 0.937)    # the fog's colour at the horizon
         self.fog = tuple(srgb("#e9ecef"))
         self.tool_vao = None
+        self._shadow_key = None
         self.frame_draw_calls = 0
-
-    def _instanced(self, cap, sph):
-        c = self.ctx
-        tmpl, tidx = cap
-        vao_c = c.vertex_array(self.p_caps, [(c.buffer(tmpl.tobytes()), "3f 1f", "in_dir", "in_end"),
-                                             (self._cap_inst, "4f 4f 3f/i", "i_a", "i_b", "i_col")],
-                               c.buffer(tidx.astype("u4").tobytes()))
-        vao_e = c.vertex_array(self.p_ell, [(c.buffer(np.hstack([sph.positions, sph.normals]).astype("f4").tobytes()),
-                                             "3f 3f", "in_pos", "in_n"),
-                                            (self._ell_inst, "3f 3f 3f 3f 3f/i", "i_c", "i_ax", "i_ay", "i_az", "i_col")],
-                               c.buffer(sph.indices.astype("u4").tobytes()))
-        return vao_c, vao_e
 
     # --- set-up ----------------------------------------------------------------------------------
     @classmethod
@@ -178,29 +191,56 @@ class SceneRenderer:
         self.tool_vao = self.ctx.vertex_array(self.p_mesh, [(vbo, "3f 3f 3f", "in_pos", "in_n", "in_col")], ibo)
         self.tool_mesh = mesh
         self._tool_shadow = np.array([[*a, r, *b, r] for a, b, r in SHADOW_CAPSULES[profile.tool.kind]], dtype=float)
+        self._shadow_key = None
 
     # --- drawing helpers --------------------------------------------------------------------------
-    def _uniforms(self, vp, eye, mode=0, alpha=1.0, tint=(0, 0, 0, 0)) -> None:
-        for p in (self.p_caps, self.p_ell, self.p_mesh):
-            p["u_vp"].write(_mat(vp))
-            p["u_eye"].value = tuple(eye)
-            p["u_light"].value = tuple(LIGHT)
-            p["u_mode"].value = mode
-            p["u_alpha"].value = alpha
-            p["u_tint"].value = tuple(tint)
+    def _set(self, prog, name: str, value) -> None:
+        """Set a uniform only when its value changed (moderngl uniform writes cost Python time)."""
+        key = (prog.glo, name)
+        if self._ucache.get(key) == value:
+            return
+        self._ucache[key] = value
+        if isinstance(value, bytes):
+            prog[name].write(value)
+        else:
+            prog[name].value = value
 
-    def _draw_caps(self, caps: np.ndarray, coarse: bool = False) -> None:
-        n = min(len(caps), MAX_INSTANCES)
+    def _uniforms(self, vp, eye, mode=0, alpha=1.0, tint=(0, 0, 0, 0)) -> None:
+        vpb = vp if isinstance(vp, bytes) else _mat(vp)
+        eye = tuple(float(x) for x in eye)
+        tint = tuple(float(x) for x in tint)
+        for p in (self.p_caps, self.p_ell, self.p_mesh):
+            self._set(p, "u_vp", vpb)
+            self._set(p, "u_eye", eye)
+            self._set(p, "u_light", LIGHT_T)
+            self._set(p, "u_mode", int(mode))
+            self._set(p, "u_alpha", float(alpha))
+            self._set(p, "u_tint", tint)
+
+    def _upload(self, caps: dict, ells: dict) -> None:
+        """Every instance buffer of the frame, written before the frame's first draw."""
+        self._n = {}
+        for role, a in caps.items():
+            n = min(len(a), MAX_INSTANCES)
+            self._n["caps", role] = n
+            if n:
+                self._cap_buf[role].write(np.ascontiguousarray(a[:n, :11], dtype="f4").tobytes())
+        for role, a in ells.items():
+            n = min(len(a), MAX_INSTANCES)
+            self._n["ells", role] = n
+            if n:
+                self._ell_buf[role].write(np.ascontiguousarray(a[:n, :15], dtype="f4").tobytes())
+
+    def _draw_caps(self, role: str, coarse: bool = False, n: int | None = None) -> None:
+        n = self._n.get(("caps", role), 0) if n is None else n
         if n:
-            self._cap_inst.write(np.ascontiguousarray(caps[:n, :11], dtype="f4").tobytes())
-            (self.vao_caps_lo if coarse else self.vao_caps).render(instances=n)
+            self._vao_caps[role, coarse].render(instances=n)
             self.frame_draw_calls += 1
 
-    def _draw_ells(self, ells: np.ndarray, coarse: bool = False) -> None:
-        n = min(len(ells), MAX_INSTANCES)
+    def _draw_ells(self, role: str, coarse: bool = False) -> None:
+        n = self._n.get(("ells", role), 0)
         if n:
-            self._ell_inst.write(np.ascontiguousarray(ells[:n], dtype="f4").tobytes())
-            (self.vao_ell_lo if coarse else self.vao_ell).render(instances=n)
+            self._vao_ell[role, coarse].render(instances=n)
             self.frame_draw_calls += 1
 
     def _draw_background(self, vp, eye) -> None:
@@ -217,14 +257,11 @@ class SceneRenderer:
         self.vao_floor.render(moderngl.TRIANGLE_STRIP)
         self.frame_draw_calls += 2
 
-    def _draw_tool(self, pose, i, override=None) -> None:
-        m = np.eye(4)
-        m[:3, :3] = quat_to_matrix(pose.tool_quat[i])
-        m[:3, 3] = pose.tool_pos[i]
-        self.p_mesh["u_model"].write(_mat(m))
-        self.p_mesh["u_override"].value = 0 if override is None else 1
+    def _draw_tool(self, model: bytes, override=None) -> None:
+        self._set(self.p_mesh, "u_model", model)
+        self._set(self.p_mesh, "u_override", 0 if override is None else 1)
         if override is not None:
-            self.p_mesh["u_color_override"].value = tuple(override)
+            self._set(self.p_mesh, "u_color_override", tuple(float(x) for x in override))
         self.tool_vao.render()
         self.frame_draw_calls += 1
 
@@ -263,6 +300,33 @@ class SceneRenderer:
         v[:, :, 3] = a[:, None]
         return v.reshape(-1, 4)
 
+    def _tool_shadow_caps(self, pose, i) -> np.ndarray:
+        rot = quat_to_matrix(pose.tool_quat[i])
+        tc = self._tool_shadow
+        a = pose.tool_pos[i] + tc[:, 0:3] @ rot.T
+        b = pose.tool_pos[i] + tc[:, 4:7] @ rot.T
+        return np.hstack([a, tc[:, 3:4], b, tc[:, 7:8], np.zeros((len(tc), 3))])
+
+    @staticmethod
+    def _shadow_footprint(caps: np.ndarray, ells: np.ndarray) -> tuple[float, float, float, float]:
+        """Floor rectangle (x0, y0, x1, y1) outside which the contact shadow is exactly 1 (no shade).
+
+        Every primitive lands on the map shifted by SHADOW_DIR × height; the resolve blurs it by up
+        to the top mip level's texel (2^5 map texels, 0.45 m), so the rectangle is the shifted
+        primitives' bounds grown by their radius and that blur. (Measured over every profile's motion:
+        the shade is darker than 255/255 at most 22 map texels beyond the primitives' bounds.)
+        """
+        pts = [caps[:, 0:3], caps[:, 4:7], ells[:, 0:3]]
+        rad = [caps[:, 3], caps[:, 7], np.linalg.norm(ells[:, 3:12].reshape(-1, 3, 3), axis=-1).max(axis=-1)]
+        p = np.concatenate(pts)
+        r = np.concatenate(rad)
+        xy = p[:, :2] - SHADOW_DIR * p[:, 2:3]
+        blur = 2.0 ** 5 * SHADOW_RECT[2] / SHADOW_SIZE
+        lo = (xy - r[:, None]).min(axis=0) - blur
+        hi = (xy + r[:, None]).max(axis=0) + blur
+        x0, y0, sw, sh = SHADOW_RECT
+        return (max(lo[0], x0), max(lo[1], y0), min(hi[0], x0 + sw), min(hi[1], y0 + sh))
+
     # --- the frame ------------------------------------------------------------------------------
     def view_projection(self) -> np.ndarray:
         return self.camera.view_projection(*self._size)
@@ -274,14 +338,47 @@ class SceneRenderer:
         self.frame_draw_calls = 0
         pose, i = frame.pose, frame.index
         self.set_profile_from(pose)
+        w, h = self._size
+        vp = self.view_projection()
+        vpb = _mat(vp)
+        eye = self.camera.eye
+
+        # Everything the frame draws, on the CPU first; then one write per instance buffer.
         prims = self.avatar.build(pose, i)
+        caps, ells = prims.capsules, prims.ellipsoids
+        if id_mode:
+            caps = caps.copy()
+            ells = ells.copy()
+            caps[:, 8:11] = np.where(prims.capsule_kind[:, None] == 1, ID_HAND, ID_BODY)
+            ells[:, 12:15] = np.where(prims.ellipsoid_kind[:, None] == 1, ID_HAND, ID_BODY)
+        tool_sh = self._tool_shadow_caps(pose, i)
+        up_caps = {"body": np.vstack([caps, tool_sh])}       # the tool's shadow capsules after the body's
+        up_ells = {"body": ells}
         ghost = None
         if frame.ghost is not None and frame.show_ghost and not id_mode:
             ghost = self.ghost_avatar.build(frame.ghost, frame.ghost_index)
-        w, h = self._size
-        vp = self.view_projection()
-        eye = self.camera.eye
-        self._render_shadow(prims, pose, i)
+            up_caps["ghost"] = self._colored(ghost.capsules, GHOST_COLOR)
+            ge = ghost.ellipsoids.copy()
+            ge[:, 12:15] = GHOST_COLOR
+            up_ells["ghost"] = ge
+        if not id_mode:
+            up_caps["marks"] = self._markers(frame, pose, i)[0]
+            if frame.show_skeleton:
+                up_caps["bones"] = self._colored(self.avatar.bones(pose, i), srgb("#ff7b00"))
+        self._upload(up_caps, up_ells)
+        n_body = min(len(caps), MAX_INSTANCES)
+        m = np.eye(4)
+        m[:3, :3] = quat_to_matrix(pose.tool_quat[i])
+        m[:3, 3] = pose.tool_pos[i]
+        model = _mat(m)
+
+        footprint = None
+        if not id_mode:
+            footprint = self._shadow_footprint(up_caps["body"], ells)
+            key = (up_caps["body"].tobytes(), ells.tobytes())
+            if key != self._shadow_key:          # the map only changes when the figure moves
+                self._render_shadow(footprint)
+                self._shadow_key = key
 
         fbo = self._msaa if (self._msaa is not None and not id_mode) else self._fbo
         fbo.use()
@@ -296,7 +393,7 @@ class SceneRenderer:
                 fbo.clear(*self.fog, 1.0, depth=1.0)
                 self._draw_background(vp, eye)
             else:                            # cached sky + floor, redrawn when the view changes
-                key = (vp.tobytes(), self._size)
+                key = (vpb, self._size)
                 if key != self._bg_key:
                     self._bg.use()
                     self._bg.clear(*self.fog, 1.0)
@@ -305,80 +402,78 @@ class SceneRenderer:
                 c.copy_framebuffer(fbo, self._bg)
                 fbo.use()
                 self._clear_depth(fbo)
-            # Contact shadows multiplied onto the floor, over the shadow map's area only.
-            c.disable(moderngl.DEPTH_TEST)
-            c.enable(moderngl.BLEND)
-            c.blend_func = moderngl.ZERO, moderngl.SRC_COLOR
-            self.p_shadowq["u_vp"].write(_mat(vp))
-            self.p_shadowq["u_shadow_rect"].value = SHADOW_RECT
-            self.occ_tex.use(0)
-            self.p_shadowq["u_occ"].value = 0
-            self.vao_shadowq.render(moderngl.TRIANGLE_STRIP)
-            c.disable(moderngl.BLEND)
-            c.enable(moderngl.DEPTH_TEST)
+            # Contact shadows multiplied onto the floor, over the part of the map that has any.
+            x0, y0, x1, y1 = footprint
+            if x1 > x0 and y1 > y0:
+                c.disable(moderngl.DEPTH_TEST)
+                c.enable(moderngl.BLEND)
+                c.blend_func = moderngl.ZERO, moderngl.SRC_COLOR
+                self._shadowq_vbo.write(np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]], dtype="f4").tobytes())
+                self._set(self.p_shadowq, "u_vp", vpb)
+                self._set(self.p_shadowq, "u_shadow_rect", SHADOW_RECT)
+                self.occ_tex.use(0)
+                self._set(self.p_shadowq, "u_occ", 0)
+                self.vao_shadowq.render(moderngl.TRIANGLE_STRIP)
+                self.frame_draw_calls += 1
+                c.disable(moderngl.BLEND)
+                c.enable(moderngl.DEPTH_TEST)
 
-        # Opaque: avatar, tool, markers.
-        self._uniforms(vp, eye, mode=1 if id_mode else 0)
-        caps, ells = prims.capsules, prims.ellipsoids
-        if id_mode:
-            caps = caps.copy()
-            ells = ells.copy()
-            caps[:, 8:11] = np.where(prims.capsule_kind[:, None] == 1, ID_HAND, ID_BODY)
-            ells[:, 12:15] = np.where(prims.ellipsoid_kind[:, None] == 1, ID_HAND, ID_BODY)
-        self._draw_caps(caps)
-        self._draw_ells(ells)
-        self._draw_tool(pose, i, override=ID_TOOL if id_mode else None)
+        # Opaque: avatar (closed surfaces: back faces culled), tool (two-sided: the rag), markers.
+        self._uniforms(vpb, eye, mode=1 if id_mode else 0)
+        c.enable(moderngl.CULL_FACE)
+        c.cull_face = "back"
+        self._draw_ells("body")
+        self._draw_caps("body", n=n_body)
         if not id_mode:
-            mc, _ = self._markers(frame, pose, i)
-            self._draw_caps(mc)
-
+            self._draw_caps("marks")
+        c.disable(moderngl.CULL_FACE)
+        self._draw_tool(model, override=ID_TOOL if id_mode else None)
+        if not id_mode:
             if frame.trail is not None and len(frame.trail) >= 2:
                 tv = self._trail_vertices(np.asarray(frame.trail[-2048:], float), eye)
                 self._trail_vbo.write(tv.tobytes())
                 c.enable(moderngl.BLEND)
                 c.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
                 self._masks(fbo, depth=False)
-                self.p_trail["u_vp"].write(_mat(vp))
-                self.p_trail["u_color"].value = TRAIL_COLOR
+                self._set(self.p_trail, "u_vp", vpb)
+                self._set(self.p_trail, "u_color", TRAIL_COLOR)
                 self.vao_trail.render(moderngl.TRIANGLE_STRIP, vertices=len(tv))
+                self.frame_draw_calls += 1
                 self._masks(fbo, depth=True)
                 c.disable(moderngl.BLEND)
 
             if ghost is not None:
-                gc = self._colored(ghost.capsules, GHOST_COLOR)
-                ge = ghost.ellipsoids.copy()
-                ge[:, 12:15] = GHOST_COLOR
-                # One translucent layer: depth pre-pass at the coarse tessellation, then colour where
-                # the ghost is the nearest of its own surfaces.
+                # One translucent layer: depth pre-pass, then colour where the ghost is the nearest
+                # of its own surfaces.
+                c.enable(moderngl.CULL_FACE)
                 self._masks(fbo, color=False)
-                self._draw_caps(gc)
-                self._draw_ells(ge)
+                self._draw_caps("ghost")
+                self._draw_ells("ghost")
                 self._masks(fbo, color=True)
                 c.depth_func = "<="
                 self._masks(fbo, depth=False)
                 c.enable(moderngl.BLEND)
                 c.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
-                self._uniforms(vp, eye, alpha=0.3)
-                self._draw_caps(gc)
-                self._draw_ells(ge)
+                self._uniforms(vpb, eye, alpha=0.3)
+                self._draw_caps("ghost")
+                self._draw_ells("ghost")
                 c.disable(moderngl.BLEND)
+                c.disable(moderngl.CULL_FACE)
                 self._masks(fbo, depth=True)
                 c.depth_func = "<"
-                self._uniforms(vp, eye)
 
             # X-ray markers: the contact point and T stay visible behind the tool and body.
             c.disable(moderngl.DEPTH_TEST)
-            c.enable(moderngl.BLEND)
+            c.enable(moderngl.BLEND | moderngl.CULL_FACE)
             c.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
-            self._uniforms(vp, eye, alpha=0.35)
-            self._draw_caps(mc)
+            self._uniforms(vpb, eye, alpha=0.58)         # front faces only: 0.35 over 0.35 of two faces before
+            self._draw_caps("marks")
             if frame.show_skeleton:
-                bones = self._colored(self.avatar.bones(pose, i), srgb("#ff7b00"))
-                self._uniforms(vp, eye, alpha=0.95, tint=(*srgb("#ff7b00"), 0.6))
-                self._draw_caps(bones)
-            c.disable(moderngl.BLEND)
+                self._uniforms(vpb, eye, alpha=0.95, tint=(*srgb("#ff7b00"), 0.6))
+                self._draw_caps("bones")
+            c.disable(moderngl.BLEND | moderngl.CULL_FACE)
             c.enable(moderngl.DEPTH_TEST)
-            self._uniforms(vp, eye)
+            self._uniforms(vpb, eye)
 
         out = target if target is not None else self._fbo
         if fbo is not out:
@@ -406,8 +501,10 @@ class SceneRenderer:
         if self._profile is None:
             raise RuntimeError("SceneRenderer.set_profile(profile) first")
 
-    def _render_shadow(self, prims: Primitives, pose, i) -> None:
-        """Primitives seen from below onto the floor (oblique along the light): coverage, height."""
+    def _render_shadow(self, footprint) -> None:
+        """The uploaded body (and tool) primitives seen from below onto the floor (oblique along the
+        light): coverage and height, mipmapped, then resolved to the floor's brightness factor over
+        the `footprint` only (the floor pass samples nothing else)."""
         c = self.ctx
         x0, y0, sw, sh = SHADOW_RECT
         m = np.zeros((4, 4))
@@ -418,24 +515,34 @@ class SceneRenderer:
         m[3, 3] = 1.0
         self.shadow_fbo.use()
         c.viewport = (0, 0, SHADOW_SIZE, SHADOW_SIZE)
-        c.enable_only(moderngl.DEPTH_TEST)
+        c.enable_only(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+        # Seen from below the map is a mirror image: the outside of a closed surface winds clockwise.
+        c.cull_face = "front"
         self.shadow_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-        self._uniforms(m, (0, 0, 0), mode=2)
-        self._draw_caps(prims.capsules, coarse=True)
-        self._draw_ells(prims.ellipsoids, coarse=True)
-        # The tool, from its shadow capsules.
-        rot = quat_to_matrix(pose.tool_quat[i])
-        tc = self._tool_shadow
-        a = pose.tool_pos[i] + tc[:, 0:3] @ rot.T
-        b = pose.tool_pos[i] + tc[:, 4:7] @ rot.T
-        self._draw_caps(np.hstack([a, tc[:, 3:4], b, tc[:, 7:8], np.zeros((len(tc), 3))]), coarse=True)
+        self._uniforms(_mat(m), (0, 0, 0), mode=2)
+        self._draw_caps("body", coarse=True)
+        self._draw_ells("body", coarse=True)
+        c.cull_face = "back"
+        c.disable(moderngl.CULL_FACE)
         self.shadow_tex.build_mipmaps()
-        # Resolve once per frame at the map's resolution: penumbra widening with height, contact term.
+        # Resolve at the map's resolution: penumbra widening with height, contact term. Scissored to
+        # the footprint (+2 texels for the floor pass's bilinear taps): a third of the map or less.
+        fx0, fy0, fx1, fy1 = footprint
+        if fx1 <= fx0 or fy1 <= fy0:
+            return
+        k = SHADOW_SIZE / sw
+        i0 = max(0, int(np.floor((fx0 - x0) * k)) - 2)
+        j0 = max(0, int(np.floor((fy0 - y0) * k)) - 2)
+        i1 = min(SHADOW_SIZE, int(np.ceil((fx1 - x0) * k)) + 2)
+        j1 = min(SHADOW_SIZE, int(np.ceil((fy1 - y0) * SHADOW_SIZE / sh)) + 2)
         self.occ_fbo.use()
         c.disable(moderngl.DEPTH_TEST)
+        c.scissor = (i0, j0, i1 - i0, j1 - j0)
         self.shadow_tex.use(0)
-        self.p_resolve["u_shadow"].value = 0
+        self._set(self.p_resolve, "u_shadow", 0)
         self.vao_resolve.render(moderngl.TRIANGLE_STRIP)
+        c.scissor = None
+        self.frame_draw_calls += 2
 
     def read(self, fbo: moderngl.Framebuffer | None = None) -> np.ndarray:
         """The offscreen image (H, W, 3) uint8, rows top-down."""

@@ -1,11 +1,21 @@
 """GLSL 330 sources of the viewer (lit primitives, floor with contact shadows, sky, trail)."""
 
+# x^(1/2.2) on [0, 1] from three nested square roots (|error| < 0.25/255; 1.0 maps to 0.9991): a
+# software renderer (llvmpipe) spends most of this shader in pow's exp2/log2 polynomials otherwise.
+GAMMA_GLSL = """
+vec3 to_display(vec3 c) {
+    vec3 s1 = sqrt(c), s2 = sqrt(s1), s3 = sqrt(s2);
+    return 0.94568441 * s1 + 0.12779714 * s2 - 0.02009524 * s3 - 0.05426193 * c;
+}
+"""
+
 LIT_FS = """
 #version 330
 in vec3 v_p; in vec3 v_n; in vec3 v_c;
 uniform vec3 u_eye; uniform vec3 u_light;
 uniform float u_alpha; uniform vec4 u_tint; uniform int u_mode;
 out vec4 f_color;
+""" + GAMMA_GLSL + """
 void main() {
     if (u_mode == 1) { f_color = vec4(v_c, 1.0); return; }            // flat id colours (tests)
     if (u_mode == 2) { f_color = vec4(1.0, v_p.z, 0.0, 1.0); return; } // shadow map: coverage, height
@@ -20,11 +30,13 @@ void main() {
     vec3 fillL = normalize(vec3(-0.6, 0.7, 0.3));
     float fill = max(dot(N, fillL), 0.0);
     vec3 H = normalize(L + V);
-    float spec = pow(max(dot(N, H), 0.0), 40.0) * 0.22 * step(0.0, diff);
-    float rim = pow(1.0 - max(dot(N, V), 0.0), 3.0);
+    float h1 = max(dot(N, H), 0.0), h2 = h1 * h1, h4 = h2 * h2, h8 = h4 * h4, h32 = h8 * h8 * h8 * h8;
+    float spec = h32 * h8 * 0.22 * step(0.0, diff);                    // (N.H)^40
+    float e = 1.0 - max(dot(N, V), 0.0);
+    float rim = e * e * e;
     vec3 c = albedo * (0.55 * amb + 0.95 * diff * vec3(1.0, 0.96, 0.9) + 0.22 * fill * vec3(0.8, 0.85, 1.0))
            + spec + 0.18 * rim * sky;
-    f_color = vec4(pow(c, vec3(1.0 / 2.2)), u_alpha);
+    f_color = vec4(to_display(c), u_alpha);
 }
 """
 
