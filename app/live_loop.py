@@ -50,12 +50,15 @@ def _smoothstep(u: float) -> float:
     return u * u * (3.0 - 2.0 * u)
 
 
-def live_ghost(profile, iterations: int = 3):
+def live_ghost(profile, iterations: int = 3, tol: float = 2e-3):
     """The IK-only baseline for a live loop: warm-started from its previous frame.
 
     Offline, `IKOnlyAnimator` starts every frame from the rest pose and iterates 60 times (~2 ms per
-    iteration here); live, the ghost continues from its last solution with a few iterations per
-    frame, so it settles on the baseline's answer within a few frames at a frame rate's budget.
+    iteration here); live, the ghost continues from its last solution: one iteration per frame, and
+    up to `iterations` in all only while a hand is still more than `tol` from its grip (a sudden
+    move). Over the profiles' motions that is within ~2 mm of three iterations every frame (median
+    joint difference; hands within 2.3 mm of their grips at worst, median < 0.1 mm), at ~40 % of
+    the cost.
     """
     from toolpuppet.core import IKOnlyAnimator
 
@@ -68,21 +71,27 @@ def live_ghost(profile, iterations: int = 3):
                 return root.copy(), local.copy(), {s: v.copy() for s, v in q.items()}
             return super().rest_state(n)
 
-        def animate(self, tool_pos, tool_quat, t, **kw):
-            cold = self._prev is None
-            if cold:
-                self.iterations, it = 60, self.iterations
+        def _solve(self, tool_pos, tool_quat, t, iterations, **kw):
+            self.iterations = iterations
             pose = super().animate(tool_pos, tool_quat, t, **kw)
-            if cold:
-                self.iterations = it
             self._prev = (pose.positions[-1:, 0].copy(), pose.local_matrices[-1:].copy(),
                           {s: v[-1:].copy() for s, v in pose.arm_q.items()})
+            return pose
+
+        def animate(self, tool_pos, tool_quat, t, **kw):
+            if self._prev is None or np.shape(tool_pos)[0] != 1:
+                return self._solve(tool_pos, tool_quat, t, 60, **kw)
+            pose = self._solve(tool_pos, tool_quat, t, 1, **kw)
+            if self.max_iterations > 1 and max(float(np.max(e)) for e in pose.hand_pos_err.values()) > self.tol:
+                pose = self._solve(tool_pos, tool_quat, t, self.max_iterations - 1, **kw)
             return pose
 
         def reset(self):
             self._prev = None
 
-    return LiveIKGhost(profile, iterations=iterations)
+    g = LiveIKGhost(profile, iterations=iterations)
+    g.max_iterations, g.tol = iterations, tol
+    return g
 
 
 class HoldEase:
@@ -259,8 +268,13 @@ class LiveLoop:
         t_old, p_old, q_old = h[0]
         return (p_old, q_old), t_old
 
-    def step(self, now_ns: int | None = None) -> LiveFrame | None:
-        """The frame for `now_ns` (default: now). None until the first sample arrived."""
+    def step(self, now_ns: int | None = None, *, ghost: bool | None = None) -> LiveFrame | None:
+        """The frame for `now_ns` (default: now). None until the first sample arrived.
+
+        `ghost=False` leaves the IK-only ghost out of the frame (`solve_ghost` adds it later: the
+        viewer solves it after the frame is drawn, off the sample → frame path); default: the ghost
+        when `ghost_enabled`.
+        """
         c0 = time.perf_counter()
         now_ns = self.clock() if now_ns is None else now_ns
         if self._t0_ns is None:
@@ -283,8 +297,10 @@ class LiveLoop:
         pos, quat = out
         pose = self.animator.animate(pos[None], quat[None], np.array([t]))
         ghost = None
-        if self.ghost_enabled:
+        if self.ghost_enabled if ghost is None else ghost:
             ghost = self.ghost_animator.animate(pos[None], quat[None], np.array([t]))
+        else:
+            ghost = None
         self.trail.append(pose.contact[0].copy())
         for name, v in list(pose.blend.items()) + [(f"posture {k}", v) for k, v in pose.posture.items()]:
             self.params.setdefault(name, deque(maxlen=self.history)).append(float(np.ravel(v)[-1]))
@@ -292,6 +308,13 @@ class LiveLoop:
         self.stats.core_s.append(core)
         self.frames += 1
         return LiveFrame(pose, ghost, t, state, int(t_eff), core, st.line() if st is not None else "")
+
+    def solve_ghost(self, frame: LiveFrame):
+        """The IK-only ghost for `frame`'s tool pose (the pose the avatar was animated at); also set
+        as `frame.ghost`."""
+        p = frame.pose
+        frame.ghost = self.ghost_animator.animate(p.tool_pos[-1:], p.tool_quat[-1:], np.array([frame.t]))
+        return frame.ghost
 
     def frame_drawn(self, frame: LiveFrame, t_ns: int | None = None, draw_s: float | None = None) -> None:
         frame.drawn_ns = self.clock() if t_ns is None else t_ns

@@ -61,6 +61,8 @@ class Viewer:
         self.display_size = size
         self.frames = 0
         self._last_draw_s = float("nan")
+        self._pending = None
+        self._ghost = self._ghost_for = None
         self.next_tool()
 
     # --- playlist -------------------------------------------------------------------------------
@@ -75,6 +77,8 @@ class Viewer:
         self.renderer.set_profile(self.loop.profile)
         self._since = time.monotonic()
         self.last = None
+        self._pending = None
+        self._ghost = self._ghost_for = None
 
     def close(self) -> None:
         if self.loop is not None:
@@ -85,16 +89,23 @@ class Viewer:
             self.hud = None
 
     # --- one frame --------------------------------------------------------------------------------
-    def frame(self, target=None, dt: float = 1 / 60, fb_size=None, advance: bool = True):
-        """Advance (unless paused) and draw one frame into `target` (None: the offscreen fbo)."""
+    def frame(self, target=None, dt: float = 1 / 60, fb_size=None, advance: bool = True, finish: bool = True):
+        """Advance (unless paused) and draw one frame into `target` (None: the offscreen fbo).
+
+        Sample → core → draw with nothing in between: the IK-only ghost is solved after the frame
+        is drawn, for the next one (it shows the tool pose one frame old). `finish=True` waits for
+        the GPU (glFinish) so the frame counts as drawn; the window passes False and calls
+        `drawn()` after its buffer swap instead.
+        """
         if self.cycle_s and len(self.playlist) > 1 and time.monotonic() - self._since > self.cycle_s:
             self.next_tool()
         loop = self.loop
         loop.ghost_enabled = self.options.ghost
         o = self.options
         if advance and (not o.paused or o.step) or self.last is None:
-            f = loop.step()
+            f = loop.step(ghost=False)
             if f is not None:
+                f.ghost = self._ghost if o.ghost else None
                 self.last = f
             o.step = False
         f = self.last
@@ -107,11 +118,27 @@ class Viewer:
         t0 = time.perf_counter()
         hud = self._hud_callback(f, dt) if (self.hud is not None and o.hud) else None
         self.renderer.render(scene, target, hud=hud)
-        self.ctx.finish()
-        self._last_draw_s = time.perf_counter() - t0
-        loop.frame_drawn(f, draw_s=self._last_draw_s)
-        self.frames += 1
+        self._pending = (f, t0)
+        if finish:
+            self.ctx.finish()
+            self.drawn()
         return f
+
+    def drawn(self) -> None:
+        """The frame submitted last is on screen (after glFinish, or the window's swap): record its
+        latency and draw time, then solve the ghost for the next frame."""
+        if self._pending is None:
+            return
+        f, t0 = self._pending
+        self._pending = None
+        self._last_draw_s = time.perf_counter() - t0
+        self.loop.frame_drawn(f, draw_s=self._last_draw_s)
+        self.frames += 1
+        if not self.options.ghost:
+            self._ghost = self._ghost_for = None
+        elif self._ghost_for is not f:           # (a paused frame redrawn keeps its ghost)
+            self._ghost = self.loop.solve_ghost(f)
+            self._ghost_for = f
 
     def _hud_callback(self, f, dt):
         loop = self.loop

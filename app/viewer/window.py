@@ -117,14 +117,16 @@ def run_window(playlist, *, frames=None, seconds=None, size=(1280, 720), screens
                 continue
             viewer.display_size = glfw.get_window_size(win)
             now = time.monotonic()
-            viewer.frame(ctx.screen, dt=now - t_prev, fb_size=fb)
+            # No glFinish here: the swap hands the frame over; it counts as drawn when the swap returns.
+            viewer.frame(ctx.screen, dt=now - t_prev, fb_size=fb, finish=False)
             t_prev = now
-            if screenshot and frames is not None and viewer.frames >= frames:
+            if screenshot and frames is not None and viewer.frames + 1 >= frames:
                 w, h = fb
                 img = np.frombuffer(ctx.screen.read(viewport=(0, 0, w, h), components=3, alignment=1), np.uint8)
                 save_png(screenshot, img.reshape(h, w, 3)[::-1])
                 out(f"wrote {screenshot}")
             glfw.swap_buffers(win)
+            viewer.drawn()
         st = viewer.loop.stats
         out(f"window: {viewer.frames} frames, {st.fps:.1f} fps, latency p99 {st.pct(st.latency_s, 99) * 1e3:.1f} ms")
     finally:
