@@ -94,9 +94,12 @@ class SceneRenderer:
         # instanced. Each role (body, markers, ghost, bones) has its own instance buffer, written once
         # per frame before any draw: rewriting a buffer the frame already drew from makes Mesa flush
         # and wait mid-frame.
+        # Hands (fingers 1 cm thick, a few pixels across) use the coarse capsule in the view too:
+        # llvmpipe pays ~0.3 µs per triangle, and 20 finger segments of the 216-triangle capsule were
+        # a third of the avatar's triangles.
         cap_fine, cap_coarse = capsule_template(4, 12), capsule_template(2, 8)
         ell_fine, ell_coarse = uv_sphere(10, 16), uv_sphere(5, 8)
-        self._cap_buf = {r: c.buffer(reserve=MAX_INSTANCES * 11 * 4, dynamic=True) for r in ("body", "marks", "ghost", "bones")}
+        self._cap_buf = {r: c.buffer(reserve=MAX_INSTANCES * 11 * 4, dynamic=True) for r in ("body", "hand", "marks", "ghost", "ghost_hand", "bones")}
         self._ell_buf = {r: c.buffer(reserve=MAX_INSTANCES * 15 * 4, dynamic=True) for r in ("body", "ghost")}
         self._n = {}
         self._vao_caps = {}
@@ -104,10 +107,14 @@ class SceneRenderer:
         for coarse, tmpl in ((False, cap_fine), (True, cap_coarse)):
             vbo, ibo = c.buffer(tmpl[0].tobytes()), c.buffer(tmpl[1].astype("u4").tobytes())
             for role, inst in self._cap_buf.items():
-                if coarse and role != "body":
+                hand = role.endswith("hand")
+                if coarse and role != "body" and not hand or hand and not coarse:
                     continue
-                self._vao_caps[role, coarse] = c.vertex_array(
+                vao = c.vertex_array(
                     self.p_caps, [(vbo, "3f 1f", "in_dir", "in_end"), (inst, "4f 4f 3f/i", "i_a", "i_b", "i_col")], ibo)
+                self._vao_caps[role, coarse] = vao
+                if hand:
+                    self._vao_caps[role, False] = vao
         for coarse, sph in ((False, ell_fine), (True, ell_coarse)):
             vbo = c.buffer(np.hstack([sph.positions, sph.normals]).astype("f4").tobytes())
             ibo = c.buffer(sph.indices.astype("u4").tobytes())
@@ -352,12 +359,16 @@ class SceneRenderer:
             caps[:, 8:11] = np.where(prims.capsule_kind[:, None] == 1, ID_HAND, ID_BODY)
             ells[:, 12:15] = np.where(prims.ellipsoid_kind[:, None] == 1, ID_HAND, ID_BODY)
         tool_sh = self._tool_shadow_caps(pose, i)
-        up_caps = {"body": np.vstack([caps, tool_sh])}       # the tool's shadow capsules after the body's
+        hand = prims.capsule_kind == 1
+        limbs = caps[~hand]
+        up_caps = {"body": np.vstack([limbs, tool_sh]), "hand": caps[hand]}   # the tool's shadow capsules after the limbs
         up_ells = {"body": ells}
         ghost = None
         if frame.ghost is not None and frame.show_ghost and not id_mode:
             ghost = self.ghost_avatar.build(frame.ghost, frame.ghost_index)
-            up_caps["ghost"] = self._colored(ghost.capsules, GHOST_COLOR)
+            gc = self._colored(ghost.capsules, GHOST_COLOR)
+            gh = ghost.capsule_kind == 1
+            up_caps["ghost"], up_caps["ghost_hand"] = gc[~gh], gc[gh]
             ge = ghost.ellipsoids.copy()
             ge[:, 12:15] = GHOST_COLOR
             up_ells["ghost"] = ge
@@ -366,7 +377,7 @@ class SceneRenderer:
             if frame.show_skeleton:
                 up_caps["bones"] = self._colored(self.avatar.bones(pose, i), srgb("#ff7b00"))
         self._upload(up_caps, up_ells)
-        n_body = min(len(caps), MAX_INSTANCES)
+        n_body = min(len(limbs), MAX_INSTANCES)
         m = np.eye(4)
         m[:3, :3] = quat_to_matrix(pose.tool_quat[i])
         m[:3, 3] = pose.tool_pos[i]
@@ -374,8 +385,8 @@ class SceneRenderer:
 
         footprint = None
         if not id_mode:
-            footprint = self._shadow_footprint(up_caps["body"], ells)
-            key = (up_caps["body"].tobytes(), ells.tobytes())
+            footprint = self._shadow_footprint(np.vstack([up_caps["body"], up_caps["hand"]]), ells)
+            key = (up_caps["body"].tobytes(), up_caps["hand"].tobytes(), ells.tobytes())
             if key != self._shadow_key:          # the map only changes when the figure moves
                 self._render_shadow(footprint)
                 self._shadow_key = key
@@ -424,6 +435,7 @@ class SceneRenderer:
         c.cull_face = "back"
         self._draw_ells("body")
         self._draw_caps("body", n=n_body)
+        self._draw_caps("hand")
         if not id_mode:
             self._draw_caps("marks")
         c.disable(moderngl.CULL_FACE)
@@ -448,6 +460,7 @@ class SceneRenderer:
                 c.enable(moderngl.CULL_FACE)
                 self._masks(fbo, color=False)
                 self._draw_caps("ghost")
+                self._draw_caps("ghost_hand")
                 self._draw_ells("ghost")
                 self._masks(fbo, color=True)
                 c.depth_func = "<="
@@ -456,6 +469,7 @@ class SceneRenderer:
                 c.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
                 self._uniforms(vpb, eye, alpha=0.3)
                 self._draw_caps("ghost")
+                self._draw_caps("ghost_hand")
                 self._draw_ells("ghost")
                 c.disable(moderngl.BLEND)
                 c.disable(moderngl.CULL_FACE)
@@ -521,6 +535,7 @@ class SceneRenderer:
         self.shadow_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         self._uniforms(_mat(m), (0, 0, 0), mode=2)
         self._draw_caps("body", coarse=True)
+        self._draw_caps("hand", coarse=True)
         self._draw_ells("body", coarse=True)
         c.cull_face = "back"
         c.disable(moderngl.CULL_FACE)
