@@ -132,7 +132,8 @@ class Viewer:
         f, t0 = self._pending
         self._pending = None
         self._last_draw_s = time.perf_counter() - t0
-        self.loop.frame_drawn(f, draw_s=self._last_draw_s)
+        if not f.drawn_ns:           # a paused or re-rendered frame is not a new sample → frame latency
+            self.loop.frame_drawn(f, draw_s=self._last_draw_s)
         self.frames += 1
         if not self.options.ghost:
             self._ghost = self._ghost_for = None
