@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from .arm import ArmChain, arm_chain
+from .rotations import ArrayOps, FloatOps
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
@@ -33,43 +34,10 @@ _COLD_PEN2 = 0.05  # branch-2 penalty of an unseeded solve
 _COEF_ORDER = (0, 1, 2, 0, 1, 2, 4, 5, 6)  # joint of each row of the 9-row joint array (core.arm_ik_batch)
 
 
-class _ScalarOps:
-    """Float namespace: the formula code below runs on Python floats for one target."""
-
-    sqrt = staticmethod(math.sqrt)
-    sin = staticmethod(math.sin)
-    cos = staticmethod(math.cos)
-    atan2 = staticmethod(math.atan2)
-    acos = staticmethod(math.acos)
-
-    @staticmethod
-    def minimum(a, b):
-        return a if a < b else b
-
-    @staticmethod
-    def maximum(a, b):
-        return a if a > b else b
-
-    @staticmethod
-    def where(c, a, b):
-        return a if c else b
-
-
-class _ArrayOps:
-    """numpy namespace: the same formula code over batches (and candidate swivels)."""
-
-    sqrt = staticmethod(np.sqrt)
-    sin = staticmethod(np.sin)
-    cos = staticmethod(np.cos)
-    atan2 = staticmethod(np.arctan2)
-    acos = staticmethod(np.arccos)
-    minimum = staticmethod(np.minimum)
-    maximum = staticmethod(np.maximum)
-    where = staticmethod(np.where)
-
-
-_S = _ScalarOps
-_A = _ArrayOps
+# The formula code below runs on Python floats for one target (_S) and on numpy over batches and
+# candidate swivels (_A): the component namespaces of core.rotations.
+_S = FloatOps
+_A = ArrayOps
 
 
 # ----------------------------------------------------------------------------- formula pieces
