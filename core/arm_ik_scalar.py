@@ -172,6 +172,8 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
             return None
         if br == 2:
             q1, q2, q3 = q1b, q2b, q3b
+        # Barrier over the six non-elbow joints, unrolled on purpose: this runs for every candidate
+        # swivel of a one-target solve, and a loop over tuples costs more than the arithmetic.
         b = 0.0
         act = 0
         m = q1 - lo0 if q1 - lo0 < hi0 - q1 else hi0 - q1
