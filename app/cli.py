@@ -162,7 +162,10 @@ def _sources_help() -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="toolpuppet", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="toolpuppet",
+        description="A tracked tool (IMU, CAN encoders, depth camera) drives a natural whole-body avatar: "
+                    "the trunk blended from base poses, the arms by IK. Start with `toolpuppet demo`.")
     sub = parser.add_subparsers(dest="command", required=True)
 
     q = sub.add_parser("quality", help="blend+IK against the IK-only baseline on a built-in motion")
