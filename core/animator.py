@@ -267,13 +267,7 @@ class Animator:
         # S105: blend each half between its extremes, join at the lumbar spine, plant the feet.
         u, lo = prof.upper, prof.lower
         ru, rl = blend_ratio(posture[u.param], u.p_min, u.p_max), blend_ratio(posture[lo.param], lo.p_min, lo.p_max)
-        trunk = self.trunk
-        if trunk.static:
-            root_off, quats = trunk.components(xp, ru, rl)
-        else:
-            root_a, q_a = trunk(np.atleast_1d(ru), np.atleast_1d(rl), t)
-            root_off = _comps(root_a, one)
-            quats = {k: _comps(q_a[:, k], one) for k in trunk.active}
+        root_off, quats = self.trunk.components(xp, ru, rl, float(t[0]) if one else t)
         loc = {k: c_quat_to_matrix(*q) for k, q in quats.items()}     # local rotations ≠ identity
         ident = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
         pelvis_r = loc.get(0, ident)

@@ -17,7 +17,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .errors import ConfigError
-from .rotations import (ArrayOps, c_quat_mul, c_quat_slerp, quat_conj, quat_from_rotvec, quat_mul, quat_slerp,
+from .rotations import (ArrayOps, FloatOps, c_quat_mul, c_quat_slerp, quat_conj, quat_from_rotvec, quat_mul, quat_slerp,
                         quat_to_rotvec)
 from .skeleton import LOWER_BODY, UPPER_BODY, Skeleton
 
@@ -168,8 +168,10 @@ class TrunkBlend:
 
     With static base poses every joint takes its half's precomputed slerp, qa ⊗ exp(r·θ/2 n̂),
     evaluated for all joints in one set of array operations; only the joints shared by both halves
-    (0 < w < 1, the lumbar spine) are slerped between the two halves' results. Looping clips take
-    the general path (sample both clips of each half, slerp, join).
+    (0 < w < 1, the lumbar spine) are slerped between the two halves' results. With a looping clip
+    the same runs on components too: each clip's neighbouring frames slerped for the time, the
+    half's two clips slerped by its ratio, the halves joined per joint (`blend_then_join` is the
+    same on arrays).
     """
 
     def __init__(self, upper: ClipBlend, lower: ClipBlend, upper_weight: np.ndarray) -> None:
@@ -208,13 +210,23 @@ class TrunkBlend:
                 (k, bool(self.from_upper[k]), term(k), term(shared[k]) if k in shared else None, float(self.weight[k]))
                 for k in self.active)
         self._root = (tuple(lower.root_a.tolist()), tuple(lower.root_ab.tolist())) if lower.static else None
+        if not self.static:
+            lo = {k for k in self.active if self.weight[k] < 1.0}
+            up = {k for k in self.active if self.weight[k] > 0.0}
+            self._halves = (_HalfTerms(lower, sorted(lo), root=True), _HalfTerms(upper, sorted(up)))
+            self._joins = tuple((k, float(self.weight[k])) for k in self.active)
 
-    def components(self, xp, r_upper, r_lower):
-        """Static halves on components (floats for one frame, arrays (N,) for a batch): pelvis
+    def components(self, xp, r_upper, r_lower, t=None):
+        """Both halves on components (floats for one frame, arrays (N,) for a batch): pelvis
         offset (3) and {joint: quaternion (4)} of the `active` joints (every other joint is the
-        identity). Per joint qa ⊗ (n̂ sin(r θ/2), cos(r θ/2)) from its half; a shared joint's
-        other half likewise (the upper's), then slerp(lower, upper, w).
+        identity). Static halves: per joint qa ⊗ (n̂ sin(r θ/2), cos(r θ/2)) from its half; a shared
+        joint's other half likewise (the upper's), then slerp(lower, upper, w). With a looping clip
+        (times t needed: a float or (N,)) each half's clips are sampled at t (slerp between the
+        neighbouring frames, as `Clip.sample`) and slerped by the half's ratio (`ClipBlend`), then
+        joined as `join_halves`; the same figures as `__call__`'s array path to rounding.
         """
+        if not self.static:
+            return self._clip_components(xp, r_upper, r_lower, t)
         quats = {}
         sin, cos = xp.sin, xp.cos
         for k, up, (qa, (nx, ny, nz), angle), other, w in self._terms:
@@ -230,20 +242,133 @@ class TrunkBlend:
         (ax, ay, az), (bx, by, bz) = self._root
         return (ax + r_lower * bx, ay + r_lower * by, az + r_lower * bz), quats
 
+    def _clip_components(self, xp, r_upper, r_lower, t):
+        """`components` with a looping clip in either half."""
+        lo_q, root = self._halves[0](xp, r_lower, t)
+        up_q, _ = self._halves[1](xp, r_upper, t)
+        quats = {}
+        for k, w in self._joins:
+            if w >= 1.0:
+                quats[k] = up_q[k]
+            elif w > 0.0:
+                quats[k] = c_quat_slerp(xp, lo_q[k], up_q[k], w)
+            else:
+                quats[k] = lo_q[k]
+        return root, quats
+
+    def blend_then_join(self, r_upper: np.ndarray, r_lower: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The general array path: sample both clips of each half, slerp, `join_halves`.
+        Pelvis offsets (N, 3) and local quaternions (N, J, 4)."""
+        _, q_upper = self.upper(r_upper, t)
+        root, q_lower = self.lower(r_lower, t)
+        return root, join_halves(q_lower, q_upper, self.weight)
+
     def __call__(self, r_upper: np.ndarray, r_lower: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pelvis offsets (N, 3) and local quaternions (N, J, 4)."""
-        if not self.static:
-            _, q_upper = self.upper(r_upper, t)
-            root, q_lower = self.lower(r_lower, t)
-            return root, join_halves(q_lower, q_upper, self.weight)
         r_upper, r_lower = np.asarray(r_upper, dtype=float), np.asarray(r_lower, dtype=float)
         n = np.broadcast_shapes(r_upper.shape, r_lower.shape)[0]
-        root, active = self.components(ArrayOps, r_upper, r_lower)
+        root, active = self.components(ArrayOps, r_upper, r_lower, np.broadcast_to(np.asarray(t, dtype=float), (n,)))
         quats = np.zeros((n, self.weight.size, 4))
         quats[..., 3] = 1.0
         for k, q in active.items():
             quats[:, k] = np.stack(np.broadcast_arrays(*q), axis=-1)
         return np.stack(np.broadcast_arrays(*root), axis=-1), quats
+
+
+class _HalfTerms:
+    """One half's ClipBlend on components for the joints `joints` (and its pelvis offset).
+
+    Static: per joint qa ⊗ exp(r log(qa⁻¹ qb)) and root_a + r (root_b − root_a), as `ClipBlend`.
+    Otherwise each clip is sampled at t as `Clip.sample` (`_ClipTerms`) and the two are slerped
+    (roots lerped) by r.
+    """
+
+    def __init__(self, blend: ClipBlend, joints, root: bool = False) -> None:
+        self.static = blend.static
+        self.joints = tuple(int(k) for k in joints)
+        self.with_root = root
+        if self.static:
+            log = blend.log_ab[list(self.joints)] if self.joints else np.zeros((0, 3))
+            ang = np.linalg.norm(log, axis=-1)
+            axis = log / np.where(ang > 0.0, ang, 1.0)[:, None]
+            self._terms = tuple((k, tuple(blend.qa[k].tolist()), tuple(axis[m].tolist()), float(ang[m]))
+                                for m, k in enumerate(self.joints))
+            self._root = (tuple(blend.root_a.tolist()), tuple(blend.root_ab.tolist()))
+        else:
+            self._clips = (_ClipTerms(blend.a, self.joints), _ClipTerms(blend.b, self.joints))
+
+    def __call__(self, xp, r, t):
+        """({joint: quaternion (4)}, pelvis offset (3) or None) at ratio r, time t."""
+        out = {}
+        if self.static:
+            sin, cos = xp.sin, xp.cos
+            for k, qa, (nx, ny, nz), angle in self._terms:
+                half = 0.5 * r * angle
+                sh = sin(half)
+                out[k] = c_quat_mul(qa, (nx * sh, ny * sh, nz * sh, cos(half)))
+            if not self.with_root:
+                return out, None
+            (ax, ay, az), (bx, by, bz) = self._root
+            return out, (ax + r * bx, ay + r * by, az + r * bz)
+        (qa, ra), (qb, rb) = (c(t, self.with_root) for c in self._clips)
+        for k in self.joints:
+            out[k] = c_quat_slerp(xp, qa[k], qb[k], r)
+        if not self.with_root:
+            return out, None
+        (ax, ay, az), (bx, by, bz) = ra, rb
+        return out, (ax + (bx - ax) * r, ay + (by - ay) * r, az + (bz - az) * r)
+
+
+class _ClipTerms:
+    """`Clip.sample` on components for some joints: floats for a float t, arrays (N,) for t (N,).
+
+    u = t·fps mod F, frames i0 = ⌊u⌋ mod F and i1 = i0 + 1 mod F, weight w = u − ⌊u⌋: per joint
+    slerp(q[i0], q[i1], w), root lerp. A joint that is the same in every frame is that constant.
+    """
+
+    def __init__(self, clip: Clip, joints) -> None:
+        self.f, self.fps = clip.rotations.shape[0], float(clip.fps)
+        rot = clip.rotations
+        self.const = {k: tuple(rot[0, k].tolist()) for k in joints if np.all(rot[:, k] == rot[0, k])}
+        self.moving = tuple(k for k in joints if k not in self.const)
+        self.root_const = tuple(clip.root_offset[0].tolist()) if np.all(clip.root_offset == clip.root_offset[0]) else None
+        # floats: per frame the moving joints' quaternions and the root; arrays: a (components, F) table
+        self._frames = tuple(tuple(tuple(rot[f, k].tolist()) for k in self.moving) for f in range(self.f))
+        self._roots = tuple(tuple(r) for r in clip.root_offset.tolist())
+        self._table = np.ascontiguousarray(np.concatenate([rot[:, list(self.moving)].reshape(self.f, -1),
+                                                           clip.root_offset], axis=1).T)
+
+    def __call__(self, t, with_root: bool):
+        """({joint: quaternion (4)} of the joints, root offset (3) or None) at time t."""
+        root = self.root_const if with_root else None
+        need_root = with_root and root is None
+        if not self.moving and not need_root:
+            return self.const, root
+        f = self.f
+        if type(t) is float:
+            u = (t * self.fps) % f
+            fl = math.floor(u)
+            i0 = fl % f
+            i1, w = (i0 + 1) % f, u - fl
+            f0, f1 = self._frames[i0], self._frames[i1]
+            qs = {k: c_quat_slerp(FloatOps, f0[m], f1[m], w) for m, k in enumerate(self.moving)}
+            if need_root:
+                r0, r1 = self._roots[i0], self._roots[i1]
+                root = (r0[0] * (1 - w) + r1[0] * w, r0[1] * (1 - w) + r1[1] * w, r0[2] * (1 - w) + r1[2] * w)
+        else:
+            u = np.mod(t * self.fps, f)
+            fl = np.floor(u)
+            i0 = fl.astype(int) % f
+            i1, w = (i0 + 1) % f, u - fl
+            g0, g1 = self._table[:, i0], self._table[:, i1]
+            qs = {k: c_quat_slerp(ArrayOps, tuple(g0[4 * m:4 * m + 4]), tuple(g1[4 * m:4 * m + 4]), w)
+                  for m, k in enumerate(self.moving)}
+            if need_root:
+                o, v = 4 * len(self.moving), 1 - w
+                root = (g0[o] * v + g1[o] * w, g0[o + 1] * v + g1[o + 1] * w, g0[o + 2] * v + g1[o + 2] * w)
+        if self.const:
+            qs.update(self.const)
+        return qs, root
 
 
 def critically_damped(targets: np.ndarray, dt: np.ndarray, halflife: float,

@@ -7,7 +7,7 @@ from toolpuppet.core.blend import (
     ClipBlend, TrunkBlend, blend_ratio, clip_from_config, critically_damped, join_halves, upper_body_weights,
 )
 from toolpuppet.core.errors import ConfigError
-from toolpuppet.core.rotations import quat_angle, quat_from_rotvec
+from toolpuppet.core.rotations import FloatOps, quat_angle, quat_from_rotvec
 from toolpuppet.core.skeleton import build_skeleton
 
 SKEL = build_skeleton()
@@ -98,3 +98,33 @@ def test_trunk_blend_fast_path_equals_blend_then_join():
     ref = join_halves(ql, qu, w)
     assert np.all(quat_angle(q, ref) < 1e-6)   # arccos near 1 resolves ~1e-8 rad
     np.testing.assert_allclose(root, root_l)
+
+
+@pytest.mark.parametrize("upper_loops", [False, True])
+def test_trunk_blend_component_path_with_a_looping_clip_equals_blend_then_join(upper_loops):
+    """Looping clips on components (floats for one frame, arrays for a batch) = the array path."""
+    rng = np.random.default_rng(7)
+    rv = lambda names: {n: rng.uniform(-40, 40, 3).tolist() for n in names}  # noqa: E731
+    loop = lambda names, fps: clip_from_config(SKEL, "loop", {"fps": fps, "frames": [  # noqa: E731
+        {"rotvec_deg": rv(names), "root_offset": rng.uniform(-0.05, 0.05, 3).tolist()} for _ in range(5)]})
+    static = lambda names: clip_from_config(SKEL, "p", {"rotvec_deg": rv(names),  # noqa: E731
+                                                        "root_offset": rng.uniform(-0.2, 0.2, 3).tolist()})
+    lower = ClipBlend(loop(["pelvis", "spine1", "spine2", "l_hip"], 1.5), static(["pelvis", "spine1", "r_knee"]))
+    up_names = ["spine1", "spine3", "neck"]
+    upper = ClipBlend(static(up_names), loop(up_names + ["spine2"], 2.0) if upper_loops else static(up_names))
+    w = upper_body_weights(SKEL, {"spine1": 0.35})
+    trunk = TrunkBlend(upper, lower, w)
+    assert not trunk.static
+    n = 500
+    ru, rl, t = rng.uniform(0, 1, n), rng.uniform(0, 1, n), rng.uniform(-3.0, 30.0, n)
+    ru[:3], rl[:3], t[:3] = (0.0, 1.0, 0.5), (1.0, 0.0, 0.5), (0.0, 4 / 1.5, 10 / 3)  # ends, on a frame
+    root_ref, q_ref = trunk.blend_then_join(ru, rl, t)
+    root, q = trunk(ru, rl, t)
+    np.testing.assert_allclose(root, root_ref, atol=1e-9, rtol=0)
+    np.testing.assert_allclose(q, q_ref, atol=1e-9, rtol=0)
+    for i in range(40):
+        root1, q1 = trunk.components(FloatOps, float(ru[i]), float(rl[i]), float(t[i]))
+        np.testing.assert_allclose(root1, root_ref[i], atol=1e-9, rtol=0)
+        ident = np.array([0.0, 0.0, 0.0, 1.0])
+        for k in range(SKEL.n_joints):
+            np.testing.assert_allclose(q1.get(k, ident), q_ref[i, k], atol=1e-9, rtol=0)
