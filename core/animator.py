@@ -403,39 +403,95 @@ class Animator:
         else:
             cold = solve_arm_ik(chain, p_local, r_local, **tol)
             q, swivel, reachable = cold.q.copy(), cold.swivel.copy(), cold.reachable.copy()
-            cold_sw, cold_c2 = cold.swivel.tolist(), np.cos(cold.q[:, 1]).tolist()
-            i = 0
-            while i < n:
-                if prev_q is None or self._continues(cold_sw[i], cold_c2[i], prev_s * keep[i], prev_q):
-                    prev_q, prev_s = cold.q[i], cold_sw[i]
-                    i += 1
-                    continue
-                # The elbow would jump here: follow the previous swivel over a window ahead.
-                end = min(n, i + self.warm_window)
-                seeds = prev_s * np.cumprod(keep[i:end])
-                warm = solve_arm_ik(chain, p_local[i:end], r_local[i:end], q_seed=np.broadcast_to(prev_q, (end - i, 7)),
-                                    swivel_seed=seeds, **tol)
-                w_sw, w_c2 = warm.swivel.tolist(), np.cos(warm.q[:, 1]).tolist()
-                k = i
-                while k < end and not (k > i and self._continues(cold_sw[k], cold_c2[k], prev_s * keep[k], prev_q)):
-                    if self._continues(w_sw[k - i], w_c2[k - i], prev_s * keep[k], prev_q):
-                        m = k - i
-                        q[k], swivel[k], reachable[k] = warm.q[m], warm.swivel[m], warm.reachable[m]
-                    else:
-                        r = solve_arm_ik(chain, p_local[k:k + 1], r_local[k:k + 1], q_seed=prev_q[None],
-                                         swivel_seed=np.array([prev_s * keep[k]]), **tol)
-                        q[k], swivel[k], reachable[k] = r.q[0], r.swivel[0], r.reachable[0]
-                    prev_q, prev_s = q[k], float(swivel[k])
-                    k += 1
-                i = k
+            self._walk(chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, reachable, tol)
         self._q_prev[side], self._swivel_prev[side] = q[-1].copy(), float(swivel[-1])
         return q, reachable
 
-    def _continues(self, swivel: float, cos_q2: float, pref: float, prev_q: np.ndarray) -> bool:
-        """Whether an answer continues the previous frame's: same shoulder branch, swivel close."""
-        return cos_q2 * np.cos(prev_q[1]) > 0.0 and abs(_wrap(swivel - pref)) < self.swivel_step
+    def _walk(self, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, reachable, tol) -> None:
+        """The forward walk of `_continuous_ik`, filling q, swivel, reachable (cold copies) in place.
 
+        Python floats per frame; runs of answers that continue one another are found with array
+        ops and taken in bulk (a cold run up to the first cold answer that does not continue its
+        predecessor; in a window, up to the first seeded answer that does not continue its
+        predecessor or the first cold answer that continues it).
+        """
+        n = p_local.shape[0]
+        step, pi, two_pi = self.swivel_step, math.pi, 2.0 * math.pi
+        keep_l = keep.tolist()
+        cold_sw_a, cold_c2_a = cold.swivel, np.cos(cold.q[:, 1])
+        cold_sw, cold_c2 = cold_sw_a.tolist(), cold_c2_a.tolist()
 
-def _wrap(a: float) -> float:
-    """Angle wrapped to (−π, π]."""
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
+        def chain_ok(sw, c2, sw_prev, c2_prev, kp):
+            """Per frame: the answer (sw, c2) continues (sw_prev, c2_prev) (arrays)."""
+            return (c2 * c2_prev > 0.0) & (np.abs((sw - sw_prev * kp + np.pi) % (2.0 * np.pi) - np.pi) < step)
+
+        # cold_brk: frames whose cold answer does not continue the previous frame's cold answer
+        cont = np.zeros(n, dtype=bool)
+        if n > 1:
+            cont[1:] = chain_ok(cold_sw_a[1:], cold_c2_a[1:], cold_sw_a[:-1], cold_c2_a[:-1], keep[1:])
+        cold_brk = np.flatnonzero(~cont)
+        # walk state: the previous frame's swivel, cos q2, and its q (an array row, read when seeding)
+        if prev_q is None:
+            i, ps, pc2, pq = 1, cold_sw[0], cold_c2[0], cold.q[0]
+        else:
+            i, ps, pc2, pq = 0, prev_s, math.cos(float(prev_q[1])), prev_q
+        prev_cold = prev_q is None          # the previous frame took its cold answer
+        while i < n:
+            if prev_cold:
+                # take cold answers up to the next one that does not continue its predecessor
+                j = int(cold_brk[np.searchsorted(cold_brk, i)]) if cold_brk.size and cold_brk[-1] >= i else n
+                if j > i:
+                    i = j
+                    ps, pc2, pq = cold_sw[i - 1], cold_c2[i - 1], cold.q[i - 1]
+                    if i >= n:
+                        break
+            pref = ps * keep_l[i]
+            if cold_c2[i] * pc2 > 0.0 and abs((cold_sw[i] - pref + pi) % two_pi - pi) < step:
+                ps, pc2, pq = cold_sw[i], cold_c2[i], cold.q[i]
+                prev_cold = True
+                i += 1
+                continue
+            # The elbow would jump here: follow the previous swivel over a window ahead.
+            end = min(n, i + self.warm_window)
+            seeds = ps * np.cumprod(keep[i:end])
+            warm = solve_arm_ik(chain, p_local[i:end], r_local[i:end], q_seed=np.broadcast_to(pq, (end - i, 7)),
+                                swivel_seed=seeds, **tol)
+            w_q, w_sw, w_reach = warm.q, warm.swivel, warm.reachable
+            w_c2 = np.cos(w_q[:, 1])
+            k = i
+            warm_prev = False                            # the previous frame took its window answer
+            while k < end:
+                if warm_prev:
+                    # bulk: up to the first window answer that does not continue its predecessor or
+                    # the first cold answer that continues it
+                    m0, m1 = k - i, end - i
+                    ev = ~chain_ok(w_sw[m0:m1], w_c2[m0:m1], w_sw[m0 - 1:m1 - 1], w_c2[m0 - 1:m1 - 1], keep[k:end])
+                    ev |= chain_ok(cold_sw_a[k:end], cold_c2_a[k:end], w_sw[m0 - 1:m1 - 1], w_c2[m0 - 1:m1 - 1],
+                                   keep[k:end])
+                    hit = np.flatnonzero(ev)
+                    j = k + int(hit[0]) if hit.size else end
+                    if j > k:
+                        q[k:j], swivel[k:j], reachable[k:j] = w_q[m0:j - i], w_sw[m0:j - i], w_reach[m0:j - i]
+                        k = j
+                        m = k - i - 1
+                        ps, pc2, pq = float(w_sw[m]), float(w_c2[m]), w_q[m]
+                        if k >= end:
+                            break
+                pref = ps * keep_l[k]
+                if k > i and cold_c2[k] * pc2 > 0.0 and abs((cold_sw[k] - pref + pi) % two_pi - pi) < step:
+                    break
+                m = k - i
+                sw, c2 = float(w_sw[m]), float(w_c2[m])
+                if c2 * pc2 > 0.0 and abs((sw - pref + pi) % two_pi - pi) < step:
+                    q[k], swivel[k], reachable[k] = w_q[m], sw, w_reach[m]
+                    ps, pc2, pq = sw, c2, w_q[m]
+                    warm_prev = True
+                else:
+                    r = solve_arm_ik(chain, p_local[k:k + 1], r_local[k:k + 1], q_seed=pq[None],
+                                     swivel_seed=np.array([pref]), **tol)
+                    q[k], swivel[k], reachable[k] = r.q[0], r.swivel[0], r.reachable[0]
+                    ps, pc2, pq = float(r.swivel[0]), math.cos(float(r.q[0, 1])), r.q[0]
+                    warm_prev = False
+                k += 1
+            i = k
+            prev_cold = False
