@@ -145,3 +145,85 @@ def test_ghost_and_skeleton_change_the_image(renderer):
     s = renderer.render_image(SceneFrame(pose, show_skeleton=True))
     assert (np.abs(g.astype(int) - base).sum(-1) > 20).sum() > 200
     assert (np.abs(s.astype(int) - base).sum(-1) > 20).sum() > 100
+
+
+@pytest.mark.parametrize("tool", profile_names())
+def test_work_surface_from_the_tool_kind(renderer, tool):
+    from toolpuppet.app.viewer.renderer import work_surface
+    p = load_profile(tool)
+    wall = work_surface(p.tool.kind, p.work_target)
+    if p.tool.kind not in ("drill", "rag"):
+        assert wall is None
+        return
+    t = np.asarray(p.work_target, float)
+    assert np.allclose(wall[:, 0], wall[0, 0]) and 0.0 <= wall[0, 0] - t[0] < 0.01     # the plane through T
+    n = np.cross(wall[1] - wall[0], wall[2] - wall[1])
+    assert np.allclose(n / np.linalg.norm(n), [-1.0, 0.0, 0.0])     # counter-clockwise seen from −X
+    assert wall[:, 1].min() < t[1] - 1.0 and wall[:, 1].max() > t[1] + 1.0
+    assert wall[:, 2].min() == 0.0 and wall[:, 2].max() > t[2] + 0.8
+    # Drawn, seen from the default view (on the person's side), in a light neutral colour.
+    renderer.set_profile(p)
+    renderer.camera.reset()
+    _, pose = fixed_pose(tool)
+    img = renderer.render_image(SceneFrame(pose)).astype(int)
+    patch = t + [0.0, -0.6, 0.4]                       # bare wall to the right of and above T
+    x, y = project(renderer.view_projection(), patch[None], W, H)[0][0]
+    px = img[int(y), int(x)]
+    assert abs(px[0] - px[2]) < 20 and px.min() > 150, px
+
+
+@pytest.mark.parametrize("tool", profile_names())
+def test_default_view_frames_the_whole_motion(renderer, tool):
+    """At 1280×720's aspect every frame's tool (its mesh), contact point, T and figure project
+    inside the image (the broom's head on the floor in front included)."""
+    p = load_profile(tool)
+    t = np.arange(0.0, 6.0, 1 / 15)
+    pos, q = MOTIONS[p.motions[0]](t)
+    pose = Animator(p).animate(pos, q, t)
+    renderer.resize((1280, 720))
+    try:
+        renderer.set_profile(p)
+        renderer._profile = None
+        renderer.set_profile(p)            # fitted for this aspect
+        renderer.camera.reset()
+        vp = renderer.view_projection()
+        verts = pose.tool_pos[:, None] + quat_rotate(pose.tool_quat[:, None], renderer.tool_mesh.positions[None])
+        crown = pose.positions[:, pose.skeleton.index("head")] + [0.0, 0.0, 0.225]
+        pts = np.vstack([verts.reshape(-1, 3), pose.contact, pose.positions.reshape(-1, 3), crown,
+                         np.asarray(p.work_target, float)[None]])
+        px, front = project(vp, pts, 1280, 720)
+        assert front.all()
+        assert px[:, 0].min() > 0 and px[:, 0].max() < 1280, tool
+        assert px[:, 1].min() > 0 and px[:, 1].max() < 720, tool
+    finally:
+        renderer.resize((W, H))
+        renderer._profile = None
+
+
+def test_ghost_beside_the_avatar(renderer):
+    from toolpuppet.core import IKOnlyAnimator
+    from toolpuppet.app.viewer.app import KEYS_HELP
+    from toolpuppet.app.viewer.renderer import GHOST_BESIDE_M, ghost_offset_for
+    p, pose = fixed_pose("drill")
+    t = np.arange(0.0, 0.6, 1 / 60)
+    pos, q = MOTIONS[p.motions[0]](t)
+    ghost = IKOnlyAnimator(p).animate(pos[-1:], q[-1:], t[-1:])
+    renderer.set_profile(p)
+    renderer.fit_view(ghost_beside=True)
+    off = ghost_offset_for(p.tool.kind)
+    assert off[0] == off[2] == 0.0 and abs(off[1]) == GHOST_BESIDE_M
+    # Away from the default view's eye: the avatar stays in front of it.
+    assert np.sign(off[1]) != np.sign(renderer.camera.eye[1] - renderer.camera.target[1])
+    base = renderer.render_image(SceneFrame(pose)).astype(int)
+    over = renderer.render_image(SceneFrame(pose, ghost=ghost, ghost_index=-1)).astype(int)
+    beside = renderer.render_image(SceneFrame(pose, ghost=ghost, ghost_index=-1, ghost_offset=off)).astype(int)
+    # Over: the ghost's pixels lie on the avatar's; beside: they leave the avatar's pixels as drawn
+    # without a ghost, and are seen where the shifted figure projects.
+    pelvis = pose.positions[-1, pose.skeleton.index("pelvis")]
+    gx, gy = project(renderer.view_projection(), (pelvis + off)[None], W, H)[0][0]
+    win = (slice(int(gy) - 3, int(gy) + 4), slice(int(gx) - 3, int(gx) + 4))
+    assert np.abs(beside[win] - base[win]).sum(-1).mean() > 20
+    assert (np.abs(beside - base).sum(-1) > 20).sum() > 200
+    assert not np.array_equal(beside, over)
+    assert "B ghost beside/over" in KEYS_HELP
+    renderer.fit_view()

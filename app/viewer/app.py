@@ -3,7 +3,8 @@
     run_viewer([("sim://hammer_strikes", "hammer")], headless=True, frames=60, screenshot="out.png")
 
 Window controls: left drag orbit, right (or shift+left) drag pan, wheel zoom; keys: Space pause,
-. or → single step (while paused), R reset view, K skeleton, G IK-only ghost, H HUD, N next tool,
+. or → single step (while paused), R reset view, K skeleton, G IK-only ghost, B ghost beside the
+avatar or over it (re-frames the view), H HUD, N next tool,
 Esc / Q quit. Closing the window stops the driver thread (LiveLoop.close joins it).
 """
 
@@ -17,14 +18,15 @@ import numpy as np
 
 from ..live_loop import LiveLoop
 from .camera import project
-from .renderer import SceneFrame, SceneRenderer, save_png
+from .renderer import SceneFrame, SceneRenderer, ghost_offset_for, save_png
 
-KEYS_HELP = "drag orbit | right-drag pan | wheel zoom | Space pause | . step | R view | K skeleton | G ghost | H HUD | N next tool | Esc quit"
+KEYS_HELP = "drag orbit | right-drag pan | wheel zoom | Space pause | . step | R view | K skeleton | G ghost | B ghost beside/over | H HUD | N next tool | Esc quit"
 
 
 @dataclass
 class ViewOptions:
     ghost: bool = True
+    ghost_beside: bool = False      # the ghost offset sideways (along ±Y) instead of over the avatar
     skeleton: bool = False
     hud: bool = True
     paused: bool = False
@@ -75,10 +77,17 @@ class Viewer:
         self.loop.start()
         self.loop.wait_first_sample(2.0)
         self.renderer.set_profile(self.loop.profile)
+        if self.options.ghost_beside:
+            self.renderer.fit_view(ghost_beside=True)
         self._since = time.monotonic()
         self.last = None
         self._pending = None
         self._ghost = self._ghost_for = None
+
+    def toggle_ghost_beside(self) -> None:
+        """Key B: the ghost beside the avatar (offset sideways) or over it; the view re-frames."""
+        self.options.ghost_beside = not self.options.ghost_beside
+        self.renderer.fit_view(ghost_beside=self.options.ghost_beside)
 
     def close(self) -> None:
         if self.loop is not None:
@@ -114,7 +123,8 @@ class Viewer:
         if fb_size is not None:
             self.renderer.resize(fb_size)
         scene = SceneFrame(f.pose, 0, ghost=f.ghost, trail=np.array(loop.trail), show_skeleton=o.skeleton,
-                           show_ghost=o.ghost and f.ghost is not None)
+                           show_ghost=o.ghost and f.ghost is not None,
+                           ghost_offset=ghost_offset_for(loop.profile.tool.kind) if o.ghost_beside else None)
         t0 = time.perf_counter()
         hud = self._hud_callback(f, dt) if (self.hud is not None and o.hud) else None
         self.renderer.render(scene, target, hud=hud)

@@ -53,6 +53,48 @@ class OrbitCamera:
     def __post_init__(self) -> None:
         self._home = (self.target.copy(), self.distance, self.yaw_deg, self.pitch_deg)
 
+    def set_home(self) -> None:
+        """The current view becomes the one `reset` (key R) returns to."""
+        self._home = (self.target.copy(), self.distance, self.yaw_deg, self.pitch_deg)
+
+    def fit(self, points, aspect: float, *, yaw_deg: float | None = None, pitch_deg: float | None = None,
+            margin: float = 0.88) -> None:
+        """Aim and back off so every point projects inside `margin` of the view (NDC |x|, |y| ≤ margin).
+
+        For a point p relative to the target (camera right s, up u, forward f), at distance d it
+        lies at depth d + p·f and needs |p·s| ≤ kx (d + p·f), |p·u| ≤ ky (d + p·f) with
+        ky = margin · tan(fov/2), kx = aspect · ky: d is the largest such bound. Two passes: the
+        second re-centres the target on the points' projected extent.
+        """
+        if yaw_deg is not None:
+            self.yaw_deg = float(yaw_deg)
+        if pitch_deg is not None:
+            self.pitch_deg = float(pitch_deg)
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
+        self.target = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+        ky = margin * math.tan(math.radians(self.fov_y_deg) / 2.0)
+        kx = aspect * ky
+        for k in range(4):
+            self.distance = 1.0
+            v = self.view()
+            s, u, f = v[0, :3], v[1, :3], -v[2, :3]
+            p = pts - self.target
+            ps, pu, pf = p @ s, p @ u, p @ f
+            self.distance = float(max(np.max(np.abs(ps) / kx - pf), np.max(np.abs(pu) / ky - pf), self.near * 4))
+            if k == 3:
+                break
+            # Re-centre: the middle of the projected extent, moved back into the world at the target.
+            depth = self.distance + pf
+            x, y = ps / depth, pu / depth
+            cx, cy = 0.5 * (x.max() + x.min()), 0.5 * (y.max() + y.min())
+            self.target = self.target + (s * cx + u * cy) * self.distance
+        self.set_home()
+
+    def at_home(self) -> bool:
+        t, d, y, p = self._home
+        return (np.array_equal(t, self.target) and d == self.distance and y == self.yaw_deg
+                and p == self.pitch_deg)
+
     def reset(self) -> None:
         t, self.distance, self.yaw_deg, self.pitch_deg = self._home
         self.target = t.copy()

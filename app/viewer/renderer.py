@@ -1,4 +1,5 @@
-"""The scene renderer (moderngl): avatar, tool, ghost, floor with contact shadows, markers, trail.
+"""The scene renderer (moderngl): avatar, tool, ghost, floor with contact shadows, the work surface
+(the wall of the drill and the rag), markers, trail.
 
 One `SceneRenderer` draws into any framebuffer: the window's screen or an offscreen one. Headless
 use goes through EGL:
@@ -9,8 +10,10 @@ use goes through EGL:
     save_png("out.png", img)
 
 Per frame, in order: contact-shadow map (the primitives seen from below, coverage + height, mipmapped
-so the penumbra widens with height), sky, floor (grid, shadow), opaque avatar + tool + markers,
-trail, the IK-only ghost (depth pre-pass, then one translucent layer), skeleton overlay, and an
+so the penumbra widens with height), sky, floor (grid, shadow) and the wall's colour, the wall's
+depth, opaque avatar + tool + markers, the tool's and hands' occlusion multiplied onto the wall near
+them, trail, the IK-only ghost over the avatar or beside it (depth pre-pass, then one translucent
+layer), skeleton overlay, and an
 optional HUD callback drawn over the resolved image.
 """
 
@@ -39,6 +42,56 @@ LIGHT_T = tuple(float(x) for x in LIGHT)
 GHOST_COLOR = srgb("#8fc4ff")
 TRAIL_COLOR = (1.0, 0.55, 0.05)
 ID_BODY, ID_HAND, ID_TOOL, ID_GHOST, ID_MARK = (1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (1, 0, 1)
+GHOST_BESIDE_M = 1.1                         # the ghost "beside" the avatar: this far along ±Y
+WALL_COLOR = srgb("#e6e2da")                 # light warm grey
+# Default view azimuth per tool kind (from +X toward +Y). Tools on a wall facing the person (normal
+# −X) are seen from behind the person's right shoulder, on the wall's lit side; the others from the
+# front right.
+VIEW_YAW_DEG = {"drill": -128.0, "rag": -128.0}
+VIEW_YAW_DEFAULT_DEG = -58.0
+VIEW_PITCH_DEG = 12.0
+
+
+def work_surface(kind: str, target) -> np.ndarray | None:
+    """The surface the tool acts on, from its kind (no profile key): (4, 3) quad corners, wound
+    counter-clockwise seen from the person, or None.
+
+    drill, rag: the wall, the vertical plane through T facing the person (normal −X), 3.2 m wide
+    (wide enough for the ghost beside the avatar too) and 2.2 m high, standing on the floor (the
+    rag's cloth is a few mm thick: its wall sits that much behind T). hammer, bat, broom: none
+    (the broom's surface is the floor).
+    """
+    if target is None or kind not in ("drill", "rag"):
+        return None
+    t = np.asarray(target, float)
+    x = t[0] + (0.006 if kind == "rag" else 0.0)
+    y0, y1, z1 = t[1] - 1.6, t[1] + 1.6, 2.2
+    # Seen from −X, +Y is to the left: (y1, 0) → (y0, 0) → (y0, z1) → (y1, z1) runs counter-clockwise.
+    return np.array([[x, y1, 0.0], [x, y0, 0.0], [x, y0, z1], [x, y1, z1]])
+
+
+def view_bounds(profile, *, ghost_offset=None) -> np.ndarray:
+    """Points the default view keeps in frame: the standing figure's box, the tool's reach around T
+    and a patch of the work surface (and the ghost's box when it stands beside)."""
+    body = np.array([[x, y, z] for x in (-0.30, 0.45) for y in (-0.42, 0.42) for z in (0.0, 1.80)])
+    pts = [body]
+    if ghost_offset is not None:
+        pts.append(body + np.asarray(ghost_offset, float))
+    t = getattr(profile, "work_target", None)
+    if t is not None:
+        t = np.asarray(t, float)
+        reach = float(np.clip(0.3 * getattr(profile.tool, "length", 0.3), 0.15, 0.45))
+        box = np.array([[dx, dy, dz] for dx in (-reach, reach) for dy in (-reach, reach) for dz in (-0.2, 0.2)])
+        pts.append(np.maximum(t + box, [-np.inf, -np.inf, 0.0]))
+    return np.vstack(pts)
+
+
+def ghost_offset_for(kind: str) -> np.ndarray:
+    """The offset of the ghost beside the avatar: along ±Y (along the wall for the wall tools),
+    away from the default view's eye (at azimuth yaw its Y side is sign(sin yaw)), so the live
+    avatar and its contact point stay in front of the ghost."""
+    yaw = np.radians(VIEW_YAW_DEG.get(kind, VIEW_YAW_DEFAULT_DEG))
+    return np.array([0.0, -GHOST_BESIDE_M * np.sign(np.sin(yaw)), 0.0])
 
 
 @dataclass
@@ -53,6 +106,7 @@ class SceneFrame:
     show_skeleton: bool = False
     show_ghost: bool = True
     show_target: bool = True
+    ghost_offset: np.ndarray | None = None     # shift of the ghost (None: drawn over the avatar)
     work_target: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
 
@@ -90,6 +144,12 @@ class SceneRenderer:
         self.p_resolve = c.program(vertex_shader=shaders.UV_VS, fragment_shader=shaders.SHADOW_RESOLVE_FS)
         self.p_sky = c.program(vertex_shader=shaders.SKY_VS, fragment_shader=shaders.SKY_FS)
         self.p_trail = c.program(vertex_shader=shaders.TRAIL_VS, fragment_shader=shaders.TRAIL_FS)
+        self.p_wall = c.program(vertex_shader=shaders.WALL_VS, fragment_shader=shaders.WALL_FS)
+        self.p_wall_ao = c.program(vertex_shader=shaders.WALL_VS, fragment_shader=shaders.WALL_AO_FS)
+        self._wall_ao_vbo = c.buffer(reserve=4 * 12, dynamic=True)
+        self.vao_wall_ao = c.vertex_array(self.p_wall_ao, [(self._wall_ao_vbo, "3f", "in_pos")])
+        self.wall_vao = None
+        self.wall = None
         # Capsule and sphere templates (fine for the view, coarse for the blurred shadow map) drawn
         # instanced. Each role (body, markers, ghost, bones) has its own instance buffer, written once
         # per frame before any draw: rewriting a buffer the frame already drew from makes Mesa flush
@@ -179,6 +239,8 @@ class SceneRenderer:
         s = min(self.samples, c.max_samples) if self.samples > 1 else 0
         self._msaa = (c.framebuffer([c.renderbuffer(size, 4, samples=s)], c.depth_renderbuffer(size, samples=s))
                       if s > 1 else None)
+        if getattr(self, "_profile", None) is not None and self.camera.at_home():
+            self.fit_view(self._ghost_beside)       # a window resized: the default view re-fits its aspect
 
     @property
     def size(self) -> tuple[int, int]:
@@ -199,6 +261,109 @@ class SceneRenderer:
         self.tool_mesh = mesh
         self._tool_shadow = np.array([[*a, r, *b, r] for a, b, r in SHADOW_CAPSULES[profile.tool.kind]], dtype=float)
         self._shadow_key = None
+        if self.wall_vao is not None:
+            self.wall_vao.release()
+            self.wall_vao = None
+        self.wall = work_surface(profile.tool.kind, getattr(profile, "work_target", None))
+        self._bg_key = None
+        if self.wall is not None:
+            q = self.wall[[0, 1, 3, 2]].astype("f4")           # as a triangle strip
+            self.wall_vao = self.ctx.vertex_array(self.p_wall, [(self.ctx.buffer(q.tobytes()), "3f", "in_pos")])
+        self.fit_view()
+
+    def fit_view(self, ghost_beside: bool = False) -> None:
+        """Default view (and key R's) framing the avatar, the tool's reach around T, the ghost when
+        it stands beside, for this size's aspect."""
+        p = self._profile
+        kind = p.tool.kind
+        self._ghost_beside = ghost_beside
+        off = ghost_offset_for(kind) if ghost_beside else None
+        w, h = self._size
+        self.camera.fit(view_bounds(p, ghost_offset=off), w / max(1, h),
+                        yaw_deg=VIEW_YAW_DEG.get(kind, VIEW_YAW_DEFAULT_DEG), pitch_deg=VIEW_PITCH_DEG)
+
+    def _draw_wall(self, vpb: bytes, eye, id_mode: bool = False) -> None:
+        """The work surface, its face toward the person only (seen from behind it is culled). Its
+        colour is static for a view: drawn with the sky and floor (cached with them on a software
+        renderer); each frame then writes only its depth (`_draw_wall_depth`), so the floor's shadow
+        behind it and the drill bit in it are hidden, and multiplies on the occlusion of what is
+        near it (`_draw_wall_ao`). In id mode it is drawn black, with depth."""
+        if self.wall_vao is None:
+            return
+        c = self.ctx
+        p = self.p_wall
+        self._set(p, "u_vp", vpb)
+        self._set(p, "u_mode", 1 if id_mode else 0)
+        if not id_mode:
+            n = np.array([-1.0, 0.0, 0.0])
+            L = LIGHT / np.linalg.norm(LIGHT)
+            # The lit shader's terms for a constant normal (no specular, no rim: a matte wall).
+            sky, ground = np.array([0.62, 0.70, 0.82]), np.array([0.34, 0.31, 0.28])
+            amb = ground + (sky - ground) * (0.5 + 0.5 * n[2])
+            fill = max(float(n @ (np.array([-0.6, 0.7, 0.3]) / np.linalg.norm([-0.6, 0.7, 0.3]))), 0.0)
+            lit = WALL_COLOR * (0.78 * amb + 0.85 * max(float(n @ L), 0.0) * np.array([1.0, 0.96, 0.9])
+                                + 0.22 * fill * np.array([0.8, 0.85, 1.0]))
+            self._set(p, "u_lit", tuple(float(x) for x in lit))
+            self._set(p, "u_eye", tuple(float(x) for x in eye))
+            self._set(p, "u_fog", tuple(float(x) for x in self.fog))
+        c.enable(moderngl.CULL_FACE)
+        self.wall_vao.render(moderngl.TRIANGLE_STRIP)
+        c.disable(moderngl.CULL_FACE)
+        self.frame_draw_calls += 1
+
+    def _draw_wall_depth(self, fbo, vpb: bytes) -> None:
+        if self.wall_vao is None:
+            return
+        self._set(self.p_wall, "u_vp", vpb)
+        self._masks(fbo, color=False)
+        self.ctx.enable(moderngl.CULL_FACE)
+        self.wall_vao.render(moderngl.TRIANGLE_STRIP)
+        self.ctx.disable(moderngl.CULL_FACE)
+        self._masks(fbo, color=True)
+        self.frame_draw_calls += 1
+
+    def _draw_wall_ao(self, fbo, vpb: bytes, caps: np.ndarray) -> None:
+        """The occlusion of the capsules near the wall (tool, hands, forearms) multiplied on over
+        their footprint, 1 mm in front of the wall and depth-tested (the figure in front stays)."""
+        if self.wall_vao is None:
+            return
+        c = self.ctx
+        # Occluders: the capsules within 0.3 m of the wall, as spheres at their ends and middles.
+        x = self.wall[0, 0]
+        a, b = caps[:, 0:3], caps[:, 4:7]
+        sph = np.vstack([np.hstack([a, caps[:, 3:4]]), np.hstack([b, caps[:, 7:8]]),
+                         np.hstack([0.5 * (a + b), 0.5 * (caps[:, 3:4] + caps[:, 7:8])])])
+        gap = x - sph[:, 0]
+        sph = sph[(gap > -0.02) & (gap < 0.3)]
+        if not len(sph):
+            return
+        sph = sph[np.argsort(x - sph[:, 0])][:24]
+        sph[:, 3] *= 1.6                         # a capsule's shade reaches past its radius
+        # Footprint: where Σ (r/d)² exceeds ~1/50 of full shade: d < 7 r around each sphere.
+        reach = 7.0 * sph[:, 3]
+        y0, y1 = (sph[:, 1] - reach).min(), (sph[:, 1] + reach).max()
+        z0, z1 = max((sph[:, 2] - reach).min(), 0.0), min((sph[:, 2] + reach).max(), self.wall[2, 2])
+        w0, w1 = self.wall[1, 1], self.wall[0, 1]
+        y0, y1 = max(y0, w0), min(y1, w1)
+        if y1 <= y0 or z1 <= z0:
+            return
+        xf = x - 0.001
+        quad = np.array([[xf, y1, z0], [xf, y0, z0], [xf, y1, z1], [xf, y0, z1]], dtype="f4")
+        self._wall_ao_vbo.write(quad.tobytes())
+        buf = np.zeros((24, 4), dtype="f4")
+        buf[:len(sph)] = sph
+        q = self.p_wall_ao
+        self._set(q, "u_vp", vpb)
+        q["u_occ"].write(buf.tobytes())
+        self._set(q, "u_n_occ", int(len(sph)))
+        self._set(q, "u_normal", (-1.0, 0.0, 0.0))
+        c.enable(moderngl.BLEND | moderngl.CULL_FACE)
+        c.blend_func = moderngl.ZERO, moderngl.SRC_COLOR
+        self._masks(fbo, depth=False)
+        self.vao_wall_ao.render(moderngl.TRIANGLE_STRIP)
+        self._masks(fbo, depth=True)
+        c.disable(moderngl.BLEND | moderngl.CULL_FACE)
+        self.frame_draw_calls += 1
 
     # --- drawing helpers --------------------------------------------------------------------------
     def _set(self, prog, name: str, value) -> None:
@@ -263,6 +428,8 @@ class SceneRenderer:
         self.vao_sky.render(moderngl.TRIANGLE_STRIP)
         self.vao_floor.render(moderngl.TRIANGLE_STRIP)
         self.frame_draw_calls += 2
+        self._draw_wall(_mat(vp), eye)
+        c.enable(moderngl.DEPTH_TEST)
 
     def _draw_tool(self, model: bytes, override=None) -> None:
         self._set(self.p_mesh, "u_model", model)
@@ -367,9 +534,14 @@ class SceneRenderer:
         if frame.ghost is not None and frame.show_ghost and not id_mode:
             ghost = self.ghost_avatar.build(frame.ghost, frame.ghost_index)
             gc = self._colored(ghost.capsules, GHOST_COLOR)
+            ge = ghost.ellipsoids.copy()
+            if frame.ghost_offset is not None:
+                off = np.asarray(frame.ghost_offset, float)
+                gc[:, 0:3] += off
+                gc[:, 4:7] += off
+                ge[:, 0:3] += off
             gh = ghost.capsule_kind == 1
             up_caps["ghost"], up_caps["ghost_hand"] = gc[~gh], gc[gh]
-            ge = ghost.ellipsoids.copy()
             ge[:, 12:15] = GHOST_COLOR
             up_ells["ghost"] = ge
         if not id_mode:
@@ -413,10 +585,12 @@ class SceneRenderer:
                 c.copy_framebuffer(fbo, self._bg)
                 fbo.use()
                 self._clear_depth(fbo)
-            # Contact shadows multiplied onto the floor, over the part of the map that has any.
+            self._draw_wall_depth(fbo, vpb)
+            # Contact shadows multiplied onto the floor, over the part of the map that has any
+            # (depth-tested against the wall only: the floor behind it stays hidden).
             x0, y0, x1, y1 = footprint
             if x1 > x0 and y1 > y0:
-                c.disable(moderngl.DEPTH_TEST)
+                self._masks(fbo, depth=False)
                 c.enable(moderngl.BLEND)
                 c.blend_func = moderngl.ZERO, moderngl.SRC_COLOR
                 self._shadowq_vbo.write(np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]], dtype="f4").tobytes())
@@ -427,7 +601,7 @@ class SceneRenderer:
                 self.vao_shadowq.render(moderngl.TRIANGLE_STRIP)
                 self.frame_draw_calls += 1
                 c.disable(moderngl.BLEND)
-                c.enable(moderngl.DEPTH_TEST)
+                self._masks(fbo, depth=True)
 
         # Opaque: avatar (closed surfaces: back faces culled), tool (two-sided: the rag), markers.
         self._uniforms(vpb, eye, mode=1 if id_mode else 0)
@@ -438,9 +612,12 @@ class SceneRenderer:
         self._draw_caps("hand")
         if not id_mode:
             self._draw_caps("marks")
+        if id_mode:
+            self._draw_wall(vpb, eye, id_mode=True)
         c.disable(moderngl.CULL_FACE)
         self._draw_tool(model, override=ID_TOOL if id_mode else None)
         if not id_mode:
+            self._draw_wall_ao(fbo, vpb, np.vstack([tool_sh, caps[hand], limbs]))
             if frame.trail is not None and len(frame.trail) >= 2:
                 tv = self._trail_vertices(np.asarray(frame.trail[-2048:], float), eye)
                 self._trail_vbo.write(tv.tobytes())

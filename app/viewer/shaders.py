@@ -195,3 +195,51 @@ uniform vec3 u_color;
 out vec4 f_color;
 void main() { f_color = vec4(u_color, v_a); }
 """
+
+# The work surface (a wall facing −X): one quad, lit like the figure (key light, sky/ground
+# ambient; the normal is constant, so the lit colour comes in as a uniform), darker toward its foot
+# where it meets the floor, faint panel seams. The occlusion of the tool and hands near it (the
+# wall's analogue of the floor's contact shadow) is a second quad over their footprint only,
+# multiplied on: analytic sphere occlusion, Σ (r/d)² · cos, from up to 24 spheres.
+WALL_VS = """
+#version 330
+in vec3 in_pos;
+uniform mat4 u_vp;
+out vec3 v_p;
+void main() { v_p = in_pos; gl_Position = u_vp * vec4(in_pos, 1.0); }
+"""
+
+WALL_FS = """
+#version 330
+in vec3 v_p;
+uniform vec3 u_lit; uniform int u_mode; uniform vec3 u_eye; uniform vec3 u_fog;
+out vec4 f_color;
+""" + GAMMA_GLSL + """
+void main() {
+    if (u_mode == 1) { f_color = vec4(0.0, 0.0, 0.0, 1.0); return; }
+    vec3 c = u_lit * (1.0 - 0.30 * exp(-v_p.z / 0.06));            // where the wall meets the floor
+    vec2 g = vec2(v_p.y, v_p.z) / 0.6;
+    vec2 e = abs(fract(g + 0.5) - 0.5) / max(fwidth(g), 1e-5);
+    c *= 1.0 - 0.05 * (1.0 - min(min(e.x, e.y), 1.0));             // faint panel seams every 0.6 m
+    c = mix(c, u_fog, smoothstep(6.0, 20.0, length(v_p.xy - u_eye.xy)));
+    f_color = vec4(to_display(c), 1.0);
+}
+"""
+
+WALL_AO_FS = """
+#version 330
+in vec3 v_p;
+uniform vec4 u_occ[24]; uniform int u_n_occ; uniform vec3 u_normal;
+out vec4 f_color;
+void main() {
+    float occ = 0.0;
+    for (int k = 0; k < u_n_occ; k++) {
+        vec3 d = u_occ[k].xyz - v_p;
+        float d2 = max(dot(d, d), 1e-6);
+        float r = u_occ[k].w;
+        occ += r * r / d2 * max(dot(u_normal, d) * inversesqrt(d2), 0.0);
+    }
+    float ao = 1.0 - 0.6 * clamp(occ, 0.0, 1.0);
+    f_color = vec4(vec3(sqrt(ao)), 1.0);                           // multiplied onto the display colour
+}
+"""

@@ -95,6 +95,8 @@ def run_window(playlist, *, frames=None, seconds=None, size=(1280, 720), screens
                 opt.skeleton = not opt.skeleton
             elif key == glfw.KEY_G:
                 opt.ghost = not opt.ghost
+            elif key == glfw.KEY_B:
+                viewer.toggle_ghost_beside()
             elif key == glfw.KEY_H:
                 opt.hud = not opt.hud
             elif key == glfw.KEY_N:
