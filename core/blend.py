@@ -378,8 +378,11 @@ def critically_damped(targets: np.ndarray, dt: np.ndarray, halflife: float,
 
     Exact integration of x'' = −2y x' − y² (x − g) over each step with y = 2 ln2 / halflife
     (Holden, "Spring-It-On", 2021). Returns the smoothed values (N, K) and the final state (x, v)
-    to carry into the next call. A jump in the target therefore never snaps the trunk. The loop
-    runs on Python floats: a recurrence over a few channels is cheaper so than as array calls.
+    to carry into the next call. A jump in the target therefore never snaps the trunk. Each step
+    is the affine map of `spring_step`, (x, v) ← M (x, v) + c g with
+    M = e [[1 + y h, h], [−y² h, 1 − y h]], c = (1 − e (1 + y h), e y² h), e = e^(−y h); a short
+    batch runs it on Python floats, a long one composes the maps by a doubling (Hillis–Steele)
+    prefix scan in ⌈log₂ N⌉ array passes (the same figures to rounding).
     """
     targets = np.asarray(targets, dtype=float)
     n, k = targets.shape
@@ -389,12 +392,38 @@ def critically_damped(targets: np.ndarray, dt: np.ndarray, halflife: float,
     y = 2.0 * math.log(2.0) / halflife
     xs = (targets[0] if x0 is None else np.asarray(x0, dtype=float)).tolist()
     vs = [0.0] * k if v0 is None else np.asarray(v0, dtype=float).tolist()
+    if n >= _SCAN_MIN:
+        return _spring_scan(targets, dt, y, np.array(xs), np.array(vs))
     out = np.empty_like(targets)
     rows = targets.tolist()
     for i, (g, h) in enumerate(zip(rows, dt.tolist())):
         spring_step(xs, vs, g, h, y)
         out[i] = xs
     return out, np.array(xs), np.array(vs)
+
+
+_SCAN_MIN = 256  # from this many frames `critically_damped` composes its steps by a prefix scan
+
+
+def _spring_scan(targets, dt, y, x0, v0):
+    """`critically_damped` for a long batch: inclusive prefix scan of the steps' affine maps
+    (A, b) ∘ (A', b') = (A A', A b' + b) on components, then (x, v)_i = A_i (x0, v0) + b_i."""
+    e = np.exp(-y * dt)
+    yh = y * dt
+    a00, a01, a10, a11 = e * (1.0 + yh), e * dt, -e * y * yh, e * (1.0 - yh)
+    b0, b1 = (1.0 - a00)[:, None] * targets, (e * y * yh)[:, None] * targets
+    n, s = dt.shape[0], 1
+    while s < n:
+        p00, p01, p10, p11 = a00[:-s], a01[:-s], a10[:-s], a11[:-s]
+        q00, q01, q10, q11 = a00[s:], a01[s:], a10[s:], a11[s:]
+        c0, c1 = b0[:-s], b1[:-s]
+        b0[s:], b1[s:] = q00[:, None] * c0 + q01[:, None] * c1 + b0[s:], q10[:, None] * c0 + q11[:, None] * c1 + b1[s:]
+        a00[s:], a01[s:], a10[s:], a11[s:] = (q00 * p00 + q01 * p10, q00 * p01 + q01 * p11,
+                                              q10 * p00 + q11 * p10, q10 * p01 + q11 * p11)
+        s *= 2
+    x = a00[:, None] * x0 + a01[:, None] * v0 + b0
+    v_last = a10[-1] * x0 + a11[-1] * v0 + b1[-1]
+    return x, x[-1].copy(), v_last
 
 
 def spring_step(xs: list, vs: list, goal, h: float, y: float) -> None:

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from toolpuppet.core.blend import (
-    ClipBlend, TrunkBlend, blend_ratio, clip_from_config, critically_damped, join_halves, upper_body_weights,
+    ClipBlend, TrunkBlend, blend_ratio, clip_from_config, critically_damped, join_halves, spring_step,
+    upper_body_weights,
 )
 from toolpuppet.core.errors import ConfigError
 from toolpuppet.core.rotations import FloatOps, quat_angle, quat_from_rotvec
@@ -128,3 +129,21 @@ def test_trunk_blend_component_path_with_a_looping_clip_equals_blend_then_join(u
         ident = np.array([0.0, 0.0, 0.0, 1.0])
         for k in range(SKEL.n_joints):
             np.testing.assert_allclose(q1.get(k, ident), q_ref[i, k], atol=1e-9, rtol=0)
+
+
+def test_posture_smoothing_long_batch_scan_equals_the_step_loop():
+    """A long batch (prefix scan of the steps' affine maps) = `spring_step` frame by frame."""
+    rng = np.random.default_rng(3)
+    n, halflife = 1000, 0.2
+    targets = np.cumsum(rng.normal(0.0, 0.1, (n, 3)), axis=0)
+    dt = rng.uniform(0.0, 0.05, n)
+    x0, v0 = rng.normal(size=3), rng.normal(size=3)
+    out, x, v = critically_damped(targets, dt, halflife, x0, v0)
+    xs, vs, y = x0.tolist(), v0.tolist(), 2.0 * np.log(2.0) / halflife
+    ref = []
+    for g, h in zip(targets.tolist(), dt.tolist()):
+        spring_step(xs, vs, g, h, y)
+        ref.append(list(xs))
+    np.testing.assert_allclose(out, ref, atol=1e-12, rtol=0)
+    np.testing.assert_allclose(x, xs, atol=1e-12, rtol=0)
+    np.testing.assert_allclose(v, vs, atol=1e-11, rtol=0)
