@@ -157,6 +157,7 @@ class Animator:
         self.tol_pos, self.tol_rot = tol_pos, tol_rot
         self.swivel_step, self.swivel_return_halflife = swivel_step, swivel_return_halflife
         self.warm_window = 120
+        self.warm_rent = 48       # single warm solves in a row before a seeded window is solved
         self._shoulder_levels = chain_levels(skel, ["l_shoulder", "r_shoulder"])
         self._arm_idx = {s: skel.indices([p + "shoulder", p + "elbow", p + "wrist"]) for s, p in SIDE_PREFIX.items()}
         self._clav_idx = {s: skel.index(p + "clavicle") for s, p in SIDE_PREFIX.items()}
@@ -386,10 +387,13 @@ class Animator:
         Every frame is first solved cold (batched). Walking forward, a frame keeps its cold answer
         when that continues the previous frame's (same shoulder branch, swivel within
         `swivel_step`). Where it would not — the elbow would jump to another feasible swivel —
-        the frames ahead are solved in one batch seeded with the previous swivel, eased toward the
-        natural elbow (swivel 0) with half-life `swivel_return_halflife`, and kept while they
-        continue; a frame neither answer continues is solved warm on its own. So elbows never
-        flip between neighbouring frames, yet return to the natural elbow when the hand allows.
+        frames are solved warm one at a time from the previous one (as live), until a cold answer
+        continues again; once `warm_rent` of them ran in a row, the frames ahead (`warm_window`)
+        are solved in one batch seeded with the previous swivel, eased toward the natural elbow
+        (swivel 0) with half-life `swivel_return_halflife`, and its answers are kept while they
+        continue (single warm solves where they do not). A window whose answers were mostly not
+        kept doubles the run of single solves before the next. So elbows never flip between
+        neighbouring frames, yet return to the natural elbow when the hand allows.
         One frame (live) is always solved warm from the previous one.
         """
         tol = dict(tol_pos=self.tol_pos, tol_rot=self.tol_rot)
@@ -413,7 +417,9 @@ class Animator:
         Python floats per frame; runs of answers that continue one another are found with array
         ops and taken in bulk (a cold run up to the first cold answer that does not continue its
         predecessor; in a window, up to the first seeded answer that does not continue its
-        predecessor or the first cold answer that continues it).
+        predecessor or the first cold answer that continues it). A batched seeded solve costs
+        about as much as ~60 single warm ones whatever its length, hence the run of singles
+        (`warm_rent`, doubled after a window that did not pay) before one is bought.
         """
         n = p_local.shape[0]
         step, pi, two_pi = self.swivel_step, math.pi, 2.0 * math.pi
@@ -436,6 +442,7 @@ class Animator:
         else:
             i, ps, pc2, pq = 0, prev_s, math.cos(float(prev_q[1])), prev_q
         prev_cold = prev_q is None          # the previous frame took its cold answer
+        rent = self.warm_rent
         while i < n:
             if prev_cold:
                 # take cold answers up to the next one that does not continue its predecessor
@@ -451,47 +458,58 @@ class Animator:
                 prev_cold = True
                 i += 1
                 continue
-            # The elbow would jump here: follow the previous swivel over a window ahead.
-            end = min(n, i + self.warm_window)
-            seeds = ps * np.cumprod(keep[i:end])
-            warm = solve_arm_ik(chain, p_local[i:end], r_local[i:end], q_seed=np.broadcast_to(pq, (end - i, 7)),
-                                swivel_seed=seeds, **tol)
-            w_q, w_sw, w_reach = warm.q, warm.swivel, warm.reachable
-            w_c2 = np.cos(w_q[:, 1])
-            k = i
-            warm_prev = False                            # the previous frame took its window answer
-            while k < end:
-                if warm_prev:
-                    # bulk: up to the first window answer that does not continue its predecessor or
-                    # the first cold answer that continues it
-                    m0, m1 = k - i, end - i
-                    ev = ~chain_ok(w_sw[m0:m1], w_c2[m0:m1], w_sw[m0 - 1:m1 - 1], w_c2[m0 - 1:m1 - 1], keep[k:end])
-                    ev |= chain_ok(cold_sw_a[k:end], cold_c2_a[k:end], w_sw[m0 - 1:m1 - 1], w_c2[m0 - 1:m1 - 1],
-                                   keep[k:end])
-                    hit = np.flatnonzero(ev)
-                    j = k + int(hit[0]) if hit.size else end
-                    if j > k:
-                        q[k:j], swivel[k:j], reachable[k:j] = w_q[m0:j - i], w_sw[m0:j - i], w_reach[m0:j - i]
-                        k = j
-                        m = k - i - 1
-                        ps, pc2, pq = float(w_sw[m]), float(w_c2[m]), w_q[m]
-                        if k >= end:
-                            break
+            # The elbow would jump here. Solve warm one frame at a time (each from the previous
+            # frame's answer, as live) until a cold answer continues again; after `rent` of them
+            # in a row, a window ahead seeded with the previous swivel, its answers taken while
+            # they continue, single solves where they do not.
+            k, run, w0, end = i, 0, -1, i
+            while k < n:
                 pref = ps * keep_l[k]
                 if k > i and cold_c2[k] * pc2 > 0.0 and abs((cold_sw[k] - pref + pi) % two_pi - pi) < step:
                     break
-                m = k - i
-                sw, c2 = float(w_sw[m]), float(w_c2[m])
-                if c2 * pc2 > 0.0 and abs((sw - pref + pi) % two_pi - pi) < step:
-                    q[k], swivel[k], reachable[k] = w_q[m], sw, w_reach[m]
-                    ps, pc2, pq = sw, c2, w_q[m]
-                    warm_prev = True
-                else:
-                    r = solve_arm_ik(chain, p_local[k:k + 1], r_local[k:k + 1], q_seed=pq[None],
-                                     swivel_seed=np.array([pref]), **tol)
-                    q[k], swivel[k], reachable[k] = r.q[0], r.swivel[0], r.reachable[0]
-                    ps, pc2, pq = float(r.swivel[0]), math.cos(float(r.q[0, 1])), r.q[0]
-                    warm_prev = False
+                if k >= end and run >= rent:
+                    # a window from here: the previous swivel eased toward 0
+                    w0, end = k, min(n, k + self.warm_window)
+                    seeds = ps * np.cumprod(keep[k:end])
+                    warm = solve_arm_ik(chain, p_local[k:end], r_local[k:end],
+                                        q_seed=np.broadcast_to(pq, (end - k, 7)), swivel_seed=seeds, **tol)
+                    w_q, w_sw, w_reach = warm.q, warm.swivel, warm.reachable
+                    w_c2 = np.cos(w_q[:, 1])
+                    w_sw_l, w_c2_l = w_sw.tolist(), w_c2.tolist()
+                    taken = 0
+                if k < end:
+                    m = k - w0
+                    sw, c2 = w_sw_l[m], w_c2_l[m]
+                    if c2 * pc2 > 0.0 and abs((sw - pref + pi) % two_pi - pi) < step:
+                        # bulk: up to the first answer that does not continue its predecessor or the
+                        # first cold answer that continues it
+                        m1 = end - w0
+                        j = k + 1
+                        if m + 1 < m1:
+                            wa, wb, ca, kp = slice(m + 1, m1), slice(m, m1 - 1), slice(k + 1, end), keep[k + 1:end]
+                            ev = ~chain_ok(w_sw[wa], w_c2[wa], w_sw[wb], w_c2[wb], kp)
+                            ev |= chain_ok(cold_sw_a[ca], cold_c2_a[ca], w_sw[wb], w_c2[wb], kp)
+                            hit = np.flatnonzero(ev)
+                            j = k + 1 + (int(hit[0]) if hit.size else m1 - m - 1)
+                        q[k:j], swivel[k:j], reachable[k:j] = w_q[m:j - w0], w_sw[m:j - w0], w_reach[m:j - w0]
+                        taken += j - k
+                        k = j
+                        m = k - w0 - 1
+                        ps, pc2, pq = w_sw_l[m], w_c2_l[m], w_q[m]
+                        run = 0
+                        if k >= end and k < n:
+                            run = rent      # the window paid: the next one at once
+                        continue
+                in_window = k < end
+                r = solve_arm_ik(chain, p_local[k:k + 1], r_local[k:k + 1], q_seed=pq[None],
+                                 swivel_seed=np.array([pref]), **tol)
+                q[k], swivel[k], reachable[k] = r.q[0], r.swivel[0], r.reachable[0]
+                ps, pc2, pq = float(r.swivel[0]), math.cos(float(r.q[0, 1])), r.q[0]
+                run += 1
                 k += 1
+                if in_window and (k >= end or run >= 2 * rent):
+                    end = k             # the window is over, or given up (its seeds went stale)
+                    if taken < rent:    # it did not pay: solve single longer before the next
+                        rent, run = 2 * rent, 0
             i = k
             prev_cold = False

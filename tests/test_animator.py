@@ -118,3 +118,25 @@ def test_released_hand_eases_out_and_back_in():
     assert np.all(np.abs(np.diff(w)) < 0.2)      # eases, no snap
     assert w[-1] > 0.95
     assert pose.hand_pos_err["right"].max() <= 1e-3
+
+
+@pytest.mark.parametrize("tool", ["drill", "hammer"])
+def test_long_batch_walk_keeps_the_bars(tool):
+    """30 s in one batch (cold runs, single warm solves and seeded windows all taken), then the
+    same frames in two batches: no flips, no pops, hands on the grip."""
+    profile = load_profile(tool)
+    t = np.arange(int(30 * FPS)) / FPS
+    pos, quat = motion(profile.motions[0])(t)
+    anim = Animator(profile)
+    whole = anim.animate(pos, quat, t)
+    anim.reset()
+    h = len(t) // 2 + 7
+    parts = [anim.animate(pos[:h], quat[:h], t[:h]), anim.animate(pos[h:], quat[h:], t[h:])]
+    for s in profile.hands:
+        for q, err in ((whole.arm_q[s], whole.hand_pos_err[s]),
+                       (np.concatenate([p.arm_q[s] for p in parts]), np.concatenate([p.hand_pos_err[s] for p in parts]))):
+            assert err.max() <= 1e-4
+            assert np.degrees(np.abs(np.diff(q, axis=0)).max()) <= MAX_STEP_DEG
+    m = frame_metrics(whole, 1 / FPS)
+    assert not m["elbow_flips"].any()
+    assert np.degrees(m["max_joint_step"].max()) <= MAX_STEP_DEG
