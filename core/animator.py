@@ -339,7 +339,10 @@ class Animator:
             hands = np.stack([np.stack(h[0], axis=-1) for h in hands_c], axis=1)
             hand_rot = np.stack([np.stack(h[1], axis=-1) for h in hands_c], axis=1).reshape(n, nh, 3, 3)
             contact = np.stack(contact_c, axis=-1)
-        pos, rot = forward_kinematics(skel, root_arr, local)
+        if one:
+            pos, rot = forward_kinematics(skel, root_arr, local)
+        else:
+            pos, rot = self._fk_components(n, loc, wr, wp)
         pose = BodyPose(skel, pos, rot, local, tool_pos, tool_quat, contact, valid, blend, posture)
         for h, side in enumerate(sides):
             pose.hand_targets[side] = (hands[:, h], hand_rot[:, h])
@@ -349,6 +352,32 @@ class Animator:
         for h, side in enumerate(sides):
             pose.hand_pos_err[side], pose.hand_rot_err[side] = err_p[:, h], err_r[:, h]
         return pose
+
+    def _fk_components(self, n: int, loc: dict, wr: dict, wp: dict) -> tuple[np.ndarray, np.ndarray]:
+        """`forward_kinematics` of a batch on components: R_j = R_parent L_j (R_parent where L_j is
+        the identity), p_j = p_parent + R_parent o_j, parents first, continuing from the trunk FK
+        already done (wr, wp: the shoulders and their ancestors; the shoulders' positions stand, their
+        rotations are redone with the IK's). Positions (N, J, 3), rotations (N, J, 3, 3)."""
+        nj = len(self._parents)
+        wr, wp = dict(wr), dict(wp)
+        for side in self._sides:             # the shoulders' own rotations came from the IK since
+            del wr[int(self._arm_idx[side][0])]
+        pos, rot = np.empty((n, nj, 3)), np.empty((n, nj, 3, 3))
+        pf, rf = pos.reshape(n, -1), rot.reshape(n, -1)
+        for j in range(nj):
+            if j not in wr:
+                par = self._parents[j]
+                if j not in wp:
+                    o = c_matvec(wr[par], self._offsets[j])
+                    pp = wp[par]
+                    wp[j] = (pp[0] + o[0], pp[1] + o[1], pp[2] + o[2])
+                wr[j] = c_matmul(wr[par], loc[j]) if j in loc else wr[par]
+            r, p = wr[j], wp[j]
+            for c in range(9):
+                rf[:, 9 * j + c] = r[c]
+            for c in range(3):
+                pf[:, 3 * j + c] = p[c]
+        return pos, rot
 
     def _ik_weights(self, side: str, gripping, n: int, dt: np.ndarray) -> np.ndarray:
         """Per-frame IK weight of a hand: eases (exponentially) toward 1 while gripping, 0 if not."""

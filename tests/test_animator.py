@@ -140,3 +140,15 @@ def test_long_batch_walk_keeps_the_bars(tool):
     m = frame_metrics(whole, 1 / FPS)
     assert not m["elbow_flips"].any()
     assert np.degrees(m["max_joint_step"].max()) <= MAX_STEP_DEG
+
+
+def test_batch_fk_on_components_equals_forward_kinematics():
+    from toolpuppet.core.skeleton import forward_kinematics
+    for tool in ("drill", "hammer"):
+        profile = load_profile(tool)
+        t = np.arange(90) / FPS
+        pos, quat = motion(profile.motions[0])(t)
+        pose = Animator(profile).animate(pos, quat, t)
+        p_ref, r_ref = forward_kinematics(profile.skeleton, pose.positions[:, 0], pose.local_matrices)
+        np.testing.assert_allclose(pose.positions, p_ref, atol=1e-12, rtol=0)
+        np.testing.assert_allclose(pose.world_matrices, r_ref, atol=1e-12, rtol=0)
