@@ -530,10 +530,11 @@ class Animator:
                             run = rent      # the window paid: the next one at once
                         continue
                 in_window = k < end
-                r = solve_arm_ik(chain, p_local[k:k + 1], r_local[k:k + 1], q_seed=pq[None],
-                                 swivel_seed=np.array([pref]), **tol)
-                q[k], swivel[k], reachable[k] = r.q[0], r.swivel[0], r.reachable[0]
-                ps, pc2, pq = float(r.swivel[0]), math.cos(float(r.q[0, 1])), r.q[0]
+                r = solve_arm_ik(chain, p_local[k], r_local[k], q_seed=pq, swivel_seed=np.array([pref]), **tol)
+                pq = r.q[0]
+                q[k], reachable[k] = pq, r.reachable[0]
+                swivel[k] = ps = r.swivel.item(0)
+                pc2 = math.cos(pq.item(1))
                 run += 1
                 k += 1
                 if in_window and (k >= end or run >= 2 * rent):
