@@ -42,7 +42,7 @@ from collections import deque
 
 import numpy as np
 
-from toolpuppet.core.motions import MOTIONS
+from toolpuppet.core.motions import motion
 from toolpuppet.core.rig import Rig, joints_to_counts, rig_ik
 
 TRANSPORTS = ("virtual", "slcan", "socketcan")
@@ -53,13 +53,12 @@ BOOTUP, STOPPED, OPERATIONAL, PREOP = 0x00, 0x04, 0x05, 0x7F
 
 def find_motion(name: str):
     """A core motion by name (`drill_push`), by its tool (`drill`), or `home` (the rig holds its home pose)."""
-    if name == "home" or name in MOTIONS:
-        return name if name == "home" else MOTIONS[name]
-    for m in MOTIONS.values():
-        if m.tool == name:
-            return m
-    raise ValueError(f"unknown motion {name!r}; motions: home, {', '.join(MOTIONS)} (or a tool: "
-                     f"{', '.join(sorted({m.tool for m in MOTIONS.values()}))})")
+    if name == "home":
+        return name
+    try:
+        return motion(name)
+    except KeyError as e:
+        raise ValueError(f"{e.args[0]}, or home") from None
 
 
 def joint_trajectory(rig: Rig, motion, rate: float = 100.0, chunk: int = 25) -> tuple[np.ndarray, np.ndarray, float]:

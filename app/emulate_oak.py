@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from toolpuppet.core.motions import MOTIONS, RAG_WALL_X
+from toolpuppet.core.motions import RAG_WALL_X, motion
 from toolpuppet.core.rotations import quat_to_matrix
 from toolpuppet.drivers.oak_host import (RAG_TAG_R, RAG_TAG_T, CameraFrame, CameraRig, HostTagChain, Intrinsics,
                                          PoseSettings, ToolPoseMapper, stereo_depth_sigma)
@@ -74,15 +74,13 @@ CALIBRATION_MOTIONS = {"pivot_rock": _pivot_rock}
 
 
 def resolve_motion(name: str):
-    if name in MOTIONS:
-        return MOTIONS[name]
-    for m in MOTIONS.values():
-        if m.tool == name:
-            return m
+    """A core motion (by name or tool name) or one of the calibration motions."""
     if name in CALIBRATION_MOTIONS:
         return CALIBRATION_MOTIONS[name]()
-    raise KeyError(f"unknown motion {name!r}; motions: {', '.join([*MOTIONS, *CALIBRATION_MOTIONS])} "
-                   "(or a tool name)")
+    try:
+        return motion(name)
+    except KeyError as e:
+        raise KeyError(f"{e.args[0]}, or a calibration motion: {', '.join(CALIBRATION_MOTIONS)}") from None
 
 
 @dataclass

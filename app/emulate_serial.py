@@ -37,7 +37,7 @@ from collections import deque
 
 import numpy as np
 
-from toolpuppet.core.motions import MOTIONS
+from toolpuppet.core.motions import motion
 from toolpuppet.core.rotations import quat_conj, quat_from_axis_angle, quat_mul, quat_normalize, quat_to_matrix
 
 PROTOCOLS = ("witmotion", "bno08x-rvc")
@@ -54,13 +54,10 @@ BNO_BANNER = b"%Hillcrest Labs 10003608\r\n%SW Ver 3.2.13 (emulated)\r\n%RVC mod
 
 def find_motion(name: str):
     """A core motion by its name or its tool's name (`hammer` → hammer_strikes)."""
-    if name in MOTIONS:
-        return MOTIONS[name]
-    for m in MOTIONS.values():
-        if m.tool == name:
-            return m
-    raise ValueError(f"unknown motion {name!r}; motions: {', '.join(MOTIONS)} (or a tool: "
-                     f"{', '.join(sorted({m.tool for m in MOTIONS.values()}))})")
+    try:
+        return motion(name)
+    except KeyError as e:
+        raise ValueError(e.args[0]) from None
 
 
 def _euler_zyx_deg(q) -> tuple[float, float, float]:

@@ -180,7 +180,11 @@ MOTIONS: dict[str, Motion] = {
 
 
 def motion(name: str) -> Motion:
-    try:
+    """A built-in motion by its name (`drill_push`) or by its tool's name (`drill`)."""
+    if name in MOTIONS:
         return MOTIONS[name]
-    except KeyError:
-        raise KeyError(f"unknown motion {name!r}; built-in motions are {', '.join(MOTIONS)}") from None
+    for m in MOTIONS.values():
+        if m.tool == name:
+            return m
+    raise KeyError(f"unknown motion {name!r}; motions are {', '.join(MOTIONS)} "
+                   f"(or a tool: {', '.join(sorted({m.tool for m in MOTIONS.values()}))})")

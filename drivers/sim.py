@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from toolpuppet.core.motions import MOTIONS
+from toolpuppet.core.motions import motion
 from toolpuppet.core.rotations import quat_from_rotvec, quat_mul, quat_normalize
 
 from .base import Driver, Option, SourceError
@@ -25,13 +25,10 @@ from .sample import ToolSample
 
 
 def find_motion(name: str):
-    if name in MOTIONS:
-        return MOTIONS[name]
-    for m in MOTIONS.values():
-        if m.tool == name:
-            return m
-    raise SourceError(f"sim://: unknown motion {name!r}; motions are {', '.join(MOTIONS)} "
-                      f"(or a tool: {', '.join(sorted({m.tool for m in MOTIONS.values()}))})")
+    try:
+        return motion(name)
+    except KeyError as e:
+        raise SourceError(f"sim://: {e.args[0]}") from None
 
 
 class SimSource(Driver):
