@@ -12,14 +12,13 @@
 from __future__ import annotations
 
 import os
-import struct
 import sys
 import time
 import tty
 
 import numpy as np
 
-from toolpuppet.app.emulate_serial import SerialEmulator, bno_frame, wit_packet, wit_words
+from toolpuppet.app.emulate_serial import SerialEmulator, bno_frame, wit_words
 from toolpuppet.drivers import witmotion as wit
 from toolpuppet.drivers.bno08x_rvc import Bno08xRvcParser
 from toolpuppet.drivers.ring import RingBuffer

@@ -19,7 +19,7 @@ from typing import Mapping
 
 import numpy as np
 
-from .arm import ArmChain, arm_chain, segment_rotations
+from .arm import ArmChain, arm_chain
 from .arm_ik import solve_arm_ik
 from .blend import ClipBlend, TrunkBlend, blend_ratio, critically_damped, spring_step, upper_body_weights
 from .blend_params import blend_parameter_components
@@ -27,7 +27,7 @@ from .legs import LegSolver
 from .profile import ToolProfile
 from .rotations import (ArrayOps, FloatOps, axis_rotation, c_axes_rotations, c_matmul, c_matvec, c_quat_to_matrix,
                         c_tmatmul, c_tmatvec, matrix_to_quat)
-from .skeleton import Skeleton, chain_levels, forward_kinematics, rest_local_rotations
+from .skeleton import Skeleton, forward_kinematics, rest_local_rotations
 
 SIDE_PREFIX = {"left": "l_", "right": "r_"}
 
@@ -75,9 +75,6 @@ class BodyPose:
     def rotation(self, joint: str) -> np.ndarray:
         """World quaternion (N, 4) of a joint."""
         return matrix_to_quat(self.world_matrices[:, self.skeleton.index(joint)])
-
-    def hand_target_quat(self, side: str) -> np.ndarray:
-        return matrix_to_quat(self.hand_targets[side][1])
 
     def __len__(self) -> int:
         return self.positions.shape[0]
@@ -158,7 +155,6 @@ class Animator:
         self.swivel_step, self.swivel_return_halflife = swivel_step, swivel_return_halflife
         self.warm_window = 120
         self.warm_rent = 48       # single warm solves in a row before a seeded window is solved
-        self._shoulder_levels = chain_levels(skel, ["l_shoulder", "r_shoulder"])
         self._arm_idx = {s: skel.indices([p + "shoulder", p + "elbow", p + "wrist"]) for s, p in SIDE_PREFIX.items()}
         self._clav_idx = {s: skel.index(p + "clavicle") for s, p in SIDE_PREFIX.items()}
         self._hand_idx = skel.indices([SIDE_PREFIX[s] + "hand" for s in profile.hands])
@@ -393,22 +389,6 @@ class Animator:
             w[i] = cur
         self._weights[side] = cur
         return w
-
-    def _solve_arm(self, side, pose: BodyPose, hand_pos, hand_rot, gripping, dt) -> None:
-        chain = self.chains[side]
-        i_sh, i_el, i_wr = self._arm_idx[side]
-        pos, rot, local = pose.positions, pose.world_matrices, pose.local_matrices
-        r_clav_t = np.swapaxes(rot[:, self._clav_idx[side]], -1, -2)
-        p_local = (r_clav_t @ (hand_pos - pos[:, i_sh])[..., None])[..., 0]
-        r_local = r_clav_t @ hand_rot
-        q, reachable = self._continuous_ik(side, chain, p_local, r_local, dt)
-        w = self._ik_weights(side, gripping, q.shape[0], dt)
-        if w.min() < 1.0:
-            q = q * w[:, None]
-        local[:, i_sh], local[:, i_el], local[:, i_wr] = segment_rotations(chain, q)
-        pose.arm_q[side] = q
-        pose.reachable[side] = reachable
-        pose.ik_weight[side] = w
 
     def _continuous_ik(self, side, chain, p_local, r_local, dt):
         """Arm IK over N frames that behaves as a warm-started 60 Hz loop, at batch speed.

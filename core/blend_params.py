@@ -28,28 +28,9 @@ class BlendParam:
     origin: np.ndarray
 
 
-def blend_points(wrists: np.ndarray, hands: np.ndarray, contact: np.ndarray,
-                 tool: np.ndarray) -> dict[str, np.ndarray]:
-    """The measurable points (N, 3): `wrists` and `hands` are (N, H, 3) over the gripping hands."""
-    return {
-        "wrist_mid": wrists.mean(axis=1),
-        "hand_mid": hands.mean(axis=1),
-        "contact": contact,
-        "tool": tool,
-    }
-
-
-def blend_parameters(defs: tuple[BlendParam, ...], points: dict[str, np.ndarray],
-                     feet_mid: np.ndarray, target: np.ndarray) -> dict[str, np.ndarray]:
-    """Every blend parameter (N,) by name."""
-    comps = {k: tuple(np.asarray(v, dtype=float)[..., i] for i in range(3)) for k, v in points.items()}
-    return blend_parameter_components(np, defs, comps, tuple(np.asarray(feet_mid, float).tolist()),
-                                      tuple(np.asarray(target, float).tolist()))
-
-
 def blend_parameter_components(xp, defs: tuple[BlendParam, ...], points: dict[str, tuple],
                                feet_mid: tuple, target: tuple) -> dict:
-    """`blend_parameters` on components: points as (x, y, z) of floats (one frame) or arrays (N,);
+    """Every blend parameter by name, on components: points as (x, y, z) of floats (one frame) or arrays (N,);
     axis: (p − feet_mid − origin) · axis; target_distance: sqrt((p − T)_x² + (p − T)_y²)."""
     out = {}
     for d in defs:

@@ -23,8 +23,14 @@ def _unpack(a: np.ndarray) -> tuple:
 
 
 def c_leg_frames(xp, hip, ankle, thigh: float, shank: float, forward):
-    """`leg_frames` on components (floats for one leg, arrays for a batch): knee (3), r_thigh (9),
-    r_shank (9), matrices row-major."""
+    """Knee position (3) and thigh and shank world rotations (9-tuples, row-major) for a leg from
+    `hip` to `ankle`, bending toward `forward`; components are floats (one leg) or arrays (a batch).
+
+    With u the unit hip→ankle direction and f the unit part of `forward` normal to it, the thigh
+    leaves H along t = cos α u + sin α f, cos α = (a² + d² − b²) / (2 a d) (d clamped just inside
+    [|a − b|, a + b]). Both bones lie in the plane with normal n = f × u, so their frames are
+    [t × n, n, −t] and [s × n, n, −s] (bones hang along −z; x points forward in the leg's plane).
+    """
     hx, hy, hz = hip
     ax, ay, az = ankle
     dx, dy, dz = ax - hx, ay - hy, az - hz
@@ -47,30 +53,11 @@ def c_leg_frames(xp, hip, ankle, thigh: float, shank: float, forward):
     return (kx, ky, kz), r_thigh, r_shank
 
 
-def leg_frames(hip: np.ndarray, ankle: np.ndarray, thigh: float, shank: float,
-               forward: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Knee position (…, 3) and thigh and shank world rotations (…, 3, 3) for a leg from `hip`
-    to `ankle`, bending toward `forward`.
-
-    With u the unit hip→ankle direction and f the unit part of `forward` normal to it, the thigh
-    leaves H along t = cos α u + sin α f, cos α = (a² + d² − b²) / (2 a d) (d clamped just inside
-    [|a − b|, a + b]). Both bones lie in the plane with normal n = f × u, so their frames are
-    [t × n, n, −t] and [s × n, n, −s] (bones hang along −z; x points forward in the leg's plane).
-    Evaluated on components (`c_leg_frames`).
-    """
-    hip, ankle, forward = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (hip, ankle, forward)))
-    knee, r_thigh, r_shank = c_leg_frames(ArrayOps, _unpack(hip), _unpack(ankle), thigh, shank, _unpack(forward))
-    shape = hip.shape[:-1]
-    return (np.stack(knee, axis=-1), np.stack(r_thigh, axis=-1).reshape(shape + (3, 3)),
-            np.stack(r_shank, axis=-1).reshape(shape + (3, 3)))
-
-
 class LegSolver:
     """Plants both feet of a skeleton (indices and bone lengths looked up once)."""
 
     def __init__(self, skel: Skeleton, max_extension: float = 0.995) -> None:
         self.hip, self.knee, self.ankle = (skel.indices(["l_" + j, "r_" + j]) for j in ("hip", "knee", "ankle"))
-        self.hip_offsets = skel.offsets[self.hip][..., None]          # (2, 3, 1)
         self._hip_off = tuple(tuple(o) for o in skel.offsets[self.hip].tolist())
         self.thigh = skel.length("l_knee")
         self.shank = skel.length("l_ankle")

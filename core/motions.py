@@ -114,8 +114,6 @@ def _hammer(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 # --- bat: swung at a target point T in front ------------------------------------------------------
-BAT_TARGET = np.array([0.82, 0.05, 1.00])
-BAT_SWEET = np.array([0.62, 0.0, 0.0])   # contact point (sweet spot) in the bat frame, knob at 0
 BAT_CENTRE = np.array([0.05, 0.0, 1.08])  # the swing's axis (through the chest)
 
 
@@ -127,7 +125,7 @@ def _bat(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     psi = _segments(t, period, k, yaw)[:, 0]
     lag = np.radians(np.array([[10.0], [25.0], [0.0], [-8.0], [10.0]]))
     lag = _segments(t, period, k, lag)[:, 0]
-    pitch = np.radians(-8.0) + 0.0 * psi
+    pitch = np.full_like(psi, np.radians(-8.0))
     rot = _pitch_yaw_rotation(pitch, psi + lag)
     hands_r = 0.27
     knob = BAT_CENTRE + hands_r * np.stack([np.cos(psi), np.sin(psi), np.zeros_like(psi)], -1)

@@ -138,8 +138,7 @@ def build_skeleton(stature: float = DEFAULT_STATURE) -> Skeleton:
     return Skeleton(names, parents, offsets, float(stature), tuple(jumps), levels)
 
 
-def forward_kinematics(skel: Skeleton, root_pos: np.ndarray, local_rot: np.ndarray,
-                       levels: tuple[tuple[np.ndarray, np.ndarray], ...] | None = None
+def forward_kinematics(skel: Skeleton, root_pos: np.ndarray, local_rot: np.ndarray
                        ) -> tuple[np.ndarray, np.ndarray]:
     """World joint positions (N, J, 3) and rotations (N, J, 3, 3).
 
@@ -149,9 +148,7 @@ def forward_kinematics(skel: Skeleton, root_pos: np.ndarray, local_rot: np.ndarr
     current ancestor, then doubles the ancestor step), so a tree of depth D costs ⌈log₂(D + 1)⌉
     batched 4×4 products however many joints it has, instead of one round per level. That wins
     when numpy's per-call overhead dominates (a few frames); for long batches, where arithmetic
-    dominates, the tree is walked one level at a time (each joint composed once) — over
-    `levels` only, when given (`chain_levels`: the joints some later step needs; the others'
-    entries are then undefined).
+    dominates, the tree is walked one level at a time (each joint composed once).
     """
     n, j = local_rot.shape[:2]
     if n == 1:                           # one frame: copy a prepared transform table
@@ -163,11 +160,11 @@ def forward_kinematics(skel: Skeleton, root_pos: np.ndarray, local_rot: np.ndarr
         t[:, j, :3, :3] = np.eye(3)      # index j: the world, an identity ancestor
     t[:, :j, :3, :3] = local_rot
     t[:, 0, :3, 3] = root_pos
-    if n <= 32 and levels is None:
+    if n <= 32:
         for anc in skel.jumps:
             t[:, :j] = t[:, anc] @ t[:, :j]
     else:
-        for idx, par in skel.levels if levels is None else levels:
+        for idx, par in skel.levels:
             t[:, idx] = t[:, par] @ t[:, idx]
     return t[:, :j, :3, 3], t[:, :j, :3, :3]
 
@@ -186,21 +183,6 @@ def _fk_template(skel: Skeleton) -> np.ndarray:
         t[:, j, :3, :3] = np.eye(3)
         hit = _FK_TEMPLATES[id(skel)] = (skel, t)
     return hit[1]
-
-
-def chain_levels(skel: Skeleton, joints) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
-    """FK levels restricted to `joints` (names) and their ancestors, for `forward_kinematics`."""
-    need: set[int] = set()
-    for j in skel.indices(joints).tolist():
-        while j >= 0 and j not in need:
-            need.add(j)
-            j = int(skel.parents[j])
-    out = []
-    for idx, par in skel.levels:
-        m = np.isin(idx, list(need))
-        if m.any():
-            out.append((idx[m], par[m]))
-    return tuple(out)
 
 
 def rest_local_rotations(skel: Skeleton, n: int = 1) -> np.ndarray:

@@ -35,7 +35,7 @@ from typing import Iterator
 
 import numpy as np
 
-from .base import Driver, Option, SourceError
+from .base import Driver, SourceError
 from .oak_host import (CameraFrame, CameraRig, FrameObservation, HostTagChain, Intrinsics, PoseSettings,
                        ToolPoseMapper)
 from .sample import ToolSample

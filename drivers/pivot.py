@@ -17,7 +17,7 @@ ToolProfile has no IMU fields yet, so `PivotModel` carries them with defaults pe
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 

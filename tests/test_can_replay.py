@@ -8,7 +8,7 @@ import can
 import numpy as np
 import pytest
 
-from toolpuppet.app.emulate_can import CanRigEmulator, record_can_session
+from toolpuppet.app.emulate_can import CanRigEmulator
 from toolpuppet.core.rig import counts_to_joints, rig_fk
 from toolpuppet.drivers import RingBuffer, SourceError, open_source
 from toolpuppet.drivers.can_encoders import load_rig, replay_can_samples

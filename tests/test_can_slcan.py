@@ -5,7 +5,6 @@ import subprocess
 import sys
 import time
 
-import pytest
 
 from toolpuppet.app.emulate_can import CanRigEmulator
 from toolpuppet.drivers import RingBuffer, open_source

@@ -2,10 +2,8 @@
 
 import math
 import sys
-import threading
 import time
 
-import numpy as np
 import pytest
 
 from toolpuppet.drivers import RingBuffer, SourceError, open_source, schemes

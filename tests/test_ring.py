@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from toolpuppet.core.rotations import quat_angle, quat_from_axis_angle, quat_slerp
+from toolpuppet.core.rotations import quat_from_axis_angle, quat_slerp
 from toolpuppet.drivers.ring import RingBuffer
 from toolpuppet.drivers.sample import ToolSample
 

@@ -1,12 +1,10 @@
 """Raw recording and replay: bit-for-bit replays, truncated and damaged sessions, no pickle."""
 
 import json
-import math
 import os
 import time
 import warnings
 
-import numpy as np
 import pytest
 
 from toolpuppet.app.emulate_serial import SerialEmulator

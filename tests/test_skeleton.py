@@ -59,19 +59,6 @@ def test_batched_fk_matches_reference_on_random_poses(n):
     np.testing.assert_allclose(rot, ref_rot, atol=1e-12)
 
 
-def test_fk_restricted_to_a_chain_matches_full_fk_on_it():
-    from toolpuppet.core.skeleton import chain_levels
-    skel = build_skeleton()
-    rng = np.random.default_rng(5)
-    local = quat_to_matrix(quat_normalize(rng.normal(size=(50, skel.n_joints, 4))))
-    root = rng.normal(size=(50, 3))
-    full = forward_kinematics(skel, root, local)
-    part = forward_kinematics(skel, root, local, chain_levels(skel, ["r_shoulder"]))
-    idx = skel.indices(["pelvis", "spine1", "spine2", "spine3", "r_clavicle", "r_shoulder"])
-    np.testing.assert_allclose(part[0][:, idx], full[0][:, idx], atol=1e-12)
-    np.testing.assert_allclose(part[1][:, idx], full[1][:, idx], atol=1e-12)
-
-
 def test_joint_ranges_flag_out_of_range_joints():
     skel = build_skeleton()
     local = rest_local_rotations(skel, 2)

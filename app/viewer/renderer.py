@@ -28,7 +28,7 @@ import numpy as np
 from toolpuppet.core.rotations import quat_to_matrix
 
 from . import shaders
-from .avatar import AvatarBuilder, Primitives
+from .avatar import AvatarBuilder
 from .camera import OrbitCamera
 from .geometry import capsule_template, srgb, uv_sphere
 from .tools import SHADOW_CAPSULES, tool_mesh
