@@ -229,6 +229,10 @@ def _sr_loop(g, q, p, rt, q_ref, rot_w, tol_pos, tol_rot, max_iter, lam0, w0, nu
     return best_q, iters
 
 
+# Restart configurations (fractions of each joint's range), fixed so answers are reproducible.
+_RESTARTS = np.random.default_rng(0).uniform(0.05, 0.95, (16, 7))
+
+
 def _mirror_rot(rt: np.ndarray) -> np.ndarray:
     return rt * np.array([[1.0, -1.0, 1.0], [-1.0, 1.0, -1.0], [1.0, -1.0, 1.0]])
 
@@ -429,6 +433,27 @@ def solve_arm_ik(
         ax, ay, az, bx, by, bz = _basis(_A, nw[:, 0], nw[:, 1], nw[:, 2])
         phi[idx] = np.arctan2(elbow[:, 0] * bx + elbow[:, 1] * by + elbow[:, 2] * bz,
                               elbow[:, 0] * ax + elbow[:, 1] * ay + elbow[:, 2] * az)
+    # Still missed though reachable: the analytic pick sat in a joint-limit corner (it happens near
+    # 90 deg abduction, where the two shoulder branches meet and the decomposition is ill-
+    # conditioned). Restart the loop from fixed spread-out configurations, as random restarts lift
+    # a limit-respecting loop out of such minima (shared/bench/IK_ANCHORS.md), keeping the best.
+    miss = ~((pe < tol_pos) & (re < tol_rot)) & ~far & ~bad_in & ~line
+    if miss.any() and max_iter > 0:
+        idx = np.flatnonzero(miss)
+        k = _RESTARTS.shape[0]
+        seeds = (g.lo_arr + _RESTARTS * (g.hi_arr - g.lo_arr))[None].repeat(idx.size, 0).reshape(-1, 7)
+        rep = np.repeat(idx, k)
+        ql, it = _sr_loop(g, seeds.copy(), p[rep], rt[rep], seeds.copy(), np.ones(rep.size), tol_pos, tol_rot,
+                          max_iter, lambda0, w0, null_gain)
+        tip_s, cols_s = _fk_components(_A, g, *ql.T)
+        pe_s, re_s = _pose_error(_A, tip_s, cols_s, p[rep].T, tuple(rt[rep, i // 3, i % 3] for i in range(9)))
+        score = (pe_s + 0.1 * re_s).reshape(idx.size, k)
+        pick = np.argmin(score, axis=1)
+        flat = np.arange(idx.size) * k + pick
+        better = score[np.arange(idx.size), pick] < pe[idx] + 0.1 * re[idx]
+        j = idx[better]
+        q[j], pe[j], re[j] = ql[flat[better]], pe_s[flat[better]], re_s[flat[better]]
+        iters[j] += it[flat[better]]
     within = np.all((q >= g.lo_arr) & (q <= g.hi_arr), axis=1)
     reachable = (pe < tol_pos) & (re < tol_rot) & ~bad_in
     if bad_in.any():
