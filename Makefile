@@ -25,7 +25,7 @@ demo: $(VENV)/.installed
 	$(BIN)/toolpuppet demo
 
 test: $(VENV)/.installed-test
-	$(BIN)/python -m pytest tests -q
+	$(BIN)/python tests/run_by_file.py
 
 bench: $(VENV)/.installed-test
 	$(BIN)/python -m pip install --quiet -e ".[bench]"
