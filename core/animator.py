@@ -20,16 +20,17 @@ from typing import Mapping
 import numpy as np
 
 from .arm import ArmChain, arm_chain
-from .arm_ik import solve_arm_ik
+from .arm_ik import arm_frames_one, solve_arm_ik, solve_arm_ik_one
 from .blend import ClipBlend, TrunkBlend, blend_ratio, critically_damped, spring_step, upper_body_weights
 from .blend_params import blend_parameter_components
 from .legs import LegSolver
 from .profile import ToolProfile
 from .rotations import (ArrayOps, FloatOps, axis_rotation, c_axes_rotations, c_matmul, c_matvec, c_quat_to_matrix,
                         c_tmatmul, c_tmatvec, matrix_to_quat)
-from .skeleton import Skeleton, forward_kinematics, rest_local_rotations
+from .skeleton import Skeleton, rest_local_rotations
 
 SIDE_PREFIX = {"left": "l_", "right": "r_"}
+_IDENT = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 
 def rotation_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -156,8 +157,11 @@ class Animator:
         self.warm_window = 120
         self.warm_rent = 48       # single warm solves in a row before a seeded window is solved
         self._arm_idx = {s: skel.indices([p + "shoulder", p + "elbow", p + "wrist"]) for s, p in SIDE_PREFIX.items()}
+        self._arm_idx_l = {s: i.tolist() for s, i in self._arm_idx.items()}
+        self._leg_idx = [(int(h), int(k), int(a)) for h, k, a in zip(self.legs.hip, self.legs.knee, self.legs.ankle)]
         self._clav_idx = {s: skel.index(p + "clavicle") for s, p in SIDE_PREFIX.items()}
         self._hand_idx = skel.indices([SIDE_PREFIX[s] + "hand" for s in profile.hands])
+        self._hand_idx_l = self._hand_idx.tolist()
         # Constants of the one-frame path as floats.
         self._ankles = tuple(tuple(a) for a in profile.ankles.tolist())
         self._foot_rot = tuple(tuple(m.reshape(-1).tolist()) for m in self.foot_rot)
@@ -166,12 +170,11 @@ class Animator:
         self._rest_pelvis_t = tuple(self.rest_pelvis.tolist())
         self._offsets = [tuple(o) for o in skel.offsets.tolist()]
         self._parents = skel.parents.tolist()
-        need = sorted({j for s in SIDE_PREFIX for j in self._ancestors(self._arm_idx[s][0])})
-        self._pre_chain = need                       # ancestors of both shoulders, parents first
+        # the shoulders' ancestors, parents first (the pelvis's pose is set apart)
+        self._pre_chain = sorted({j for s in SIDE_PREFIX for j in self._ancestors(self._clav_idx[s])} - {0})
+        self._ident_flat = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0] * len(self._parents)
         self._arm_axes = {s: [(int(np.flatnonzero(a)[0]), float(a[np.flatnonzero(a)[0]])) for a in c.axes]
                           for s, c in self.chains.items()}
-        self._ident_local = rest_local_rotations(skel, 1)
-        self._scatter: dict[tuple, np.ndarray] = {}
         self._sides = tuple(profile.hands)
         self.reset()
 
@@ -213,167 +216,229 @@ class Animator:
         `valid` (N,) marks samples to trust (others hold the last valid pose); `gripping`
         (side → (N,) bool) says which hands hold the tool — a hand that lets go eases its IK
         weight to 0 (back to the base pose's arm) and eases back in when it grips again.
+        One frame (a pose (3) or (1, 3), as live) runs on Python floats, where numpy's per-call
+        overhead would dominate; a batch runs on (N,) arrays. Both make the same steps.
         """
-        prof, skel = self.profile, self.skel
-        sides = self._sides
-        tool_pos = np.atleast_2d(np.asarray(tool_pos, dtype=float))
+        tool_pos = np.asarray(tool_pos, dtype=float)
+        if tool_pos.size == 3:
+            grip = None if gripping is None else {s: bool(np.asarray(g).reshape(-1)[-1]) for s, g in gripping.items()}
+            return self._animate_one(tool_pos.reshape(-1).tolist(), np.asarray(tool_quat, dtype=float).reshape(-1).tolist(),
+                                     float(np.asarray(t, dtype=float).reshape(-1)[0]),
+                                     True if valid is None else bool(np.asarray(valid).reshape(-1)[0]), grip)
+        prof, skel, sides = self.profile, self.skel, self._sides
+        tool_pos = np.atleast_2d(tool_pos)
         tool_quat = np.atleast_2d(np.asarray(tool_quat, dtype=float))
         t = np.atleast_1d(np.asarray(t, dtype=float))
         n = t.shape[0]
         valid = np.ones(n, bool) if valid is None else np.asarray(valid, bool)
         tool_pos, tool_quat = self._hold_invalid(tool_pos, tool_quat, valid)
-        if n == 1:
-            dt = t - (t[0] if self._last_t is None else self._last_t)
-        else:
-            dt = np.diff(t, prepend=t[0] if self._last_t is None else self._last_t)
+        dt = np.diff(t, prepend=t[0] if self._last_t is None else self._last_t)
         self._last_t = float(t[-1])
 
-        one = n == 1
-        xp = FloatOps if one else ArrayOps
+        hands_c, contact_c, blend = self._blend_parameters(ArrayOps, _comps(tool_pos, False),
+                                                           c_quat_to_matrix(*_comps(tool_quat, False)))
+        raw = prof.posture(blend)
+        names = list(raw)
+        stacked = np.stack([np.broadcast_to(raw[k], (n,)) for k in names], axis=-1)
+        x0, v0 = self._smooth_state if self._smooth_state is not None else (None, None)
+        smooth, x, v = critically_damped(stacked, dt, prof.smoothing_halflife, x0, v0)
+        self._smooth_state = (x, v)
+        posture = {k: smooth[:, i] for i, k in enumerate(names)}
+        root, loc, wr, wp = self._trunk(ArrayOps, posture, t)
 
-        # S102: hand targets from the grips (components: floats for one frame, (N,) arrays else).
-        tp = _comps(tool_pos, one)
-        hands_c, contact_c = self.targets.components(tp, c_quat_to_matrix(*_comps(tool_quat, one)))
-        nh = len(hands_c)
-        mid = lambda k: tuple(sum(h[k][i] for h in hands_c) / nh for i in range(3))  # noqa: E731
-        points = {"wrist_mid": mid(2), "hand_mid": mid(0), "contact": contact_c, "tool": tp}
-
-        # S104: blend parameters → posture parameters, smoothed over time.
-        blend = blend_parameter_components(xp, prof.blend, points, self._feet_mid_t, self._target_t)
-        if one:
-            raw = prof.posture.call_floats(blend)
-            names = list(raw)
-            goal = [raw[k] for k in names]
-            if self._smooth_state is None or prof.smoothing_halflife <= 0.0:
-                xs, vs = list(goal), [0.0] * len(goal)
-            else:
-                xs, vs = (list(np.asarray(a, dtype=float).tolist()) for a in self._smooth_state)
-            if prof.smoothing_halflife > 0.0:
-                spring_step(xs, vs, goal, float(dt[0]), 2.0 * math.log(2.0) / prof.smoothing_halflife)
-            self._smooth_state = (xs, vs)
-            posture = dict(zip(names, xs))
-        else:
-            raw = prof.posture(blend)
-            names = list(raw)
-            stacked = np.stack([np.broadcast_to(raw[k], (n,)) for k in names], axis=-1)
-            x0, v0 = self._smooth_state if self._smooth_state is not None else (None, None)
-            smooth, x, v = critically_damped(stacked, dt, prof.smoothing_halflife, x0, v0)
-            self._smooth_state = (x, v)
-            posture = {k: smooth[:, i] for i, k in enumerate(names)}
-
-        # S105: blend each half between its extremes, join at the lumbar spine, plant the feet.
-        u, lo = prof.upper, prof.lower
-        ru, rl = blend_ratio(posture[u.param], u.p_min, u.p_max), blend_ratio(posture[lo.param], lo.p_min, lo.p_max)
-        root_off, quats = self.trunk.components(xp, ru, rl, float(t[0]) if one else t)
-        loc = {k: c_quat_to_matrix(*q) for k, q in quats.items()}     # local rotations ≠ identity
-        ident = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
-        pelvis_r = loc.get(0, ident)
-        rp = self._rest_pelvis_t
-        root, legs = self.legs.plant_components(xp, (rp[0] + root_off[0], rp[1] + root_off[1], rp[2] + root_off[2]),
-                                                pelvis_r, self._ankles, self._foot_rot)
-        ls = self.legs
-        for k, rots in enumerate(legs):
-            for idx, r in zip((ls.hip[k], ls.knee[k], ls.ankle[k]), rots):
-                loc[int(idx)] = r
-
-        # Trunk FK of the shoulders' ancestors only (world rotation, position per joint).
-        wr, wp = {}, {}
-        for j in self._pre_chain:
-            par = self._parents[j]
-            if par < 0:
-                wr[j], wp[j] = pelvis_r, root
-                continue
-            o = c_matvec(wr[par], self._offsets[j])
-            pp = wp[par]
-            wp[j] = (pp[0] + o[0], pp[1] + o[1], pp[2] + o[2])
-            wr[j] = c_matmul(wr[par], loc[j]) if j in loc else wr[par]
-
-        # S106: arm IK from the trunk-placed shoulders, in each clavicle's frame.
         arm_q, reach, ikw = {}, {}, {}
         for side, (hp, hr, _) in zip(sides, hands_c):
-            i_sh, i_el, i_wr = self._arm_idx[side]
-            rc = wr[self._clav_idx[side]]
-            ps = wp[int(i_sh)]
-            p_local = c_tmatvec(rc, (hp[0] - ps[0], hp[1] - ps[1], hp[2] - ps[2]))
-            r_local = c_tmatmul(rc, hr)
-            if one:
-                p_arr, r_arr = np.array([p_local]), np.array(r_local).reshape(1, 3, 3)
-            else:
-                p_arr, r_arr = np.stack(p_local, axis=-1), np.stack(r_local, axis=-1).reshape(n, 3, 3)
-            q, reachable = self._continuous_ik(side, self.chains[side], p_arr, r_arr, dt)
+            p_local, r_local = self._arm_target(side, hp, hr, wr, wp)
+            q, reachable = self._continuous_ik(side, self.chains[side], np.stack(p_local, axis=-1),
+                                               np.stack(r_local, axis=-1).reshape(n, 3, 3), dt)
             w = self._ik_weights(side, gripping, n, dt)
             if w.min() < 1.0:
                 q = q * w[:, None]
-            qc = _comps(q, one)
-            ax = self._arm_axes[side]
-            loc[int(i_sh)] = c_axes_rotations(xp, ax[0:3], qc[0:3])
-            loc[int(i_el)] = c_axes_rotations(xp, ax[3:4], qc[3:4])
-            loc[int(i_wr)] = c_axes_rotations(xp, ax[4:7], qc[4:7])
+            self._set_arm(ArrayOps, loc, side, _comps(q, False))
             arm_q[side], reach[side], ikw[side] = q, reachable, w
 
-        # The local rotations as one array (identity where not set), then FK of everything.
-        if one:
-            local = self._ident_local.copy()
-            key = tuple(loc)
-            idx = self._scatter.get(key)
-            if idx is None:
-                idx = self._scatter[key] = np.array([9 * j + c for j in key for c in range(9)], dtype=np.intp)
-            local.reshape(-1)[idx] = [x for m in loc.values() for x in m]
-            root_arr = np.array([root])
-            hands = np.array([h[0] for h in hands_c]).reshape(1, nh, 3)
-            hand_rot = np.array([h[1] for h in hands_c]).reshape(1, nh, 3, 3)
-            contact = np.array([contact_c])
-            blend = {k: np.array([v]) for k, v in blend.items()}
-            posture = {k: np.array([v]) for k, v in posture.items()}
-        else:
-            local = rest_local_rotations(skel, n)
-            flat = local.reshape(n, -1)
-            for j, m in loc.items():
-                for c in range(9):
-                    flat[:, 9 * j + c] = m[c]
-            root_arr = np.stack(np.broadcast_arrays(*root), axis=-1)
-            hands = np.stack([np.stack(h[0], axis=-1) for h in hands_c], axis=1)
-            hand_rot = np.stack([np.stack(h[1], axis=-1) for h in hands_c], axis=1).reshape(n, nh, 3, 3)
-            contact = np.stack(contact_c, axis=-1)
-        if one:
-            pos, rot = forward_kinematics(skel, root_arr, local)
-        else:
-            pos, rot = self._fk_components(n, loc, wr, wp)
-        pose = BodyPose(skel, pos, rot, local, tool_pos, tool_quat, contact, valid, blend, posture)
-        for h, side in enumerate(sides):
-            pose.hand_targets[side] = (hands[:, h], hand_rot[:, h])
-            pose.arm_q[side], pose.reachable[side], pose.ik_weight[side] = arm_q[side], reach[side], ikw[side]
+        local = rest_local_rotations(skel, n)
+        flat = local.reshape(n, -1)
+        for j, m in loc.items():
+            for c in range(9):
+                flat[:, 9 * j + c] = m[c]
+        nj = len(self._parents)
+        rot, pos = self._fk(loc, wr, wp, range(nj))
+        pos = np.stack(np.broadcast_arrays(*pos), axis=-1).reshape(n, nj, 3)
+        rot = np.stack(np.broadcast_arrays(*rot), axis=-1).reshape(n, nj, 3, 3)
+        hands = np.stack([np.stack(h[0], axis=-1) for h in hands_c], axis=1)
+        hand_rot = np.stack([np.stack(h[1], axis=-1) for h in hands_c], axis=1).reshape(n, len(sides), 3, 3)
+        pose = BodyPose(skel, pos, rot, local, tool_pos, tool_quat, np.stack(contact_c, axis=-1), valid, blend, posture)
         err_p = np.sqrt(np.sum((pos[:, self._hand_idx] - hands) ** 2, axis=-1))
         err_r = rotation_angle(rot[:, self._hand_idx], hand_rot)
         for h, side in enumerate(sides):
+            pose.hand_targets[side] = (hands[:, h], hand_rot[:, h])
+            pose.arm_q[side], pose.reachable[side], pose.ik_weight[side] = arm_q[side], reach[side], ikw[side]
             pose.hand_pos_err[side], pose.hand_rot_err[side] = err_p[:, h], err_r[:, h]
         return pose
 
-    def _fk_components(self, n: int, loc: dict, wr: dict, wp: dict) -> tuple[np.ndarray, np.ndarray]:
-        """`forward_kinematics` of a batch on components: R_j = R_parent L_j (R_parent where L_j is
-        the identity), p_j = p_parent + R_parent o_j, parents first, continuing from the trunk FK
-        already done (wr, wp: the shoulders and their ancestors; the shoulders' positions stand, their
-        rotations are redone with the IK's). Positions (N, J, 3), rotations (N, J, 3, 3)."""
-        nj = len(self._parents)
-        wr, wp = dict(wr), dict(wp)
-        for side in self._sides:             # the shoulders' own rotations came from the IK since
-            del wr[int(self._arm_idx[side][0])]
-        pos, rot = np.empty((n, nj, 3)), np.empty((n, nj, 3, 3))
-        pf, rf = pos.reshape(n, -1), rot.reshape(n, -1)
-        for j in range(nj):
-            if j not in wr:
-                par = self._parents[j]
-                if j not in wp:
-                    o = c_matvec(wr[par], self._offsets[j])
-                    pp = wp[par]
-                    wp[j] = (pp[0] + o[0], pp[1] + o[1], pp[2] + o[2])
-                wr[j] = c_matmul(wr[par], loc[j]) if j in loc else wr[par]
-            r, p = wr[j], wp[j]
-            for c in range(9):
-                rf[:, 9 * j + c] = r[c]
-            for c in range(3):
-                pf[:, 3 * j + c] = p[c]
-        return pos, rot
+    def _animate_one(self, p: list, quat: list, t: float, valid: bool, gripping: dict | None) -> BodyPose:
+        """`animate` of one frame on Python floats; arrays are made only for the returned pose.
+
+        The arms are solved warm from the previous frame's answer (its swivel eased toward the
+        natural elbow), cold on the first frame."""
+        prof, sides, nj = self.profile, self._sides, len(self._parents)
+        if valid:
+            self._last_tool = (p, quat)
+        elif self._last_tool is not None:
+            p, quat = ([float(x) for x in v] for v in self._last_tool)
+        dt = 0.0 if self._last_t is None else t - self._last_t
+        self._last_t = t
+
+        hands_c, contact_c, blend = self._blend_parameters(FloatOps, tuple(p), c_quat_to_matrix(*quat))
+        raw = prof.posture.call_floats(blend)
+        names = list(raw)
+        goal = [raw[k] for k in names]
+        if self._smooth_state is None or prof.smoothing_halflife <= 0.0:
+            xs, vs = goal, [0.0] * len(goal)
+        else:
+            xs, vs = (a.tolist() if isinstance(a, np.ndarray) else list(a) for a in self._smooth_state)
+            spring_step(xs, vs, goal, dt, 2.0 * math.log(2.0) / prof.smoothing_halflife)
+        self._smooth_state = (xs, vs)
+        root, loc, wr, wp = self._trunk(FloatOps, dict(zip(names, xs)), t)
+
+        keep = math.exp(-math.log(2.0) * dt / self.swivel_return_halflife)
+        qs, oks, ws = [], [], []
+        for side, (hp, hr, _) in zip(sides, hands_c):
+            p_local, r_local = self._arm_target(side, hp, hr, wr, wp)
+            prev = self._q_prev.get(side)
+            seed = () if prev is None else (prev, self._swivel_prev[side] * keep)
+            sol = solve_arm_ik_one(self.chains[side], p_local, r_local, *seed, tol_pos=self.tol_pos, tol_rot=self.tol_rot)
+            q, frames = sol.q, sol.frames
+            self._q_prev[side], self._swivel_prev[side] = q, sol.swivel
+            w = self._ik_weight_one(side, gripping, dt)
+            if w < 1.0:
+                q = tuple(v * w for v in q)
+                frames = arm_frames_one(self.chains[side], q)
+            self._place_arm(loc, wr, side, frames)
+            qs.append(q)
+            oks.append(sol.reachable)
+            ws.append(w)
+        rot, pos = self._fk(loc, wr, wp, range(nj))
+
+        errs = []
+        for hidx, (hp, hr, _) in zip(self._hand_idx_l, hands_c):
+            a, r = wp[hidx], wr[hidx]
+            errs.append(math.sqrt((a[0] - hp[0]) ** 2 + (a[1] - hp[1]) ** 2 + (a[2] - hp[2]) ** 2))
+            ce = 0.5 * (sum(x * y for x, y in zip(r, hr)) - 1.0)          # cos of the angle of Rᵀ R_target
+            errs.append(math.acos(1.0 if ce > 1.0 else (-1.0 if ce < -1.0 else ce)))
+        local = list(self._ident_flat)
+        for j, m in loc.items():
+            local[9 * j:9 * j + 9] = m
+        # the frame's scalars in one array, handed out as (1,)-views
+        nb, npost, nh = len(blend), len(names), len(sides)
+        vals = np.array([*blend.values(), *xs, *errs, *ws])
+        one = lambda i: vals[i:i + 1]  # noqa: E731
+        pose = BodyPose(self.skel, np.array(pos).reshape(1, nj, 3), np.array(rot).reshape(1, nj, 3, 3),
+                        np.array(local).reshape(1, nj, 3, 3), np.array([p]), np.array([quat]), np.array([contact_c]),
+                        np.array([valid]), {k: one(i) for i, k in enumerate(blend)},
+                        {k: one(nb + i) for i, k in enumerate(names)})
+        targets = np.array([(*hp, *hr) for hp, hr, _ in hands_c])
+        arm = np.array(qs)
+        reach = np.array(oks)
+        e0 = nb + npost
+        for h, side in enumerate(sides):
+            pose.hand_targets[side] = (targets[h:h + 1, :3], targets[h:h + 1, 3:].reshape(1, 3, 3))
+            pose.arm_q[side], pose.reachable[side] = arm[h:h + 1], reach[h:h + 1]
+            pose.hand_pos_err[side], pose.hand_rot_err[side] = one(e0 + 2 * h), one(e0 + 2 * h + 1)
+            pose.ik_weight[side] = one(e0 + 2 * nh + h)
+        return pose
+
+    def _blend_parameters(self, xp, tool_pos, tool_rot):
+        """S102–S104 on components: each hand's (position, rotation, wrist), the contact point and
+        the blend parameters, for the tool at tool_pos (3) with rotation tool_rot (9)."""
+        hands_c, contact_c = self.targets.components(tool_pos, tool_rot)
+        nh = len(hands_c)
+        mid = lambda k: tuple(sum(h[k][i] for h in hands_c) / nh for i in range(3))  # noqa: E731
+        points = {"wrist_mid": mid(2), "hand_mid": mid(0), "contact": contact_c, "tool": tool_pos}
+        blend = blend_parameter_components(xp, self.profile.blend, points, self._feet_mid_t, self._target_t)
+        return hands_c, contact_c, blend
+
+    def _trunk(self, xp, posture: dict, t):
+        """S105 on components: each half blended between its extremes, joined at the lumbar spine,
+        the feet planted; then FK of the shoulders' ancestors. Returns the (lowered) pelvis
+        position, the local rotations set so far {joint: (9)} (others are the identity) and the
+        world rotations {joint: (9)} and positions {joint: (3)} of every ancestor of a shoulder."""
+        u, lo = self.profile.upper, self.profile.lower
+        ru, rl = blend_ratio(posture[u.param], u.p_min, u.p_max), blend_ratio(posture[lo.param], lo.p_min, lo.p_max)
+        root_off, quats = self.trunk.components(xp, ru, rl, t)
+        loc = {k: c_quat_to_matrix(*q) for k, q in quats.items()}
+        pelvis_r = loc.get(0, _IDENT)
+        rp = self._rest_pelvis_t
+        root, legs = self.legs.plant_components(xp, (rp[0] + root_off[0], rp[1] + root_off[1], rp[2] + root_off[2]),
+                                                pelvis_r, self._ankles, self._foot_rot)
+        wr, wp = {0: pelvis_r}, {0: root}
+        for joints, (rots, worlds, places) in zip(self._leg_idx, legs):
+            for j, r, w, p in zip(joints, rots, worlds, places):
+                loc[j], wr[j], wp[j] = r, w, p
+        self._fk(loc, wr, wp, self._pre_chain)
+        return root, loc, wr, wp
+
+    def _arm_target(self, side: str, hp, hr, wr: dict, wp: dict):
+        """A hand's target (position (3), rotation (9)) in its shoulder's frame: the clavicle's
+        orientation R_c, placed at the shoulder, R_cᵀ (p − p_c) − o_shoulder."""
+        clav = self._clav_idx[side]
+        rc, pc = wr[clav], wp[clav]
+        ox, oy, oz = self._offsets[int(self._arm_idx[side][0])]
+        x, y, z = c_tmatvec(rc, (hp[0] - pc[0], hp[1] - pc[1], hp[2] - pc[2]))
+        return (x - ox, y - oy, z - oz), c_tmatmul(rc, hr)
+
+    def _place_arm(self, loc: dict, wr: dict, side: str, frames) -> None:
+        """An arm's local and world rotations from its segments' frames in the shoulder frame
+        (S, E, H: upper arm, forearm, hand; `solve_arm_ik_one`): local S, SᵀE, EᵀH; world R_c S,
+        R_c E, R_c H with R_c the clavicle's world rotation."""
+        i_sh, i_el, i_wr = self._arm_idx_l[side]
+        s, e, h = frames
+        rc = wr[self._clav_idx[side]]
+        loc[i_sh], loc[i_el], loc[i_wr] = s, c_tmatmul(s, e), c_tmatmul(e, h)
+        wr[i_sh], wr[i_el], wr[i_wr] = c_matmul(rc, s), c_matmul(rc, e), c_matmul(rc, h)
+
+    def _set_arm(self, xp, loc: dict, side: str, q) -> None:
+        """The arm's local rotations from its 7 joint angles (components)."""
+        i_sh, i_el, i_wr = self._arm_idx[side]
+        ax = self._arm_axes[side]
+        loc[int(i_sh)] = c_axes_rotations(xp, ax[0:3], q[0:3])
+        loc[int(i_el)] = c_axes_rotations(xp, ax[3:4], q[3:4])
+        loc[int(i_wr)] = c_axes_rotations(xp, ax[4:7], q[4:7])
+
+    def _fk(self, loc: dict, wr: dict, wp: dict, joints) -> tuple[list, list]:
+        """Forward kinematics on components (floats or arrays), in place, of `joints` (parents
+        first), where not known yet: p_j = p_parent + R_parent o_j, R_j = R_parent L_j (R_parent
+        where L_j is the identity). Returns the world rotations (9 per joint) and positions (3 per
+        joint) of `joints`, concatenated."""
+        parents, offsets = self._parents, self._offsets
+        rots, poss = [], []
+        for j in joints:
+            p = wp.get(j)
+            if p is None:
+                par = parents[j]
+                o = c_matvec(wr[par], offsets[j])
+                pp = wp[par]
+                wp[j] = p = (pp[0] + o[0], pp[1] + o[1], pp[2] + o[2])
+            r = wr.get(j)
+            if r is None:
+                m = loc.get(j)
+                r = wr[parents[j]]
+                if m is not None:
+                    r = c_matmul(r, m)
+                wr[j] = r
+            rots += r
+            poss += p
+        return rots, poss
+
+    def _ik_weight_one(self, side: str, gripping: dict | None, dt: float) -> float:
+        """`_ik_weights` of one frame on floats."""
+        goal = 1.0 if gripping is None or side not in gripping else float(gripping[side])
+        cur = self._weights.get(side, 1.0)
+        if not (self.ik_weight_halflife <= 0.0 or (cur == 1.0 and goal == 1.0)):
+            goal = cur + (goal - cur) * (1.0 - math.exp(-math.log(2.0) * dt / self.ik_weight_halflife))
+        self._weights[side] = goal
+        return goal
 
     def _ik_weights(self, side: str, gripping, n: int, dt: np.ndarray) -> np.ndarray:
         """Per-frame IK weight of a hand: eases (exponentially) toward 1 while gripping, 0 if not."""
@@ -403,20 +468,13 @@ class Animator:
         continue (single warm solves where they do not). A window whose answers were mostly not
         kept doubles the run of single solves before the next. So elbows never flip between
         neighbouring frames, yet return to the natural elbow when the hand allows.
-        One frame (live) is always solved warm from the previous one.
         """
         tol = dict(tol_pos=self.tol_pos, tol_rot=self.tol_rot)
         prev_q, prev_s = self._q_prev.get(side), self._swivel_prev.get(side)
-        n = p_local.shape[0]
         keep = np.exp(-np.log(2.0) * dt / self.swivel_return_halflife)
-        if n == 1 and prev_q is not None:
-            res = solve_arm_ik(chain, p_local, r_local, q_seed=prev_q[None],
-                               swivel_seed=np.array([prev_s * keep[0]]), **tol)
-            q, swivel, reachable = res.q, res.swivel, res.reachable
-        else:
-            cold = solve_arm_ik(chain, p_local, r_local, **tol)
-            q, swivel, reachable = cold.q.copy(), cold.swivel.copy(), cold.reachable.copy()
-            self._walk(chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, reachable, tol)
+        cold = solve_arm_ik(chain, p_local, r_local, **tol)
+        q, swivel, reachable = cold.q.copy(), cold.swivel.copy(), cold.reachable.copy()
+        self._walk(chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, reachable, tol)
         self._q_prev[side], self._swivel_prev[side] = q[-1].copy(), float(swivel[-1])
         return q, reachable
 

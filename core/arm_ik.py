@@ -63,17 +63,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from .arm import ArmChain, arm_fk, arm_jacobian, manipulability, sr_inverse
 from .arm_ik_batch import _FINE, _GRID, _ZERO, _coeff_array, _search
-from .arm_ik_scalar import _scalar_try
+from .arm_ik_scalar import _scalar_try, arm_frames_s
 from .arm_swivel import (_A, _COLD_PEN2, _DEFAULT_DIR, _PI, _TWO_PI, _arm_geometry, _basis, _fk_components, _geom,
                          _pose_error, _soft_reach, natural_elbow_hint, swivel_basis)
 from .rotations import rotation_log
 
-__all__ = ["ArmIKResult", "solve_arm_ik", "natural_elbow_hint", "swivel_basis"]
+__all__ = ["ArmIKResult", "ArmSolution", "arm_frames_one", "solve_arm_ik", "solve_arm_ik_one", "natural_elbow_hint",
+           "swivel_basis"]
 
 _TRUE1 = np.ones(1, dtype=bool)
 _TRUE1.setflags(write=False)
@@ -259,39 +261,22 @@ def solve_arm_ik(
     elbow of q_seed (N, 7) (warm), elbow_hint (N, 3) (a vector the elbow should point toward, e.g.
     an elbow position; only its part perpendicular to the shoulder -> wrist axis matters), else the
     natural elbow (swivel 0). q_seed also picks the shoulder branch. See the module docstring."""
-    g = _geom(chain, soft_reach)
-    mirror = chain.side == "left"
     # ---- fast path: one target on floats (numpy's per-call cost would dominate)
     if (type(target_pos) is np.ndarray and type(target_rot) is np.ndarray and target_pos.size == 3
             and target_rot.size == 9 and elbow_hint is None):
-        p = target_pos.ravel().tolist()
-        rt = target_rot.ravel().tolist()
-        if math.isfinite(sum(p) + sum(rt)):
-            if mirror:
-                p[1] = -p[1]
-                rt[1], rt[3], rt[5], rt[7] = -rt[1], -rt[3], -rt[5], -rt[7]
-            pref_branch = 1
-            phi = None
-            if q_seed is not None:
-                if type(q_seed) is np.ndarray:
-                    q1s, q2s = float(q_seed.item(0)), float(q_seed.item(1))
-                else:
-                    q1s, q2s = np.asarray(q_seed, dtype=float).ravel()[:2].tolist()
-                c2 = math.cos(q2s)
-                pref_branch = 1 if c2 >= 0.0 else 2
-                phi = (math.sin(q1s) * c2, -math.sin(q2s), -math.cos(q1s) * c2)
-            if swivel_seed is not None:
-                phi = float(swivel_seed.item(0) if type(swivel_seed) is np.ndarray else
-                            np.asarray(swivel_seed, dtype=float).ravel()[0])
-            out = _scalar_try(g, p, rt, phi, pref_branch, tol_pos, tol_rot, q_seed is not None or swivel_seed is not None)
-            if out is not None:
-                q, phi, pe, re = out
-                buf = np.array((*q, phi, pe, re))
-                res = object.__new__(ArmIKResult)  # frozen dataclass: fill its fields without __init__
-                res.__dict__.update(q=buf[None, :7], swivel=buf[7:8], pos_err=buf[8:9], rot_err=buf[9:10],
-                                    reachable=_TRUE1 if pe < tol_pos and re < tol_rot else _FALSE1,
-                                    within_limits=_TRUE1, iterations=_ZERO1)
-                return res
+        out = _scalar_one(chain, target_pos.ravel().tolist(), target_rot.ravel().tolist(), q_seed,
+                          None if swivel_seed is None else float(np.asarray(swivel_seed, dtype=float).ravel()[0]),
+                          tol_pos, tol_rot, soft_reach)
+        if out is not None:
+            q, phi, pe, re, _ = out
+            buf = np.array((*q, phi, pe, re))
+            res = object.__new__(ArmIKResult)  # frozen dataclass: fill its fields without __init__
+            res.__dict__.update(q=buf[None, :7], swivel=buf[7:8], pos_err=buf[8:9], rot_err=buf[9:10],
+                                reachable=_TRUE1 if pe < tol_pos and re < tol_rot else _FALSE1,
+                                within_limits=_TRUE1, iterations=_ZERO1)
+            return res
+    g = _geom(chain, soft_reach)
+    mirror = chain.side == "left"
     p_in = np.asarray(target_pos, dtype=float).reshape(-1, 3)
     r_in = np.asarray(target_rot, dtype=float).reshape(-1, 3, 3)
     n_t = p_in.shape[0]
@@ -460,3 +445,75 @@ def solve_arm_ik(
         pe = np.where(bad_in, np.inf, pe)
         re = np.where(bad_in, np.inf, re)
     return ArmIKResult(q, phi, pe, re, reachable, within, iters)
+
+
+def _scalar_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach):
+    """`solve_arm_ik` of one target on floats (p (3), rt row-major (9) lists, modified; q_seed a
+    sequence of 7 or None, swivel_seed a float or None): `_scalar_try`'s (q (7), swivel, pos_err,
+    rot_err, frames), or None where the float path defers to the batched one (non-finite input,
+    no feasible swivel)."""
+    if not math.isfinite(sum(p) + sum(rt)):
+        return None
+    g = _geom(chain, soft_reach)
+    if chain.side == "left":
+        p[1] = -p[1]
+        rt[1], rt[3], rt[5], rt[7] = -rt[1], -rt[3], -rt[5], -rt[7]
+    pref_branch = 1
+    phi = None
+    if q_seed is not None:
+        if type(q_seed) is np.ndarray:
+            q1s, q2s = float(q_seed.item(0)), float(q_seed.item(1))
+        else:
+            q1s, q2s = float(q_seed[0]), float(q_seed[1])
+        c2 = math.cos(q2s)
+        pref_branch = 1 if c2 >= 0.0 else 2
+        phi = (math.sin(q1s) * c2, -math.sin(q2s), -math.cos(q1s) * c2)
+    if swivel_seed is not None:
+        phi = swivel_seed
+    return _scalar_try(g, p, rt, phi, pref_branch, tol_pos, tol_rot, q_seed is not None or swivel_seed is not None)
+
+
+class ArmSolution(NamedTuple):
+    """One arm's IK answer on floats (`solve_arm_ik_one`): q (7) rad, swivel rad, pos_err m, rot_err
+    rad, reachable, and frames: the upper arm's, forearm's and hand's rotations in the shoulder
+    frame (row-major 9-tuples; `arm_frames_one`)."""
+
+    q: tuple
+    swivel: float
+    pos_err: float
+    rot_err: float
+    reachable: bool
+    frames: tuple
+
+
+def _unmirror(frames: tuple) -> tuple:
+    """Right-arm frames of a mirrored (left) solve back in the left arm's frame: M R M, M = diag(1, -1, 1)."""
+    return tuple((r[0], -r[1], r[2], -r[3], r[4], -r[5], r[6], -r[7], r[8]) for r in frames)
+
+
+def arm_frames_one(chain: ArmChain, q, soft_reach: float = 0.01) -> tuple:
+    """The upper arm's, forearm's and hand's rotations R1R2R3, R1...R4, R1...R7 (row-major 9-tuples)
+    of the arm at joint angles q (7 floats), in its shoulder frame."""
+    frames, _ = arm_frames_s(_geom(chain, soft_reach), q)
+    return _unmirror(frames) if chain.side == "left" else frames
+
+
+def solve_arm_ik_one(chain: ArmChain, target_pos, target_rot, q_seed=None, swivel_seed: float | None = None, *,
+                     tol_pos: float = 1e-3, tol_rot: float = math.radians(1.0), soft_reach: float = 0.01
+                     ) -> ArmSolution:
+    """`solve_arm_ik` for one target without arrays (the live loop's call): target_pos (3) and
+    target_rot (9, row-major) as float sequences, q_seed (7) and swivel_seed as in `solve_arm_ik`,
+    the same answers (where the float path finds no feasible swivel it runs the batched path for
+    this target)."""
+    out = _scalar_one(chain, list(target_pos), list(target_rot), q_seed, swivel_seed, tol_pos, tol_rot, soft_reach)
+    if out is not None:
+        q, phi, pe, re, frames = out
+        return ArmSolution(q, phi, pe, re, pe < tol_pos and re < tol_rot,
+                           _unmirror(frames) if chain.side == "left" else frames)
+    res = solve_arm_ik(chain, np.array([target_pos], dtype=float), np.array(target_rot, dtype=float).reshape(1, 3, 3),
+                       None if q_seed is None else np.asarray(q_seed, dtype=float)[None],
+                       None if swivel_seed is None else np.array([swivel_seed]),
+                       tol_pos=tol_pos, tol_rot=tol_rot, soft_reach=soft_reach)
+    q = tuple(res.q[0].tolist())
+    return ArmSolution(q, res.swivel.item(0), res.pos_err.item(0), res.rot_err.item(0), bool(res.reachable[0]),
+                       arm_frames_one(chain, q, soft_reach))

@@ -26,8 +26,9 @@ _GRID_S = tuple((tuple(zip(r.off.tolist(), r.T[1].tolist(), r.T[2].tolist(), r.d
                 for r in _GRID)
 
 
-def _pose_error_s(g, q, p, rt):
-    """`_fk_components` + `_pose_error` for one arm on floats (math functions bound locally)."""
+def arm_frames_s(g, q):
+    """Forward kinematics of one arm on floats (right-arm frame): the upper arm's, forearm's and
+    hand's rotations R1R2R3, R1...R4, R1...R7 (row-major 9-tuples) and the hand tip (3)."""
     cos, sin = math.cos, math.sin
     q1, q2, q3, q4, q5, q6, q7 = q
     c1, s1, c2, s2, c3, s3, c4, s4 = cos(q1), sin(q1), cos(q2), sin(q2), cos(q3), sin(q3), cos(q4), sin(q4)
@@ -45,13 +46,22 @@ def _pose_error_s(g, q, p, rt):
     zpx, zpy, zpz = -s6 * bx_ + c6 * ezx, -s6 * by_ + c6 * ezy, -s6 * bz_ + c6 * ezz
     hxx, hxy, hxz = c7 * ax_ + s7 * zpx, c7 * ay_ + s7 * zpy, c7 * az_ + s7 * zpz
     hzx, hzy, hzz = -s7 * ax_ + c7 * zpx, -s7 * ay_ + c7 * zpy, -s7 * az_ + c7 * zpz
-    dx = -U * zx - F * ezx - H * hzx - p[0]
-    dy = -U * zy - F * ezy - H * hzy - p[1]
-    dz = -U * zz - F * ezz - H * hzz - p[2]
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rt
-    tr = (hxx * r00 + hxy * r10 + hxz * r20) + (hyx * r01 + hyy * r11 + hyz * r21) + (hzx * r02 + hzy * r12 + hzz * r22)
+    tip = (-U * zx - F * ezx - H * hzx, -U * zy - F * ezy - H * hzy, -U * zz - F * ezz - H * hzz)
+    return ((sxx, syx, zx, sxy, syy, zy, sxz, syz, zz), (exx, syx, ezx, exy, syy, ezy, exz, syz, ezz),
+            (hxx, hyx, hzx, hxy, hyy, hzy, hxz, hyz, hzz)), tip
+
+
+def _pose_error_s(g, q, p, rt):
+    """Position and orientation error of the arm at q for the target (p (3), rt row-major (9)),
+    with the frames of `arm_frames_s`: (pos_err, rot_err, frames)."""
+    frames, (tx, ty, tz) = arm_frames_s(g, q)
+    dx, dy, dz = tx - p[0], ty - p[1], tz - p[2]
+    h = frames[2]
+    tr = (h[0] * rt[0] + h[3] * rt[3] + h[6] * rt[6]) + (h[1] * rt[1] + h[4] * rt[4] + h[7] * rt[7]) \
+        + (h[2] * rt[2] + h[5] * rt[5] + h[8] * rt[8])
     ce = 0.5 * (tr - 1.0)
-    return math.sqrt(dx * dx + dy * dy + dz * dz), math.acos(1.0 if ce > 1.0 else (-1.0 if ce < -1.0 else ce))
+    return (math.sqrt(dx * dx + dy * dy + dz * dz), math.acos(1.0 if ce > 1.0 else (-1.0 if ce < -1.0 else ce)),
+            frames)
 
 
 def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
@@ -59,11 +69,12 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
 
     Cold: the preferred swivel is taken when it is feasible with every joint at least m0 from its
     limits (then it is the global minimum of the swivel cost, which is >= 0 and 0 there); otherwise
-    None (the batched path searches a grid). Warm: from the preferred swivel (or, when that is
-    infeasible, the nearest feasible swivel found by bisection), a bounded descent on
+    the ring search over the 5 deg grid (`_search_scalar`). Warm: from the preferred swivel (or,
+    when that is infeasible, the nearest feasible swivel found by bisection), a bounded descent on
     J(phi) = wrap(phi - phi_pref)^2 + w_margin * sum_j b_j(phi) on the same shoulder branch: the
     elbow moves off the joint limits gradually, staying inside the feasible interval it is in.
-    Returns None to fall back to the batched path."""
+    Returns (q, phi, pos_err, rot_err, frames of `arm_frames_s`), or None to fall back to the
+    batched path."""
     S = _S
     px, py, pz = p
     H = g.H
@@ -279,16 +290,16 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
             else:
                 return None
         if far:
-            pe, re = _pose_error_s(g, q, p0, rt0)
+            pe, re, frames = _pose_error_s(g, q, p0, rt0)
         else:
-            pe, re = _pose_error_s(g, q, p, rt)
+            pe, re, frames = _pose_error_s(g, q, p, rt)
             if not (pe < tol_pos and re < tol_rot):
                 return None
         if phi > _PI:
             phi -= _TWO_PI
         elif phi < -_PI:
             phi += _TWO_PI
-        return q, phi, pe, re
+        return q, phi, pe, re, frames
     first = attempt(phi)
     if first is not None and first[2] == 0.0:
         q = first[0]
@@ -352,14 +363,14 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
                 step *= 0.5
             if not moved or abs(step) < 1e-4:
                 break
-    pe, re = _pose_error_s(g, q, p, rt)
+    pe, re, frames = _pose_error_s(g, q, p, rt)
     if not (pe < tol_pos and re < tol_rot):
         return None
     if phi > _PI:
         phi -= _TWO_PI
     elif phi < -_PI:
         phi += _TWO_PI
-    return q, phi, pe, re
+    return q, phi, pe, re, frames
 
 
 _ACT_JOINTS = tuple(tuple(j for bit, j in zip((1, 2, 4, 8, 16, 32), (0, 1, 2, 4, 5, 6)) if mask & bit)

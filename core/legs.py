@@ -68,7 +68,8 @@ class LegSolver:
         ((3), (3)) and planted foot rotations ((9), (9)); floats for one frame, arrays for N.
 
         Returns the (lowered) pelvis position and, per leg, the hip, knee and ankle local
-        rotations (9-tuples)."""
+        rotations (9-tuples) and their world rotations and positions (the thigh's, shank's and
+        foot's frames; hip, knee, ankle)."""
         px, py, pz = pelvis_pos
         r2 = self.reach**2
         hips = []
@@ -83,8 +84,10 @@ class LegSolver:
         forward = (pelvis_rot[0], pelvis_rot[3], pelvis_rot[6])
         out = []
         for (hx, hy, hz), ank, foot in zip(hips, ankles, foot_rot):
-            _, r_thigh, r_shank = c_leg_frames(xp, (hx, hy, hz - drop), ank, self.thigh, self.shank, forward)
-            out.append((c_tmatmul(pelvis_rot, r_thigh), c_tmatmul(r_thigh, r_shank), c_tmatmul(r_shank, foot)))
+            hip = (hx, hy, hz - drop)
+            knee, r_thigh, r_shank = c_leg_frames(xp, hip, ank, self.thigh, self.shank, forward)
+            out.append(((c_tmatmul(pelvis_rot, r_thigh), c_tmatmul(r_thigh, r_shank), c_tmatmul(r_shank, foot)),
+                        (r_thigh, r_shank, foot), (hip, knee, ank)))
         return (px, py, pz - drop), out
 
     def plant(self, pelvis_pos: np.ndarray, local_rot: np.ndarray, ankles: np.ndarray,
@@ -100,7 +103,7 @@ class LegSolver:
         pelvis, legs = self.plant_components(
             ArrayOps, _unpack(np.broadcast_to(pelvis_pos, (n, 3))), _unpack(local_rot[:, 0].reshape(n, 9)),
             [_unpack(ankles[:, k]) for k in range(2)], [_unpack(foot_rot[:, k]) for k in range(2)])
-        for k, rots in enumerate(legs):
+        for k, (rots, _, _) in enumerate(legs):
             for idx, r in zip((self.hip[k], self.knee[k], self.ankle[k]), rots):
                 local_rot[:, idx] = np.stack(r, axis=-1).reshape(n, 3, 3)
         return np.stack(pelvis, axis=-1)

@@ -152,3 +152,35 @@ def test_batch_fk_on_components_equals_forward_kinematics():
         p_ref, r_ref = forward_kinematics(profile.skeleton, pose.positions[:, 0], pose.local_matrices)
         np.testing.assert_allclose(pose.positions, p_ref, atol=1e-12, rtol=0)
         np.testing.assert_allclose(pose.world_matrices, r_ref, atol=1e-12, rtol=0)
+
+
+def test_one_frame_path_equals_the_batch_path_and_fk():
+    """animate() of one frame (Python floats) gives what a batch gives for the same first (cold)
+    frame, with every field in the batch's shape and dtype; a warm frame's pose is the FK of its
+    own local rotations with the hands on target."""
+    from toolpuppet.core.skeleton import forward_kinematics
+    for tool in ("drill", "rag"):
+        profile = load_profile(tool)
+        t = np.arange(3) / FPS
+        pos, quat = motion(profile.motions[0])(t)
+        batch = Animator(profile).animate(pos, quat, t)
+        live = Animator(profile)
+        one = live.animate(pos[0], quat[0], t[0])
+        assert one.positions.shape == (1,) + batch.positions.shape[1:]
+        np.testing.assert_allclose(one.positions[0], batch.positions[0], atol=1e-12)
+        np.testing.assert_allclose(one.world_matrices[0], batch.world_matrices[0], atol=1e-12)
+        np.testing.assert_allclose(one.local_matrices[0], batch.local_matrices[0], atol=1e-12)
+        for name in ("blend", "posture", "arm_q", "hand_pos_err", "reachable", "ik_weight"):
+            a, b = getattr(one, name), getattr(batch, name)
+            assert a.keys() == b.keys()
+            for k in a:
+                assert a[k].shape == (1,) + b[k].shape[1:] and a[k].dtype == b[k].dtype
+                np.testing.assert_allclose(a[k], b[k][:1], atol=1e-9)
+        for s in profile.hands:
+            np.testing.assert_allclose(one.hand_targets[s][0], batch.hand_targets[s][0][:1], atol=1e-12)
+            np.testing.assert_allclose(one.hand_targets[s][1], batch.hand_targets[s][1][:1], atol=1e-12)
+        nxt = live.animate(pos[1:2], quat[1:2], t[1:2])
+        p_ref, r_ref = forward_kinematics(profile.skeleton, nxt.positions[:, 0], nxt.local_matrices)
+        np.testing.assert_allclose(nxt.positions, p_ref, atol=1e-12)
+        np.testing.assert_allclose(nxt.world_matrices, r_ref, atol=1e-12)
+        assert max(nxt.hand_pos_err[s][0] for s in profile.hands) < 1e-3

@@ -396,3 +396,29 @@ def test_near_90_deg_abduction_gap():
     fk = arm_fk(RIGHT, q[None])
     res = solve_arm_ik(RIGHT, fk.points[:, 3], fk.tip_rot)
     assert res.pos_err[0] < 1e-3 and res.rot_err[0] < np.radians(1.0)
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_solve_one_on_floats_matches_the_array_solver_and_fk(side):
+    """solve_arm_ik_one (the live loop's float call) gives solve_arm_ik's answer, and its segment
+    frames are core.arm's FK frames (F_3, F_4, F_7), cold and warm, in reach and beyond."""
+    from toolpuppet.core.arm_ik import arm_frames_one, solve_arm_ik_one
+    chain = RIGHT if side == "right" else LEFT
+    rng = np.random.default_rng(5)
+    q_true = chain.lower + rng.uniform(0.05, 0.95, (40, 7)) * (chain.upper - chain.lower)
+    fk = arm_fk(chain, q_true)
+    p, r = fk.points[:, 3].copy(), fk.tip_rot.copy()
+    p[::5] *= 3.0                                           # every fifth beyond reach
+    seeds = [None] * 20 + list(np.clip(q_true[20:] + 0.05, chain.lower, chain.upper))
+    for i in range(len(p)):
+        kw = {} if seeds[i] is None else {"q_seed": seeds[i][None]}
+        ref = solve_arm_ik(chain, p[i:i + 1], r[i:i + 1], **kw)
+        one = solve_arm_ik_one(chain, p[i].tolist(), r[i].reshape(-1).tolist(), seeds[i])
+        np.testing.assert_allclose(one.q, ref.q[0], atol=1e-12)
+        assert one.reachable == bool(ref.reachable[0])
+        assert abs(one.pos_err - ref.pos_err[0]) < 1e-12
+        frames = arm_fk(chain, np.array(one.q)).frames[0]
+        for got, k in zip(one.frames, (2, 3, 6)):
+            np.testing.assert_allclose(np.reshape(got, (3, 3)), frames[k], atol=1e-12)
+        for got, k in zip(arm_frames_one(chain, one.q), (2, 3, 6)):
+            np.testing.assert_allclose(np.reshape(got, (3, 3)), frames[k], atol=1e-12)
