@@ -330,32 +330,50 @@ class Animator:
         local = list(self._ident_flat)
         for j, m in loc.items():
             local[9 * j:9 * j + 9] = m
-        # the frame's scalars in one array, handed out as (1,)-views
-        nb, npost, nh = len(blend), len(names), len(sides)
-        vals = np.array([*blend.values(), *xs, *errs, *ws])
-        one = lambda i: vals[i:i + 1]  # noqa: E731
+        # the frame's small figures in one array, handed out as views: per hand (22) its target (12),
+        # arm angles (7), errors (2) and IK weight, then the tool pose and contact point (10), then
+        # the blend and posture parameters
+        vals = []
+        for (hp, hr, _), q, w, e in zip(hands_c, qs, ws, zip(errs[::2], errs[1::2])):
+            vals += hp
+            vals += hr
+            vals += q
+            vals += e
+            vals.append(w)
+        vals += p
+        vals += quat
+        vals += contact_c
+        vals += blend.values()
+        vals += xs
+        v = np.array(vals)
+        nh = len(sides)
+        k = 22 * nh
+        post = k + 10 + len(blend)
         pose = BodyPose(self.skel, np.array(pos).reshape(1, nj, 3), np.array(rot).reshape(1, nj, 3, 3),
-                        np.array(local).reshape(1, nj, 3, 3), np.array([p]), np.array([quat]), np.array([contact_c]),
-                        np.array([valid]), {k: one(i) for i, k in enumerate(blend)},
-                        {k: one(nb + i) for i, k in enumerate(names)})
-        targets = np.array([(*hp, *hr) for hp, hr, _ in hands_c])
-        arm = np.array(qs)
+                        np.array(local).reshape(1, nj, 3, 3), v[k:k + 3].reshape(1, 3), v[k + 3:k + 7].reshape(1, 4),
+                        v[k + 7:k + 10].reshape(1, 3), np.array([valid]),
+                        {n: v[k + 10 + i:k + 11 + i] for i, n in enumerate(blend)},
+                        {n: v[post + i:post + i + 1] for i, n in enumerate(names)})
         reach = np.array(oks)
-        e0 = nb + npost
         for h, side in enumerate(sides):
-            pose.hand_targets[side] = (targets[h:h + 1, :3], targets[h:h + 1, 3:].reshape(1, 3, 3))
-            pose.arm_q[side], pose.reachable[side] = arm[h:h + 1], reach[h:h + 1]
-            pose.hand_pos_err[side], pose.hand_rot_err[side] = one(e0 + 2 * h), one(e0 + 2 * h + 1)
-            pose.ik_weight[side] = one(e0 + 2 * nh + h)
+            o = 22 * h
+            pose.hand_targets[side] = (v[o:o + 3].reshape(1, 3), v[o + 3:o + 12].reshape(1, 3, 3))
+            pose.arm_q[side], pose.reachable[side] = v[o + 12:o + 19].reshape(1, 7), reach[h:h + 1]
+            pose.hand_pos_err[side], pose.hand_rot_err[side], pose.ik_weight[side] = \
+                v[o + 19:o + 20], v[o + 20:o + 21], v[o + 21:o + 22]
         return pose
 
     def _blend_parameters(self, xp, tool_pos, tool_rot):
         """S102–S104 on components: each hand's (position, rotation, wrist), the contact point and
         the blend parameters, for the tool at tool_pos (3) with rotation tool_rot (9)."""
         hands_c, contact_c = self.targets.components(tool_pos, tool_rot)
-        nh = len(hands_c)
-        mid = lambda k: tuple(sum(h[k][i] for h in hands_c) / nh for i in range(3))  # noqa: E731
-        points = {"wrist_mid": mid(2), "hand_mid": mid(0), "contact": contact_c, "tool": tool_pos}
+        if len(hands_c) == 1:
+            hand_mid, _, wrist_mid = hands_c[0]
+        else:
+            (a, _, u), (b, _, v) = hands_c
+            hand_mid = (0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1]), 0.5 * (a[2] + b[2]))
+            wrist_mid = (0.5 * (u[0] + v[0]), 0.5 * (u[1] + v[1]), 0.5 * (u[2] + v[2]))
+        points = {"wrist_mid": wrist_mid, "hand_mid": hand_mid, "contact": contact_c, "tool": tool_pos}
         blend = blend_parameter_components(xp, self.profile.blend, points, self._feet_mid_t, self._target_t)
         return hands_c, contact_c, blend
 

@@ -27,6 +27,10 @@ class BlendParam:
     axis: np.ndarray
     origin: np.ndarray
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_axis_origin", (tuple(np.asarray(self.axis, dtype=float).tolist()),
+                                                  tuple(np.asarray(self.origin, dtype=float).tolist())))
+
 
 def blend_parameter_components(xp, defs: tuple[BlendParam, ...], points: dict[str, tuple],
                                feet_mid: tuple, target: tuple) -> dict:
@@ -36,7 +40,7 @@ def blend_parameter_components(xp, defs: tuple[BlendParam, ...], points: dict[st
     for d in defs:
         px, py, pz = points[d.point]
         if d.measure == "axis":
-            (ox, oy, oz), (ax, ay, az) = d.origin.tolist(), d.axis.tolist()
+            (ax, ay, az), (ox, oy, oz) = d._axis_origin
             out[d.name] = (px - feet_mid[0] - ox) * ax + (py - feet_mid[1] - oy) * ay + (pz - feet_mid[2] - oz) * az
         else:
             dx, dy = px - target[0], py - target[1]
