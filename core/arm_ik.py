@@ -459,7 +459,7 @@ def _scalar_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach)
         p[1] = -p[1]
         rt[1], rt[3], rt[5], rt[7] = -rt[1], -rt[3], -rt[5], -rt[7]
     pref_branch = 1
-    phi = None
+    phi = swivel_seed
     if q_seed is not None:
         if type(q_seed) is np.ndarray:
             q1s, q2s = float(q_seed.item(0)), float(q_seed.item(1))
@@ -467,9 +467,8 @@ def _scalar_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach)
             q1s, q2s = float(q_seed[0]), float(q_seed[1])
         c2 = math.cos(q2s)
         pref_branch = 1 if c2 >= 0.0 else 2
-        phi = (math.sin(q1s) * c2, -math.sin(q2s), -math.cos(q1s) * c2)
-    if swivel_seed is not None:
-        phi = swivel_seed
+        if phi is None:  # the seed's elbow direction
+            phi = (math.sin(q1s) * c2, -math.sin(q2s), -math.cos(q1s) * c2)
     return _scalar_try(g, p, rt, phi, pref_branch, tol_pos, tol_rot, q_seed is not None or swivel_seed is not None)
 
 
@@ -488,7 +487,10 @@ class ArmSolution(NamedTuple):
 
 def _unmirror(frames: tuple) -> tuple:
     """Right-arm frames of a mirrored (left) solve back in the left arm's frame: M R M, M = diag(1, -1, 1)."""
-    return tuple((r[0], -r[1], r[2], -r[3], r[4], -r[5], r[6], -r[7], r[8]) for r in frames)
+    a, b, c = frames
+    return ((a[0], -a[1], a[2], -a[3], a[4], -a[5], a[6], -a[7], a[8]),
+            (b[0], -b[1], b[2], -b[3], b[4], -b[5], b[6], -b[7], b[8]),
+            (c[0], -c[1], c[2], -c[3], c[4], -c[5], c[6], -c[7], c[8]))
 
 
 def arm_frames_one(chain: ArmChain, q, soft_reach: float = 0.01) -> tuple:
