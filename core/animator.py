@@ -13,6 +13,7 @@ of the result are computed only when read.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Mapping
@@ -173,6 +174,7 @@ class Animator:
         # the shoulders' ancestors, parents first (the pelvis's pose is set apart)
         self._pre_chain = sorted({j for s in SIDE_PREFIX for j in self._ancestors(self._clav_idx[s])} - {0})
         self._ident_flat = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0] * len(self._parents)
+        self._pack: dict[int, struct.Struct] = {}
         self._arm_axes = {s: [(int(np.flatnonzero(a)[0]), float(a[np.flatnonzero(a)[0]])) for a in c.axes]
                           for s, c in self.chains.items()}
         self._sides = tuple(profile.hands)
@@ -327,13 +329,15 @@ class Animator:
             errs.append(math.sqrt((a[0] - hp[0]) ** 2 + (a[1] - hp[1]) ** 2 + (a[2] - hp[2]) ** 2))
             ce = 0.5 * (sum(x * y for x, y in zip(r, hr)) - 1.0)          # cos of the angle of Rᵀ R_target
             errs.append(math.acos(1.0 if ce > 1.0 else (-1.0 if ce < -1.0 else ce)))
-        local = list(self._ident_flat)
+        # Every figure of the frame in one float64 buffer, handed out as views: world rotations
+        # (9 J), positions (3 J), local rotations (9 J), then per hand (22) its target (12), arm
+        # angles (7), errors (2) and IK weight, the tool pose and contact point (10), the blend and
+        # posture parameters. struct packs Python floats ~4x faster than np.array converts them.
+        vals = rot + pos
+        vals += self._ident_flat
+        base = 12 * nj
         for j, m in loc.items():
-            local[9 * j:9 * j + 9] = m
-        # the frame's small figures in one array, handed out as views: per hand (22) its target (12),
-        # arm angles (7), errors (2) and IK weight, then the tool pose and contact point (10), then
-        # the blend and posture parameters
-        vals = []
+            vals[base + 9 * j:base + 9 * j + 9] = m
         for (hp, hr, _), q, w, e in zip(hands_c, qs, ws, zip(errs[::2], errs[1::2])):
             vals += hp
             vals += hr
@@ -345,18 +349,20 @@ class Animator:
         vals += contact_c
         vals += blend.values()
         vals += xs
-        v = np.array(vals)
-        nh = len(sides)
-        k = 22 * nh
+        fmt = self._pack.get(len(vals))
+        if fmt is None:
+            fmt = self._pack[len(vals)] = struct.Struct(f"{len(vals)}d")
+        v = np.frombuffer(bytearray(fmt.pack(*vals)))
+        k = 21 * nj + 22 * len(sides)
         post = k + 10 + len(blend)
-        pose = BodyPose(self.skel, np.array(pos).reshape(1, nj, 3), np.array(rot).reshape(1, nj, 3, 3),
-                        np.array(local).reshape(1, nj, 3, 3), v[k:k + 3].reshape(1, 3), v[k + 3:k + 7].reshape(1, 4),
+        pose = BodyPose(self.skel, v[9 * nj:base].reshape(1, nj, 3), v[:9 * nj].reshape(1, nj, 3, 3),
+                        v[base:21 * nj].reshape(1, nj, 3, 3), v[k:k + 3].reshape(1, 3), v[k + 3:k + 7].reshape(1, 4),
                         v[k + 7:k + 10].reshape(1, 3), np.array([valid]),
                         {n: v[k + 10 + i:k + 11 + i] for i, n in enumerate(blend)},
                         {n: v[post + i:post + i + 1] for i, n in enumerate(names)})
         reach = np.array(oks)
         for h, side in enumerate(sides):
-            o = 22 * h
+            o = 21 * nj + 22 * h
             pose.hand_targets[side] = (v[o:o + 3].reshape(1, 3), v[o + 3:o + 12].reshape(1, 3, 3))
             pose.arm_q[side], pose.reachable[side] = v[o + 12:o + 19].reshape(1, 7), reach[h:h + 1]
             pose.hand_pos_err[side], pose.hand_rot_err[side], pose.ik_weight[side] = \

@@ -25,6 +25,7 @@ read and write one ``.npz`` file; everything else here is pure. The pure halves 
 from __future__ import annotations
 
 import abc
+import math
 import os
 import zipfile
 from bisect import bisect_right
@@ -324,6 +325,7 @@ class LearnedMap(PostureMap):
             raise ValueError("epsilon: must be a positive number")
         span = self.hi - self.lo
         self._scale = np.where(span > 0.0, span, 1.0)
+        self._floats: tuple | None = None
 
     # -- fitting -------------------------------------------------------------------------------
     @classmethod
@@ -384,6 +386,36 @@ class LearnedMap(PostureMap):
         X = np.stack([a.reshape(-1) for a in x], axis=-1)
         Y = self.predict(X)
         return {name: Y[:, j].reshape(shape) for j, name in enumerate(self.outputs)}
+
+    def _evaluate_floats(self, x: list[float]) -> dict[str, float]:
+        """`predict` of one frame on Python floats (the same sums, to rounding)."""
+        fl = self._floats
+        if fl is None:
+            fl = self._floats = (self.lo.tolist(), self._scale.tolist(), self.centres.tolist(),
+                                 self.weights.tolist(), self.poly.tolist())
+        lo, scale, centres, weights, poly = fl
+        u = []
+        for v, a, s in zip(x, lo, scale):
+            w = (v - a) / s
+            u.append(w if w != w else (0.0 if w < 0.0 else (1.0 if w > 1.0 else w)))  # NaN stays NaN
+        y = list(poly[0])
+        kernel, eps = self.kernel, self.epsilon
+        for c, wrow in zip(centres, weights):
+            r = math.sqrt(sum((a - b) ** 2 for a, b in zip(u, c)))
+            if kernel == "thin_plate":
+                phi = r * r * math.log(r) if r > 0.0 else 0.0
+            elif kernel == "cubic":
+                phi = r * r * r
+            elif kernel == "linear":
+                phi = r
+            else:
+                phi = math.exp(-((eps * r) ** 2))
+            for k, wk in enumerate(wrow):
+                y[k] += phi * wk
+        for uj, prow in zip(u, poly[1:]):
+            for k, pk in enumerate(prow):
+                y[k] += uj * pk
+        return dict(zip(self.outputs, y))
 
     # -- persistence ---------------------------------------------------------------------------
     _KEYS = ("format_version", "kind", "kernel", "inputs", "outputs", "centres", "weights",

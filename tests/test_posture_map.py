@@ -478,3 +478,27 @@ def test_table_exact_at_nodes_hypothesis(nodes, data):
     vals = data.draw(arrays(np.float64, len(nodes), elements=st.floats(-10, 10)))
     t = TableMap(["Z"], nodes, {"v": vals})
     np.testing.assert_array_equal(t({"Z": np.array(nodes)})["v"], vals)
+
+
+@pytest.mark.parametrize("kernel", LearnedMap.KERNELS)
+def test_one_frame_float_path_matches_the_array_path(kernel):
+    """call_floats (the live loop's one frame) gives the array call's figures for every kind of
+    map, inside the range, outside it (clamped) and on the training samples."""
+    rng = np.random.default_rng(3)
+    X = rng.uniform(-1.0, 1.0, (12, 2))
+    Y = np.stack([np.sin(2 * X[:, 0]) + X[:, 1], X[:, 0] * X[:, 1]], axis=1)
+    maps = [
+        drill_table(), grid_table(),
+        FunctionMap(["X", "Z"], {"side_bend": "k*X", "squat": "m*Z - n*X"}, {"k": 0.5, "m": 1.2, "n": 0.3}),
+        LearnedMap.fit(["X", "Z"], ["a", "b"], X, Y, kernel=kernel, epsilon=1.5),
+    ]
+    points = np.concatenate([rng.uniform(-2.0, 2.0, (30, 2)), X])
+    for m in maps:
+        for x, z in points:
+            params = {"X": float(x), "Z": float(z)}
+            ref = m({k: np.array([v]) for k, v in params.items()})
+            got = m.call_floats(params)
+            assert got.keys() == ref.keys()
+            for k in ref:
+                assert type(got[k]) is float
+                assert got[k] == pytest.approx(float(np.ravel(ref[k])[0]), abs=1e-12)
