@@ -390,8 +390,7 @@ class Animator:
         world rotations {joint: (9)} and positions {joint: (3)} of every ancestor of a shoulder."""
         u, lo = self.profile.upper, self.profile.lower
         ru, rl = blend_ratio(posture[u.param], u.p_min, u.p_max), blend_ratio(posture[lo.param], lo.p_min, lo.p_max)
-        root_off, quats = self.trunk.components(xp, ru, rl, t)
-        loc = {k: c_quat_to_matrix(*q) for k, q in quats.items()}
+        root_off, loc = self.trunk.local_matrices(xp, ru, rl, t)
         pelvis_r = loc.get(0, _IDENT)
         rp = self._rest_pelvis_t
         root, legs = self.legs.plant_components(xp, (rp[0] + root_off[0], rp[1] + root_off[1], rp[2] + root_off[2]),

@@ -17,8 +17,8 @@ from typing import Mapping
 import numpy as np
 
 from .errors import ConfigError
-from .rotations import (ArrayOps, FloatOps, c_quat_mul, c_quat_slerp, quat_conj, quat_from_rotvec, quat_mul, quat_slerp,
-                        quat_to_rotvec)
+from .rotations import (ArrayOps, FloatOps, c_quat_mul, c_quat_slerp, c_quat_to_matrix, quat_conj, quat_from_rotvec,
+                        quat_mul, quat_slerp, quat_to_matrix, quat_to_rotvec)
 from .skeleton import LOWER_BODY, UPPER_BODY, Skeleton
 
 
@@ -210,6 +210,16 @@ class TrunkBlend:
                 (k, bool(self.from_upper[k]), term(k), term(shared[k]) if k in shared else None, float(self.weight[k]))
                 for k in self.active)
         self._root = (tuple(lower.root_a.tolist()), tuple(lower.root_ab.tolist())) if lower.static else None
+        if self.static:
+            # `local_matrices` of a joint from one half only: (k, from upper, θ, R_a, R_a [n̂]×,
+            # R_a [n̂]×²) with R_a, the products as row-major 9-tuples, flattened
+            self._rodrigues = []
+            for k, up, (qa, n, angle), other, _ in self._terms:
+                if other is None:
+                    ra = quat_to_matrix(np.array(qa))
+                    nx = np.array([[0.0, -n[2], n[1]], [n[2], 0.0, -n[0]], [-n[1], n[0], 0.0]])
+                    self._rodrigues.append((k, up, angle, tuple(np.concatenate(
+                        [ra.ravel(), (ra @ nx).ravel(), (ra @ nx @ nx).ravel()]).tolist())))
         if not self.static:
             lo = {k for k in self.active if self.weight[k] < 1.0}
             up = {k for k in self.active if self.weight[k] > 0.0}
@@ -230,17 +240,50 @@ class TrunkBlend:
         quats = {}
         sin, cos = xp.sin, xp.cos
         for k, up, (qa, (nx, ny, nz), angle), other, w in self._terms:
+            if other is not None:
+                quats[k] = self._shared(xp, up, qa, (nx, ny, nz), angle, other, w, r_upper, r_lower)
+                continue
             half = 0.5 * (r_upper if up else r_lower) * angle
             sh = sin(half)
-            q = c_quat_mul(qa, (nx * sh, ny * sh, nz * sh, cos(half)))
-            if other is not None:
-                qb, (mx, my, mz), angle = other
-                half = 0.5 * r_upper * angle
-                sh = sin(half)
-                q = c_quat_slerp(xp, q, c_quat_mul(qb, (mx * sh, my * sh, mz * sh, cos(half))), w)
-            quats[k] = q
+            quats[k] = c_quat_mul(qa, (nx * sh, ny * sh, nz * sh, cos(half)))
         (ax, ay, az), (bx, by, bz) = self._root
         return (ax + r_lower * bx, ay + r_lower * by, az + r_lower * bz), quats
+
+    def local_matrices(self, xp, r_upper, r_lower, t=None):
+        """`components` with the rotations as matrices (row-major 9-tuples). A static joint of one
+        half is R_a exp(α [n̂]×) = R_a + sin α (R_a [n̂]×) + (1 − cos α)(R_a [n̂]×²), α = r θ
+        (Rodrigues; the products precomputed), the same rotation as its quaternion qa ⊗ exp(α/2 n̂);
+        a joint shared by both halves, and looping clips, go through their quaternions."""
+        if not self.static:
+            root, quats = self._clip_components(xp, r_upper, r_lower, t)
+            return root, {k: c_quat_to_matrix(*q) for k, q in quats.items()}
+        mats = {}
+        sin, cos = xp.sin, xp.cos
+        for k, up, angle, (a0, a1, a2, a3, a4, a5, a6, a7, a8, p0, p1, p2, p3, p4, p5, p6, p7, p8,
+                           q0, q1, q2, q3, q4, q5, q6, q7, q8) in self._rodrigues:
+            a = (r_upper if up else r_lower) * angle
+            s, v = sin(a), 1.0 - cos(a)
+            mats[k] = (a0 + s * p0 + v * q0, a1 + s * p1 + v * q1, a2 + s * p2 + v * q2,
+                       a3 + s * p3 + v * q3, a4 + s * p4 + v * q4, a5 + s * p5 + v * q5,
+                       a6 + s * p6 + v * q6, a7 + s * p7 + v * q7, a8 + s * p8 + v * q8)
+        for k, up, (qa, (nx, ny, nz), angle), other, w in self._terms:
+            if other is not None:
+                mats[k] = c_quat_to_matrix(*self._shared(xp, up, qa, (nx, ny, nz), angle, other, w, r_upper, r_lower))
+        (ax, ay, az), (bx, by, bz) = self._root
+        return (ax + r_lower * bx, ay + r_lower * by, az + r_lower * bz), mats
+
+    @staticmethod
+    def _shared(xp, up, qa, n, angle, other, w, r_upper, r_lower):
+        """A static joint of both halves: its own half's qa ⊗ exp(r θ/2 n̂), the other half's
+        likewise, slerped by the joint's upper-body weight w."""
+        sin, cos = xp.sin, xp.cos
+        half = 0.5 * (r_upper if up else r_lower) * angle
+        sh = sin(half)
+        q = c_quat_mul(qa, (n[0] * sh, n[1] * sh, n[2] * sh, cos(half)))
+        qb, (mx, my, mz), angle = other
+        half = 0.5 * r_upper * angle
+        sh = sin(half)
+        return c_quat_slerp(xp, q, c_quat_mul(qb, (mx * sh, my * sh, mz * sh, cos(half))), w)
 
     def _clip_components(self, xp, r_upper, r_lower, t):
         """`components` with a looping clip in either half."""

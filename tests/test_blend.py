@@ -147,3 +147,34 @@ def test_posture_smoothing_long_batch_scan_equals_the_step_loop():
     np.testing.assert_allclose(out, ref, atol=1e-12, rtol=0)
     np.testing.assert_allclose(x, xs, atol=1e-12, rtol=0)
     np.testing.assert_allclose(v, vs, atol=1e-11, rtol=0)
+
+
+@pytest.mark.parametrize("upper_loops", [False, True])
+def test_trunk_local_matrices_are_the_quaternions_as_matrices(upper_loops):
+    """local_matrices (Rodrigues form for one-half static joints, quaternions for the shared
+    lumbar joint and for clips) = the quaternions of `components` as matrices, on floats and arrays."""
+    from toolpuppet.core.rotations import ArrayOps, quat_to_matrix
+    rng = np.random.default_rng(11)
+    rv = lambda names: {n: rng.uniform(-60, 60, 3).tolist() for n in names}  # noqa: E731
+    static = lambda names: clip_from_config(SKEL, "p", {"rotvec_deg": rv(names),  # noqa: E731
+                                                        "root_offset": rng.uniform(-0.2, 0.2, 3).tolist()})
+    loop = clip_from_config(SKEL, "loop", {"fps": 2.0, "frames": [
+        {"rotvec_deg": rv(["spine1", "neck"]), "root_offset": [0.0, 0.0, 0.0]} for _ in range(4)]})
+    lower = ClipBlend(static(["pelvis", "spine1", "l_hip"]), static(["pelvis", "spine1", "r_knee"]))
+    up = ["spine1", "spine2", "spine3", "neck", "head"]
+    upper = ClipBlend(static(up), loop if upper_loops else static(up))
+    trunk = TrunkBlend(upper, lower, upper_body_weights(SKEL, {"spine1": 0.4}))
+    assert trunk.static is not upper_loops and trunk.shared.size == 1
+    n = 50
+    ru, rl, t = rng.uniform(-0.2, 1.2, n), rng.uniform(0, 1, n), rng.uniform(0.0, 5.0, n)
+    root_q, quats = trunk.components(ArrayOps, ru, rl, t)
+    root_m, mats = trunk.local_matrices(ArrayOps, ru, rl, t)
+    assert sorted(mats) == sorted(quats)
+    np.testing.assert_allclose(np.stack(root_m, -1), np.stack(root_q, -1), atol=1e-12)
+    for k, q in quats.items():
+        ref = quat_to_matrix(np.stack(q, -1)).reshape(n, 9)
+        np.testing.assert_allclose(np.stack(np.broadcast_arrays(*mats[k]), -1), ref, atol=1e-12)
+    for i in range(5):
+        _, m1 = trunk.local_matrices(FloatOps, float(ru[i]), float(rl[i]), float(t[i]))
+        for k in quats:
+            np.testing.assert_allclose(m1[k], np.stack(np.broadcast_arrays(*mats[k]), -1)[i], atol=1e-12)
