@@ -276,6 +276,7 @@ class LiveLoop:
         when `ghost_enabled`.
         """
         c0 = time.perf_counter()
+        with_ghost = self.ghost_enabled if ghost is None else ghost
         now_ns = self.clock() if now_ns is None else now_ns
         if self._t0_ns is None:
             self._t0_ns = now_ns
@@ -296,11 +297,7 @@ class LiveLoop:
             t_eff = newest if newest is not None else now_ns
         pos, quat = out
         pose = self.animator.animate(pos[None], quat[None], np.array([t]))
-        ghost = None
-        if self.ghost_enabled if ghost is None else ghost:
-            ghost = self.ghost_animator.animate(pos[None], quat[None], np.array([t]))
-        else:
-            ghost = None
+        ghost = self.ghost_animator.animate(pos[None], quat[None], np.array([t])) if with_ghost else None
         self.trail.append(pose.contact[0].copy())
         for name, v in list(pose.blend.items()) + [(f"posture {k}", v) for k, v in pose.posture.items()]:
             self.params.setdefault(name, deque(maxlen=self.history)).append(float(np.ravel(v)[-1]))

@@ -92,3 +92,16 @@ def test_interpolation_between_filtered_samples_is_smooth():
             time.sleep(1 / 60)
     d = np.linalg.norm(np.diff(np.array(pts), axis=0), axis=-1)
     assert d.max() < 0.06 and d.mean() > 1e-4        # moving, no jumps
+
+
+def test_step_leaves_the_ghost_out_when_asked():
+    """step(ghost=False) does not solve the IK-only ghost (the viewer solves it after the frame is
+    drawn, off the sample → frame path); solve_ghost adds it; the default follows ghost_enabled."""
+    loop = LiveLoop(BurstSource(2.0), "hammer", ghost=True)
+    with loop:
+        assert loop.wait_first_sample(2.0)
+        time.sleep(0.05)
+        f = loop.step(ghost=False)
+        assert f.ghost is None
+        assert loop.solve_ghost(f) is f.ghost and f.ghost is not None
+        assert loop.step().ghost is not None
