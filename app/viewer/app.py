@@ -20,6 +20,7 @@ from ..live_loop import LiveLoop
 from .camera import project
 from .renderer import SceneFrame, SceneRenderer, ghost_offset_for, save_png
 
+HUD_REFRESH_HZ = 15.0          # the HUD's panels (text, rolling plots) are redrawn this often
 KEYS_HELP = "drag orbit | right-drag pan | wheel zoom | Space pause | . step | R view | K skeleton | G ghost | B ghost beside/over | H HUD | N next tool | Esc quit"
 
 
@@ -48,10 +49,12 @@ class Viewer:
             samples = 0 if _software_renderer(ctx) else 4
         self.renderer = SceneRenderer(ctx, size, samples=samples)
         self.options = options or ViewOptions()
-        self.hud = None
+        self.hud = self.labels = None
         if hud:
-            from .hud import ImGuiRenderer
-            self.hud = ImGuiRenderer(ctx)
+            from .hud import CachedHud, ImGuiRenderer
+            self.hud = CachedHud(ctx, ImGuiRenderer(ctx))
+            self.labels = ImGuiRenderer(ctx)
+        self._hud_t = -np.inf
         self.playlist = list(playlist)
         self.cycle_s = cycle_s
         self.loop_kwargs = loop_kwargs or {}
@@ -95,16 +98,17 @@ class Viewer:
             self.loop = None
         if self.hud is not None:
             self.hud.release()
-            self.hud = None
+            self.labels.release()
+            self.hud = self.labels = None
 
     # --- one frame --------------------------------------------------------------------------------
     def frame(self, target=None, dt: float = 1 / 60, fb_size=None, advance: bool = True, finish: bool = True):
         """Advance (unless paused) and draw one frame into `target` (None: the offscreen fbo).
 
-        Sample → core → draw with nothing in between: the IK-only ghost is solved after the frame
-        is drawn, for the next one (it shows the tool pose one frame old). `finish=True` waits for
-        the GPU (glFinish) so the frame counts as drawn; the window passes False and calls
-        `drawn()` after its buffer swap instead.
+        Sample → core → draw with nothing in between: the IK-only ghost is solved and the HUD's
+        panels are refreshed after the frame is drawn, for the next one (the ghost shows the tool
+        pose one frame old). `finish=True` waits for the GPU (glFinish) so the frame counts as
+        drawn; the window passes False and calls `drawn()` after its buffer swap instead.
         """
         if self.cycle_s and len(self.playlist) > 1 and time.monotonic() - self._since > self.cycle_s:
             self.next_tool()
@@ -126,9 +130,13 @@ class Viewer:
                            show_ghost=o.ghost and f.ghost is not None,
                            ghost_offset=ghost_offset_for(loop.profile.tool.kind) if o.ghost_beside else None)
         t0 = time.perf_counter()
-        hud = self._hud_callback(f, dt) if (self.hud is not None and o.hud) else None
+        hud = None
+        if self.hud is not None and o.hud:
+            if not self.hud.refreshed:
+                self._refresh_hud(f, dt)
+            hud = self._hud_overlay(f, dt)
         self.renderer.render(scene, target, hud=hud)
-        self._pending = (f, t0)
+        self._pending = (f, t0, dt)
         if finish:
             self.ctx.finish()
             self.drawn()
@@ -136,49 +144,61 @@ class Viewer:
 
     def drawn(self) -> None:
         """The frame submitted last is on screen (after glFinish, or the window's swap): record its
-        latency and draw time, then solve the ghost for the next frame."""
+        latency and draw time, then refresh the HUD's panels (at most HUD_REFRESH_HZ) and solve
+        the ghost for the next frame."""
         if self._pending is None:
             return
-        f, t0 = self._pending
+        f, t0, dt = self._pending
         self._pending = None
         self._last_draw_s = time.perf_counter() - t0
         if not f.drawn_ns:           # a paused or re-rendered frame is not a new sample → frame latency
             self.loop.frame_drawn(f, draw_s=self._last_draw_s)
         self.frames += 1
+        if self.hud is not None and self.options.hud and time.monotonic() - self._hud_t >= 1.0 / HUD_REFRESH_HZ:
+            self._refresh_hud(f, dt)
         if not self.options.ghost:
             self._ghost = self._ghost_for = None
         elif self._ghost_for is not f:           # (a paused frame redrawn keeps its ghost)
             self._ghost = self.loop.solve_ghost(f)
             self._ghost_for = f
 
-    def _hud_callback(self, f, dt):
+    def _refresh_hud(self, f, dt) -> None:
+        """The HUD's panels (frame rate, source, latency, parameters) into its texture."""
+        from .hud import draw_hud
         loop = self.loop
         st = loop.stats
-        w, h = self.renderer.size
-        dw, dh = self.display_size
-        vp = self.renderer.view_projection()
-        pts = [f.pose.contact[0]]
-        names = [("contact", (1.0, 0.85, 0.2, 1.0))]
-        if loop.profile.work_target is not None:
-            pts.append(np.asarray(loop.profile.work_target, float))
-            names.append(("T", (1.0, 0.35, 0.3, 1.0)))
-        px, front = project(vp, np.array(pts), dw, dh)
-        labels = [(float(x), float(y), n, c) for (x, y), ok, (n, c) in zip(px, front, names) if ok]
-        params = {k: list(v) for k, v in loop.params.items()}
         state = {
             "tool": loop.tool, "profile_desc": getattr(loop.profile, "description", ""),
             "fps": st.fps, "core": float(np.mean(st.core_s)) if st.core_s else np.nan,
             "draw": float(np.mean(st.draw_s)) if st.draw_s else np.nan,
             "latency_p50": st.pct(st.latency_s, 50), "latency_p99": st.pct(st.latency_s, 99),
-            "tracking": f.tracking, "status": f.status_line, "params": params, "keys": KEYS_HELP,
+            "tracking": f.tracking, "status": f.status_line, "params": loop.params, "keys": KEYS_HELP,
             "paused": self.options.paused,
         }
+        now = time.monotonic()
+        since = now - self._hud_t if np.isfinite(self._hud_t) else dt
+        self._hud_t = now
+        self.hud.refresh(self.display_size, self.renderer.size, since, lambda: draw_hud(state))
+
+    def _hud_overlay(self, f, dt):
+        """The per-frame HUD: the cached panels, and the labels of the contact point and T at
+        this frame's projection."""
+        loop = self.loop
+        dw, dh = self.display_size
+        pts = [f.pose.contact[0]]
+        names = [("contact", (1.0, 0.85, 0.2, 1.0))]
+        if loop.profile.work_target is not None:
+            pts.append(np.asarray(loop.profile.work_target, float))
+            names.append(("T", (1.0, 0.35, 0.3, 1.0)))
+        px, front = project(self.renderer.view_projection(), np.array(pts), dw, dh)
+        labels = [(float(x), float(y), n, c) for (x, y), ok, (n, c) in zip(px, front, names) if ok]
 
         def draw():
-            from .hud import draw_hud
-            self.hud.new_frame(self.display_size, (w, h), dt)
-            draw_hud(state, labels)
-            self.hud.render()
+            from .hud import draw_labels
+            self.hud.composite(self.renderer.size)
+            self.labels.new_frame(self.display_size, self.renderer.size, dt)
+            draw_labels(labels)
+            self.labels.render()
         return draw
 
 

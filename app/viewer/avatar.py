@@ -38,8 +38,10 @@ class Primitives:
     ellipsoid_kind: np.ndarray  # (E,)
 
     def shadow_capsules(self) -> np.ndarray:
-        """Every primitive as a capsule (a, r, b, r) for the floor's shadow: (K + E, 8)."""
-        caps = self.capsules[:, :8]
+        """The floor's shadow casters as capsules (a, r_a, b, r_b): the limbs, and every ellipsoid
+        as a capsule along its major axis (the palms stand for the hands: a finger's shade at hand
+        height is under 2 %)."""
+        caps = self.capsules[self.capsule_kind == 0, :8]
         e = self.ellipsoids
         ax = e[:, 3:12].reshape(-1, 3, 3)
         ln = np.linalg.norm(ax, axis=-1)

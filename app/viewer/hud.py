@@ -3,6 +3,11 @@
 imgui-bundle is pinned below 1.92 (pyproject.toml): 1.92 replaced the static font atlas
 (`get_tex_data_as_rgba32`) with dynamic textures. We draw ImGui's draw lists ourselves, so no
 moderngl-window integration is involved (its 3.1.1 imgui integration breaks with imgui-bundle ≥ 1.92).
+
+On a software renderer the panels' ~2,000 small triangles (text, rolling plots) cost ~3 ms a
+frame, so `CachedHud` draws them into a texture only when refreshed (the viewer: ~15 times a
+second, after a frame is shown) and each frame composites that texture over the panels' bounds
+in one draw; the labels that follow 3D points are drawn every frame.
 """
 
 from __future__ import annotations
@@ -26,6 +31,18 @@ uniform sampler2D u_tex;
 in vec2 v_uv; in vec4 v_col;
 out vec4 f_color;
 void main() { f_color = v_col * texture(u_tex, v_uv); }
+"""
+COMPOSITE_VS = """
+#version 330
+uniform vec2 u_size;
+in vec2 in_px;
+void main() { gl_Position = vec4(in_px / u_size * 2.0 - 1.0, 0.0, 1.0); }
+"""
+COMPOSITE_FS = """
+#version 330
+uniform sampler2D u_tex;
+out vec4 f_color;
+void main() { f_color = texelFetch(u_tex, ivec2(gl_FragCoord.xy), 0); }     // premultiplied alpha
 """
 
 
@@ -77,14 +94,18 @@ class ImGuiRenderer:
         io.delta_time = max(float(dt), 1e-4)
         imgui.new_frame()
 
-    def render(self) -> None:
+    def render(self, premultiplied: bool = False) -> list[tuple[float, float, float, float]]:
+        """Draw this frame's ImGui draw data into the bound framebuffer; returns each draw list's
+        bounds in framebuffer pixels (x0, y0, x1, y1), y up. `premultiplied`: blend so that the
+        target (cleared to transparent) ends up holding premultiplied colour (for `CachedHud`)."""
         imgui.render()
         dd = imgui.get_draw_data()
         io = imgui.get_io()
         sx, sy = io.display_framebuffer_scale.x, io.display_framebuffer_scale.y
         fw, fh = int(dd.display_size.x * sx), int(dd.display_size.y * sy)
+        bounds = []
         if fw <= 0 or fh <= 0:
-            return
+            return bounds
         c = self.ctx
         x0, y0 = dd.display_pos.x, dd.display_pos.y
         L, R, T, B = x0, x0 + dd.display_size.x, y0, y0 + dd.display_size.y
@@ -93,12 +114,17 @@ class ImGuiRenderer:
         self.prog["u_proj"].write(np.ascontiguousarray(proj.T).tobytes())
         self.prog["u_tex"].value = 0
         c.enable_only(moderngl.BLEND)
-        c.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
-        c.enable(moderngl.BLEND)
+        c.blend_func = ((moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA, moderngl.ONE, moderngl.ONE_MINUS_SRC_ALPHA)
+                        if premultiplied else (moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA))
         c.scissor = None
         for cl in dd.cmd_lists:
             vb = ctypes.string_at(cl.vtx_buffer.data_address(), cl.vtx_buffer.size() * imgui.VERTEX_SIZE)
             ib = ctypes.string_at(cl.idx_buffer.data_address(), cl.idx_buffer.size() * imgui.INDEX_SIZE)
+            if not vb:
+                continue
+            xy = np.frombuffer(vb, np.float32).reshape(-1, imgui.VERTEX_SIZE // 4)[:, :2]
+            (bx0, by0), (bx1, by1) = (xy.min(axis=0) - (x0, y0)), (xy.max(axis=0) - (x0, y0))
+            bounds.append((bx0 * sx, fh - by1 * sy, bx1 * sx, fh - by0 * sy))
             if len(vb) > self.vbo.size:
                 self.vbo.orphan(len(vb) * 2)
             if len(ib) > self.ibo.size:
@@ -116,10 +142,66 @@ class ImGuiRenderer:
                 self.vao.render(moderngl.TRIANGLES, vertices=cmd.elem_count, first=cmd.idx_offset)
         c.scissor = None
         c.disable(moderngl.BLEND)
+        return bounds
 
     def release(self) -> None:
         self.activate()
         imgui.destroy_context(self.imgui_ctx)
+
+
+class CachedHud:
+    """ImGui panels drawn into a texture by `refresh` and composited over a frame by `composite`
+    (one draw over the panels' bounds, the same pixels as drawing them directly)."""
+
+    def __init__(self, ctx: moderngl.Context, gui: ImGuiRenderer) -> None:
+        self.ctx, self.gui = ctx, gui
+        self.prog = ctx.program(vertex_shader=COMPOSITE_VS, fragment_shader=COMPOSITE_FS)
+        self.vbo = ctx.buffer(reserve=64 * 6 * 8, dynamic=True)
+        self.vao = ctx.vertex_array(self.prog, [(self.vbo, "2f", "in_px")])
+        self.tex = self.fbo = None
+        self._vertices = 0
+        self.refreshed = False
+
+    def refresh(self, display_size, fb_size, dt: float, build) -> None:
+        """Run `build()` (ImGui calls) in a new ImGui frame and draw it into the texture."""
+        fb_size = (max(1, int(fb_size[0])), max(1, int(fb_size[1])))
+        if self.tex is None or self.tex.size != fb_size:
+            if self.fbo is not None:
+                self.fbo.release()
+                self.tex.release()
+            self.tex = self.ctx.texture(fb_size, 4)
+            self.fbo = self.ctx.framebuffer([self.tex])
+        self.gui.new_frame(display_size, fb_size, dt)
+        build()
+        self.fbo.use()
+        self.ctx.viewport = (0, 0, *fb_size)
+        self.fbo.clear(0.0, 0.0, 0.0, 0.0)
+        w, h = fb_size
+        rects = [(max(0.0, a), max(0.0, b), min(w, c), min(h, d)) for a, b, c, d in self.gui.render(premultiplied=True)]
+        rects = [(int(a), int(b), int(np.ceil(c)), int(np.ceil(d))) for a, b, c, d in rects if c > a and d > b][:64]
+        tri = np.array([[(a, b), (c, b), (a, d), (c, b), (c, d), (a, d)] for a, b, c, d in rects], dtype="f4")
+        self.vbo.write(tri.tobytes())
+        self._vertices = 6 * len(rects)
+        self.prog["u_size"].value = (float(w), float(h))
+        self.refreshed = True
+
+    def composite(self, fb_size) -> None:
+        """The last refresh over the bound framebuffer (skipped until one at this size)."""
+        if not self._vertices or self.tex.size != tuple(fb_size):
+            return
+        c = self.ctx
+        self.tex.use(0)
+        self.prog["u_tex"].value = 0
+        c.enable_only(moderngl.BLEND)
+        c.blend_func = moderngl.ONE, moderngl.ONE_MINUS_SRC_ALPHA
+        self.vao.render(moderngl.TRIANGLES, vertices=self._vertices)
+        c.disable(moderngl.BLEND)
+
+    def release(self) -> None:
+        if self.fbo is not None:
+            self.fbo.release()
+            self.tex.release()
+        self.gui.release()
 
 
 def _ms(x: float) -> str:
@@ -172,6 +254,11 @@ def draw_hud(state: dict, labels: list[tuple[float, float, str, tuple]] = ()) ->
         imgui.begin("keys", None, flags)
         imgui.text_colored(imgui.ImVec4(0.85, 0.87, 0.9, 1.0), state["keys"])
         imgui.end()
+    draw_labels(labels)
+
+
+def draw_labels(labels: list[tuple[float, float, str, tuple]]) -> None:
+    """Text beside screen points: (x, y, text, rgba) in display pixels."""
     dl = imgui.get_foreground_draw_list()
     for x, y, text, rgba in labels:
         col = imgui.get_color_u32(imgui.ImVec4(*rgba))

@@ -9,16 +9,21 @@ use goes through EGL:
     img = r.render_image(SceneFrame(pose))           # (H, W, 3) uint8, rows top-down
     save_png("out.png", img)
 
-Per frame, in order: contact-shadow map (the primitives seen from below, coverage + height, mipmapped
-so the penumbra widens with height), sky, floor (grid, shadow) and the wall's colour, the wall's
-depth, opaque avatar + tool + markers, the tool's and hands' occlusion multiplied onto the wall near
-them, trail, the IK-only ghost over the avatar or beside it (depth pre-pass, then one translucent
-layer), skeleton overlay, and an
-optional HUD callback drawn over the resolved image.
+Per frame, in order (the names of `SceneRenderer.passes`): "upload" (every primitive of the frame
+built on the CPU, one instance-buffer write), "shadow" (contact-shadow blobs into a small floor
+map, when the figure moved), "background" (cached sky, floor and wall colour; the wall's depth),
+"floor shadow" (the map multiplied onto the floor), "avatar" (opaque body, hands, markers), "tool"
+(the tool mesh, its and the hands' occlusion on the wall), "trail", "ghost" (the IK-only baseline:
+depth pre-pass, then one translucent layer), "markers" (x-ray contact point and T, skeleton), and
+an optional "hud" callback drawn over the image.
+
+Limbs, hands, markers and the ghost are instanced capsules and ellipsoids at a level of detail per
+role (smooth limbs and torso, coarse fingers, shoes and ghost): one draw per role.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -33,12 +38,23 @@ from .camera import OrbitCamera
 from .geometry import capsule_template, srgb, uv_sphere
 from .tools import SHADOW_CAPSULES, tool_mesh
 
-MAX_INSTANCES = 256
 SHADOW_SIZE = 256
 SHADOW_RECT = (-1.8, -1.8, 3.6, 3.6)        # floor area (x0, y0, width, height) the shadow map covers
 SHADOW_DIR = np.array([0.18, 0.12])          # horizontal shift per metre of height (light from above-front)
 LIGHT = np.array([-0.45, -0.35, 1.0])        # toward the key light (same tilt as the shadow)
-LIGHT_T = tuple(float(x) for x in LIGHT)
+LIGHT_T = tuple(float(x) for x in LIGHT / np.linalg.norm(LIGHT))
+BIG_ELLIPSOID_M = 0.06                       # semi-axis above which an ellipsoid gets the fine sphere
+# The instance buffer: one slot per (kind, role) with its capacity; its floats per instance by kind.
+SLOTS = {("caps", "body"): 32, ("caps", "hand"): 64, ("caps", "marks"): 16, ("caps", "ghost"): 96,
+         ("caps", "bones"): 64, ("ells", "body"): 16, ("ells", "small"): 16, ("ells", "ghost"): 32,
+         ("blobs", "all"): 160}
+INSTANCE_ATTRS = {"caps": (("i_a", 4), ("i_b", 4), ("i_col", 3)),
+                  "ells": (("i_c", 3), ("i_ax", 3), ("i_ay", 3), ("i_az", 3), ("i_col", 3)),
+                  "blobs": (("i_a", 4), ("i_b", 4))}
+# Level of detail per role: capsule (half-sphere rows, sides) and sphere (rows, sides) templates.
+# llvmpipe pays per triangle: fingers 1 cm thick and the translucent ghost do not need 12 sides.
+LOD = {("caps", "body"): (4, 12), ("caps", "hand"): (2, 8), ("caps", "marks"): (2, 8), ("caps", "ghost"): (2, 8),
+       ("caps", "bones"): (2, 8), ("ells", "body"): (10, 16), ("ells", "small"): (5, 8), ("ells", "ghost"): (7, 12)}
 GHOST_COLOR = srgb("#8fc4ff")
 TRAIL_COLOR = (1.0, 0.55, 0.05)
 ID_BODY, ID_HAND, ID_TOOL, ID_GHOST, ID_MARK = (1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (1, 0, 1)
@@ -125,12 +141,40 @@ def _mat(m: np.ndarray) -> bytes:
     return np.ascontiguousarray(m.T, dtype="f4").tobytes()
 
 
+class PassTimer:
+    """Wall time per render pass (ms, summed into `ms`), measured only while `enabled`: each pass
+    then starts and ends with glFinish, so the GL work it queued counts in it. For profiling (the
+    finishes serialise the frame), off by default."""
+
+    def __init__(self, ctx) -> None:
+        self.ctx = ctx
+        self.enabled = False
+        self.ms: dict[str, float] = {}
+        self._name = ""
+        self._t = 0.0
+
+    def __call__(self, name: str) -> "PassTimer":
+        self._name = name
+        return self
+
+    def __enter__(self) -> None:
+        if self.enabled:
+            self.ctx.finish()
+            self._t = time.perf_counter()
+
+    def __exit__(self, *exc) -> None:
+        if self.enabled:
+            self.ctx.finish()
+            self.ms[self._name] = self.ms.get(self._name, 0.0) + (time.perf_counter() - self._t) * 1e3
+
+
 class SceneRenderer:
     def __init__(self, ctx: moderngl.Context, size=(1280, 720), *, samples: int = 4) -> None:
         self.ctx = ctx
         self.samples = samples
         self.camera = OrbitCamera()
-        self._fbo = self._msaa = None
+        self.passes = PassTimer(ctx)
+        self._fbo = self._msaa = self._bg = None
         self._size = None
         self.resize(size)
         self._profile = None
@@ -141,7 +185,7 @@ class SceneRenderer:
         self.p_mesh = c.program(vertex_shader=shaders.MESH_VS, fragment_shader=lit)
         self.p_floor = c.program(vertex_shader=shaders.FLOOR_VS, fragment_shader=shaders.FLOOR_FS)
         self.p_shadowq = c.program(vertex_shader=shaders.FLOOR_VS, fragment_shader=shaders.SHADOW_FS)
-        self.p_resolve = c.program(vertex_shader=shaders.UV_VS, fragment_shader=shaders.SHADOW_RESOLVE_FS)
+        self.p_blob = c.program(vertex_shader=shaders.BLOB_VS, fragment_shader=shaders.BLOB_FS)
         self.p_sky = c.program(vertex_shader=shaders.SKY_VS, fragment_shader=shaders.SKY_FS)
         self.p_trail = c.program(vertex_shader=shaders.TRAIL_VS, fragment_shader=shaders.TRAIL_FS)
         self.p_wall = c.program(vertex_shader=shaders.WALL_VS, fragment_shader=shaders.WALL_FS)
@@ -150,67 +194,64 @@ class SceneRenderer:
         self.vao_wall_ao = c.vertex_array(self.p_wall_ao, [(self._wall_ao_vbo, "3f", "in_pos")])
         self.wall_vao = None
         self.wall = None
-        # Capsule and sphere templates (fine for the view, coarse for the blurred shadow map) drawn
-        # instanced. Each role (body, markers, ghost, bones) has its own instance buffer, written once
-        # per frame before any draw: rewriting a buffer the frame already drew from makes Mesa flush
-        # and wait mid-frame.
-        # Hands (fingers 1 cm thick, a few pixels across) use the coarse capsule in the view too:
-        # llvmpipe pays ~0.3 µs per triangle, and 20 finger segments of the 216-triangle capsule were
-        # a third of the avatar's triangles.
-        cap_fine, cap_coarse = capsule_template(4, 12), capsule_template(2, 8)
-        ell_fine, ell_coarse = uv_sphere(10, 16), uv_sphere(5, 8)
-        self._cap_buf = {r: c.buffer(reserve=MAX_INSTANCES * 11 * 4, dynamic=True) for r in ("body", "hand", "marks", "ghost", "ghost_hand", "bones")}
-        self._ell_buf = {r: c.buffer(reserve=MAX_INSTANCES * 15 * 4, dynamic=True) for r in ("body", "ghost")}
-        self._n = {}
-        self._vao_caps = {}
-        self._vao_ell = {}
-        for coarse, tmpl in ((False, cap_fine), (True, cap_coarse)):
-            vbo, ibo = c.buffer(tmpl[0].tobytes()), c.buffer(tmpl[1].astype("u4").tobytes())
-            for role, inst in self._cap_buf.items():
-                hand = role.endswith("hand")
-                if coarse and role != "body" and not hand or hand and not coarse:
-                    continue
-                vao = c.vertex_array(
-                    self.p_caps, [(vbo, "3f 1f", "in_dir", "in_end"), (inst, "4f 4f 3f/i", "i_a", "i_b", "i_col")], ibo)
-                self._vao_caps[role, coarse] = vao
-                if hand:
-                    self._vao_caps[role, False] = vao
-        for coarse, sph in ((False, ell_fine), (True, ell_coarse)):
-            vbo = c.buffer(np.hstack([sph.positions, sph.normals]).astype("f4").tobytes())
-            ibo = c.buffer(sph.indices.astype("u4").tobytes())
-            for role, inst in self._ell_buf.items():
-                if coarse and role != "body":
-                    continue
-                self._vao_ell[role, coarse] = c.vertex_array(
-                    self.p_ell, [(vbo, "3f 3f", "in_pos", "in_n"),
-                                 (inst, "3f 3f 3f 3f 3f/i", "i_c", "i_ax", "i_ay", "i_az", "i_col")], ibo)
+        # Every instance of the frame lives in one buffer, a slot per role, written once per frame
+        # before the first draw (orphaned first, so the write never waits on the previous frame).
+        self._slots, off = {}, 0
+        for key, cap in SLOTS.items():
+            width = sum(n for _, n in INSTANCE_ATTRS[key[0]])
+            self._slots[key] = (off, cap, width)
+            off += cap * width
+        self._stage = np.zeros(off, dtype="f4")
+        self._inst = c.buffer(self._stage.tobytes(), dynamic=True)
+        self._n: dict = {}
+        templates: dict = {}
+        self._vaos = {}
+        for key, lod in LOD.items():
+            kind = key[0]
+            if (kind, lod) not in templates:
+                if kind == "caps":
+                    v, idx = capsule_template(*lod)
+                    templates[kind, lod] = (c.buffer(v.tobytes()), c.buffer(idx.astype("u4").tobytes()), "3f 1f", ("in_dir", "in_end"))
+                else:
+                    sph = uv_sphere(*lod)
+                    templates[kind, lod] = (c.buffer(np.hstack([sph.positions, sph.normals]).astype("f4").tobytes()),
+                                            c.buffer(sph.indices.astype("u4").tobytes()), "3f 3f", ("in_pos", "in_n"))
+            self._vaos[key] = self._instanced(self.p_caps if kind == "caps" else self.p_ell, templates[kind, lod], key)
+        corners = c.buffer(np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], dtype="f4").tobytes())
+        self._vaos["blobs", "all"] = self._instanced(self.p_blob, (corners, None, "2f", ("in_corner",)), ("blobs", "all"))
         self._ucache: dict = {}
         quad = np.array([[-30, -30], [30, -30], [-30, 30], [30, 30]], dtype="f4") + np.array([1.0, 0.0], dtype="f4")
         self.vao_floor = c.vertex_array(self.p_floor, [(c.buffer(quad.tobytes()), "2f", "in_xy")])
-        x0, y0, sw, sh = SHADOW_RECT
-        squad = np.array([[x0, y0], [x0 + sw, y0], [x0, y0 + sh], [x0 + sw, y0 + sh]], dtype="f4")
-        self._shadowq_vbo = c.buffer(squad.tobytes(), dynamic=True)      # per frame: the shadow's footprint
+        self._shadowq_vbo = c.buffer(reserve=4 * 8, dynamic=True)      # per frame: the shadow's footprint
         self.vao_shadowq = c.vertex_array(self.p_shadowq, [(self._shadowq_vbo, "2f", "in_xy")])
         sky = np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], dtype="f4")
         self.vao_sky = c.vertex_array(self.p_sky, [(c.buffer(sky.tobytes()), "2f", "in_xy")])
-        self.vao_resolve = c.vertex_array(self.p_resolve, [(c.buffer(sky.tobytes()), "2f", "in_xy")])
         self._trail_vbo = c.buffer(reserve=4096 * 16, dynamic=True)
         self.vao_trail = c.vertex_array(self.p_trail, [(self._trail_vbo, "3f 1f", "in_pos", "in_a")])
-        # Contact-shadow map: coverage and height, mipmapped.
-        self.shadow_tex = c.texture((SHADOW_SIZE, SHADOW_SIZE), 2, dtype="f2")
-        self.shadow_tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
-        self.shadow_tex.repeat_x = self.shadow_tex.repeat_y = False
-        self._shadow_depth = c.depth_renderbuffer((SHADOW_SIZE, SHADOW_SIZE))
-        self.shadow_fbo = c.framebuffer([self.shadow_tex], self._shadow_depth)
-        self.occ_tex = c.texture((SHADOW_SIZE, SHADOW_SIZE), 1)          # resolved: floor brightness factor
+        # Contact shadows: the floor's brightness factor over SHADOW_RECT (1 = unshaded).
+        self.occ_tex = c.texture((SHADOW_SIZE, SHADOW_SIZE), 1)
         self.occ_tex.repeat_x = self.occ_tex.repeat_y = False
         self.occ_fbo = c.framebuffer([self.occ_tex])
+        self._shadow_key = None
+        self._footprint = (0.0, 0.0, 0.0, 0.0)
         self.p_sky["u_top"].value = (0.56, 0.67, 0.80)          # sRGB
         self.p_sky["u_bottom"].value = (0.913, 0.925, 0.937)    # the fog's colour at the horizon
         self.fog = tuple(srgb("#e9ecef"))
         self.tool_vao = None
-        self._shadow_key = None
         self.frame_draw_calls = 0
+
+    def _instanced(self, prog, template, key) -> moderngl.VertexArray:
+        """A VAO drawing `template` once per instance of slot `key` of the instance buffer."""
+        vbo, ibo, fmt, names = template
+        vao = self.ctx.vertex_array(prog, [(vbo, fmt, *names)], ibo)
+        off, _, width = self._slots[key]
+        pos = off * 4
+        for name, n in INSTANCE_ATTRS[key[0]]:
+            attr = prog.get(name, None)
+            if attr is not None:
+                vao.bind(attr.location, "f", self._inst, f"{n}f", offset=pos, stride=width * 4, divisor=1)
+            pos += n * 4
+        return vao
 
     # --- set-up ----------------------------------------------------------------------------------
     @classmethod
@@ -222,18 +263,16 @@ class SceneRenderer:
         size = (max(1, int(size[0])), max(1, int(size[1])))
         if size == self._size:
             return
-        for f in (self._fbo, self._msaa):
+        for f in (self._fbo, self._msaa, self._bg):
             if f is not None:
                 for a in f.color_attachments:
                     a.release()
-                f.depth_attachment.release()
+                if f.depth_attachment is not None:
+                    f.depth_attachment.release()
                 f.release()
         c = self.ctx
         self._size = size
         self._fbo = c.framebuffer([c.renderbuffer(size, 4)], c.depth_renderbuffer(size))
-        if getattr(self, "_bg", None) is not None:
-            self._bg.color_attachments[0].release()
-            self._bg.release()
         self._bg = c.framebuffer([c.renderbuffer(size, 4)])
         self._bg_key = None
         s = min(self.samples, c.max_samples) if self.samples > 1 else 0
@@ -389,30 +428,22 @@ class SceneRenderer:
             self._set(p, "u_alpha", float(alpha))
             self._set(p, "u_tint", tint)
 
-    def _upload(self, caps: dict, ells: dict) -> None:
-        """Every instance buffer of the frame, written before the frame's first draw."""
+    def _upload(self, inst: dict) -> None:
+        """The frame's instances, each role into its slot of one staging array, then one write."""
         self._n = {}
-        for role, a in caps.items():
-            n = min(len(a), MAX_INSTANCES)
-            self._n["caps", role] = n
-            if n:
-                self._cap_buf[role].write(np.ascontiguousarray(a[:n, :11], dtype="f4").tobytes())
-        for role, a in ells.items():
-            n = min(len(a), MAX_INSTANCES)
-            self._n["ells", role] = n
-            if n:
-                self._ell_buf[role].write(np.ascontiguousarray(a[:n, :15], dtype="f4").tobytes())
+        for key, a in inst.items():
+            off, cap, width = self._slots[key]
+            n = min(len(a), cap)
+            self._n[key] = n
+            self._stage[off:off + n * width] = a[:n, :width].ravel()
+        self._inst.orphan()
+        self._inst.write(self._stage)
 
-    def _draw_caps(self, role: str, coarse: bool = False, n: int | None = None) -> None:
-        n = self._n.get(("caps", role), 0) if n is None else n
+    def _draw(self, kind: str, role: str) -> None:
+        n = self._n.get((kind, role), 0)
         if n:
-            self._vao_caps[role, coarse].render(instances=n)
-            self.frame_draw_calls += 1
-
-    def _draw_ells(self, role: str, coarse: bool = False) -> None:
-        n = self._n.get(("ells", role), 0)
-        if n:
-            self._vao_ell[role, coarse].render(instances=n)
+            self._vaos[kind, role].render(moderngl.TRIANGLE_STRIP if kind == "blobs" else moderngl.TRIANGLES,
+                                          instances=n)
             self.frame_draw_calls += 1
 
     def _draw_background(self, vp, eye) -> None:
@@ -446,7 +477,7 @@ class SceneRenderer:
         out[:, 8:11] = color
         return out
 
-    def _markers(self, frame: SceneFrame, pose, i) -> tuple[np.ndarray, np.ndarray]:
+    def _markers(self, frame: SceneFrame, pose, i) -> np.ndarray:
         caps = []
         t = frame.work_target if frame.work_target is not None else getattr(self._profile, "work_target", None)
         if frame.show_target and t is not None:
@@ -457,7 +488,7 @@ class SceneRenderer:
             caps.append([*t, 0.012, *t, 0.012, *red])
         c = pose.contact[i]
         caps.append([*c, 0.011, *c, 0.011, *srgb("#ffd21a")])
-        return np.array(caps), np.empty((0, 15))
+        return np.array(caps)
 
     def _trail_vertices(self, trail: np.ndarray, eye: np.ndarray) -> np.ndarray:
         n = len(trail)
@@ -482,24 +513,54 @@ class SceneRenderer:
         return np.hstack([a, tc[:, 3:4], b, tc[:, 7:8], np.zeros((len(tc), 3))])
 
     @staticmethod
-    def _shadow_footprint(caps: np.ndarray, ells: np.ndarray) -> tuple[float, float, float, float]:
-        """Floor rectangle (x0, y0, x1, y1) outside which the contact shadow is exactly 1 (no shade).
-
-        Every primitive lands on the map shifted by SHADOW_DIR × height; the resolve blurs it by up
-        to the top mip level's texel (2^5 map texels, 0.45 m), so the rectangle is the shifted
-        primitives' bounds grown by their radius and that blur. (Measured over every profile's motion:
-        the shade is darker than 255/255 at most 22 map texels beyond the primitives' bounds.)
-        """
-        pts = [caps[:, 0:3], caps[:, 4:7], ells[:, 0:3]]
-        rad = [caps[:, 3], caps[:, 7], np.linalg.norm(ells[:, 3:12].reshape(-1, 3, 3), axis=-1).max(axis=-1)]
-        p = np.concatenate(pts)
-        r = np.concatenate(rad)
-        xy = p[:, :2] - SHADOW_DIR * p[:, 2:3]
-        blur = 2.0 ** 5 * SHADOW_RECT[2] / SHADOW_SIZE
-        lo = (xy - r[:, None]).min(axis=0) - blur
-        hi = (xy + r[:, None]).max(axis=0) + blur
+    def _shadow_footprint(blobs: np.ndarray) -> tuple[float, float, float, float]:
+        """Floor rectangle (x0, y0, x1, y1) outside which the contact shadow is exactly 1 (no shade):
+        the union of the blobs' quads as BLOB_VS places them (the capsule's ends shifted along the
+        light, grown by its radius and widest blur), clipped to the map."""
+        e = blobs[:, :8].reshape(-1, 2, 4)
+        xy = e[..., :2] - SHADOW_DIR * e[..., 2:3]
+        blur = np.clip(0.007 + 0.32 * np.maximum(e[..., 2] - e[..., 3], 0.0), 0.025, 0.22)
+        reach = (e[..., 3] + blur).max(axis=1)
+        lo = (xy.min(axis=1) - reach[:, None]).min(axis=0)
+        hi = (xy.max(axis=1) + reach[:, None]).max(axis=0)
         x0, y0, sw, sh = SHADOW_RECT
         return (max(lo[0], x0), max(lo[1], y0), min(hi[0], x0 + sw), min(hi[1], y0 + sh))
+
+    def _instances(self, frame: SceneFrame, id_mode: bool):
+        """Every instanced primitive of the frame by (kind, role), the tool's shadow capsules, the
+        contact-shadow blobs (None in id mode)."""
+        pose, i = frame.pose, frame.index
+        prims = self.avatar.build(pose, i)
+        caps, ells = prims.capsules, prims.ellipsoids
+        if id_mode:
+            caps = caps.copy()
+            ells = ells.copy()
+            caps[:, 8:11] = np.where(prims.capsule_kind[:, None] == 1, ID_HAND, ID_BODY)
+            ells[:, 12:15] = np.where(prims.ellipsoid_kind[:, None] == 1, ID_HAND, ID_BODY)
+        hand = prims.capsule_kind == 1
+        big = np.linalg.norm(ells[:, 3:12].reshape(-1, 3, 3), axis=-1).max(axis=-1) > BIG_ELLIPSOID_M
+        tool_sh = self._tool_shadow_caps(pose, i)
+        inst = {("caps", "body"): caps[~hand], ("caps", "hand"): caps[hand],
+                ("ells", "body"): ells[big], ("ells", "small"): ells[~big]}
+        if id_mode:
+            return inst, tool_sh, None
+        inst["caps", "marks"] = self._markers(frame, pose, i)
+        if frame.show_skeleton:
+            inst["caps", "bones"] = self._colored(self.avatar.bones(pose, i), srgb("#ff7b00"))
+        if frame.ghost is not None and frame.show_ghost:
+            ghost = self.ghost_avatar.build(frame.ghost, frame.ghost_index)
+            gc = self._colored(ghost.capsules, GHOST_COLOR)
+            ge = ghost.ellipsoids.copy()
+            ge[:, 12:15] = GHOST_COLOR
+            if frame.ghost_offset is not None:
+                off = np.asarray(frame.ghost_offset, float)
+                gc[:, 0:3] += off
+                gc[:, 4:7] += off
+                ge[:, 0:3] += off
+            inst["caps", "ghost"], inst["ells", "ghost"] = gc, ge
+        blobs = np.vstack([prims.shadow_capsules(), tool_sh[:, :8]])
+        inst["blobs", "all"] = blobs
+        return inst, tool_sh, blobs
 
     # --- the frame ------------------------------------------------------------------------------
     def view_projection(self) -> np.ndarray:
@@ -508,71 +569,35 @@ class SceneRenderer:
     def render(self, frame: SceneFrame, target: moderngl.Framebuffer | None = None, *,
                id_mode: bool = False, hud: Callable[[], None] | None = None) -> None:
         """Draw `frame` into `target` (default: the renderer's offscreen framebuffer)."""
-        c = self.ctx
+        if self._profile is None:
+            raise RuntimeError("SceneRenderer.set_profile(profile) first")
+        c, P = self.ctx, self.passes
         self.frame_draw_calls = 0
         pose, i = frame.pose, frame.index
-        self.set_profile_from(pose)
         w, h = self._size
-        vp = self.view_projection()
-        vpb = _mat(vp)
-        eye = self.camera.eye
-
-        # Everything the frame draws, on the CPU first; then one write per instance buffer.
-        prims = self.avatar.build(pose, i)
-        caps, ells = prims.capsules, prims.ellipsoids
-        if id_mode:
-            caps = caps.copy()
-            ells = ells.copy()
-            caps[:, 8:11] = np.where(prims.capsule_kind[:, None] == 1, ID_HAND, ID_BODY)
-            ells[:, 12:15] = np.where(prims.ellipsoid_kind[:, None] == 1, ID_HAND, ID_BODY)
-        tool_sh = self._tool_shadow_caps(pose, i)
-        hand = prims.capsule_kind == 1
-        limbs = caps[~hand]
-        up_caps = {"body": np.vstack([limbs, tool_sh]), "hand": caps[hand]}   # the tool's shadow capsules after the limbs
-        up_ells = {"body": ells}
-        ghost = None
-        if frame.ghost is not None and frame.show_ghost and not id_mode:
-            ghost = self.ghost_avatar.build(frame.ghost, frame.ghost_index)
-            gc = self._colored(ghost.capsules, GHOST_COLOR)
-            ge = ghost.ellipsoids.copy()
-            if frame.ghost_offset is not None:
-                off = np.asarray(frame.ghost_offset, float)
-                gc[:, 0:3] += off
-                gc[:, 4:7] += off
-                ge[:, 0:3] += off
-            gh = ghost.capsule_kind == 1
-            up_caps["ghost"], up_caps["ghost_hand"] = gc[~gh], gc[gh]
-            ge[:, 12:15] = GHOST_COLOR
-            up_ells["ghost"] = ge
+        with P("upload"):
+            vp = self.view_projection()
+            vpb = _mat(vp)
+            eye = self.camera.eye
+            inst, tool_sh, blobs = self._instances(frame, id_mode)
+            self._upload(inst)
+            m = np.eye(4)
+            m[:3, :3] = quat_to_matrix(pose.tool_quat[i])
+            m[:3, 3] = pose.tool_pos[i]
+            model = _mat(m)
         if not id_mode:
-            up_caps["marks"] = self._markers(frame, pose, i)[0]
-            if frame.show_skeleton:
-                up_caps["bones"] = self._colored(self.avatar.bones(pose, i), srgb("#ff7b00"))
-        self._upload(up_caps, up_ells)
-        n_body = min(len(limbs), MAX_INSTANCES)
-        m = np.eye(4)
-        m[:3, :3] = quat_to_matrix(pose.tool_quat[i])
-        m[:3, 3] = pose.tool_pos[i]
-        model = _mat(m)
-
-        footprint = None
-        if not id_mode:
-            footprint = self._shadow_footprint(np.vstack([up_caps["body"], up_caps["hand"]]), ells)
-            key = (up_caps["body"].tobytes(), up_caps["hand"].tobytes(), ells.tobytes())
-            if key != self._shadow_key:          # the map only changes when the figure moves
-                self._render_shadow(footprint)
-                self._shadow_key = key
-
-        fbo = self._msaa if (self._msaa is not None and not id_mode) else self._fbo
-        fbo.use()
-        c.viewport = (0, 0, w, h)
-        c.enable_only(moderngl.DEPTH_TEST)
-        self._masks(fbo, depth=True)
-        self._masks(fbo, color=True)
-        if id_mode:
-            fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
-        else:
-            if fbo is self._msaa:            # a multisampled target cannot be blitted into: draw it
+            with P("shadow"):
+                self._render_shadow(blobs)
+        out = target if target is not None else self._fbo
+        fbo = self._msaa if (self._msaa is not None and not id_mode) else out
+        with P("background"):
+            fbo.use()
+            c.viewport = (0, 0, w, h)
+            c.enable_only(moderngl.DEPTH_TEST)
+            self._masks(fbo, color=True, depth=True)
+            if id_mode:
+                fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
+            elif fbo is self._msaa:          # a multisampled target cannot be blitted into: draw it
                 fbo.clear(*self.fog, 1.0, depth=1.0)
                 self._draw_background(vp, eye)
             else:                            # cached sky + floor, redrawn when the view changes
@@ -583,96 +608,112 @@ class SceneRenderer:
                     self._draw_background(vp, eye)
                     self._bg_key = key
                 c.copy_framebuffer(fbo, self._bg)
-                fbo.use()
                 self._clear_depth(fbo)
-            self._draw_wall_depth(fbo, vpb)
-            # Contact shadows multiplied onto the floor, over the part of the map that has any
-            # (depth-tested against the wall only: the floor behind it stays hidden).
-            x0, y0, x1, y1 = footprint
-            if x1 > x0 and y1 > y0:
-                self._masks(fbo, depth=False)
-                c.enable(moderngl.BLEND)
-                c.blend_func = moderngl.ZERO, moderngl.SRC_COLOR
-                self._shadowq_vbo.write(np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]], dtype="f4").tobytes())
-                self._set(self.p_shadowq, "u_vp", vpb)
-                self._set(self.p_shadowq, "u_shadow_rect", SHADOW_RECT)
-                self.occ_tex.use(0)
-                self._set(self.p_shadowq, "u_occ", 0)
-                self.vao_shadowq.render(moderngl.TRIANGLE_STRIP)
-                self.frame_draw_calls += 1
-                c.disable(moderngl.BLEND)
-                self._masks(fbo, depth=True)
+            if not id_mode:
+                self._draw_wall_depth(fbo, vpb)
+        if not id_mode:
+            with P("floor shadow"):
+                self._draw_floor_shadow(fbo, vpb)
 
         # Opaque: avatar (closed surfaces: back faces culled), tool (two-sided: the rag), markers.
-        self._uniforms(vpb, eye, mode=1 if id_mode else 0)
-        c.enable(moderngl.CULL_FACE)
-        c.cull_face = "back"
-        self._draw_ells("body")
-        self._draw_caps("body", n=n_body)
-        self._draw_caps("hand")
+        with P("avatar"):
+            self._uniforms(vpb, eye, mode=1 if id_mode else 0)
+            c.enable(moderngl.CULL_FACE)
+            c.cull_face = "back"
+            self._draw("ells", "body")
+            self._draw("caps", "body")
+            self._draw("ells", "small")
+            self._draw("caps", "hand")
+            if not id_mode:
+                self._draw("caps", "marks")
+            else:
+                self._draw_wall(vpb, eye, id_mode=True)
+            c.disable(moderngl.CULL_FACE)
+        with P("tool"):
+            self._draw_tool(model, override=ID_TOOL if id_mode else None)
+            if not id_mode:
+                self._draw_wall_ao(fbo, vpb, np.vstack([tool_sh, inst["caps", "hand"], inst["caps", "body"]]))
         if not id_mode:
-            self._draw_caps("marks")
-        if id_mode:
-            self._draw_wall(vpb, eye, id_mode=True)
-        c.disable(moderngl.CULL_FACE)
-        self._draw_tool(model, override=ID_TOOL if id_mode else None)
-        if not id_mode:
-            self._draw_wall_ao(fbo, vpb, np.vstack([tool_sh, caps[hand], limbs]))
-            if frame.trail is not None and len(frame.trail) >= 2:
-                tv = self._trail_vertices(np.asarray(frame.trail[-2048:], float), eye)
-                self._trail_vbo.write(tv.tobytes())
-                c.enable(moderngl.BLEND)
+            with P("trail"):
+                self._draw_trail(fbo, frame.trail, vpb, eye)
+            if self._n.get(("caps", "ghost")):
+                with P("ghost"):
+                    self._draw_ghost(fbo, vpb, eye)
+            with P("markers"):
+                # X-ray markers: the contact point and T stay visible behind the tool and body.
+                c.disable(moderngl.DEPTH_TEST)
+                c.enable(moderngl.BLEND | moderngl.CULL_FACE)
                 c.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
-                self._masks(fbo, depth=False)
-                self._set(self.p_trail, "u_vp", vpb)
-                self._set(self.p_trail, "u_color", TRAIL_COLOR)
-                self.vao_trail.render(moderngl.TRIANGLE_STRIP, vertices=len(tv))
-                self.frame_draw_calls += 1
-                self._masks(fbo, depth=True)
-                c.disable(moderngl.BLEND)
-
-            if ghost is not None:
-                # One translucent layer: depth pre-pass, then colour where the ghost is the nearest
-                # of its own surfaces.
-                c.enable(moderngl.CULL_FACE)
-                self._masks(fbo, color=False)
-                self._draw_caps("ghost")
-                self._draw_caps("ghost_hand")
-                self._draw_ells("ghost")
-                self._masks(fbo, color=True)
-                c.depth_func = "<="
-                self._masks(fbo, depth=False)
-                c.enable(moderngl.BLEND)
-                c.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
-                self._uniforms(vpb, eye, alpha=0.3)
-                self._draw_caps("ghost")
-                self._draw_caps("ghost_hand")
-                self._draw_ells("ghost")
-                c.disable(moderngl.BLEND)
-                c.disable(moderngl.CULL_FACE)
-                self._masks(fbo, depth=True)
-                c.depth_func = "<"
-
-            # X-ray markers: the contact point and T stay visible behind the tool and body.
-            c.disable(moderngl.DEPTH_TEST)
-            c.enable(moderngl.BLEND | moderngl.CULL_FACE)
-            c.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
-            self._uniforms(vpb, eye, alpha=0.58)         # front faces only: 0.35 over 0.35 of two faces before
-            self._draw_caps("marks")
-            if frame.show_skeleton:
-                self._uniforms(vpb, eye, alpha=0.95, tint=(*srgb("#ff7b00"), 0.6))
-                self._draw_caps("bones")
-            c.disable(moderngl.BLEND | moderngl.CULL_FACE)
-            c.enable(moderngl.DEPTH_TEST)
-            self._uniforms(vpb, eye)
-
-        out = target if target is not None else self._fbo
+                self._uniforms(vpb, eye, alpha=0.58)     # front faces only: 0.35 over 0.35 of two faces before
+                self._draw("caps", "marks")
+                if frame.show_skeleton:
+                    self._uniforms(vpb, eye, alpha=0.95, tint=(*srgb("#ff7b00"), 0.6))
+                    self._draw("caps", "bones")
+                c.disable(moderngl.BLEND | moderngl.CULL_FACE)
+                c.enable(moderngl.DEPTH_TEST)
+                self._uniforms(vpb, eye)
         if fbo is not out:
             c.copy_framebuffer(out, fbo)
         if hud is not None and not id_mode:
-            out.use()
-            c.viewport = (0, 0, w, h)
-            hud()
+            with P("hud"):
+                out.use()
+                c.viewport = (0, 0, w, h)
+                hud()
+
+    def _draw_floor_shadow(self, fbo, vpb: bytes) -> None:
+        """The contact-shadow map multiplied onto the floor over its footprint, depth-tested against
+        the wall only (the floor behind it stays hidden)."""
+        x0, y0, x1, y1 = self._footprint
+        if x1 <= x0 or y1 <= y0:
+            return
+        c = self.ctx
+        self._masks(fbo, depth=False)
+        c.enable(moderngl.BLEND)
+        c.blend_func = moderngl.ZERO, moderngl.SRC_COLOR
+        self._shadowq_vbo.write(np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]], dtype="f4").tobytes())
+        self._set(self.p_shadowq, "u_vp", vpb)
+        self._set(self.p_shadowq, "u_shadow_rect", SHADOW_RECT)
+        self.occ_tex.use(0)
+        self._set(self.p_shadowq, "u_occ", 0)
+        self.vao_shadowq.render(moderngl.TRIANGLE_STRIP)
+        self.frame_draw_calls += 1
+        c.disable(moderngl.BLEND)
+        self._masks(fbo, depth=True)
+
+    def _draw_trail(self, fbo, trail, vpb: bytes, eye) -> None:
+        if trail is None or len(trail) < 2:
+            return
+        c = self.ctx
+        tv = self._trail_vertices(np.asarray(trail[-2048:], float), eye)
+        self._trail_vbo.write(tv.tobytes())
+        c.enable(moderngl.BLEND)
+        c.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
+        self._masks(fbo, depth=False)
+        self._set(self.p_trail, "u_vp", vpb)
+        self._set(self.p_trail, "u_color", TRAIL_COLOR)
+        self.vao_trail.render(moderngl.TRIANGLE_STRIP, vertices=len(tv))
+        self.frame_draw_calls += 1
+        self._masks(fbo, depth=True)
+        c.disable(moderngl.BLEND)
+
+    def _draw_ghost(self, fbo, vpb: bytes, eye) -> None:
+        """One translucent layer: a depth pre-pass, then colour where the ghost is the nearest of
+        its own surfaces."""
+        c = self.ctx
+        c.enable(moderngl.CULL_FACE)
+        self._masks(fbo, color=False)
+        self._draw("caps", "ghost")
+        self._draw("ells", "ghost")
+        self._masks(fbo, color=True, depth=False)
+        c.depth_func = "<="
+        c.enable(moderngl.BLEND)
+        c.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
+        self._uniforms(vpb, eye, alpha=0.3)
+        self._draw("caps", "ghost")
+        self._draw("ells", "ghost")
+        c.disable(moderngl.BLEND | moderngl.CULL_FACE)
+        self._masks(fbo, depth=True)
+        c.depth_func = "<"
 
     @staticmethod
     def _masks(fbo, color: bool | None = None, depth: bool | None = None) -> None:
@@ -688,53 +729,25 @@ class SceneRenderer:
         fbo.clear(depth=1.0)
         self._masks(fbo, color=True)
 
-    def set_profile_from(self, pose) -> None:
-        if self._profile is None:
-            raise RuntimeError("SceneRenderer.set_profile(profile) first")
-
-    def _render_shadow(self, footprint) -> None:
-        """The uploaded body (and tool) primitives seen from below onto the floor (oblique along the
-        light): coverage and height, mipmapped, then resolved to the floor's brightness factor over
-        the `footprint` only (the floor pass samples nothing else)."""
-        c = self.ctx
-        x0, y0, sw, sh = SHADOW_RECT
-        m = np.zeros((4, 4))
-        m[0, 0], m[1, 1] = 2.0 / sw, 2.0 / sh
-        m[0, 2], m[1, 2] = -SHADOW_DIR[0] * 2.0 / sw, -SHADOW_DIR[1] * 2.0 / sh
-        m[0, 3], m[1, 3] = -1.0 - 2.0 * x0 / sw, -1.0 - 2.0 * y0 / sh
-        m[2, 2], m[2, 3] = 2.0 / 3.0, -1.0            # lower z nearer: the lowest surface wins
-        m[3, 3] = 1.0
-        self.shadow_fbo.use()
-        c.viewport = (0, 0, SHADOW_SIZE, SHADOW_SIZE)
-        c.enable_only(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
-        # Seen from below the map is a mirror image: the outside of a closed surface winds clockwise.
-        c.cull_face = "front"
-        self.shadow_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-        self._uniforms(_mat(m), (0, 0, 0), mode=2)
-        self._draw_caps("body", coarse=True)
-        self._draw_caps("hand", coarse=True)
-        self._draw_ells("body", coarse=True)
-        c.cull_face = "back"
-        c.disable(moderngl.CULL_FACE)
-        self.shadow_tex.build_mipmaps()
-        # Resolve at the map's resolution: penumbra widening with height, contact term. Scissored to
-        # the footprint (+2 texels for the floor pass's bilinear taps): a third of the map or less.
-        fx0, fy0, fx1, fy1 = footprint
-        if fx1 <= fx0 or fy1 <= fy0:
+    def _render_shadow(self, blobs: np.ndarray) -> None:
+        """The contact-shadow blobs (uploaded in the "blobs" slot) into the floor map, MIN-blended;
+        skipped while the figure stands still (the map only changes when it moves)."""
+        key = blobs.tobytes()
+        if key == self._shadow_key:
             return
-        k = SHADOW_SIZE / sw
-        i0 = max(0, int(np.floor((fx0 - x0) * k)) - 2)
-        j0 = max(0, int(np.floor((fy0 - y0) * k)) - 2)
-        i1 = min(SHADOW_SIZE, int(np.ceil((fx1 - x0) * k)) + 2)
-        j1 = min(SHADOW_SIZE, int(np.ceil((fy1 - y0) * SHADOW_SIZE / sh)) + 2)
+        self._shadow_key = key
+        self._footprint = self._shadow_footprint(blobs)
+        c = self.ctx
         self.occ_fbo.use()
-        c.disable(moderngl.DEPTH_TEST)
-        c.scissor = (i0, j0, i1 - i0, j1 - j0)
-        self.shadow_tex.use(0)
-        self._set(self.p_resolve, "u_shadow", 0)
-        self.vao_resolve.render(moderngl.TRIANGLE_STRIP)
-        c.scissor = None
-        self.frame_draw_calls += 2
+        c.viewport = (0, 0, SHADOW_SIZE, SHADOW_SIZE)
+        self.occ_fbo.clear(1.0, 1.0, 1.0, 1.0)
+        c.enable_only(moderngl.BLEND)
+        c.blend_equation = moderngl.MIN
+        self._set(self.p_blob, "u_rect", SHADOW_RECT)
+        self._set(self.p_blob, "u_dir", tuple(float(x) for x in SHADOW_DIR))
+        self._draw("blobs", "all")
+        c.blend_equation = moderngl.FUNC_ADD
+        c.disable(moderngl.BLEND)
 
     def read(self, fbo: moderngl.Framebuffer | None = None) -> np.ndarray:
         """The offscreen image (H, W, 3) uint8, rows top-down."""

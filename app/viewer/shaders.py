@@ -1,4 +1,4 @@
-"""GLSL 330 sources of the viewer (lit primitives, floor with contact shadows, sky, trail)."""
+"""GLSL 330 sources of the viewer (lit primitives, floor, contact-shadow blobs, sky, trail, wall)."""
 
 # x^(1/2.2) on [0, 1] from three nested square roots (|error| < 0.25/255; 1.0 maps to 0.9991): a
 # software renderer (llvmpipe) spends most of this shader in pow's exp2/log2 polynomials otherwise.
@@ -12,24 +12,21 @@ vec3 to_display(vec3 c) {
 LIT_FS = """
 #version 330
 in vec3 v_p; in vec3 v_n; in vec3 v_c;
-uniform vec3 u_eye; uniform vec3 u_light;
+uniform vec3 u_eye; uniform vec3 u_light;            // u_light: unit vector toward the key light
 uniform float u_alpha; uniform vec4 u_tint; uniform int u_mode;
 out vec4 f_color;
 """ + GAMMA_GLSL + """
 void main() {
     if (u_mode == 1) { f_color = vec4(v_c, 1.0); return; }            // flat id colours (tests)
-    if (u_mode == 2) { f_color = vec4(1.0, v_p.z, 0.0, 1.0); return; } // shadow map: coverage, height
     vec3 N = normalize(v_n);
     if (!gl_FrontFacing) N = -N;
     vec3 V = normalize(u_eye - v_p);
-    vec3 L = normalize(u_light);
     vec3 albedo = mix(v_c, u_tint.rgb, u_tint.a);
     vec3 sky = vec3(0.62, 0.70, 0.82), ground = vec3(0.34, 0.31, 0.28);
     vec3 amb = mix(ground, sky, 0.5 + 0.5 * N.z);
-    float diff = max(dot(N, L), 0.0);
-    vec3 fillL = normalize(vec3(-0.6, 0.7, 0.3));
-    float fill = max(dot(N, fillL), 0.0);
-    vec3 H = normalize(L + V);
+    float diff = max(dot(N, u_light), 0.0);
+    float fill = max(dot(N, vec3(-0.6189, 0.7220, 0.3094)), 0.0);      // unit (-0.6, 0.7, 0.3)
+    vec3 H = normalize(u_light + V);
     float h1 = max(dot(N, H), 0.0), h2 = h1 * h1, h4 = h2 * h2, h8 = h4 * h4, h32 = h8 * h8 * h8 * h8;
     float spec = h32 * h8 * 0.22 * step(0.0, diff);                    // (N.H)^40
     float e = 1.0 - max(dot(N, V), 0.0);
@@ -71,9 +68,12 @@ in vec3 i_c; in vec3 i_ax; in vec3 i_ay; in vec3 i_az; in vec3 i_col;
 uniform mat4 u_vp;
 out vec3 v_p; out vec3 v_n; out vec3 v_c;
 void main() {
+    // The axes are orthogonal (a rotation times a diagonal scale): A^-T = A with each column
+    // divided by its squared length.
     mat3 A = mat3(i_ax, i_ay, i_az);
     v_p = i_c + A * in_pos;
-    v_n = normalize(transpose(inverse(A)) * in_n);
+    v_n = normalize(i_ax * (in_n.x / dot(i_ax, i_ax)) + i_ay * (in_n.y / dot(i_ay, i_ay))
+                    + i_az * (in_n.z / dot(i_az, i_az)));
     v_c = i_col;
     gl_Position = u_vp * vec4(v_p, 1.0);
 }
@@ -126,32 +126,46 @@ void main() {
 }
 """
 
-SHADOW_RESOLVE_FS = """
+# Contact shadows: every primitive as a capsule, seen along the light onto the floor (a point at
+# height z lands shifted by u_dir·z), drawn as one quad per capsule into a small floor-aligned
+# occlusion map with MIN blending (the darkest occluder wins). Per texel: the box-blurred coverage of
+# the capsule's footprint, its blur growing with the primitive's height above the floor (a wide
+# penumbra) plus a tight contact term where it nearly touches the floor.
+BLOB_VS = """
 #version 330
-in vec2 v_uv;
-uniform sampler2D u_shadow;
-out vec4 f_color;
+in vec2 in_corner;
+in vec4 i_a; in vec4 i_b;
+uniform vec4 u_rect; uniform vec2 u_dir;
+out vec2 v_xy;
+flat out vec4 v_ab; flat out vec4 v_rz;
+float wide(float h) { return max(min(0.007 + 0.32 * h, 0.22), 0.025); }
 void main() {
-    vec2 uv = v_uv;
-    vec2 wide = textureLod(u_shadow, uv, 4.0).rg;
-    float h = wide.r > 1e-3 ? wide.g / wide.r : 0.0;
-    float lod = clamp(log2(1.0 + h * 45.0), 0.0, 5.0);
-    vec2 s = textureLod(u_shadow, uv, lod).rg;
-    vec2 near_s = textureLod(u_shadow, uv, 0.8).rg;
-    float hn = near_s.r > 1e-3 ? near_s.g / near_s.r : 1.0;
-    float occ = 0.55 * s.r * clamp(1.15 - 0.45 * h, 0.25, 1.0)
-              + 0.45 * near_s.r * (1.0 - smoothstep(0.0, 0.12, hn));
-    vec2 e = min(uv, 1.0 - uv);
-    occ *= smoothstep(0.0, 0.06, min(e.x, e.y));
-    f_color = vec4(1.0 - clamp(occ, 0.0, 0.8), 0.0, 0.0, 1.0);
+    vec2 A = i_a.xy - u_dir * i_a.z, B = i_b.xy - u_dir * i_b.z;
+    float reach = max(i_a.w + wide(max(i_a.z - i_a.w, 0.0)), i_b.w + wide(max(i_b.z - i_b.w, 0.0)));
+    v_xy = mix(min(A, B) - reach, max(A, B) + reach, in_corner * 0.5 + 0.5);
+    v_ab = vec4(A, B);
+    v_rz = vec4(i_a.w, i_b.w, i_a.z, i_b.z);
+    gl_Position = vec4((v_xy - u_rect.xy) / u_rect.zw * 2.0 - 1.0, 0.0, 1.0);
 }
 """
 
-UV_VS = """
+BLOB_FS = """
 #version 330
-in vec2 in_xy;
-out vec2 v_uv;
-void main() { v_uv = in_xy * 0.5 + 0.5; gl_Position = vec4(in_xy, 0.0, 1.0); }
+in vec2 v_xy;
+flat in vec4 v_ab; flat in vec4 v_rz;
+out vec4 f_color;
+// A strip of half-width r at distance s, box-blurred by half-width w, with smoothed edges.
+float cover(float s, float r, float w) { return smoothstep(0.0, 1.0, clamp((min(s + w, r) - max(s - w, -r)) / (2.0 * w), 0.0, 1.0)); }
+void main() {
+    vec2 A = v_ab.xy, AB = v_ab.zw - v_ab.xy;
+    float t = clamp(dot(v_xy - A, AB) / max(dot(AB, AB), 1e-10), 0.0, 1.0);
+    float s = length(v_xy - A - AB * t);
+    float r = mix(v_rz.x, v_rz.y, t);
+    float h = max(mix(v_rz.z, v_rz.w, t) - r, 0.0);                 // gap under the primitive
+    float occ = 0.5 * cover(s, r, min(0.007 + 0.32 * h, 0.22)) * clamp(1.15 - 0.45 * h, 0.25, 1.0)
+              + 0.45 * cover(s, r, 0.03) * (1.0 - smoothstep(0.0, 0.12, h));
+    f_color = vec4(1.0 - min(occ, 0.8), 0.0, 0.0, 1.0);
+}
 """
 
 SHADOW_FS = """
@@ -160,7 +174,9 @@ in vec3 v_p;
 uniform sampler2D u_occ; uniform vec4 u_shadow_rect;
 out vec4 f_color;
 void main() {
-    float k = texture(u_occ, (v_p.xy - u_shadow_rect.xy) / u_shadow_rect.zw).r;
+    vec2 uv = (v_p.xy - u_shadow_rect.xy) / u_shadow_rect.zw;
+    vec2 e = min(uv, 1.0 - uv);
+    float k = mix(1.0, texture(u_occ, uv).r, smoothstep(0.0, 0.06, min(e.x, e.y)));
     f_color = vec4(k, k, k, 1.0);      // multiplied onto the floor
 }
 """

@@ -47,7 +47,7 @@ def run_window(playlist, *, frames=None, seconds=None, size=(1280, 720), screens
             if viewer.hud is None:
                 return False
             from imgui_bundle import imgui
-            viewer.hud.activate()
+            viewer.hud.gui.activate()
             return imgui.get_io().want_capture_mouse
 
         def on_button(w, button, action, mods):
@@ -59,13 +59,13 @@ def run_window(playlist, *, frames=None, seconds=None, size=(1280, 720), screens
                 drag["button"] = None
             if viewer.hud is not None:
                 from imgui_bundle import imgui
-                viewer.hud.activate()
+                viewer.hud.gui.activate()
                 imgui.get_io().add_mouse_button_event(min(button, 4), action == glfw.PRESS)
 
         def on_move(w, x, y):
             if viewer.hud is not None:
                 from imgui_bundle import imgui
-                viewer.hud.activate()
+                viewer.hud.gui.activate()
                 imgui.get_io().add_mouse_pos_event(float(x), float(y))
             if drag["button"] is None:
                 return
