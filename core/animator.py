@@ -21,7 +21,8 @@ from typing import Mapping
 import numpy as np
 
 from .arm import ArmChain, arm_chain
-from .arm_ik import arm_frames_one, solve_arm_ik, solve_arm_ik_one
+from .arm_continuity import Continuity, continuous_arm_ik
+from .arm_ik import arm_frames_one, solve_arm_ik_one
 from .blend import ClipBlend, TrunkBlend, blend_ratio, critically_damped, spring_step, upper_body_weights
 from .blend_params import blend_parameter_components
 from .legs import LegSolver
@@ -154,9 +155,9 @@ class Animator:
         self.feet_mid = np.array([*profile.ankles[:, :2].mean(axis=0), 0.0])
         self.ik_weight_halflife = ik_weight_halflife
         self.tol_pos, self.tol_rot = tol_pos, tol_rot
-        self.swivel_step, self.swivel_return_halflife = swivel_step, swivel_return_halflife
-        self.warm_window = 120
-        self.warm_rent = 48       # single warm solves in a row before a seeded window is solved
+        self.swivel_return_halflife = swivel_return_halflife
+        self.continuity = Continuity(swivel_step=swivel_step, swivel_return_halflife=swivel_return_halflife,
+                                     tol_pos=tol_pos, tol_rot=tol_rot)
         self._arm_idx = {s: skel.indices([p + "shoulder", p + "elbow", p + "wrist"]) for s, p in SIDE_PREFIX.items()}
         self._arm_idx_l = {s: i.tolist() for s, i in self._arm_idx.items()}
         self._leg_idx = [(int(h), int(k), int(a)) for h, k, a in zip(self.legs.hip, self.legs.knee, self.legs.ankle)]
@@ -479,128 +480,8 @@ class Animator:
         return w
 
     def _continuous_ik(self, side, chain, p_local, r_local, dt):
-        """Arm IK over N frames that behaves as a warm-started 60 Hz loop, at batch speed.
-
-        Every frame is first solved cold (batched). Walking forward, a frame keeps its cold answer
-        when that continues the previous frame's (same shoulder branch, swivel within
-        `swivel_step`). Where it would not — the elbow would jump to another feasible swivel —
-        frames are solved warm one at a time from the previous one (as live), until a cold answer
-        continues again; once `warm_rent` of them ran in a row, the frames ahead (`warm_window`)
-        are solved in one batch seeded with the previous swivel, eased toward the natural elbow
-        (swivel 0) with half-life `swivel_return_halflife`, and its answers are kept while they
-        continue (single warm solves where they do not). A window whose answers were mostly not
-        kept doubles the run of single solves before the next. So elbows never flip between
-        neighbouring frames, yet return to the natural elbow when the hand allows.
-        """
-        tol = dict(tol_pos=self.tol_pos, tol_rot=self.tol_rot)
-        prev_q, prev_s = self._q_prev.get(side), self._swivel_prev.get(side)
-        keep = np.exp(-np.log(2.0) * dt / self.swivel_return_halflife)
-        cold = solve_arm_ik(chain, p_local, r_local, **tol)
-        q, swivel, reachable = cold.q.copy(), cold.swivel.copy(), cold.reachable.copy()
-        self._walk(chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, reachable, tol)
+        """`continuous_arm_ik` of one arm over N frames, continuing this animator's previous frame."""
+        q, swivel, reachable = continuous_arm_ik(self.continuity, chain, p_local, r_local, dt,
+                                                 self._q_prev.get(side), self._swivel_prev.get(side))
         self._q_prev[side], self._swivel_prev[side] = q[-1].copy(), float(swivel[-1])
         return q, reachable
-
-    def _walk(self, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, reachable, tol) -> None:
-        """The forward walk of `_continuous_ik`, filling q, swivel, reachable (cold copies) in place.
-
-        Python floats per frame; runs of answers that continue one another are found with array
-        ops and taken in bulk (a cold run up to the first cold answer that does not continue its
-        predecessor; in a window, up to the first seeded answer that does not continue its
-        predecessor or the first cold answer that continues it). A batched seeded solve costs
-        about as much as ~60 single warm ones whatever its length, hence the run of singles
-        (`warm_rent`, doubled after a window that did not pay) before one is bought.
-        """
-        n = p_local.shape[0]
-        step, pi, two_pi = self.swivel_step, math.pi, 2.0 * math.pi
-        keep_l = keep.tolist()
-        cold_sw_a, cold_c2_a = cold.swivel, np.cos(cold.q[:, 1])
-        cold_sw, cold_c2 = cold_sw_a.tolist(), cold_c2_a.tolist()
-
-        def chain_ok(sw, c2, sw_prev, c2_prev, kp):
-            """Per frame: the answer (sw, c2) continues (sw_prev, c2_prev) (arrays)."""
-            return (c2 * c2_prev > 0.0) & (np.abs((sw - sw_prev * kp + np.pi) % (2.0 * np.pi) - np.pi) < step)
-
-        # cold_brk: frames whose cold answer does not continue the previous frame's cold answer
-        cont = np.zeros(n, dtype=bool)
-        if n > 1:
-            cont[1:] = chain_ok(cold_sw_a[1:], cold_c2_a[1:], cold_sw_a[:-1], cold_c2_a[:-1], keep[1:])
-        cold_brk = np.flatnonzero(~cont)
-        # walk state: the previous frame's swivel, cos q2, and its q (an array row, read when seeding)
-        if prev_q is None:
-            i, ps, pc2, pq = 1, cold_sw[0], cold_c2[0], cold.q[0]
-        else:
-            i, ps, pc2, pq = 0, prev_s, math.cos(float(prev_q[1])), prev_q
-        prev_cold = prev_q is None          # the previous frame took its cold answer
-        rent = self.warm_rent
-        while i < n:
-            if prev_cold:
-                # take cold answers up to the next one that does not continue its predecessor
-                j = int(cold_brk[np.searchsorted(cold_brk, i)]) if cold_brk.size and cold_brk[-1] >= i else n
-                if j > i:
-                    i = j
-                    ps, pc2, pq = cold_sw[i - 1], cold_c2[i - 1], cold.q[i - 1]
-                    if i >= n:
-                        break
-            pref = ps * keep_l[i]
-            if cold_c2[i] * pc2 > 0.0 and abs((cold_sw[i] - pref + pi) % two_pi - pi) < step:
-                ps, pc2, pq = cold_sw[i], cold_c2[i], cold.q[i]
-                prev_cold = True
-                i += 1
-                continue
-            # The elbow would jump here. Solve warm one frame at a time (each from the previous
-            # frame's answer, as live) until a cold answer continues again; after `rent` of them
-            # in a row, a window ahead seeded with the previous swivel, its answers taken while
-            # they continue, single solves where they do not.
-            k, run, w0, end = i, 0, -1, i
-            while k < n:
-                pref = ps * keep_l[k]
-                if k > i and cold_c2[k] * pc2 > 0.0 and abs((cold_sw[k] - pref + pi) % two_pi - pi) < step:
-                    break
-                if k >= end and run >= rent:
-                    # a window from here: the previous swivel eased toward 0
-                    w0, end = k, min(n, k + self.warm_window)
-                    seeds = ps * np.cumprod(keep[k:end])
-                    warm = solve_arm_ik(chain, p_local[k:end], r_local[k:end],
-                                        q_seed=np.broadcast_to(pq, (end - k, 7)), swivel_seed=seeds, **tol)
-                    w_q, w_sw, w_reach = warm.q, warm.swivel, warm.reachable
-                    w_c2 = np.cos(w_q[:, 1])
-                    w_sw_l, w_c2_l = w_sw.tolist(), w_c2.tolist()
-                    taken = 0
-                if k < end:
-                    m = k - w0
-                    sw, c2 = w_sw_l[m], w_c2_l[m]
-                    if c2 * pc2 > 0.0 and abs((sw - pref + pi) % two_pi - pi) < step:
-                        # bulk: up to the first answer that does not continue its predecessor or the
-                        # first cold answer that continues it
-                        m1 = end - w0
-                        j = k + 1
-                        if m + 1 < m1:
-                            wa, wb, ca, kp = slice(m + 1, m1), slice(m, m1 - 1), slice(k + 1, end), keep[k + 1:end]
-                            ev = ~chain_ok(w_sw[wa], w_c2[wa], w_sw[wb], w_c2[wb], kp)
-                            ev |= chain_ok(cold_sw_a[ca], cold_c2_a[ca], w_sw[wb], w_c2[wb], kp)
-                            hit = np.flatnonzero(ev)
-                            j = k + 1 + (int(hit[0]) if hit.size else m1 - m - 1)
-                        q[k:j], swivel[k:j], reachable[k:j] = w_q[m:j - w0], w_sw[m:j - w0], w_reach[m:j - w0]
-                        taken += j - k
-                        k = j
-                        m = k - w0 - 1
-                        ps, pc2, pq = w_sw_l[m], w_c2_l[m], w_q[m]
-                        run = 0
-                        if k >= end and k < n:
-                            run = rent      # the window paid: the next one at once
-                        continue
-                in_window = k < end
-                r = solve_arm_ik(chain, p_local[k], r_local[k], q_seed=pq, swivel_seed=np.array([pref]), **tol)
-                pq = r.q[0]
-                q[k], reachable[k] = pq, r.reachable[0]
-                swivel[k] = ps = r.swivel.item(0)
-                pc2 = math.cos(pq.item(1))
-                run += 1
-                k += 1
-                if in_window and (k >= end or run >= 2 * rent):
-                    end = k             # the window is over, or given up (its seeds went stale)
-                    if taken < rent:    # it did not pay: solve single longer before the next
-                        rent, run = 2 * rent, 0
-            i = k
-            prev_cold = False

@@ -184,3 +184,23 @@ def test_one_frame_path_equals_the_batch_path_and_fk():
         np.testing.assert_allclose(nxt.positions, p_ref, atol=1e-12)
         np.testing.assert_allclose(nxt.world_matrices, r_ref, atol=1e-12)
         assert max(nxt.hand_pos_err[s][0] for s in profile.hands) < 1e-3
+
+
+def test_forced_elbow_flip_in_a_long_batch_is_spliced_away():
+    """rag_wipe past its 24 s period: at 60.1 s the feasible swivel interval the forward walk's
+    elbow is in closes (the wrist's deviation limit) and the walk alone flips the elbow by ~78 deg;
+    the backward continuation of the answer after the flip moves the elbow over earlier instead."""
+    from toolpuppet.core import arm_continuity
+    profile = load_profile("rag")
+    t = np.arange(int(62 * FPS)) / FPS
+    pos, quat = motion(profile.motions[0])(t)
+    whole = Animator(profile).animate(pos, quat, t)
+    m = frame_metrics(whole, 1 / FPS)
+    assert not m["elbow_flips"].any()
+    assert np.degrees(np.abs(np.diff(whole.arm_q["right"], axis=0)).max()) <= MAX_STEP_DEG
+    assert whole.hand_pos_err["right"].max() <= 1e-4
+    # the same run without the splice flips: the test exercises the case it claims to
+    anim = Animator(profile)
+    anim.continuity = arm_continuity.Continuity(**{**anim.continuity.__dict__, "look_back": 0})
+    flipped = anim.animate(pos, quat, t)
+    assert np.degrees(np.abs(np.diff(flipped.arm_q["right"], axis=0)).max()) > 45.0

@@ -1,0 +1,207 @@
+"""Arm IK over a batch of frames that behaves as a warm-started live loop, at batch speed.
+
+`continuous_arm_ik` solves every frame cold (batched), then walks forward keeping each cold answer
+that continues the previous frame's (same shoulder branch, swivel within `swivel_step`); where the
+elbow would jump to another feasible swivel, frames are solved warm one at a time from the previous
+one (as live), or in seeded windows (`_walk`). Offline, one more thing is possible that live is
+not: where a jump is forced — the feasible swivel interval the elbow is in closes as the hand moves
+(a wrist limit, typically) — the answer after the jump is continued backwards in time, and where
+that backward path meets the forward one the frames between take it, so the elbow moves into the
+surviving interval before the old one closes instead of flipping (`_splice_forced_jumps`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .arm import ArmChain
+from .arm_ik import solve_arm_ik
+
+
+@dataclass(frozen=True)
+class Continuity:
+    """Settings of `continuous_arm_ik`: a swivel step (rad) two frames' answers must stay within to
+    continue one another; the half-life (s) of the warm seed's ease toward the natural elbow; the
+    seeded window length and the single warm solves before one (frames); the look-back (frames)
+    over which a forced jump — a swivel change above `flip` (rad) or a change of shoulder branch —
+    is spliced away; the IK tolerances."""
+
+    swivel_step: float = math.radians(4.0)
+    swivel_return_halflife: float = 0.5
+    warm_window: int = 120
+    warm_rent: int = 48
+    look_back: int = 600
+    flip: float = math.radians(20.0)
+    tol_pos: float = 1e-4
+    tol_rot: float = math.radians(0.1)
+
+
+def _continues(sw, c2, sw_prev, c2_prev, keep, step):
+    """The answer (swivel, cos q2) continues the previous one (arrays or floats): the same shoulder
+    branch and the swivel within `step` of the previous one eased by `keep`."""
+    return (c2 * c2_prev > 0.0) & (np.abs((sw - sw_prev * keep + np.pi) % (2.0 * np.pi) - np.pi) < step)
+
+
+def continuous_arm_ik(cfg: Continuity, chain: ArmChain, p_local: np.ndarray, r_local: np.ndarray, dt: np.ndarray,
+                      prev_q: np.ndarray | None = None, prev_s: float | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Arm IK of N frames (targets (N, 3), (N, 3, 3) in the shoulder frame, time steps dt (N,)),
+    continuing a previous frame's answer (q (7), swivel) when given: q (N, 7), swivel (N,),
+    reachable (N,).
+
+    Every frame is first solved cold (batched). Walking forward, a frame keeps its cold answer
+    when that continues the previous frame's. Where it would not, frames are solved warm one
+    at a time from the previous one (as live), until a cold answer continues again; once
+    `warm_rent` of them ran in a row, the frames ahead (`warm_window`) are solved in one batch
+    seeded with the previous swivel, eased toward the natural elbow (swivel 0) with half-life
+    `swivel_return_halflife`, and its answers are kept while they continue (single warm solves
+    where they do not). A window whose answers were mostly not kept doubles the run of single
+    solves before the next. Jumps that remain are forced ones, spliced away where the
+    backward continuation of the answer after them meets the forward path. So elbows do not
+    flip between neighbouring frames, yet return to the natural elbow when the hand allows.
+    """
+    tol = dict(tol_pos=cfg.tol_pos, tol_rot=cfg.tol_rot)
+    keep = np.exp(-np.log(2.0) * np.asarray(dt, dtype=float) / cfg.swivel_return_halflife)
+    cold = solve_arm_ik(chain, p_local, r_local, **tol)
+    q, swivel, reachable = cold.q.copy(), cold.swivel.copy(), cold.reachable.copy()
+    _walk(cfg, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, reachable, tol)
+    _splice_forced_jumps(cfg, chain, p_local, r_local, keep, prev_q is None, q, swivel, reachable, tol)
+    return q, swivel, reachable
+
+
+def _splice_forced_jumps(cfg, chain, p_local, r_local, keep, free_start, q, swivel, reachable, tol) -> None:
+    """Where frame k's answer flips from frame k − 1's (both reachable: the swivel moved by more
+    than `flip`, or the shoulder branch changed), solve frames k − 1, k − 2, … warm backwards from
+    frame k's answer, each seeded by the one after it, for up to `look_back` frames and while they
+    continue one another and stay reachable; at the first frame j where the forward answer of
+    j − 1 continues the backward answer of j (or at frame 0 when the batch starts free, with no
+    previous frame to continue), frames j … k − 1 take the backward answers. In place."""
+    n = q.shape[0]
+    if n < 2:
+        return
+    step = cfg.swivel_step
+    c2 = np.cos(q[:, 1])
+    ok = _continues(swivel[1:], c2[1:], swivel[:-1], c2[:-1], keep[1:], cfg.flip)
+    for k in (np.flatnonzero(~ok & reachable[1:] & reachable[:-1]) + 1).tolist():
+        if _continues(swivel[k], math.cos(q[k, 1]), swivel[k - 1], math.cos(q[k - 1, 1]), keep[k], cfg.flip):
+            continue        # an earlier splice already joined it
+        bq, bs = q[k], float(swivel[k])
+        back_q, back_s = [], []
+        for j in range(k - 1, max(-1, k - 1 - cfg.look_back), -1):
+            r = solve_arm_ik(chain, p_local[j], r_local[j], q_seed=bq, swivel_seed=np.array([bs]), **tol)
+            sj, qj = r.swivel.item(0), r.q[0]
+            if not r.reachable[0] or not _continues(bs, math.cos(bq[1]), sj, math.cos(qj[1]), keep[j + 1], step):
+                break
+            back_q.append(qj)
+            back_s.append(sj)
+            bq, bs = qj, sj
+            meets = j == 0 and free_start or j > 0 and _continues(
+                sj, math.cos(qj[1]), swivel[j - 1], math.cos(q[j - 1, 1]), keep[j], step)
+            if meets:
+                q[j:k] = np.array(back_q[::-1])
+                swivel[j:k] = back_s[::-1]
+                break
+
+
+def _walk(cfg, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, reachable, tol) -> None:
+    """The forward walk of `continuous_arm_ik`, filling q, swivel, reachable (cold copies) in place.
+
+    Python floats per frame; runs of answers that continue one another are found with array
+    ops and taken in bulk (a cold run up to the first cold answer that does not continue its
+    predecessor; in a window, up to the first seeded answer that does not continue its
+    predecessor or the first cold answer that continues it). A batched seeded solve costs
+    about as much as ~60 single warm ones whatever its length, hence the run of singles
+    (`warm_rent`, doubled after a window that did not pay) before one is bought.
+    """
+    n = p_local.shape[0]
+    step, pi, two_pi = cfg.swivel_step, math.pi, 2.0 * math.pi
+    keep_l = keep.tolist()
+    cold_sw_a, cold_c2_a = cold.swivel, np.cos(cold.q[:, 1])
+    cold_sw, cold_c2 = cold_sw_a.tolist(), cold_c2_a.tolist()
+
+    # cold_brk: frames whose cold answer does not continue the previous frame's cold answer
+    cont = np.zeros(n, dtype=bool)
+    if n > 1:
+        cont[1:] = _continues(cold_sw_a[1:], cold_c2_a[1:], cold_sw_a[:-1], cold_c2_a[:-1], keep[1:], step)
+    cold_brk = np.flatnonzero(~cont)
+    # walk state: the previous frame's swivel, cos q2, and its q (an array row, read when seeding)
+    if prev_q is None:
+        i, ps, pc2, pq = 1, cold_sw[0], cold_c2[0], cold.q[0]
+    else:
+        i, ps, pc2, pq = 0, prev_s, math.cos(float(prev_q[1])), prev_q
+    prev_cold = prev_q is None          # the previous frame took its cold answer
+    rent = cfg.warm_rent
+    while i < n:
+        if prev_cold:
+            # take cold answers up to the next one that does not continue its predecessor
+            j = int(cold_brk[np.searchsorted(cold_brk, i)]) if cold_brk.size and cold_brk[-1] >= i else n
+            if j > i:
+                i = j
+                ps, pc2, pq = cold_sw[i - 1], cold_c2[i - 1], cold.q[i - 1]
+                if i >= n:
+                    break
+        pref = ps * keep_l[i]
+        if cold_c2[i] * pc2 > 0.0 and abs((cold_sw[i] - pref + pi) % two_pi - pi) < step:
+            ps, pc2, pq = cold_sw[i], cold_c2[i], cold.q[i]
+            prev_cold = True
+            i += 1
+            continue
+        # The elbow would jump here. Solve warm one frame at a time (each from the previous
+        # frame's answer, as live) until a cold answer continues again; after `rent` of them
+        # in a row, a window ahead seeded with the previous swivel, its answers taken while
+        # they continue, single solves where they do not.
+        k, run, w0, end = i, 0, -1, i
+        while k < n:
+            pref = ps * keep_l[k]
+            if k > i and cold_c2[k] * pc2 > 0.0 and abs((cold_sw[k] - pref + pi) % two_pi - pi) < step:
+                break
+            if k >= end and run >= rent:
+                # a window from here: the previous swivel eased toward 0
+                w0, end = k, min(n, k + cfg.warm_window)
+                seeds = ps * np.cumprod(keep[k:end])
+                warm = solve_arm_ik(chain, p_local[k:end], r_local[k:end],
+                                    q_seed=np.broadcast_to(pq, (end - k, 7)), swivel_seed=seeds, **tol)
+                w_q, w_sw, w_reach = warm.q, warm.swivel, warm.reachable
+                w_c2 = np.cos(w_q[:, 1])
+                w_sw_l, w_c2_l = w_sw.tolist(), w_c2.tolist()
+                taken = 0
+            if k < end:
+                m = k - w0
+                sw, c2 = w_sw_l[m], w_c2_l[m]
+                if c2 * pc2 > 0.0 and abs((sw - pref + pi) % two_pi - pi) < step:
+                    # bulk: up to the first answer that does not continue its predecessor or the
+                    # first cold answer that continues it
+                    m1 = end - w0
+                    j = k + 1
+                    if m + 1 < m1:
+                        wa, wb, ca, kp = slice(m + 1, m1), slice(m, m1 - 1), slice(k + 1, end), keep[k + 1:end]
+                        ev = ~_continues(w_sw[wa], w_c2[wa], w_sw[wb], w_c2[wb], kp, step)
+                        ev |= _continues(cold_sw_a[ca], cold_c2_a[ca], w_sw[wb], w_c2[wb], kp, step)
+                        hit = np.flatnonzero(ev)
+                        j = k + 1 + (int(hit[0]) if hit.size else m1 - m - 1)
+                    q[k:j], swivel[k:j], reachable[k:j] = w_q[m:j - w0], w_sw[m:j - w0], w_reach[m:j - w0]
+                    taken += j - k
+                    k = j
+                    m = k - w0 - 1
+                    ps, pc2, pq = w_sw_l[m], w_c2_l[m], w_q[m]
+                    run = 0
+                    if k >= end and k < n:
+                        run = rent      # the window paid: the next one at once
+                    continue
+            in_window = k < end
+            r = solve_arm_ik(chain, p_local[k], r_local[k], q_seed=pq, swivel_seed=np.array([pref]), **tol)
+            pq = r.q[0]
+            q[k], reachable[k] = pq, r.reachable[0]
+            swivel[k] = ps = r.swivel.item(0)
+            pc2 = math.cos(pq.item(1))
+            run += 1
+            k += 1
+            if in_window and (k >= end or run >= 2 * rent):
+                end = k             # the window is over, or given up (its seeds went stale)
+                if taken < rent:    # it did not pay: solve single longer before the next
+                    rent, run = 2 * rent, 0
+        i = k
+        prev_cold = False
