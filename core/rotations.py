@@ -6,6 +6,8 @@ one frame live or a whole session offline. Pure numpy, no state.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 IDENTITY_QUAT = np.array([0.0, 0.0, 0.0, 1.0])
@@ -304,6 +306,18 @@ def c_quat_mul(a, b):
 def c_quat_slerp(xp, a, b, t):
     """`quat_slerp` on component 4-tuples: shorter arc, linear weights where sin θ < 1e-6."""
     d = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+    if xp is FloatOps:          # the same steps with float branches instead of where/clip calls
+        sgn = -1.0 if d < 0.0 else 1.0
+        d *= sgn
+        theta = math.acos(1.0 if d > 1.0 else d)
+        sin_t = math.sin(theta)
+        if sin_t < 1e-6:
+            wa, wb = 1.0 - t, t * sgn
+        else:
+            wa, wb = math.sin((1.0 - t) * theta) / sin_t, math.sin(t * theta) / sin_t * sgn
+        ox, oy, oz, ow = wa * a[0] + wb * b[0], wa * a[1] + wb * b[1], wa * a[2] + wb * b[2], wa * a[3] + wb * b[3]
+        k = 1.0 / math.sqrt(ox * ox + oy * oy + oz * oz + ow * ow)
+        return ox * k, oy * k, oz * k, ow * k
     sgn = xp.where(d < 0.0, -1.0, 1.0)
     d = d * sgn
     theta = xp.acos(xp.clip(d, -1.0, 1.0))

@@ -83,3 +83,20 @@ def test_rotvec_near_pi_is_stable():
     rv = quat_to_rotvec(q)
     assert np.all(np.isfinite(rv))
     np.testing.assert_allclose(abs(rv[2]), np.pi, atol=1e-6)
+
+
+def test_component_slerp_floats_equal_arrays():
+    """c_quat_slerp's float path (one frame) gives its array path's figures: near-identical and
+    opposite-sign inputs (shorter arc, the linear fallback) included."""
+    from toolpuppet.core.rotations import ArrayOps, FloatOps, c_quat_slerp
+    rng = np.random.default_rng(4)
+    for i in range(300):
+        a = rng.normal(size=4)
+        a /= np.linalg.norm(a)
+        b = a + rng.normal(size=4) * (1.0, 1e-9, 0.0)[i % 3]
+        b = (-1.0 if i % 2 else 1.0) * b / np.linalg.norm(b)
+        t = float(rng.uniform(-0.2, 1.2))
+        got = c_quat_slerp(FloatOps, tuple(a.tolist()), tuple(b.tolist()), t)
+        ref = c_quat_slerp(ArrayOps, tuple(a[:, None]), tuple(b[:, None]), np.array([t]))
+        np.testing.assert_allclose(got, np.ravel(ref), atol=1e-15)
+        assert all(type(v) is float for v in got)
