@@ -86,7 +86,11 @@ def test_sim_noise_and_dropouts():
     pos, _ = MOTIONS["rag_wipe"](np.array([s.device_time for s in got]))
     err = np.array([s.position for s in got]) - pos
     assert 0.005 < err.std() < 0.02
-    assert drv.status().device_drops > 0 and got[-1].seq + 1 == len(got) + drv.status().device_drops
+    # every sequence number up to the last delivered one was delivered or dropped; samples dropped
+    # after it (the source ran on until close) are counted too
+    assert [s.seq for s in got] == sorted({s.seq for s in got})
+    gaps = got[-1].seq + 1 - len(got)
+    assert 0 < gaps <= drv.status().device_drops <= gaps + 5
 
 
 def write_csv(path, header, rows):
