@@ -1,7 +1,13 @@
 # Two commands set everything up on a fresh machine (Python >= 3.11 with venv):
 #   make demo   creates .venv, installs toolpuppet, runs the embedded demo (no hardware)
 #   make test   creates .venv, installs toolpuppet with its test extras, runs the test suite
-PYTHON ?= python3
+# The live loop's hot path is pure Python, so the interpreter's build matters: a distribution's
+# CPython (Debian's /usr/bin/python3, built with PGO and LTO) runs it ~1.5x faster than a plain
+# source build such as pyenv's default. It is used when it is >= 3.11 and can make a venv, else
+# python3 from PATH; PYTHON=/path/to/python3 overrides.
+SYSTEM_PYTHON := /usr/bin/python3
+PYTHON ?= $(shell $(SYSTEM_PYTHON) -c 'import sys, ensurepip, venv; sys.exit(sys.version_info < (3, 11))' \
+	2>/dev/null && echo $(SYSTEM_PYTHON) || echo python3)
 VENV ?= .venv
 BIN := $(VENV)/bin
 

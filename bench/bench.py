@@ -10,8 +10,10 @@ Run: make bench   (or .venv/bin/python bench/bench.py [--quick])
 from __future__ import annotations
 
 import argparse
+import platform
 import sys
 import time
+import timeit
 from pathlib import Path
 
 import numpy as np
@@ -48,11 +50,24 @@ def animate_figures(tool: str, frames: int = 3600, single: int = 600, fps: float
     }
 
 
+def interpreter_line() -> str:
+    """The Python running the bench and its speed on a plain float loop: the one-frame path is
+    pure-Python bound, so figures from differently built interpreters do not compare."""
+    def loop():
+        s = 0.0
+        for i in range(100_000):
+            s += i * 0.5
+        return s
+    best = min(timeit.repeat(loop, number=5, repeat=5)) / 5
+    return f"python {platform.python_version()} ({sys.executable}): a 100k-step float loop takes {best * 1e3:.1f} ms"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--quick", action="store_true", help="fewer frames (a smoke run)")
     args = parser.parse_args()
     frames, single = (600, 120) if args.quick else (3600, 600)
+    print(interpreter_line())
     print("animate (core.Animator, blend + both arms' IK), per tool")
     print(f"  {'tool':8s} {'hands':>5s} {'1-frame p50 us':>15s} {'p99 us':>9s} {'batch frames/s':>15s}")
     for tool in ("drill", "bat", "hammer", "rag", "broom"):

@@ -274,6 +274,15 @@ def _kernel(name: str, r: np.ndarray, epsilon: float) -> np.ndarray:
     raise ValueError(f"unknown kernel {name!r} (one of {', '.join(LearnedMap.KERNELS)})")
 
 
+# `_kernel` of one radius on floats (the learned map's one-frame path)
+_FLOAT_KERNELS = {
+    "thin_plate": lambda r, eps: r * r * math.log(r) if r > 0.0 else 0.0,
+    "cubic": lambda r, eps: r * r * r,
+    "linear": lambda r, eps: r,
+    "gaussian": lambda r, eps: math.exp(-((eps * r) ** 2)),
+}
+
+
 def _pairwise(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.sqrt(np.sum((a[:, None, :] - b[None, :, :]) ** 2, axis=-1))
 
@@ -392,24 +401,19 @@ class LearnedMap(PostureMap):
         fl = self._floats
         if fl is None:
             fl = self._floats = (self.lo.tolist(), self._scale.tolist(), self.centres.tolist(),
-                                 self.weights.tolist(), self.poly.tolist())
-        lo, scale, centres, weights, poly = fl
+                                 self.weights.tolist(), self.poly.tolist(), _FLOAT_KERNELS[self.kernel])
+        lo, scale, centres, weights, poly, kernel = fl
         u = []
         for v, a, s in zip(x, lo, scale):
             w = (v - a) / s
             u.append(w if w != w else (0.0 if w < 0.0 else (1.0 if w > 1.0 else w)))  # NaN stays NaN
         y = list(poly[0])
-        kernel, eps = self.kernel, self.epsilon
+        eps = self.epsilon
         for c, wrow in zip(centres, weights):
-            r = math.sqrt(sum((a - b) ** 2 for a, b in zip(u, c)))
-            if kernel == "thin_plate":
-                phi = r * r * math.log(r) if r > 0.0 else 0.0
-            elif kernel == "cubic":
-                phi = r * r * r
-            elif kernel == "linear":
-                phi = r
-            else:
-                phi = math.exp(-((eps * r) ** 2))
+            s = 0.0
+            for a, b in zip(u, c):
+                s += (a - b) * (a - b)
+            phi = kernel(math.sqrt(s), eps)
             for k, wk in enumerate(wrow):
                 y[k] += phi * wk
         for uj, prow in zip(u, poly[1:]):
