@@ -2,7 +2,10 @@
 
 An expression such as ``"2*atan(L)"`` or ``"m*Z - n*X"`` is parsed **once** into a tree of
 closures over numpy ufuncs, then evaluated many times over batches (each parameter a scalar or an
-array of shape (N,); the result broadcasts like numpy arithmetic).
+array of shape (N,); the result broadcasts like numpy arithmetic). A twin tree of closures over
+Python floats and :mod:`math` evaluates one frame (`Expression.evaluate_float`), where numpy's
+per-call cost would dominate; wherever float arithmetic would part from numpy's (a division by
+zero, a negative square root, an overflow, a NaN) that frame is evaluated by the numpy tree.
 
 The grammar is that of Python arithmetic, restricted to:
 
@@ -29,6 +32,8 @@ gives nan, with numpy's usual RuntimeWarning). A constant sub-expression that is
 from __future__ import annotations
 
 import ast
+import math
+import operator
 import warnings
 from collections.abc import Callable, Iterable, Mapping
 from functools import reduce
@@ -73,6 +78,22 @@ FUNCTIONS: dict[str, tuple[Callable[..., np.ndarray], int, int | None]] = {
     "clamp": (_clamp, 3, 3),
 }
 
+def _nan_in(a) -> bool:
+    return any(x != x for x in a)
+
+
+# `FUNCTIONS` on Python floats, NaN propagating as numpy's minimum/maximum do
+_FLOAT_FUNCTIONS: dict[str, Callable[..., float]] = {
+    "atan": math.atan, "sin": math.sin, "cos": math.cos, "sqrt": math.sqrt, "abs": abs,
+    "min": lambda *a: math.nan if _nan_in(a) else min(a),
+    "max": lambda *a: math.nan if _nan_in(a) else max(a),
+    "clamp": lambda x, lo, hi: math.nan if _nan_in((x, lo, hi)) else min(max(x, lo), hi),
+}
+_FLOAT_OPS: dict[type, Callable] = {
+    ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv,
+    ast.Pow: operator.pow, ast.UAdd: operator.pos, ast.USub: operator.neg,
+}
+
 _BINOPS: dict[type, tuple[Callable, str]] = {
     ast.Add: (np.add, "+"),
     ast.Sub: (np.subtract, "-"),
@@ -101,7 +122,8 @@ _NODE_WORDS: dict[type, str] = {
     ast.Yield: "yield", ast.YieldFrom: "yield", ast.Slice: "slice",
 }
 
-# A compiled node: a closure env -> value, plus the folded value when the node is constant.
+# A compiled node: a closure env -> value over arrays, its twin over floats, plus the folded value
+# when the node is constant.
 _Fn = Callable[[Mapping[str, np.ndarray]], np.ndarray]
 
 
@@ -113,14 +135,15 @@ class Expression:
     it was given, built-ins excluded).
     """
 
-    __slots__ = ("text", "names", "variables", "constants", "_fn")
+    __slots__ = ("text", "names", "variables", "constants", "_fn", "_ffn")
 
-    def __init__(self, text, names, variables, constants, fn) -> None:
+    def __init__(self, text, names, variables, constants, fn, ffn) -> None:
         self.text: str = text
         self.names: tuple[str, ...] = names
         self.variables: tuple[str, ...] = variables
         self.constants: dict[str, float] = constants
         self._fn: _Fn = fn
+        self._ffn = ffn
 
     def __call__(self, **values) -> np.ndarray:
         return self.evaluate(values)
@@ -149,6 +172,19 @@ class Expression:
             out = np.broadcast_to(out, shape).copy()
         return out
 
+    def evaluate_float(self, values: Mapping[str, float]) -> float:
+        """One frame: `evaluate` of float values (every used variable given, as `FunctionMap`
+        does) on Python floats, the same figure to rounding; frames where float arithmetic would
+        part from numpy's are evaluated on arrays."""
+        try:
+            out = self._ffn(values)
+        except (ArithmeticError, ValueError):
+            out = None
+        if type(out) is not float or not math.isfinite(out):
+            with np.errstate(all="ignore"):
+                out = float(self._fn({k: np.float64(v) for k, v in values.items()}))
+        return out
+
     def __repr__(self) -> str:
         return f"Expression({self.text!r}, names={self.names!r})"
 
@@ -172,12 +208,9 @@ def compile_expression(
     tree = _parse(text)
     _check_depth(tree, text)
     compiler = _Compiler(text, variables, consts)
-    fn, value = compiler.compile(tree.body)
-    if value is not None:  # the whole expression is constant
-        const = value
-        fn = lambda env: const  # noqa: E731
+    fn, ffn, value = compiler.compile(tree.body)
     user_consts = {k: float(v) for k, v in consts.items() if k not in BUILTIN_CONSTANTS}
-    return Expression(text, tuple(compiler.used), variables, user_consts, fn)
+    return Expression(text, tuple(compiler.used), variables, user_consts, fn, ffn)
 
 
 # --------------------------------------------------------------------------------------------
@@ -322,8 +355,8 @@ class _Compiler:
         return "known names: " + ", ".join(names) + "; functions: " + ", ".join(FUNCTIONS)
 
     # -- nodes ---------------------------------------------------------------------------------
-    def compile(self, node: ast.AST) -> tuple[_Fn, np.float64 | None]:
-        """Return (closure, folded constant value or None)."""
+    def compile(self, node: ast.AST) -> tuple[_Fn, Callable, np.float64 | None]:
+        """Return (closure over arrays, closure over floats, folded constant value or None)."""
         method = {
             ast.Constant: self._Constant,
             ast.Name: self._Name,
@@ -370,7 +403,12 @@ class _Compiler:
         if not np.isfinite(value):
             seg = self._segment(node)
             return self._raise(f"number {seg!r} is not finite", node, token=seg)
-        return (lambda env: value), value
+        return self._const(value)
+
+    @staticmethod
+    def _const(value: np.float64):
+        fv = float(value)
+        return (lambda env: value), (lambda env: fv), value
 
     def _raise(self, what, node, **kw):
         raise self._fail(what, node, **kw)
@@ -380,10 +418,10 @@ class _Compiler:
         if name in self.variables:
             if name not in self.used:
                 self.used.append(name)
-            return (lambda env: env[name]), None
+            get = lambda env: env[name]  # noqa: E731
+            return get, get, None
         if name in self.constants:
-            value = self.constants[name]
-            return (lambda env: value), value
+            return self._const(self.constants[name])
         if name in FUNCTIONS:
             raise self._fail(f"function {name!r} used without calling it", node, token=name)
         raise self._fail(f"unknown name {name!r}", node, token=name, hint=self._known_names())
@@ -393,10 +431,11 @@ class _Compiler:
             sym = _REFUSED_OPS.get(type(node.op), "?")
             raise self._fail(f"operator {sym!r} is not allowed", node, token=sym)
         op, _ = _UNARYOPS[type(node.op)]
-        f, c = self.compile(node.operand)
+        fop = _FLOAT_OPS[type(node.op)]
+        f, ff, c = self.compile(node.operand)
         if c is not None:
             return self._fold(node, op(c))
-        return (lambda env: op(f(env))), None
+        return (lambda env: op(f(env))), (lambda env: fop(ff(env))), None
 
     def _BinOp(self, node: ast.BinOp):
         if type(node.op) not in _BINOPS:
@@ -404,12 +443,13 @@ class _Compiler:
             col = self._op_column(node.left, node.right, sym)
             raise self._fail(f"operator {sym!r} is not allowed", column=col, token=sym)
         op, _ = _BINOPS[type(node.op)]
-        fa, ca = self.compile(node.left)
-        fb, cb = self.compile(node.right)
+        fop = _FLOAT_OPS[type(node.op)]
+        fa, ffa, ca = self.compile(node.left)
+        fb, ffb, cb = self.compile(node.right)
         if ca is not None and cb is not None:
             with np.errstate(all="ignore"):
                 return self._fold(node, op(ca, cb))
-        return (lambda env: op(fa(env), fb(env))), None
+        return (lambda env: op(fa(env), fb(env))), (lambda env: fop(ffa(env), ffb(env))), None
 
     def _Call(self, node: ast.Call):
         if not isinstance(node.func, ast.Name):
@@ -435,19 +475,21 @@ class _Compiler:
             raise self._fail(f"{name}() takes {want} argument{'s' if want != '1' else ''}, "
                              f"got {n}", node, token=name)
         compiled = [self.compile(a) for a in node.args]
-        fns = [f for f, _ in compiled]
-        if all(c is not None for _, c in compiled):
+        fns = [f for f, _, _ in compiled]
+        ffns = [ff for _, ff, _ in compiled]
+        fimpl = _FLOAT_FUNCTIONS[name]
+        if all(c is not None for _, _, c in compiled):
             with np.errstate(all="ignore"):
-                return self._fold(node, impl(*[c for _, c in compiled]))
+                return self._fold(node, impl(*[c for _, _, c in compiled]))
         if n == 1:
-            (f,) = fns
-            return (lambda env: impl(f(env))), None
-        return (lambda env: impl(*[f(env) for f in fns])), None
+            (f,), (ff,) = fns, ffns
+            return (lambda env: impl(f(env))), (lambda env: fimpl(ff(env))), None
+        return (lambda env: impl(*[f(env) for f in fns])), (lambda env: fimpl(*[ff(env) for ff in ffns])), None
 
-    def _fold(self, node: ast.AST, value) -> tuple[_Fn, np.float64]:
+    def _fold(self, node: ast.AST, value) -> tuple[_Fn, Callable, np.float64]:
         value = np.float64(value)
         if not np.isfinite(value):
             seg = self._segment(node)
             raise self._fail(f"constant sub-expression {seg!r} is not finite ({value})", node,
                              token=seg)
-        return (lambda env: value), value
+        return self._const(value)

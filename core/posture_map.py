@@ -250,10 +250,8 @@ class FunctionMap(PostureMap):
         return {k: e.evaluate(env) for k, e in self.expressions.items()}
 
     def _evaluate_floats(self, x):
-        # The compiled expression tree over scalars (what Expression.evaluate runs, minus the
-        # array wrapping and broadcast checks, which one frame of floats does not need).
         env = dict(zip(self.inputs, x))
-        return {k: float(e._fn(env)) for k, e in self.expressions.items()}
+        return {k: e.evaluate_float(env) for k, e in self.expressions.items()}
 
 
 # ----------------------------------------------------------------------------------------------

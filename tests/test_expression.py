@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import builtins
+import math
 
 import numpy as np
 import pytest
@@ -276,3 +277,26 @@ def test_random_expressions_match_numpy(text, lv, xv):
            "sin": np.sin, "cos": np.cos, "abs": np.abs, "__builtins__": {}}
     ref = np.broadcast_to(eval(text, env), (5,))  # trusted, test-generated text only
     np.testing.assert_allclose(e(L=lv, X=xv), ref, rtol=1e-12, atol=1e-12)
+
+
+FLOAT_CASES = ["2*atan(L)", "(1/10)*(L/L0)", "k*X - m*L**2 + +X", "-sqrt(L) + abs(X)", "1/X", "X**L",
+               "min(L, X, 0.5)", "max(L, X)", "clamp(L*X, -0.2, 0.3)", "sin(X)*cos(L) + pi", "3", "L0*2",
+               "sqrt(X)", "L**-1", "(X - L)**0.5"]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(FLOAT_CASES),
+       st.one_of(st.floats(-5, 5), st.sampled_from([0.0, -0.0, 1.0, -1.0, float("nan")])),
+       st.one_of(st.floats(-5, 5), st.sampled_from([0.0, -2.0, 1e-300, float("nan")])))
+def test_float_path_equals_the_array_path(text, L, X):
+    """evaluate_float (one frame, Python floats) gives evaluate's figure: NaN where it is NaN,
+    inf where it is inf (division by zero, a negative square root, an overflow fall back)."""
+    e = compile_expression(text, ["L", "X"], {"L0": 0.8, "k": 2.0, "m": 0.5})
+    with np.errstate(all="ignore"):
+        ref = float(e.evaluate({"L": L, "X": X}))
+    got = e.evaluate_float({"L": L, "X": X})
+    assert type(got) is float
+    if math.isnan(ref):
+        assert math.isnan(got)
+    else:
+        assert got == pytest.approx(ref, rel=1e-12, abs=1e-300)
