@@ -18,7 +18,7 @@ import numpy as np
 
 from ..live_loop import LiveLoop
 from .camera import project
-from .renderer import SceneFrame, SceneRenderer, ghost_offset_for, save_png
+from .renderer import SceneFrame, SceneRenderer, ghost_offset_for, gl_flush, save_png
 
 HUD_REFRESH_HZ = 15.0          # the HUD's panels (text, rolling plots) are redrawn this often
 KEYS_HELP = "drag orbit | right-drag pan | wheel zoom | Space pause | . step | R view | K skeleton | G ghost | B ghost beside/over | H HUD | N next tool | Esc quit"
@@ -105,10 +105,11 @@ class Viewer:
     def frame(self, target=None, dt: float = 1 / 60, fb_size=None, advance: bool = True, finish: bool = True):
         """Advance (unless paused) and draw one frame into `target` (None: the offscreen fbo).
 
-        Sample → core → draw with nothing in between: the IK-only ghost is solved and the HUD's
-        panels are refreshed after the frame is drawn, for the next one (the ghost shows the tool
-        pose one frame old). `finish=True` waits for the GPU (glFinish) so the frame counts as
-        drawn; the window passes False and calls `drawn()` after its buffer swap instead.
+        Sample → core → draw with nothing in between. The IK-only ghost is solved after the frame
+        is submitted, while it rasterises, for the next frame (it shows the tool pose one frame
+        old); the HUD's panels are refreshed after the frame is drawn. `finish=True` waits for the
+        GPU (glFinish) so the frame counts as drawn; the window passes False and calls `drawn()`
+        after its buffer swap instead.
         """
         if self.cycle_s and len(self.playlist) > 1 and time.monotonic() - self._since > self.cycle_s:
             self.next_tool()
@@ -137,15 +138,23 @@ class Viewer:
             hud = self._hud_overlay(f, dt)
         self.renderer.render(scene, target, hud=hud)
         self._pending = (f, t0, dt)
+        self._solve_ghost(f)          # CPU work while the frame rasterises (render ends with a flush)
         if finish:
             self.ctx.finish()
             self.drawn()
         return f
 
+    def _solve_ghost(self, f) -> None:
+        """The IK-only ghost at frame `f`'s tool pose, shown by the next frame."""
+        if not self.options.ghost:
+            self._ghost = self._ghost_for = None
+        elif self._ghost_for is not f:           # (a paused frame redrawn keeps its ghost)
+            self._ghost = self.loop.solve_ghost(f)
+            self._ghost_for = f
+
     def drawn(self) -> None:
         """The frame submitted last is on screen (after glFinish, or the window's swap): record its
-        latency and draw time, then refresh the HUD's panels (at most HUD_REFRESH_HZ) and solve
-        the ghost for the next frame."""
+        latency and draw time, then refresh the HUD's panels (at most HUD_REFRESH_HZ)."""
         if self._pending is None:
             return
         f, t0, dt = self._pending
@@ -156,11 +165,7 @@ class Viewer:
         self.frames += 1
         if self.hud is not None and self.options.hud and time.monotonic() - self._hud_t >= 1.0 / HUD_REFRESH_HZ:
             self._refresh_hud(f, dt)
-        if not self.options.ghost:
-            self._ghost = self._ghost_for = None
-        elif self._ghost_for is not f:           # (a paused frame redrawn keeps its ghost)
-            self._ghost = self.loop.solve_ghost(f)
-            self._ghost_for = f
+            gl_flush()                # rasterised while the next frame samples and animates
 
     def _refresh_hud(self, f, dt) -> None:
         """The HUD's panels (frame rate, source, latency, parameters) into its texture."""

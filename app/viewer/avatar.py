@@ -8,7 +8,7 @@ wherever the arm puts it.
 
 `AvatarBuilder(profile).build(pose, i)` → `Primitives` of frame i: capsules (K, 11) =
 a (3), r_a, b (3), r_b, colour (3); ellipsoids (E, 15) = centre (3), three semi-axis vectors (9),
-colour (3). Everything is in the world frame (metres).
+colour (3); a kind per primitive (body, hand, finger). Everything is in the world frame (metres).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ SIDE = {"left": "l_", "right": "r_"}
 class Primitives:
     capsules: np.ndarray        # (K, 11)
     ellipsoids: np.ndarray      # (E, 15)
-    capsule_kind: np.ndarray    # (K,) 0 body, 1 hand
+    capsule_kind: np.ndarray    # (K,) 0 body, 1 back of the hand, 2 finger (or thumb)
     ellipsoid_kind: np.ndarray  # (E,)
 
     def shadow_capsules(self) -> np.ndarray:
@@ -165,48 +165,57 @@ class AvatarBuilder:
         self._eoff = np.array([o for _, o, _, _ in ell]) * H
         self._esemi = np.array([s for _, _, s, _ in ell]) * H
         self._ec = np.array([c[k] for *_, k in ell])
-        # Hands: capsules and palm in the hand frame, per side held.
-        self._hand_idx, self._wrist_idx, self._hand_caps, self._palm = {}, {}, {}, {}
+        # Hands: capsules and palm in the hand frame, per side held; drawn as the fingers of both
+        # hands, then each hand's back (wrist to palm), then the palms.
         grasps = GRASPS.get(profile.tool.kind, GRASPS["hammer"])
+        fingers, finger_joint, palm_c, palm_ax = [], [], [], []
         for side in ("left", "right"):
-            self._hand_idx[side] = ix(SIDE[side] + "hand")
-            self._wrist_idx[side] = ix(SIDE[side] + "wrist")
+            hand = ix(SIDE[side] + "hand")
             if side in profile.grips:
                 g = profile.grips[side]
                 caps, pc, pax = hand_shape(grasps[side], side, g.position, g.rotation)
             else:   # a free hand: a relaxed fist under the wrist
                 caps = np.array([[0.0, 0.0, 0.0, 0.022, 0.0, 0.0, -0.03, 0.02]])
                 pc, pax = np.array([0.0, 0.0, 0.0]), np.diag([0.022, 0.04, 0.045])
-            self._hand_caps[side], self._palm[side] = caps, (pc, pax)
+            fingers.append(caps)
+            finger_joint += [hand] * len(caps)
+            palm_c.append(pc)
+            palm_ax.append(pax)
+        self._fingers, self._finger_joint = np.vstack(fingers), np.array(finger_joint)
+        self._hand_joint = np.array([ix(SIDE[s] + "hand") for s in ("left", "right")])
+        self._wrist_joint = np.array([ix(SIDE[s] + "wrist") for s in ("left", "right")])
+        self._palm_c, self._palm_ax = np.array(palm_c), np.array(palm_ax)
         self.skin = c["skin"]
+        nl, nf = len(self._ja), len(self._fingers)
+        self._capsule_kind = np.concatenate([np.zeros(nl, np.int8), np.full(nf, 2, np.int8), np.ones(2, np.int8)])
+        self._ellipsoid_kind = np.concatenate([np.zeros(len(self._ej), np.int8), np.ones(2, np.int8)])
 
     def build(self, pose, i: int = -1) -> Primitives:
         P = pose.positions[i]
         M = pose.world_matrices[i]
-        caps = [np.hstack([P[self._ja], self._limb_r[:, :1], P[self._jb], self._limb_r[:, 1:], self._limb_c])]
-        centres = P[self._ej] + np.einsum("eij,ej->ei", M[self._ej], self._eoff)
+        nl, nf, ne = len(self._ja), len(self._fingers), len(self._ej)
+        caps = np.empty((nl + nf + 2, 11))
+        caps[:nl, 0:3], caps[:nl, 4:7] = P[self._ja], P[self._jb]
+        caps[:nl, 3], caps[:nl, 7] = self._limb_r[:, 0], self._limb_r[:, 1]
+        caps[:nl, 8:11] = self._limb_c
+        Pf, Mf, fl = P[self._finger_joint], M[self._finger_joint], self._fingers
+        caps[nl:nl + nf, 0:3] = Pf + np.einsum("kij,kj->ki", Mf, fl[:, 0:3])
+        caps[nl:nl + nf, 4:7] = Pf + np.einsum("kij,kj->ki", Mf, fl[:, 4:7])
+        caps[nl:nl + nf, 3], caps[nl:nl + nf, 7] = fl[:, 3], fl[:, 7]
+        Mh = M[self._hand_joint]
+        palm = P[self._hand_joint] + np.einsum("kij,kj->ki", Mh, self._palm_c)
+        caps[nl + nf:, 0:3], caps[nl + nf:, 3] = P[self._wrist_joint], 0.026
+        caps[nl + nf:, 4:7], caps[nl + nf:, 7] = palm, 0.024
+        caps[nl:, 8:11] = self.skin
+        ells = np.empty((ne + 2, 15))
+        ells[:ne, 0:3] = P[self._ej] + np.einsum("eij,ej->ei", M[self._ej], self._eoff)
         axes = M[self._ej] * self._esemi[:, None, :]                 # columns scaled: semi-axis vectors
-        ells = [np.hstack([centres, axes.transpose(0, 2, 1).reshape(-1, 9), self._ec])]
-        for side in ("left", "right"):
-            h, w = self._hand_idx[side], self._wrist_idx[side]
-            hp, hm = P[h], M[h]
-            hc = self._hand_caps[side]
-            a = hp + hc[:, 0:3] @ hm.T
-            b = hp + hc[:, 4:7] @ hm.T
-            n = len(hc)
-            caps.append(np.hstack([a, hc[:, 3:4], b, hc[:, 7:8], np.broadcast_to(self.skin, (n, 3))]))
-            pc, pax = self._palm[side]
-            centre = hp + hm @ pc
-            ax = hm @ pax
-            ells.append(np.hstack([centre, ax.T.reshape(9), self.skin])[None])
-            # Back of the hand: wrist to palm.
-            caps.append(np.hstack([P[w], [0.026], centre, [0.024], self.skin])[None])
-        caps, ells = np.vstack(caps), np.vstack(ells)
-        ck = np.zeros(len(caps), np.int8)
-        ck[len(self._ja):] = 1
-        ek = np.zeros(len(ells), np.int8)
-        ek[len(self._ej):] = 1
-        return Primitives(caps, ells, ck, ek)
+        ells[:ne, 3:12] = axes.transpose(0, 2, 1).reshape(-1, 9)
+        ells[:ne, 12:15] = self._ec
+        ells[ne:, 0:3] = palm
+        ells[ne:, 3:12] = (Mh @ self._palm_ax).transpose(0, 2, 1).reshape(-1, 9)
+        ells[ne:, 12:15] = self.skin
+        return Primitives(caps, ells, self._capsule_kind, self._ellipsoid_kind)
 
     def bones(self, pose, i: int = -1) -> np.ndarray:
         """The skeleton as thin capsules (K, 8) joint → parent, and joints as balls."""

@@ -72,20 +72,28 @@ def _grid_indices(rows: int, cols: int, wrap: bool = True) -> np.ndarray:
     return np.array(idx, dtype=np.uint32)
 
 
+def _without_degenerate(points: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """The triangles of `idx` whose corners are distinct points (a grid's pole rows collapse)."""
+    t = points[idx.reshape(-1, 3)]
+    area = np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=-1)
+    return idx.reshape(-1, 3)[area > 1e-9].ravel()
+
+
 def uv_sphere(n_lat: int = 16, n_lon: int = 24) -> Mesh:
-    """Unit sphere (radius 1), poles on ±z."""
+    """Unit sphere (radius 1), poles on ±z (no zero-area triangles at the poles)."""
     lat = np.linspace(-np.pi / 2, np.pi / 2, n_lat + 1)
     lon = np.linspace(0, 2 * np.pi, n_lon, endpoint=False)
     la, lo = np.meshgrid(lat, lon, indexing="ij")
     p = np.stack([np.cos(la) * np.cos(lo), np.cos(la) * np.sin(lo), np.sin(la)], -1).reshape(-1, 3)
-    return Mesh(p.astype(float), p.astype(float), _grid_indices(n_lat + 1, n_lon))
+    return Mesh(p.astype(float), p.astype(float), _without_degenerate(p, _grid_indices(n_lat + 1, n_lon)))
 
 
 def capsule_template(n_half: int = 6, n_lon: int = 16) -> tuple[np.ndarray, np.ndarray]:
     """Vertices of a unit capsule for the GPU: (V, 4) = direction (x, y, z) and end flag (0 or 1).
 
     The vertex shader places a vertex at mix(a, b, end) + r_end · R·dir with R taking +z onto b − a;
-    the hemisphere of end 0 has dir.z ≤ 0, that of end 1 dir.z ≥ 0, and the side joins the equators.
+    the hemisphere of end 0 has dir.z ≤ 0, that of end 1 dir.z ≥ 0, and the side joins the equators
+    (a capsule of unit length decides which triangles are degenerate: those at the poles).
     """
     lat0 = np.linspace(-np.pi / 2, 0.0, n_half + 1)
     lat1 = np.linspace(0.0, np.pi / 2, n_half + 1)
@@ -95,7 +103,7 @@ def capsule_template(n_half: int = 6, n_lon: int = 16) -> tuple[np.ndarray, np.n
     la, lo = np.meshgrid(lats, lon, indexing="ij")
     d = np.stack([np.cos(la) * np.cos(lo), np.cos(la) * np.sin(lo), np.sin(la)], -1).reshape(-1, 3)
     e = np.repeat(ends, n_lon)[:, None]
-    return np.hstack([d, e]).astype("f4"), _grid_indices(len(lats), n_lon)
+    return np.hstack([d, e]).astype("f4"), _without_degenerate(d + [0.0, 0.0, 1.0] * e, _grid_indices(len(lats), n_lon))
 
 
 def lathe(xs, rs, n_lon: int = 24, axis: str = "x") -> Mesh:

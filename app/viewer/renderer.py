@@ -11,14 +11,17 @@ use goes through EGL:
 
 Per frame, in order (the names of `SceneRenderer.passes`): "upload" (every primitive of the frame
 built on the CPU, one instance-buffer write), "shadow" (contact-shadow blobs into a small floor
-map, when the figure moved), "background" (cached sky, floor and wall colour; the wall's depth),
-"floor shadow" (the map multiplied onto the floor), "avatar" (opaque body, hands, markers), "tool"
-(the tool mesh, its and the hands' occlusion on the wall), "trail", "ghost" (the IK-only baseline:
+map, when the figure moved; the wall's occlusion map), "background" (cached sky, floor and wall, colour and depth),
+"floor shadow" (the map multiplied onto the floor), "avatar" (opaque body, hands, markers), "tool",
+"wall shade" (the tool's and hands' occlusion on the wall), "trail", "ghost" (the IK-only baseline:
 depth pre-pass, then one translucent layer), "markers" (x-ray contact point and T, skeleton), and
 an optional "hud" callback drawn over the image.
 
 Limbs, hands, markers and the ghost are instanced capsules and ellipsoids at a level of detail per
-role (smooth limbs and torso, coarse fingers, shoes and ghost): one draw per role.
+role (smooth limbs and torso, coarse fingers, shoes and ghost): one draw per role. The frame is
+flushed after the floor, after the avatar and at its end (`gl_flush`): a software renderer then
+rasterises the first parts while the rest is submitted, and the caller's work before its
+glFinish or buffer swap overlaps the last part.
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ from .geometry import capsule_template, srgb, uv_sphere
 from .tools import SHADOW_CAPSULES, tool_mesh
 
 SHADOW_SIZE = 256
+WALL_AO_SIZE = 64                            # texels of the wall's occlusion map over its footprint
 SHADOW_RECT = (-1.8, -1.8, 3.6, 3.6)        # floor area (x0, y0, width, height) the shadow map covers
 SHADOW_DIR = np.array([0.18, 0.12])          # horizontal shift per metre of height (light from above-front)
 LIGHT = np.array([-0.45, -0.35, 1.0])        # toward the key light (same tilt as the shadow)
@@ -52,10 +56,13 @@ INSTANCE_ATTRS = {"caps": (("i_a", 4), ("i_b", 4), ("i_col", 3)),
                   "ells": (("i_c", 3), ("i_ax", 3), ("i_ay", 3), ("i_az", 3), ("i_col", 3)),
                   "blobs": (("i_a", 4), ("i_b", 4))}
 # Level of detail per role: capsule (half-sphere rows, sides) and sphere (rows, sides) templates.
-# llvmpipe pays per triangle: fingers 1 cm thick and the translucent ghost do not need 12 sides.
-LOD = {("caps", "body"): (4, 12), ("caps", "hand"): (2, 8), ("caps", "marks"): (2, 8), ("caps", "ghost"): (2, 8),
-       ("caps", "bones"): (2, 8), ("ells", "body"): (10, 16), ("ells", "small"): (5, 8), ("ells", "ghost"): (7, 12)}
-GHOST_COLOR = srgb("#8fc4ff")
+# llvmpipe pays ~0.35 µs per triangle: fingers 1 cm thick (a few pixels) and the translucent ghost
+# (drawn twice: depth, then colour; its hands are mittens) do not need the limbs' 12 sides.
+LOD = {("caps", "body"): (3, 12), ("caps", "hand"): (1, 6), ("caps", "marks"): (2, 8), ("caps", "ghost"): (2, 8),
+       ("caps", "bones"): (2, 8), ("ells", "body"): (8, 16), ("ells", "small"): (5, 8), ("ells", "ghost"): (6, 12)}
+GHOST_SRGB = np.array([0x8f, 0xc4, 0xff]) / 255.0     # the ghost is shaded in display space
+TARGET_COLOR, CONTACT_COLOR, BONE_COLOR = srgb("#d62f2f"), srgb("#ffd21a"), srgb("#ff7b00")
+GHOST_ALPHA = 0.32
 TRAIL_COLOR = (1.0, 0.55, 0.05)
 ID_BODY, ID_HAND, ID_TOOL, ID_GHOST, ID_MARK = (1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (1, 0, 1)
 GHOST_BESIDE_M = 1.1                         # the ghost "beside" the avatar: this far along ±Y
@@ -141,6 +148,24 @@ def _mat(m: np.ndarray) -> bytes:
     return np.ascontiguousarray(m.T, dtype="f4").tobytes()
 
 
+def _load_gl_flush() -> Callable[[], None]:
+    import ctypes
+    import ctypes.util
+    for name in ("libOpenGL.so.0", "libGL.so.1", ctypes.util.find_library("OpenGL"), ctypes.util.find_library("GL")):
+        if name:
+            try:
+                return ctypes.CDLL(name).glFlush
+            except (OSError, AttributeError):
+                continue
+    return lambda: None
+
+
+gl_flush = _load_gl_flush()
+gl_flush.__doc__ = """glFlush on the current context (moderngl has none; a no-op where no GL library is found).
+A software renderer (llvmpipe) rasterises on its worker threads only once commands are flushed:
+flushing part-way through a frame lets them draw it while the CPU submits the rest."""
+
+
 class PassTimer:
     """Wall time per render pass (ms, summed into `ms`), measured only while `enabled`: each pass
     then starts and ends with glFinish, so the GL work it queued counts in it. For profiling (the
@@ -183,15 +208,24 @@ class SceneRenderer:
         self.p_caps = c.program(vertex_shader=shaders.CAPSULE_VS, fragment_shader=lit)
         self.p_ell = c.program(vertex_shader=shaders.ELLIPSOID_VS, fragment_shader=lit)
         self.p_mesh = c.program(vertex_shader=shaders.MESH_VS, fragment_shader=lit)
+        self.p_ghost = {"caps": c.program(vertex_shader=shaders.CAPSULE_VS, fragment_shader=shaders.GHOST_FS),
+                        "ells": c.program(vertex_shader=shaders.ELLIPSOID_VS, fragment_shader=shaders.GHOST_FS)}
         self.p_floor = c.program(vertex_shader=shaders.FLOOR_VS, fragment_shader=shaders.FLOOR_FS)
         self.p_shadowq = c.program(vertex_shader=shaders.FLOOR_VS, fragment_shader=shaders.SHADOW_FS)
         self.p_blob = c.program(vertex_shader=shaders.BLOB_VS, fragment_shader=shaders.BLOB_FS)
         self.p_sky = c.program(vertex_shader=shaders.SKY_VS, fragment_shader=shaders.SKY_FS)
         self.p_trail = c.program(vertex_shader=shaders.TRAIL_VS, fragment_shader=shaders.TRAIL_FS)
         self.p_wall = c.program(vertex_shader=shaders.WALL_VS, fragment_shader=shaders.WALL_FS)
-        self.p_wall_ao = c.program(vertex_shader=shaders.WALL_VS, fragment_shader=shaders.WALL_AO_FS)
-        self._wall_ao_vbo = c.buffer(reserve=4 * 12, dynamic=True)
-        self.vao_wall_ao = c.vertex_array(self.p_wall_ao, [(self._wall_ao_vbo, "3f", "in_pos")])
+        self.p_wall_ao = c.program(vertex_shader=shaders.WALL_AO_MAP_VS, fragment_shader=shaders.WALL_AO_FS)
+        self.p_wall_shade = c.program(vertex_shader=shaders.WALL_VS, fragment_shader=shaders.WALL_SHADE_FS)
+        full = c.buffer(np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], dtype="f4").tobytes())
+        self.vao_wall_ao = c.vertex_array(self.p_wall_ao, [(full, "2f", "in_xy")])
+        self._wall_shade_vbo = c.buffer(reserve=4 * 12, dynamic=True)
+        self.vao_wall_shade = c.vertex_array(self.p_wall_shade, [(self._wall_shade_vbo, "3f", "in_pos")])
+        self.wall_ao_tex = c.texture((WALL_AO_SIZE, WALL_AO_SIZE), 1)
+        self.wall_ao_tex.repeat_x = self.wall_ao_tex.repeat_y = False
+        self.wall_ao_fbo = c.framebuffer([self.wall_ao_tex])
+        self._wall_rect = None
         self.wall_vao = None
         self.wall = None
         # Every instance of the frame lives in one buffer, a slot per role, written once per frame
@@ -216,7 +250,8 @@ class SceneRenderer:
                     sph = uv_sphere(*lod)
                     templates[kind, lod] = (c.buffer(np.hstack([sph.positions, sph.normals]).astype("f4").tobytes()),
                                             c.buffer(sph.indices.astype("u4").tobytes()), "3f 3f", ("in_pos", "in_n"))
-            self._vaos[key] = self._instanced(self.p_caps if kind == "caps" else self.p_ell, templates[kind, lod], key)
+            prog = self.p_ghost[kind] if key[1] == "ghost" else self.p_caps if kind == "caps" else self.p_ell
+            self._vaos[key] = self._instanced(prog, templates[kind, lod], key)
         corners = c.buffer(np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], dtype="f4").tobytes())
         self._vaos["blobs", "all"] = self._instanced(self.p_blob, (corners, None, "2f", ("in_corner",)), ("blobs", "all"))
         self._ucache: dict = {}
@@ -273,7 +308,7 @@ class SceneRenderer:
         c = self.ctx
         self._size = size
         self._fbo = c.framebuffer([c.renderbuffer(size, 4)], c.depth_renderbuffer(size))
-        self._bg = c.framebuffer([c.renderbuffer(size, 4)])
+        self._bg = c.framebuffer([c.renderbuffer(size, 4)], c.depth_renderbuffer(size))
         self._bg_key = None
         s = min(self.samples, c.max_samples) if self.samples > 1 else 0
         self._msaa = (c.framebuffer([c.renderbuffer(size, 4, samples=s)], c.depth_renderbuffer(size, samples=s))
@@ -323,10 +358,9 @@ class SceneRenderer:
 
     def _draw_wall(self, vpb: bytes, eye, id_mode: bool = False) -> None:
         """The work surface, its face toward the person only (seen from behind it is culled). Its
-        colour is static for a view: drawn with the sky and floor (cached with them on a software
-        renderer); each frame then writes only its depth (`_draw_wall_depth`), so the floor's shadow
-        behind it and the drill bit in it are hidden, and multiplies on the occlusion of what is
-        near it (`_draw_wall_ao`). In id mode it is drawn black, with depth."""
+        colour and depth are static for a view: drawn with the sky and floor (cached with them when
+        not multisampled); each frame multiplies on the occlusion of what is near it
+        (`_render_wall_ao`, `_draw_wall_shade`). In id mode it is drawn black, with depth."""
         if self.wall_vao is None:
             return
         c = self.ctx
@@ -350,23 +384,13 @@ class SceneRenderer:
         c.disable(moderngl.CULL_FACE)
         self.frame_draw_calls += 1
 
-    def _draw_wall_depth(self, fbo, vpb: bytes) -> None:
-        if self.wall_vao is None:
+    def _render_wall_ao(self, caps: np.ndarray) -> None:
+        """The occlusion of the capsules near the wall (tool, hands, forearms) over their footprint
+        on it, into a small wall-aligned map (it is smooth: Σ (r/d)² · cos from up to 24 spheres
+        per texel instead of per pixel); `_draw_wall_shade` multiplies it on."""
+        self._wall_rect = None
+        if self.wall is None:
             return
-        self._set(self.p_wall, "u_vp", vpb)
-        self._masks(fbo, color=False)
-        self.ctx.enable(moderngl.CULL_FACE)
-        self.wall_vao.render(moderngl.TRIANGLE_STRIP)
-        self.ctx.disable(moderngl.CULL_FACE)
-        self._masks(fbo, color=True)
-        self.frame_draw_calls += 1
-
-    def _draw_wall_ao(self, fbo, vpb: bytes, caps: np.ndarray) -> None:
-        """The occlusion of the capsules near the wall (tool, hands, forearms) multiplied on over
-        their footprint, 1 mm in front of the wall and depth-tested (the figure in front stays)."""
-        if self.wall_vao is None:
-            return
-        c = self.ctx
         # Occluders: the capsules within 0.3 m of the wall, as spheres at their ends and middles.
         x = self.wall[0, 0]
         a, b = caps[:, 0:3], caps[:, 4:7]
@@ -382,24 +406,44 @@ class SceneRenderer:
         reach = 7.0 * sph[:, 3]
         y0, y1 = (sph[:, 1] - reach).min(), (sph[:, 1] + reach).max()
         z0, z1 = max((sph[:, 2] - reach).min(), 0.0), min((sph[:, 2] + reach).max(), self.wall[2, 2])
-        w0, w1 = self.wall[1, 1], self.wall[0, 1]
-        y0, y1 = max(y0, w0), min(y1, w1)
+        y0, y1 = max(y0, self.wall[1, 1]), min(y1, self.wall[0, 1])
         if y1 <= y0 or z1 <= z0:
             return
-        xf = x - 0.001
-        quad = np.array([[xf, y1, z0], [xf, y0, z0], [xf, y1, z1], [xf, y0, z1]], dtype="f4")
-        self._wall_ao_vbo.write(quad.tobytes())
         buf = np.zeros((24, 4), dtype="f4")
         buf[:len(sph)] = sph
         q = self.p_wall_ao
-        self._set(q, "u_vp", vpb)
         q["u_occ"].write(buf.tobytes())
         self._set(q, "u_n_occ", int(len(sph)))
         self._set(q, "u_normal", (-1.0, 0.0, 0.0))
+        self._set(q, "u_x", float(x - 0.001))
+        self._wall_rect = (float(y0), float(z0), float(y1 - y0), float(z1 - z0))
+        self._set(q, "u_rect", self._wall_rect)
+        c = self.ctx
+        self.wall_ao_fbo.use()
+        c.viewport = (0, 0, WALL_AO_SIZE, WALL_AO_SIZE)
+        c.enable_only(moderngl.NOTHING)
+        self.vao_wall_ao.render(moderngl.TRIANGLE_STRIP)
+        self.frame_draw_calls += 1
+
+    def _draw_wall_shade(self, fbo, vpb: bytes) -> None:
+        """The wall's occlusion map multiplied on over its footprint, 1 mm in front of the wall and
+        depth-tested (the figure in front stays)."""
+        if self._wall_rect is None:
+            return
+        c = self.ctx
+        y0, z0, w, h = self._wall_rect
+        xf = self.wall[0, 0] - 0.001
+        quad = np.array([[xf, y0 + w, z0], [xf, y0, z0], [xf, y0 + w, z0 + h], [xf, y0, z0 + h]], dtype="f4")
+        self._wall_shade_vbo.write(quad.tobytes())
+        q = self.p_wall_shade
+        self._set(q, "u_vp", vpb)
+        self._set(q, "u_rect", self._wall_rect)
+        self.wall_ao_tex.use(0)
+        self._set(q, "u_ao", 0)
         c.enable(moderngl.BLEND | moderngl.CULL_FACE)
         c.blend_func = moderngl.ZERO, moderngl.SRC_COLOR
         self._masks(fbo, depth=False)
-        self.vao_wall_ao.render(moderngl.TRIANGLE_STRIP)
+        self.vao_wall_shade.render(moderngl.TRIANGLE_STRIP)
         self._masks(fbo, depth=True)
         c.disable(moderngl.BLEND | moderngl.CULL_FACE)
         self.frame_draw_calls += 1
@@ -447,7 +491,8 @@ class SceneRenderer:
             self.frame_draw_calls += 1
 
     def _draw_background(self, vp, eye) -> None:
-        """Sky gradient and floor grid, no depth (everything drawn stands on or above the floor)."""
+        """Sky gradient and floor grid without depth (everything drawn stands on or above the floor),
+        then the wall with its depth (the floor's shadow behind it and the drill bit in it hide)."""
         c = self.ctx
         c.disable(moderngl.DEPTH_TEST)
         self.p_floor["u_vp"].write(_mat(vp))
@@ -459,8 +504,8 @@ class SceneRenderer:
         self.vao_sky.render(moderngl.TRIANGLE_STRIP)
         self.vao_floor.render(moderngl.TRIANGLE_STRIP)
         self.frame_draw_calls += 2
-        self._draw_wall(_mat(vp), eye)
         c.enable(moderngl.DEPTH_TEST)
+        self._draw_wall(_mat(vp), eye)
 
     def _draw_tool(self, model: bytes, override=None) -> None:
         self._set(self.p_mesh, "u_model", model)
@@ -482,12 +527,11 @@ class SceneRenderer:
         t = frame.work_target if frame.work_target is not None else getattr(self._profile, "work_target", None)
         if frame.show_target and t is not None:
             t = np.asarray(t, float)
-            red = srgb("#d62f2f")
             for ax in np.eye(3):
-                caps.append([*(t - 0.05 * ax), 0.0045, *(t + 0.05 * ax), 0.0045, *red])
-            caps.append([*t, 0.012, *t, 0.012, *red])
+                caps.append([*(t - 0.05 * ax), 0.0045, *(t + 0.05 * ax), 0.0045, *TARGET_COLOR])
+            caps.append([*t, 0.012, *t, 0.012, *TARGET_COLOR])
         c = pose.contact[i]
-        caps.append([*c, 0.011, *c, 0.011, *srgb("#ffd21a")])
+        caps.append([*c, 0.011, *c, 0.011, *CONTACT_COLOR])
         return np.array(caps)
 
     def _trail_vertices(self, trail: np.ndarray, eye: np.ndarray) -> np.ndarray:
@@ -535,9 +579,9 @@ class SceneRenderer:
         if id_mode:
             caps = caps.copy()
             ells = ells.copy()
-            caps[:, 8:11] = np.where(prims.capsule_kind[:, None] == 1, ID_HAND, ID_BODY)
+            caps[:, 8:11] = np.where(prims.capsule_kind[:, None] >= 1, ID_HAND, ID_BODY)
             ells[:, 12:15] = np.where(prims.ellipsoid_kind[:, None] == 1, ID_HAND, ID_BODY)
-        hand = prims.capsule_kind == 1
+        hand = prims.capsule_kind >= 1
         big = np.linalg.norm(ells[:, 3:12].reshape(-1, 3, 3), axis=-1).max(axis=-1) > BIG_ELLIPSOID_M
         tool_sh = self._tool_shadow_caps(pose, i)
         inst = {("caps", "body"): caps[~hand], ("caps", "hand"): caps[hand],
@@ -546,12 +590,12 @@ class SceneRenderer:
             return inst, tool_sh, None
         inst["caps", "marks"] = self._markers(frame, pose, i)
         if frame.show_skeleton:
-            inst["caps", "bones"] = self._colored(self.avatar.bones(pose, i), srgb("#ff7b00"))
+            inst["caps", "bones"] = self._colored(self.avatar.bones(pose, i), BONE_COLOR)
         if frame.ghost is not None and frame.show_ghost:
             ghost = self.ghost_avatar.build(frame.ghost, frame.ghost_index)
-            gc = self._colored(ghost.capsules, GHOST_COLOR)
+            gc = self._colored(ghost.capsules[ghost.capsule_kind < 2], GHOST_SRGB)     # mittens: no fingers
             ge = ghost.ellipsoids.copy()
-            ge[:, 12:15] = GHOST_COLOR
+            ge[:, 12:15] = GHOST_SRGB
             if frame.ghost_offset is not None:
                 off = np.asarray(frame.ghost_offset, float)
                 gc[:, 0:3] += off
@@ -588,6 +632,7 @@ class SceneRenderer:
         if not id_mode:
             with P("shadow"):
                 self._render_shadow(blobs)
+                self._render_wall_ao(np.vstack([tool_sh, inst["caps", "hand"], inst["caps", "body"]]))
         out = target if target is not None else self._fbo
         fbo = self._msaa if (self._msaa is not None and not id_mode) else out
         with P("background"):
@@ -600,20 +645,18 @@ class SceneRenderer:
             elif fbo is self._msaa:          # a multisampled target cannot be blitted into: draw it
                 fbo.clear(*self.fog, 1.0, depth=1.0)
                 self._draw_background(vp, eye)
-            else:                            # cached sky + floor, redrawn when the view changes
+            else:                            # cached sky, floor and wall (colour and depth), redrawn when the view changes
                 key = (vpb, self._size)
                 if key != self._bg_key:
                     self._bg.use()
-                    self._bg.clear(*self.fog, 1.0)
+                    self._bg.clear(*self.fog, 1.0, depth=1.0)
                     self._draw_background(vp, eye)
                     self._bg_key = key
                 c.copy_framebuffer(fbo, self._bg)
-                self._clear_depth(fbo)
-            if not id_mode:
-                self._draw_wall_depth(fbo, vpb)
         if not id_mode:
             with P("floor shadow"):
                 self._draw_floor_shadow(fbo, vpb)
+        gl_flush()
 
         # Opaque: avatar (closed surfaces: back faces culled), tool (two-sided: the rag), markers.
         with P("avatar"):
@@ -629,16 +672,18 @@ class SceneRenderer:
             else:
                 self._draw_wall(vpb, eye, id_mode=True)
             c.disable(moderngl.CULL_FACE)
+        gl_flush()
         with P("tool"):
             self._draw_tool(model, override=ID_TOOL if id_mode else None)
-            if not id_mode:
-                self._draw_wall_ao(fbo, vpb, np.vstack([tool_sh, inst["caps", "hand"], inst["caps", "body"]]))
+        if not id_mode and self.wall is not None:
+            with P("wall shade"):
+                self._draw_wall_shade(fbo, vpb)
         if not id_mode:
             with P("trail"):
                 self._draw_trail(fbo, frame.trail, vpb, eye)
             if self._n.get(("caps", "ghost")):
                 with P("ghost"):
-                    self._draw_ghost(fbo, vpb, eye)
+                    self._draw_ghost(fbo, vpb)
             with P("markers"):
                 # X-ray markers: the contact point and T stay visible behind the tool and body.
                 c.disable(moderngl.DEPTH_TEST)
@@ -647,7 +692,7 @@ class SceneRenderer:
                 self._uniforms(vpb, eye, alpha=0.58)     # front faces only: 0.35 over 0.35 of two faces before
                 self._draw("caps", "marks")
                 if frame.show_skeleton:
-                    self._uniforms(vpb, eye, alpha=0.95, tint=(*srgb("#ff7b00"), 0.6))
+                    self._uniforms(vpb, eye, alpha=0.95, tint=(*BONE_COLOR, 0.6))
                     self._draw("caps", "bones")
                 c.disable(moderngl.BLEND | moderngl.CULL_FACE)
                 c.enable(moderngl.DEPTH_TEST)
@@ -659,6 +704,7 @@ class SceneRenderer:
                 out.use()
                 c.viewport = (0, 0, w, h)
                 hud()
+        gl_flush()
 
     def _draw_floor_shadow(self, fbo, vpb: bytes) -> None:
         """The contact-shadow map multiplied onto the floor over its footprint, depth-tested against
@@ -696,10 +742,14 @@ class SceneRenderer:
         self._masks(fbo, depth=True)
         c.disable(moderngl.BLEND)
 
-    def _draw_ghost(self, fbo, vpb: bytes, eye) -> None:
+    def _draw_ghost(self, fbo, vpb: bytes) -> None:
         """One translucent layer: a depth pre-pass, then colour where the ghost is the nearest of
         its own surfaces."""
         c = self.ctx
+        for p in self.p_ghost.values():
+            self._set(p, "u_vp", vpb)
+            self._set(p, "u_light", LIGHT_T)
+            self._set(p, "u_alpha", GHOST_ALPHA)
         c.enable(moderngl.CULL_FACE)
         self._masks(fbo, color=False)
         self._draw("caps", "ghost")
@@ -708,7 +758,6 @@ class SceneRenderer:
         c.depth_func = "<="
         c.enable(moderngl.BLEND)
         c.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
-        self._uniforms(vpb, eye, alpha=0.3)
         self._draw("caps", "ghost")
         self._draw("ells", "ghost")
         c.disable(moderngl.BLEND | moderngl.CULL_FACE)
@@ -723,11 +772,6 @@ class SceneRenderer:
         if depth is not None:
             fbo.depth_mask = depth
         fbo.use()
-
-    def _clear_depth(self, fbo) -> None:
-        self._masks(fbo, color=False)
-        fbo.clear(depth=1.0)
-        self._masks(fbo, color=True)
 
     def _render_shadow(self, blobs: np.ndarray) -> None:
         """The contact-shadow blobs (uploaded in the "blobs" slot) into the floor map, MIN-blended;

@@ -11,7 +11,7 @@ vec3 to_display(vec3 c) {
 
 LIT_FS = """
 #version 330
-in vec3 v_p; in vec3 v_n; in vec3 v_c;
+in vec3 v_p; in vec3 v_n; flat in vec3 v_c;        // colours are per primitive (or tool part)
 uniform vec3 u_eye; uniform vec3 u_light;            // u_light: unit vector toward the key light
 uniform float u_alpha; uniform vec4 u_tint; uniform int u_mode;
 out vec4 f_color;
@@ -37,12 +37,26 @@ void main() {
 }
 """
 
+# The translucent IK-only ghost: key light and sky/ground ambient, straight in display space (its
+# colour comes in sRGB), no specular, rim or gamma: ~40 % cheaper per pixel than LIT_FS.
+GHOST_FS = """
+#version 330
+in vec3 v_p; in vec3 v_n; flat in vec3 v_c;
+uniform vec3 u_light; uniform float u_alpha;
+out vec4 f_color;
+void main() {
+    vec3 N = normalize(v_n);
+    float k = 0.60 + 0.20 * N.z + 0.40 * max(dot(N, u_light), 0.0);
+    f_color = vec4(min(v_c * k, 1.0), u_alpha);
+}
+"""
+
 CAPSULE_VS = """
 #version 330
 in vec3 in_dir; in float in_end;
 in vec4 i_a; in vec4 i_b; in vec3 i_col;
 uniform mat4 u_vp;
-out vec3 v_p; out vec3 v_n; out vec3 v_c;
+out vec3 v_p; out vec3 v_n; flat out vec3 v_c;
 void main() {
     vec3 ax = i_b.xyz - i_a.xyz;
     float L = length(ax);
@@ -66,7 +80,7 @@ ELLIPSOID_VS = """
 in vec3 in_pos; in vec3 in_n;
 in vec3 i_c; in vec3 i_ax; in vec3 i_ay; in vec3 i_az; in vec3 i_col;
 uniform mat4 u_vp;
-out vec3 v_p; out vec3 v_n; out vec3 v_c;
+out vec3 v_p; out vec3 v_n; flat out vec3 v_c;
 void main() {
     // The axes are orthogonal (a rotation times a diagonal scale): A^-T = A with each column
     // divided by its squared length.
@@ -83,7 +97,7 @@ MESH_VS = """
 #version 330
 in vec3 in_pos; in vec3 in_n; in vec3 in_col;
 uniform mat4 u_vp; uniform mat4 u_model; uniform vec3 u_color_override; uniform int u_override;
-out vec3 v_p; out vec3 v_n; out vec3 v_c;
+out vec3 v_p; out vec3 v_n; flat out vec3 v_c;
 void main() {
     vec4 p = u_model * vec4(in_pos, 1.0);
     v_p = p.xyz;
@@ -215,8 +229,8 @@ void main() { f_color = vec4(u_color, v_a); }
 # The work surface (a wall facing −X): one quad, lit like the figure (key light, sky/ground
 # ambient; the normal is constant, so the lit colour comes in as a uniform), darker toward its foot
 # where it meets the floor, faint panel seams. The occlusion of the tool and hands near it (the
-# wall's analogue of the floor's contact shadow) is a second quad over their footprint only,
-# multiplied on: analytic sphere occlusion, Σ (r/d)² · cos, from up to 24 spheres.
+# wall's analogue of the floor's contact shadow): analytic sphere occlusion, Σ (r/d)² · cos from up
+# to 24 spheres, into a small map over their footprint, then multiplied on by a quad over it.
 WALL_VS = """
 #version 330
 in vec3 in_pos;
@@ -239,6 +253,25 @@ void main() {
     c *= 1.0 - 0.05 * (1.0 - min(min(e.x, e.y), 1.0));             // faint panel seams every 0.6 m
     c = mix(c, u_fog, smoothstep(6.0, 20.0, length(v_p.xy - u_eye.xy)));
     f_color = vec4(to_display(c), 1.0);
+}
+"""
+
+WALL_AO_MAP_VS = """
+#version 330
+in vec2 in_xy;
+uniform vec4 u_rect; uniform float u_x;             // the footprint (y0, z0, width, height) on the wall
+out vec3 v_p;
+void main() { v_p = vec3(u_x, u_rect.xy + (in_xy * 0.5 + 0.5) * u_rect.zw); gl_Position = vec4(in_xy, 0.0, 1.0); }
+"""
+
+WALL_SHADE_FS = """
+#version 330
+in vec3 v_p;
+uniform sampler2D u_ao; uniform vec4 u_rect;
+out vec4 f_color;
+void main() {
+    float k = texture(u_ao, (v_p.yz - u_rect.xy) / u_rect.zw).r;
+    f_color = vec4(k, k, k, 1.0);
 }
 """
 
