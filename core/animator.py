@@ -306,7 +306,7 @@ class Animator:
         root, loc, wr, wp = self._trunk(FloatOps, dict(zip(names, xs)), t)
 
         keep = math.exp(-math.log(2.0) * dt / self.swivel_return_halflife)
-        qs, oks, ws = [], [], []
+        qs, oks, ws, errs = [], [], [], []
         for side, (hp, hr, _) in zip(sides, hands_c):
             p_local, r_local = self._arm_target(side, hp, hr, wr, wp)
             prev = self._q_prev.get(side)
@@ -322,14 +322,14 @@ class Animator:
             qs.append(q)
             oks.append(sol.reachable)
             ws.append(w)
+            errs.append((sol.pos_err, sol.rot_err) if w == 1.0 else None)
         rot, pos = self._fk(loc, wr, wp, range(nj))
-
-        errs = []
-        for hidx, (hp, hr, _) in zip(self._hand_idx_l, hands_c):
-            a, r = wp[hidx], wr[hidx]
-            errs.append(math.sqrt((a[0] - hp[0]) ** 2 + (a[1] - hp[1]) ** 2 + (a[2] - hp[2]) ** 2))
-            ce = 0.5 * (sum(x * y for x, y in zip(r, hr)) - 1.0)          # cos of the angle of Rᵀ R_target
-            errs.append(math.acos(1.0 if ce > 1.0 else (-1.0 if ce < -1.0 else ce)))
+        for h, (hidx, (hp, hr, _)) in enumerate(zip(self._hand_idx_l, hands_c)):
+            if errs[h] is None:      # a hand easing its IK weight: measured on the pose (else the
+                a, r = wp[hidx], wr[hidx]   # IK's figures, which are those of the same frames)
+                ce = 0.5 * (sum(x * y for x, y in zip(r, hr)) - 1.0)      # cos of the angle of Rᵀ R_target
+                errs[h] = (math.sqrt((a[0] - hp[0]) ** 2 + (a[1] - hp[1]) ** 2 + (a[2] - hp[2]) ** 2),
+                           math.acos(1.0 if ce > 1.0 else (-1.0 if ce < -1.0 else ce)))
         # Every figure of the frame in one float64 buffer, handed out as views: world rotations
         # (9 J), positions (3 J), local rotations (9 J), then per hand (22) its target (12), arm
         # angles (7), errors (2) and IK weight, the tool pose and contact point (10), the blend and
@@ -339,7 +339,7 @@ class Animator:
         base = 12 * nj
         for j, m in loc.items():
             vals[base + 9 * j:base + 9 * j + 9] = m
-        for (hp, hr, _), q, w, e in zip(hands_c, qs, ws, zip(errs[::2], errs[1::2])):
+        for (hp, hr, _), q, w, e in zip(hands_c, qs, ws, errs):
             vals += hp
             vals += hr
             vals += q
@@ -354,21 +354,23 @@ class Animator:
         if fmt is None:
             fmt = self._pack[len(vals)] = struct.Struct(f"{len(vals)}d")
         v = np.frombuffer(bytearray(fmt.pack(*vals)))
-        k = 21 * nj + 22 * len(sides)
+        nh = len(sides)
+        k = 21 * nj + 22 * nh
         post = k + 10 + len(blend)
-        pose = BodyPose(self.skel, v[9 * nj:base].reshape(1, nj, 3), v[:9 * nj].reshape(1, nj, 3, 3),
+        hv = v[21 * nj:k].reshape(nh, 22)
+        reach = np.array(oks)
+        hand_targets, arm_q, reachable, pos_err, rot_err, ik_w = {}, {}, {}, {}, {}, {}
+        for h, side in enumerate(sides):
+            row = hv[h:h + 1]
+            hand_targets[side] = (row[:, :3], row[:, 3:12].reshape(1, 3, 3))
+            arm_q[side], reachable[side] = row[:, 12:19], reach[h:h + 1]
+            pos_err[side], rot_err[side], ik_w[side] = row[:, 19], row[:, 20], row[:, 21]
+        return BodyPose(self.skel, v[9 * nj:base].reshape(1, nj, 3), v[:9 * nj].reshape(1, nj, 3, 3),
                         v[base:21 * nj].reshape(1, nj, 3, 3), v[k:k + 3].reshape(1, 3), v[k + 3:k + 7].reshape(1, 4),
                         v[k + 7:k + 10].reshape(1, 3), np.array([valid]),
                         {n: v[k + 10 + i:k + 11 + i] for i, n in enumerate(blend)},
-                        {n: v[post + i:post + i + 1] for i, n in enumerate(names)})
-        reach = np.array(oks)
-        for h, side in enumerate(sides):
-            o = 21 * nj + 22 * h
-            pose.hand_targets[side] = (v[o:o + 3].reshape(1, 3), v[o + 3:o + 12].reshape(1, 3, 3))
-            pose.arm_q[side], pose.reachable[side] = v[o + 12:o + 19].reshape(1, 7), reach[h:h + 1]
-            pose.hand_pos_err[side], pose.hand_rot_err[side], pose.ik_weight[side] = \
-                v[o + 19:o + 20], v[o + 20:o + 21], v[o + 21:o + 22]
-        return pose
+                        {n: v[post + i:post + i + 1] for i, n in enumerate(names)},
+                        hand_targets, arm_q, pos_err, rot_err, reachable, ik_w)
 
     def _blend_parameters(self, xp, tool_pos, tool_rot):
         """S102–S104 on components: each hand's (position, rotation, wrist), the contact point and
