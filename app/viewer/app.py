@@ -18,7 +18,7 @@ import numpy as np
 
 from ..live_loop import LiveLoop
 from .camera import project
-from .renderer import SceneFrame, SceneRenderer, ghost_offset_for, gl_flush, save_png
+from .renderer import SceneFrame, SceneRenderer, ghost_offset_for, gl_flush, headless_context, save_png
 
 HUD_REFRESH_HZ = 15.0          # the HUD's panels (text, rolling plots) are redrawn this often
 KEYS_HELP = "drag orbit | right-drag pan | wheel zoom | Space pause | . step | R view | K skeleton | G ghost | B ghost beside/over | H HUD | N next tool | Esc quit"
@@ -231,8 +231,7 @@ def run_viewer(playlist, *, headless: bool = False, frames: int | None = None, s
 
 
 def _run_headless(playlist, frames, seconds, size, screenshot, cycle_s, options, samples, fps, loop_kwargs, hud, out) -> int:
-    import moderngl
-    ctx = moderngl.create_standalone_context(backend="egl", require=330)
+    ctx = headless_context()
     v = Viewer(ctx, size, playlist, cycle_s=cycle_s, options=options, samples=samples,
                loop_kwargs=loop_kwargs, hud=hud, out=out)
     if frames is None and seconds is None:

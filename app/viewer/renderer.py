@@ -26,6 +26,7 @@ glFinish or buffer swap overlaps the last part.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -160,6 +161,21 @@ def _load_gl_flush() -> Callable[[], None]:
     return lambda: None
 
 
+def leave_a_core_for_python() -> None:
+    """Mesa's llvmpipe rasterises on one thread per CPU by default, and so competes with the Python
+    thread that animates and submits the next frame while it rasterises this one; one raster thread
+    fewer (unless LP_NUM_THREADS is set) lets the two overlap (2 CPUs, ghost and HUD on: 20 -> 16 ms
+    a frame). Call before the process's first GL context; other GL drivers ignore it."""
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    os.environ.setdefault("LP_NUM_THREADS", str(max(1, cpus - 1)))
+
+
+def headless_context() -> moderngl.Context:
+    """An offscreen OpenGL 3.3 context through EGL."""
+    leave_a_core_for_python()
+    return moderngl.create_standalone_context(backend="egl", require=330)
+
+
 gl_flush = _load_gl_flush()
 gl_flush.__doc__ = """glFlush on the current context (moderngl has none; a no-op where no GL library is found).
 A software renderer (llvmpipe) rasterises on its worker threads only once commands are flushed:
@@ -291,8 +307,7 @@ class SceneRenderer:
     # --- set-up ----------------------------------------------------------------------------------
     @classmethod
     def headless(cls, size=(1280, 720), *, samples: int = 4) -> "SceneRenderer":
-        ctx = moderngl.create_standalone_context(backend="egl", require=330)
-        return cls(ctx, size, samples=samples)
+        return cls(headless_context(), size, samples=samples)
 
     def resize(self, size) -> None:
         size = (max(1, int(size[0])), max(1, int(size[1])))

@@ -9,7 +9,7 @@ import numpy as np
 from toolpuppet.core.errors import ToolpuppetError
 
 from .app import ViewOptions, Viewer
-from .renderer import save_png
+from .renderer import leave_a_core_for_python, save_png
 
 
 class WindowError(ToolpuppetError):
@@ -21,6 +21,7 @@ def run_window(playlist, *, frames=None, seconds=None, size=(1280, 720), screens
     import glfw
     import moderngl
 
+    leave_a_core_for_python()
     if not glfw.init():
         raise WindowError("cannot initialise GLFW: no display? (set DISPLAY, or use --headless)")
     viewer = None
