@@ -14,7 +14,8 @@ Each frame, in one fixed order so the hands never lag the tool:
     at exactly the pose the animator used (BodyPose.tool_pos / tool_quat).
 
 `LiveFrame` carries the poses and what the HUD shows; `frame_drawn(frame)` records end-to-end
-latency: from the receive time of the tool pose the frame shows to the moment it was drawn.
+latency: from the receive time of the tool pose the frame shows (the interpolation time, or the
+newest sample's when held or predicted) to the moment it was drawn.
 """
 
 from __future__ import annotations
@@ -158,6 +159,7 @@ class LiveFrame:
     core_s: float                     # filter + animate time for this frame
     status_line: str = ""
     drawn_ns: int = 0
+    read_ns: int = 0                  # when the frame read the ring buffer (its sample age: read − effective)
 
 
 @dataclass
@@ -244,7 +246,9 @@ class LiveLoop:
             self._hist.append((t_ns, p, q))
 
     def _pose_at(self, t_ns: int):
-        """Filtered pose at host time t_ns and the receive time it represents."""
+        """Filtered pose at host time t_ns and the receive time it represents: t_ns between two
+        samples, the newest sample's when held or predicted past it (a prediction shows no newer
+        data, so it does not count as less latency)."""
         h = self._hist
         if not h:
             return None, 0
@@ -257,7 +261,7 @@ class LiveLoop:
                 if span > 0:
                     v = (p_new - p_prev) / span
                     w = quat_to_rotvec(quat_mul(q_new, quat_conj(q_prev))) / span
-                    return (p_new + v * ahead, quat_mul(quat_from_rotvec(w * ahead), q_new)), t_new + int(ahead * 1e9)
+                    return (p_new + v * ahead, quat_mul(quat_from_rotvec(w * ahead), q_new)), t_new
             return (p_new, q_new), t_new
         for j in range(len(h) - 1, 0, -1):
             ta, pa, qa = h[j - 1]
@@ -304,7 +308,7 @@ class LiveLoop:
         core = time.perf_counter() - c0
         self.stats.core_s.append(core)
         self.frames += 1
-        return LiveFrame(pose, ghost, t, state, int(t_eff), core, st.line() if st is not None else "")
+        return LiveFrame(pose, ghost, t, state, int(t_eff), core, st.line() if st is not None else "", read_ns=now_ns)
 
     def solve_ghost(self, frame: LiveFrame):
         """The IK-only ghost for `frame`'s tool pose (the pose the avatar was animated at); also set

@@ -1,11 +1,14 @@
-"""Viewer benchmark (prints): fps at 1280×720 offscreen, core vs draw time per frame, and the
-end-to-end latency from a sim:// sample to the frame that shows it.
+"""Viewer benchmark (prints): fps at 1280×720 offscreen, core vs draw time per frame, the draw split
+per render pass, and the end-to-end latency from a sim:// sample to the frame that shows it, split
+into its parts.
 
     .venv/bin/python bench/bench_viewer.py [--frames 240] [--size 1280x720] [--msaa 0]
 
 Runs the real path: sim:// driver thread → ring → One Euro → Animator (+ the warm IK-only ghost) →
 SceneRenderer (EGL) → glFinish, paced by nothing (as fast as it goes) for fps, then paced at 60 Hz
-for latency (receive time of the pose drawn → glFinish of its frame).
+for latency (receive time of the pose drawn → glFinish of its frame). The per-pass figures come
+from a separate run with `SceneRenderer.passes` on (a glFinish around every pass, so they add up to
+more than an overlapped frame: read them as shares).
 """
 
 from __future__ import annotations
@@ -17,12 +20,11 @@ import time
 import numpy as np
 
 
-def run(frames: int, size, samples: int, ghost: bool, paced: bool, hud: bool):
-    import moderngl
-
+def run(frames: int, size, samples: int, ghost: bool, hud: bool, *, paced: bool = False, passes: bool = False):
     from toolpuppet.app.viewer.app import ViewOptions, Viewer
+    from toolpuppet.app.viewer.renderer import headless_context
 
-    ctx = moderngl.create_standalone_context(backend="egl", require=330)
+    ctx = headless_context()
     v = Viewer(ctx, size, [("sim://hammer_strikes", "hammer")], options=ViewOptions(ghost=ghost), samples=samples,
                hud=hud, out=lambda *_: None)
     try:
@@ -30,19 +32,31 @@ def run(frames: int, size, samples: int, ghost: bool, paced: bool, hud: bool):
             v.frame()
         st = v.loop.stats
         st.latency_s.clear(), st.core_s.clear(), st.draw_s.clear()
+        v.timings.clear()
+        per_pass: dict[str, list[float]] = {}
+        v.renderer.passes.enabled = passes
         t0 = time.perf_counter()
         t_next = time.monotonic()
         for _ in range(frames):
+            v.renderer.passes.ms = {}
             v.frame()
+            for name, ms in v.renderer.passes.ms.items():
+                per_pass.setdefault(name, []).append(ms)
             if paced:
                 t_next += 1 / 60
                 time.sleep(max(0.0, t_next - time.monotonic()))
         wall = time.perf_counter() - t0
-        return (frames / wall, np.array(st.core_s), np.array(st.draw_s), np.array(st.latency_s),
-                ctx.info["GL_RENDERER"], v.loop.driver.status().line())
+        return {"fps": frames / wall, "core": np.array(st.core_s), "draw": np.array(st.draw_s),
+                "latency": np.array(st.latency_s), "timings": list(v.timings), "passes": per_pass,
+                "draws": v.renderer.frame_draw_calls, "renderer": ctx.info["GL_RENDERER"],
+                "status": v.loop.driver.status().line()}
     finally:
         v.close()
         ctx.release()
+
+
+def _ms(x) -> str:
+    return f"{1e3 * np.median(x):5.1f} ms (p99 {1e3 * np.percentile(x, 99):5.1f})"
 
 
 def main() -> None:
@@ -53,17 +67,30 @@ def main() -> None:
     a = ap.parse_args()
     size = tuple(int(x) for x in a.size.split("x"))
     print(f"viewer benchmark, {size[0]}x{size[1]} offscreen (EGL), msaa {a.msaa}, {os.cpu_count()} CPUs, "
-          f"load average {os.getloadavg()[0]:.2f}")
+          f"load average {os.getloadavg()[0]:.2f}, LP_NUM_THREADS {os.environ.get('LP_NUM_THREADS', 'CPUs - 1')}")
     for ghost, hud in [(False, False), (False, True), (True, True)]:
-        fps, core, draw, lat, renderer, status = run(a.frames, size, a.msaa, ghost, paced=False, hud=hud)
-        print(f"  {renderer}: ghost {'on ' if ghost else 'off'} hud {'on ' if hud else 'off'}  {fps:6.1f} fps unpaced | "
-              f"core {1e3 * np.median(core):5.1f} ms (p99 {1e3 * np.percentile(core, 99):5.1f}) | "
-              f"draw {1e3 * np.median(draw):5.1f} ms (p99 {1e3 * np.percentile(draw, 99):5.1f})")
-    fps, core, draw, lat, renderer, status = run(a.frames, size, a.msaa, False, paced=True, hud=True)
+        r = run(a.frames, size, a.msaa, ghost, hud)
+        print(f"  {r['renderer']}: ghost {'on ' if ghost else 'off'} hud {'on ' if hud else 'off'}  {r['fps']:6.1f} fps unpaced | "
+              f"core {_ms(r['core'])} | draw {_ms(r['draw'])}")
+    r = run(min(a.frames, 120), size, a.msaa, True, True, passes=True)
+    print(f"  per pass, ghost and hud on (median ms, glFinish around each; {r['draws']} draw calls):")
+    print("    " + "  ".join(f"{name} {np.median(ms):.2f}" for name, ms in r["passes"].items()))
     frame = 1 / 60
-    print(f"  latency sim sample -> frame drawn, paced at 60 Hz: p50 {1e3 * np.median(lat):.1f} ms, "
-          f"p99 {1e3 * np.percentile(lat, 99):.1f} ms = {np.percentile(lat, 99) / frame:.2f} frames (target <= 2)")
-    print(f"  source: {status}")
+    for ghost in (False, True):
+        r = run(a.frames, size, a.msaa, ghost, True, paced=True)
+        lat = r["latency"]
+        t = r["timings"]
+        part = lambda f: np.median([f(x) for x in t]) * 1e-6
+        print(f"  latency sim sample -> frame drawn, paced at 60 Hz, ghost {'on ' if ghost else 'off'} hud on: "
+              f"p50 {1e3 * np.median(lat):.1f} ms = {np.median(lat) / frame:.2f} frames, "
+              f"p99 {1e3 * np.percentile(lat, 99):.1f} ms = {np.percentile(lat, 99) / frame:.2f} frames (target <= 2)")
+        print(f"    made of (medians, ms): sample age when read {part(lambda x: x.read_ns - x.effective_ns):.1f} "
+              f"(interpolation delay 10) + core {1e3 * np.median([x.core_s for x in t]):.1f} "
+              f"+ scene and HUD set-up {part(lambda x: x.submit_ns - x.read_ns) - 1e3 * np.median([x.core_s for x in t]):.1f} "
+              f"+ submit {part(lambda x: x.submitted_ns - x.submit_ns):.1f} "
+              f"+ ghost solve while it rasterises {part(lambda x: x.overlap_ns - x.submitted_ns):.1f} "
+              f"+ until glFinish {part(lambda x: x.drawn_ns - x.overlap_ns):.1f}")
+    print(f"  source: {r['status']}")
 
 
 if __name__ == "__main__":

@@ -105,3 +105,18 @@ def test_step_leaves_the_ghost_out_when_asked():
         assert f.ghost is None
         assert loop.solve_ghost(f) is f.ghost and f.ghost is not None
         assert loop.step().ghost is not None
+
+
+def test_prediction_does_not_count_as_less_latency():
+    """Predicted past the newest sample, the pose moves on, but the receive time it represents
+    (what the sample → frame latency is measured from) stays the newest sample's."""
+    loop = LiveLoop(BurstSource(0.1), "hammer", ghost=False, delay_ms=0.0, predict_ms=20.0)
+    q = np.array([0.0, 0.0, 0.0, 1.0])
+    for k in range(3):
+        loop._hist.append((k * 10_000_000, np.array([0.01 * k, 0.0, 1.0]), q))
+    (pos, _), t_eff = loop._pose_at(20_000_000 + 15_000_000)
+    assert t_eff == 20_000_000
+    np.testing.assert_allclose(pos, [0.02 + 0.015, 0.0, 1.0], atol=1e-12)      # 1 m/s for 15 ms
+    (pos, _), t_eff = loop._pose_at(15_000_000)                               # between samples
+    assert t_eff == 15_000_000
+    np.testing.assert_allclose(pos, [0.015, 0.0, 1.0], atol=1e-12)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,6 +33,19 @@ class ViewOptions:
     hud: bool = True
     paused: bool = False
     step: bool = False
+
+
+@dataclass
+class FrameTiming:
+    """Where a frame's sample → frame latency went: the loop clock's ns at each step."""
+
+    effective_ns: int         # receive time of the pose the frame shows
+    read_ns: int              # the ring buffer read (the step's start)
+    core_s: float             # filter + animate
+    submit_ns: int            # render() called
+    submitted_ns: int         # render() returned: everything submitted and flushed
+    overlap_ns: int           # the CPU work done while it rasterises (the ghost) finished
+    drawn_ns: int = 0         # after glFinish (or the window's swap)
 
 
 def _software_renderer(ctx) -> bool:
@@ -68,6 +82,7 @@ class Viewer:
         self._last_draw_s = float("nan")
         self._pending = None
         self._ghost = self._ghost_for = None
+        self.timings: deque[FrameTiming] = deque(maxlen=600)
         self.next_tool()
 
     # --- playlist -------------------------------------------------------------------------------
@@ -136,9 +151,14 @@ class Viewer:
             if not self.hud.refreshed:
                 self._refresh_hud(f, dt)
             hud = self._hud_overlay(f, dt)
+        clock = loop.clock
+        submit_ns = clock()
         self.renderer.render(scene, target, hud=hud)
-        self._pending = (f, t0, dt)
+        submitted_ns = clock()
         self._solve_ghost(f)          # CPU work while the frame rasterises (render ends with a flush)
+        timing = None if f.drawn_ns else FrameTiming(f.t_effective_ns, f.read_ns, f.core_s, submit_ns,
+                                                     submitted_ns, clock())
+        self._pending = (f, t0, dt, timing)
         if finish:
             self.ctx.finish()
             self.drawn()
@@ -157,11 +177,13 @@ class Viewer:
         latency and draw time, then refresh the HUD's panels (at most HUD_REFRESH_HZ)."""
         if self._pending is None:
             return
-        f, t0, dt = self._pending
+        f, t0, dt, timing = self._pending
         self._pending = None
         self._last_draw_s = time.perf_counter() - t0
-        if not f.drawn_ns:           # a paused or re-rendered frame is not a new sample → frame latency
+        if timing is not None:       # a paused or re-rendered frame is not a new sample → frame latency
             self.loop.frame_drawn(f, draw_s=self._last_draw_s)
+            timing.drawn_ns = f.drawn_ns
+            self.timings.append(timing)
         self.frames += 1
         if self.hud is not None and self.options.hud and time.monotonic() - self._hud_t >= 1.0 / HUD_REFRESH_HZ:
             self._refresh_hud(f, dt)
