@@ -107,7 +107,7 @@ def test_10khz_producer_slow_consumer_no_blocking_exact_drops_no_torn():
                 assert s is None or consistent(s)
                 p = r.pose_at(int(1_000_000 * len(got)))
                 assert p is None or np.all(np.isfinite(p.position))
-            time.sleep(0.02)               # the slow consumer (a 50 Hz render loop)
+            time.sleep(0.05)               # the slow consumer: 500 samples arrive per sleep, the ring holds 256
         th.join()
     finally:
         sys.setswitchinterval(old)
