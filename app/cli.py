@@ -55,13 +55,22 @@ def _add_view_flags(p: argparse.ArgumentParser, seconds: bool = True) -> None:
     p.add_argument("--predict-ms", type=float, default=0.0, help="predict ahead, at most 30 ms (default 0)")
 
 
+def _add_output_flags(p: argparse.ArgumentParser) -> None:
+    """Recording and VMC: the same in the window, headless and with --console."""
+    p.add_argument("--record", metavar="DIR", help="record the raw input to a session directory "
+                                                   "(in the window key C stops the take and starts the next, DIR-2 …)")
+    p.add_argument("--vmc", metavar="HOST:PORT", nargs="?", const="127.0.0.1:39539",
+                   help="stream the pose over VMC (OSC/UDP; default 127.0.0.1:39539)")
+
+
 def _view(args: argparse.Namespace, playlist, cycle_s=None) -> int:
-    from .viewer.app import ViewOptions, run_viewer
+    from .viewer.app import Outputs, ViewOptions, run_viewer
 
     opts = ViewOptions(ghost=not args.no_ghost, skeleton=args.skeleton)
     return run_viewer(playlist, headless=args.headless, frames=args.frames, seconds=args.seconds, size=args.size,
                       screenshot=args.screenshot, cycle_s=cycle_s, options=opts, samples=args.msaa,
-                      loop_kwargs={"delay_ms": args.delay_ms, "predict_ms": args.predict_ms}, hud=not args.no_hud)
+                      loop_kwargs={"delay_ms": args.delay_ms, "predict_ms": args.predict_ms}, hud=not args.no_hud,
+                      outputs=Outputs(record=args.record, vmc=args.vmc))
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -83,9 +92,12 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_live(args: argparse.Namespace) -> int:
-    if not (args.console or args.record or args.vmc):
+    import os
+
+    display = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    if not args.console and (args.headless or display):
         return _view(args, [(args.source, args.tool)])
-    from .live import run_live   # recording and VMC streaming run without the window for now
+    from .live import run_live   # --console, or no display to open the window on: the text-only loop
 
     return run_live(args.source, args.tool, args.seconds, args.record, vmc=args.vmc)
 
@@ -179,10 +191,9 @@ def build_parser() -> argparse.ArgumentParser:
     lv.add_argument("--source", default="sim://hammer_strikes", help="source URI (default sim://hammer_strikes)")
     lv.add_argument("--tool", default="hammer", help="profile name from calibration/ or a profile file")
     lv.add_argument("--seconds", type=float, help="stop after this long")
-    lv.add_argument("--record", metavar="DIR", help="record the raw input to a session directory")
-    lv.add_argument("--vmc", metavar="HOST:PORT", nargs="?", const="127.0.0.1:39539",
-                    help="stream the pose over VMC (OSC/UDP; default 127.0.0.1:39539)")
-    lv.add_argument("--console", action="store_true", help="no window: print the source status each second")
+    _add_output_flags(lv)
+    lv.add_argument("--console", action="store_true",
+                    help="no window: print the source status each second (also without a display)")
     _add_view_flags(lv, seconds=False)
     lv.set_defaults(func=_cmd_live)
 
@@ -295,6 +306,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="the embedded default: every tool on the sim:// source, in the window")
     d.add_argument("--tool", help="only this profile")
     d.add_argument("--cycle", type=float, help="seconds per tool when cycling (default: a motion period, at least 8)")
+    _add_output_flags(d)
     _add_view_flags(d)
     d.set_defaults(func=_cmd_demo)
     return parser

@@ -1,13 +1,12 @@
-"""`toolpuppet live`: a source into the ring buffer and the core Animator, status once a second.
-
-The window and `--headless` rendering come with the viewer; until then `live` runs the source and
-the animation and prints the source's status line every second.
+"""`toolpuppet live --console`: a source into the ring buffer and the core Animator, status once a
+second (the window and `--headless` go through the viewer, app/viewer); recording takes (`Takes`).
 """
 
 from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -27,6 +26,43 @@ def calibration_snapshot(tool: str) -> dict:
     if poses.exists():
         snap["base_poses_toml"] = poses.read_text(encoding="utf-8")
     return snap
+
+
+class Takes:
+    """Recordings of a running source, started and stopped while it runs (the viewer's key C):
+    take 1 into `base`, then base-2, base-3 … (skipping directories that already hold a session),
+    each a complete session of the source's raw input (drivers/SESSION_FORMAT.md)."""
+
+    def __init__(self, base: str) -> None:
+        self.base = base
+        self.n = 0
+        self.dir: str | None = None
+        self._rec = self._driver = None
+
+    @property
+    def active(self) -> bool:
+        return self._rec is not None
+
+    def start(self, driver, source_uri: str, tool: str) -> str:
+        """Record `driver` into the next free take directory; raises SessionError or OSError."""
+        while True:
+            self.n += 1
+            d = self.base if self.n == 1 else f"{self.base}-{self.n}"
+            if not (Path(d) / "manifest.json").exists():
+                break
+        rec = Recorder(d, source_uri=source_uri, tool=tool, calibration=calibration_snapshot(tool))
+        driver.record_to(rec)
+        self._rec, self._driver, self.dir = rec, driver, d
+        return d
+
+    def stop(self) -> str | None:
+        """End the take (the session is closed, the source keeps running); its directory."""
+        if self._rec is None:
+            return None
+        self._driver.stop_recording()
+        self._rec.close()
+        self._rec = self._driver = None
+        return self.dir
 
 
 def run_live(source_uri: str, tool: str, seconds: float | None = None, record_dir: str | None = None, *,

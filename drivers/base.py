@@ -114,13 +114,24 @@ class Driver:
             out.setdefault(key, opt.default)
         return out
 
+    # Whether record_to may be called while the source runs (a take started from the viewer's key);
+    # False where recording is set up when the device opens.
+    records_while_running = True
+
     def record_to(self, recorder) -> None:
-        """Record this source into a session.Recorder (call before open/start).
+        """Record this source into a session.Recorder (before open/start, or while it runs where
+        `records_while_running`).
 
         The default records the decoded samples ("samples" stream); drivers with raw input
         (serial bytes, CAN frames, camera frames) override this to record the raw input instead.
         """
         self._sample_rec = recorder.open_stream(self.scheme or "source", "samples", uri=self.name)
+
+    def stop_recording(self) -> None:
+        """Stop writing into the recorder given to `record_to` (its owner closes it); the source
+        keeps running."""
+        self.recorder = None
+        self._sample_rec = None
 
     # --- life cycle ---------------------------------------------------------------------------
     def open(self) -> None:

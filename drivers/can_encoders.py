@@ -597,6 +597,12 @@ class CanEncoderSource(Driver):
             window_ms=self.decoder.window * 1e3, heartbeat_ms=self.decoder.heartbeat_s * 1e3, pdo=self.decoder.pdo)
         self._logger = can.Logger(str(Path(recorder.dir) / "can.log"))
 
+    def stop_recording(self) -> None:
+        lg, self._logger = self._logger, None
+        super().stop_recording()
+        if lg is not None:
+            lg.stop()
+
     def _log(self, msg) -> None:
         lg = self._logger
         if lg is not None:

@@ -175,9 +175,15 @@ class OakSource(Driver):
             o.pop(k)
         return cls(uri.target, name=uri.text, **o)
 
+    records_while_running = False            # the session writer is set up when the device opens
+
     def record_to(self, recorder) -> None:
         """Record the detections (and with record_frames the frames) plus the samples."""
         self._recorder = recorder
+
+    def stop_recording(self) -> None:
+        self._recorder = self._writer = None
+        super().stop_recording()
 
     # --- open ---------------------------------------------------------------------------------
     def _open(self) -> None:

@@ -4,8 +4,9 @@
 
 Window controls: left drag orbit, right (or shift+left) drag pan, wheel zoom; keys: Space pause,
 . or → single step (while paused), R reset view, K skeleton, G IK-only ghost, B ghost beside the
-avatar or over it (re-frames the view), H HUD, N next tool,
-Esc / Q quit. Closing the window stops the driver thread (LiveLoop.close joins it).
+avatar or over it (re-frames the view), H HUD, C start/stop a recording take, N next tool,
+Esc / Q quit. Closing the window stops the driver thread (LiveLoop.close joins it) and closes the
+recording. `Outputs` records the source (as `live --console --record` does) and streams VMC.
 """
 
 from __future__ import annotations
@@ -17,12 +18,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from toolpuppet.core.errors import ToolpuppetError
+from toolpuppet.drivers.session import SessionError
+
 from ..live_loop import LiveLoop
 from .camera import project
 from .renderer import SceneFrame, SceneRenderer, ghost_offset_for, gl_flush, headless_context, save_png
 
 HUD_REFRESH_HZ = 15.0          # the HUD's panels (text, rolling plots) are redrawn this often
-KEYS_HELP = "drag orbit | right-drag pan | wheel zoom | Space pause | . step | R view | K skeleton | G ghost | B ghost beside/over | H HUD | N next tool | Esc quit"
+KEYS_HELP = ("drag orbit | right-drag pan | wheel zoom | Space pause | . step | R view | K skeleton | G ghost | "
+             "B ghost beside/over | H HUD | C record | N next tool | Esc quit")
 
 
 @dataclass
@@ -33,6 +38,16 @@ class ViewOptions:
     hud: bool = True
     paused: bool = False
     step: bool = False
+
+
+@dataclass
+class Outputs:
+    """What a viewer run sends out besides the picture: `record` a session directory (the source's
+    raw input, from the start; key C stops the take and starts the next, DIR-2 …), `vmc` HOST:PORT
+    (every frame's pose over VMC, OSC/UDP)."""
+
+    record: str | None = None
+    vmc: str | None = None
 
 
 @dataclass
@@ -57,7 +72,9 @@ class Viewer:
     """Runs a playlist of (source URI, tool) through LiveLoop and draws each frame."""
 
     def __init__(self, ctx, size, playlist, *, cycle_s: float | None = None, options: ViewOptions | None = None,
-                 samples: int | None = None, loop_kwargs: dict | None = None, hud: bool = True, out=print) -> None:
+                 samples: int | None = None, loop_kwargs: dict | None = None, hud: bool = True,
+                 outputs: Outputs | None = None, out=print) -> None:
+        from ..live import Takes
         self.ctx = ctx
         if samples is None:
             samples = 0 if _software_renderer(ctx) else 4
@@ -83,15 +100,26 @@ class Viewer:
         self._pending = None
         self._ghost = self._ghost_for = None
         self.timings: deque[FrameTiming] = deque(maxlen=600)
+        outputs = outputs or Outputs()
+        self.takes = Takes(outputs.record or time.strftime("sessions/take-%Y%m%d-%H%M%S"))
+        self._record = outputs.record is not None     # record each tool's source from its start
+        self.notice = ""                              # the last recording/VMC message, for the HUD
+        self.vmc = None
+        if outputs.vmc is not None:
+            from ..vmc import VmcSender, parse_hostport
+            self.vmc = VmcSender(*parse_hostport(outputs.vmc))
         self.next_tool()
 
     # --- playlist -------------------------------------------------------------------------------
     def next_tool(self) -> None:
         if self.loop is not None:
+            self._stop_take()
             self.loop.close()
         self._k = (self._k + 1) % len(self.playlist)
         uri, tool = self.playlist[self._k]
         self.loop = LiveLoop(uri, tool, ghost=self.options.ghost, **self.loop_kwargs)
+        if self._record:
+            self._start_take()
         self.loop.start()
         self.loop.wait_first_sample(2.0)
         self.renderer.set_profile(self.loop.profile)
@@ -107,10 +135,44 @@ class Viewer:
         self.options.ghost_beside = not self.options.ghost_beside
         self.renderer.fit_view(ghost_beside=self.options.ghost_beside)
 
+    def toggle_recording(self) -> None:
+        """Key C: stop the take being recorded, or start the next one (into DIR-2, DIR-3 …)."""
+        self._record = not self.takes.active
+        if self.takes.active:
+            self._stop_take()
+        elif not self.loop.driver.records_while_running:
+            self._say(f"{self.loop.driver.name} records only from its start: run it with --record DIR")
+            self._record = False
+        else:
+            self._start_take()
+
+    def _start_take(self) -> None:
+        try:
+            d = self.takes.start(self.loop.driver, self.loop.driver.name, self.loop.tool)
+        except (SessionError, OSError) as e:
+            self._record = False
+            self._say(f"cannot record: {e}")
+            return
+        self._say(f"recording into {d}")
+
+    def _stop_take(self) -> None:
+        d = self.takes.stop()
+        if d is not None:
+            self._say(f"recorded {d}")
+
+    def _say(self, text: str) -> None:
+        self.notice = text
+        self._hud_t = -np.inf            # shown at the next HUD refresh
+        self.out(text)
+
     def close(self) -> None:
         if self.loop is not None:
+            self._stop_take()
             self.loop.close()
             self.loop = None
+        if self.vmc is not None:
+            self.vmc.close()
+            self.vmc = None
         if self.hud is not None:
             self.hud.release()
             self.labels.release()
@@ -184,10 +246,20 @@ class Viewer:
             self.loop.frame_drawn(f, draw_s=self._last_draw_s)
             timing.drawn_ns = f.drawn_ns
             self.timings.append(timing)
+            if self.vmc is not None:
+                self._send_vmc(f)
         self.frames += 1
         if self.hud is not None and self.options.hud and time.monotonic() - self._hud_t >= 1.0 / HUD_REFRESH_HZ:
             self._refresh_hud(f, dt)
             gl_flush()                # rasterised while the next frame samples and animates
+
+    def _send_vmc(self, f) -> None:
+        try:
+            self.vmc.send_frame(f.pose, 0, f.t)
+        except ToolpuppetError as e:         # a bad route: say so once and stop sending
+            self.vmc.close()
+            self.vmc = None
+            self._say(f"VMC stopped: {e}")
 
     def _refresh_hud(self, f, dt) -> None:
         """The HUD's panels (frame rate, source, latency, parameters) into its texture."""
@@ -200,7 +272,9 @@ class Viewer:
             "draw": float(np.mean(st.draw_s)) if st.draw_s else np.nan,
             "latency_p50": st.pct(st.latency_s, 50), "latency_p99": st.pct(st.latency_s, 99),
             "tracking": f.tracking, "status": f.status_line, "params": loop.params, "keys": KEYS_HELP,
-            "paused": self.options.paused,
+            "paused": self.options.paused, "recording": self.takes.dir if self.takes.active else "",
+            "vmc": f"{self.vmc.host}:{self.vmc.port} ({self.vmc.sent} frames)" if self.vmc is not None else "",
+            "notice": self.notice,
         }
         now = time.monotonic()
         since = now - self._hud_t if np.isfinite(self._hud_t) else dt
@@ -232,7 +306,7 @@ class Viewer:
 def run_viewer(playlist, *, headless: bool = False, frames: int | None = None, seconds: float | None = None,
                size=(1280, 720), screenshot: str | None = None, cycle_s: float | None = None,
                options: ViewOptions | None = None, samples: int | None = None, fps: float = 60.0,
-               loop_kwargs: dict | None = None, hud: bool = True, out=print) -> int:
+               loop_kwargs: dict | None = None, hud: bool = True, outputs: Outputs | None = None, out=print) -> int:
     """Run until the window closes, `frames` are drawn or `seconds` pass; 0 on success.
 
     Without a display (no DISPLAY or WAYLAND_DISPLAY, e.g. over ssh or on a server) the window
@@ -246,16 +320,18 @@ def run_viewer(playlist, *, headless: bool = False, frames: int | None = None, s
             f"{'s' if seconds else 'frames'}, last frame to {screenshot}; set DISPLAY for the window")
         headless = True
     if headless:
-        return _run_headless(playlist, frames, seconds, size, screenshot, cycle_s, options, samples, fps, loop_kwargs, hud, out)
+        return _run_headless(playlist, frames, seconds, size, screenshot, cycle_s, options, samples, fps, loop_kwargs,
+                             hud, outputs, out)
     from .window import run_window
     return run_window(playlist, frames=frames, seconds=seconds, size=size, screenshot=screenshot, cycle_s=cycle_s,
-                      options=options, samples=samples, loop_kwargs=loop_kwargs, hud=hud, out=out)
+                      options=options, samples=samples, loop_kwargs=loop_kwargs, hud=hud, outputs=outputs, out=out)
 
 
-def _run_headless(playlist, frames, seconds, size, screenshot, cycle_s, options, samples, fps, loop_kwargs, hud, out) -> int:
+def _run_headless(playlist, frames, seconds, size, screenshot, cycle_s, options, samples, fps, loop_kwargs, hud,
+                  outputs, out) -> int:
     ctx = headless_context()
     v = Viewer(ctx, size, playlist, cycle_s=cycle_s, options=options, samples=samples,
-               loop_kwargs=loop_kwargs, hud=hud, out=out)
+               loop_kwargs=loop_kwargs, hud=hud, outputs=outputs, out=out)
     if frames is None and seconds is None:
         frames = 1 if screenshot else 60
     end = time.monotonic() + seconds if seconds is not None else float("inf")

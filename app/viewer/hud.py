@@ -212,7 +212,8 @@ def draw_hud(state: dict, labels: list[tuple[float, float, str, tuple]] = ()) ->
     """The HUD panels from a plain dict of values (so it is testable without a live loop).
 
     Keys: fps, source, status, tracking, latency_p50, latency_p99, core, draw, tool, profile_desc,
-    params {name: sequence}, keys (help line), paused.
+    params {name: sequence}, keys (help line), paused, recording (the take's directory), vmc
+    (its target), notice (the last recording/VMC message).
     """
     flags = (imgui.WindowFlags_.no_decoration | imgui.WindowFlags_.always_auto_resize
              | imgui.WindowFlags_.no_saved_settings | imgui.WindowFlags_.no_focus_on_appearing
@@ -231,6 +232,12 @@ def draw_hud(state: dict, labels: list[tuple[float, float, str, tuple]] = ()) ->
     imgui.text("tracking:")
     imgui.same_line()
     imgui.text_colored(imgui.ImVec4(*col), tr + ("  (paused)" if state.get("paused") else ""))
+    if state.get("recording"):
+        imgui.text_colored(imgui.ImVec4(1.0, 0.3, 0.25, 1.0), f"REC  {state['recording']}")
+    if state.get("vmc"):
+        imgui.text(f"VMC -> {state['vmc']}")
+    if state.get("notice"):
+        imgui.text_disabled(state["notice"][:80])
     status = state.get("status", "")
     if status:
         imgui.push_text_wrap_pos(430.0)

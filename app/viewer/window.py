@@ -8,7 +8,7 @@ import numpy as np
 
 from toolpuppet.core.errors import ToolpuppetError
 
-from .app import ViewOptions, Viewer
+from .app import Outputs, ViewOptions, Viewer
 from .renderer import leave_a_core_for_python, save_png
 
 
@@ -17,7 +17,8 @@ class WindowError(ToolpuppetError):
 
 
 def run_window(playlist, *, frames=None, seconds=None, size=(1280, 720), screenshot=None, cycle_s=None,
-               options: ViewOptions | None = None, samples=None, loop_kwargs=None, hud=True, out=print) -> int:
+               options: ViewOptions | None = None, samples=None, loop_kwargs=None, hud=True,
+               outputs: Outputs | None = None, out=print) -> int:
     import glfw
     import moderngl
 
@@ -39,7 +40,7 @@ def run_window(playlist, *, frames=None, seconds=None, size=(1280, 720), screens
         ctx = moderngl.create_context()
         fb = glfw.get_framebuffer_size(win)
         viewer = Viewer(ctx, fb, playlist, cycle_s=cycle_s, options=options, samples=samples,
-                        loop_kwargs=loop_kwargs, hud=hud, out=out)
+                        loop_kwargs=loop_kwargs, hud=hud, outputs=outputs, out=out)
         viewer.display_size = glfw.get_window_size(win)
         cam, opt = viewer.renderer.camera, viewer.options
         drag = {"button": None, "x": 0.0, "y": 0.0}
@@ -100,6 +101,8 @@ def run_window(playlist, *, frames=None, seconds=None, size=(1280, 720), screens
                 viewer.toggle_ghost_beside()
             elif key == glfw.KEY_H:
                 opt.hud = not opt.hud
+            elif key == glfw.KEY_C:
+                viewer.toggle_recording()
             elif key == glfw.KEY_N:
                 viewer.next_tool()
 
