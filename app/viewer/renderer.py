@@ -59,11 +59,14 @@ INSTANCE_ATTRS = {"caps": (("i_a", 4), ("i_b", 4), ("i_col", 3)),
 # Level of detail per role: capsule (half-sphere rows, sides) and sphere (rows, sides) templates.
 # llvmpipe pays ~0.35 µs per triangle: fingers 1 cm thick (a few pixels) and the translucent ghost
 # (drawn twice: depth, then colour; its hands are mittens) do not need the limbs' 12 sides.
-LOD = {("caps", "body"): (3, 12), ("caps", "hand"): (1, 6), ("caps", "marks"): (2, 8), ("caps", "ghost"): (2, 8),
+LOD = {("caps", "body"): (3, 12), ("caps", "hand"): (1, 6), ("caps", "marks"): (2, 8), ("caps", "ghost"): (2, 12),
        ("caps", "bones"): (2, 8), ("ells", "body"): (8, 16), ("ells", "small"): (5, 8), ("ells", "ghost"): (6, 12)}
 GHOST_SRGB = np.array([0x8f, 0xc4, 0xff]) / 255.0     # the ghost is shaded in display space
 TARGET_COLOR, CONTACT_COLOR, BONE_COLOR = srgb("#d62f2f"), srgb("#ffd21a"), srgb("#ff7b00")
 GHOST_ALPHA = 0.32
+# Drawn this much thicker: where the ghost coincides with the avatar it lies just in front of it
+# instead of cutting through it in the saw-tooth of two faceted surfaces.
+GHOST_INFLATE = 1.04
 TRAIL_COLOR = (1.0, 0.55, 0.05)
 ID_BODY, ID_HAND, ID_TOOL, ID_GHOST, ID_MARK = (1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (1, 0, 1)
 GHOST_BESIDE_M = 1.1                         # the ghost "beside" the avatar: this far along ±Y
@@ -611,6 +614,8 @@ class SceneRenderer:
             gc = self._colored(ghost.capsules[ghost.capsule_kind < 2], GHOST_SRGB)     # mittens: no fingers
             ge = ghost.ellipsoids.copy()
             ge[:, 12:15] = GHOST_SRGB
+            gc[:, [3, 7]] *= GHOST_INFLATE
+            ge[:, 3:12] *= GHOST_INFLATE
             if frame.ghost_offset is not None:
                 off = np.asarray(frame.ghost_offset, float)
                 gc[:, 0:3] += off
