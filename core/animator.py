@@ -6,8 +6,10 @@ trunk FK → SR-inverse arm IK from the trunk-placed shoulders → FK of the res
 
 `Animator` keeps the little state the method needs between calls (posture smoothing, the arms'
 previous solutions for warm starts, the hands' IK weights); `animate` takes one frame or a batch.
-The per-frame path is written for numpy's per-call overhead: rotations stay matrices, quaternions
-of the result are computed only when read.
+Both run the same component formulas (core.rotations' `c_*` functions): one frame on Python floats,
+where numpy's per-call overhead would dominate, and packs the pose into one buffer at the end; a
+batch on (N,) arrays, with the arms solved by core.arm_continuity. Rotations stay matrices;
+quaternions of the result are computed only when read.
 """
 
 from __future__ import annotations
