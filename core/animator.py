@@ -28,6 +28,7 @@ from .arm_ik import arm_frames_one, solve_arm_ik_one
 from .blend import ClipBlend, TrunkBlend, blend_ratio, critically_damped, spring_step, upper_body_weights
 from .blend_params import blend_parameter_components
 from .legs import LegSolver
+from .motions import motion
 from .profile import ToolProfile
 from .rotations import (ArrayOps, FloatOps, axis_rotation, c_axes_rotations, c_matmul, c_matvec, c_quat_to_matrix,
                         c_tmatmul, c_tmatvec, matrix_to_quat)
@@ -178,10 +179,19 @@ class Animator:
         self._pre_chain = sorted({j for s in SIDE_PREFIX for j in self._ancestors(self._clav_idx[s])} - {0})
         self._ident_flat = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0] * len(self._parents)
         self._pack: dict[int, struct.Struct] = {}
+        self.rest_tool = self._rest_tool()
         self._arm_axes = {s: [(int(np.flatnonzero(a)[0]), float(a[np.flatnonzero(a)[0]])) for a in c.axes]
                           for s, c in self.chains.items()}
         self._sides = tuple(profile.hands)
         self.reset()
+
+    def _rest_tool(self) -> tuple[list, list]:
+        """The tool pose held before any valid sample: the profile's first built-in motion at t = 0,
+        else the tool level at the work target."""
+        if self.profile.motions:
+            pos, quat = motion(self.profile.motions[0])(np.zeros(1))
+            return pos[0].tolist(), quat[0].tolist()
+        return np.asarray(self.profile.work_target, dtype=float).tolist(), [0.0, 0.0, 0.0, 1.0]
 
     def _ancestors(self, j: int) -> list[int]:
         out = []
@@ -200,16 +210,17 @@ class Animator:
         self._last_t: float | None = None
 
     def _hold_invalid(self, pos, quat, valid):
-        """Forward-fill invalid samples with the last valid pose (the avatar holds)."""
+        """Forward-fill invalid samples with the last valid pose (the avatar holds; before any valid
+        sample it holds `rest_tool`)."""
         if valid.all():
             self._last_tool = (pos[-1].copy(), quat[-1].copy())
             return pos, quat
         pos, quat = pos.copy(), quat.copy()
-        last = self._last_tool
+        last = self._last_tool or tuple(np.array(v) for v in self.rest_tool)
         for i in range(len(valid)):
             if valid[i]:
                 last = (pos[i].copy(), quat[i].copy())
-            elif last is not None:
+            else:
                 pos[i], quat[i] = last
         self._last_tool = last
         return pos, quat
@@ -218,7 +229,8 @@ class Animator:
                 gripping: Mapping[str, np.ndarray] | None = None) -> BodyPose:
         """Animate N frames of tool poses (N, 3), (N, 4) at times t (N,) seconds.
 
-        `valid` (N,) marks samples to trust (others hold the last valid pose); `gripping`
+        `valid` (N,) marks samples to trust (others hold the last valid pose; so do samples with a
+        NaN or infinite component or a zero quaternion; quaternions are normalised); `gripping`
         (side → (N,) bool) says which hands hold the tool — a hand that lets go eases its IK
         weight to 0 (back to the base pose's arm) and eases back in when it grips again.
         One frame (a pose (3) or (1, 3), as live) runs on Python floats, where numpy's per-call
@@ -236,6 +248,11 @@ class Animator:
         t = np.atleast_1d(np.asarray(t, dtype=float))
         n = t.shape[0]
         valid = np.ones(n, bool) if valid is None else np.asarray(valid, bool)
+        with np.errstate(invalid="ignore", over="ignore"):
+            qn = np.sqrt(np.sum(tool_quat * tool_quat, axis=1))
+            usable = np.isfinite(tool_pos).all(axis=1) & np.isfinite(qn) & (qn > 1e-6)
+        valid = valid & usable               # NaN, inf or a zero quaternion: held like a lost sample
+        tool_quat = tool_quat / np.where(usable, qn, 1.0)[:, None]
         tool_pos, tool_quat = self._hold_invalid(tool_pos, tool_quat, valid)
         dt = np.diff(t, prepend=t[0] if self._last_t is None else self._last_t)
         self._last_t = float(t[-1])
@@ -289,9 +306,14 @@ class Animator:
         natural elbow), cold on the first frame."""
         prof, sides, nj = self.profile, self._sides, len(self._parents)
         if valid:
-            self._last_tool = (p, quat)
-        elif self._last_tool is not None:
-            p, quat = ([float(x) for x in v] for v in self._last_tool)
+            n2 = quat[0] * quat[0] + quat[1] * quat[1] + quat[2] * quat[2] + quat[3] * quat[3]
+            valid = n2 > 1e-12 and math.isfinite(n2 + p[0] + p[1] + p[2])   # else held as a lost sample
+            if valid:
+                k = 1.0 / math.sqrt(n2)
+                quat = [quat[0] * k, quat[1] * k, quat[2] * k, quat[3] * k]
+                self._last_tool = (p, quat)
+        if not valid:
+            p, quat = ([float(x) for x in v] for v in (self._last_tool or self.rest_tool))
         dt = 0.0 if self._last_t is None else t - self._last_t
         self._last_t = t
 

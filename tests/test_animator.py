@@ -106,6 +106,37 @@ def test_invalid_samples_hold_the_last_pose():
     np.testing.assert_allclose(pose.tool_pos[10:20], np.repeat(pos[9:10], 10, axis=0))
 
 
+@pytest.mark.parametrize("live", [False, True])
+def test_unusable_samples_marked_valid_are_held_and_never_poison_the_state(live):
+    """A sample marked valid but with a NaN or infinite component, or a zero quaternion, is held
+    like a lost one (flagged invalid), never NaN; the next good sample animates normally, as
+    does a first frame with nothing to hold yet (the profile's rest tool pose); quaternions
+    that are not unit are normalised."""
+    profile = load_profile("drill")
+    t = np.arange(40) / FPS
+    pos, quat = motion(profile.motions[0])(t)
+    bad_pos, bad_quat = pos.copy(), quat.copy()
+    bad_pos[0] = np.nan
+    bad_pos[10, 1] = np.inf
+    bad_quat[11] = 0.0
+    bad_quat[12, 3] = np.nan
+    bad_quat[20:] *= 3.0                                   # not unit: normalised, still valid
+    anim = Animator(profile)
+    if live:
+        frames = [anim.animate(bad_pos[i], bad_quat[i], t[i]) for i in range(len(t))]
+        cat = lambda f: np.concatenate([getattr(p, f) for p in frames])  # noqa: E731
+        positions, valid, tool_pos, err = cat("positions"), cat("valid"), cat("tool_pos"), \
+            np.concatenate([p.hand_pos_err["right"] for p in frames])
+    else:
+        pose = anim.animate(bad_pos, bad_quat, t)
+        positions, valid, tool_pos, err = pose.positions, pose.valid, pose.tool_pos, pose.hand_pos_err["right"]
+    assert np.all(np.isfinite(positions))
+    np.testing.assert_array_equal(np.flatnonzero(~valid), [0, 10, 11, 12])
+    np.testing.assert_allclose(tool_pos[0], anim.rest_tool[0])
+    np.testing.assert_allclose(tool_pos[10:13], np.repeat(pos[9:10], 3, axis=0))
+    assert err.max() < 1e-3
+
+
 def test_released_hand_eases_out_and_back_in():
     profile = load_profile("bat")
     t = np.arange(120) / FPS
