@@ -254,7 +254,7 @@ class Animator:
         valid = valid & usable               # NaN, inf or a zero quaternion: held like a lost sample
         tool_quat = tool_quat / np.where(usable, qn, 1.0)[:, None]
         tool_pos, tool_quat = self._hold_invalid(tool_pos, tool_quat, valid)
-        dt = np.diff(t, prepend=t[0] if self._last_t is None else self._last_t)
+        dt = np.maximum(np.diff(t, prepend=t[0] if self._last_t is None else self._last_t), 0.0)  # time never runs back
         self._last_t = float(t[-1])
 
         hands_c, contact_c, blend = self._blend_parameters(ArrayOps, _comps(tool_pos, False),
@@ -314,7 +314,7 @@ class Animator:
                 self._last_tool = (p, quat)
         if not valid:
             p, quat = ([float(x) for x in v] for v in (self._last_tool or self.rest_tool))
-        dt = 0.0 if self._last_t is None else t - self._last_t
+        dt = 0.0 if self._last_t is None else max(t - self._last_t, 0.0)       # time never runs back
         self._last_t = t
 
         hands_c, contact_c, blend = self._blend_parameters(FloatOps, tuple(p), c_quat_to_matrix(*quat))

@@ -137,6 +137,23 @@ def test_unusable_samples_marked_valid_are_held_and_never_poison_the_state(live)
     assert err.max() < 1e-3
 
 
+def test_time_running_back_is_no_time_step():
+    """A clock that jumps back (a device restarting its timestamps) is a zero time step: the
+    smoothing and the IK weights never run backwards and blow up."""
+    profile = load_profile("bat")
+    t = np.arange(60) / FPS
+    pos, quat = motion(profile.motions[0])(t)
+    t_jump = t.copy()
+    t_jump[30:] -= 5.0
+    for live in (False, True):
+        anim = Animator(profile)
+        frames = ([anim.animate(pos[i], quat[i], t_jump[i]) for i in range(len(t))] if live
+                  else [anim.animate(pos, quat, t_jump)])
+        post = np.concatenate([np.concatenate([f.posture[k] for f in frames]) for k in profile.posture.outputs])
+        assert np.all(np.isfinite(post)) and np.abs(post).max() < 10.0
+        assert max(np.concatenate([f.hand_pos_err[s] for f in frames]).max() for s in profile.hands) < 1e-3
+
+
 def test_released_hand_eases_out_and_back_in():
     profile = load_profile("bat")
     t = np.arange(120) / FPS
