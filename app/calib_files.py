@@ -42,7 +42,7 @@ import numpy as np
 
 from toolpuppet.core.config_reader import TableReader
 from toolpuppet.core.errors import ConfigError
-from toolpuppet.core.posture_map import LearnedMap
+from toolpuppet.core.learned_map import LearnedMap
 from toolpuppet.core.profile import PROVENANCE_SECTIONS, SCHEMA_VERSION, profile_from_dict
 
 from .profiles import BASE_POSES, CALIBRATION_DIR, read_toml

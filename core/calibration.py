@@ -45,7 +45,8 @@ import numpy as np
 from .errors import ToolpuppetError
 from .expression import compile_expression
 from .motions import Motion
-from .posture_map import FunctionMap, LearnedMap, PostureMap, TableMap
+from .learned_map import LearnedMap
+from .posture_map import FunctionMap, PostureMap, TableMap
 from .rotations import (matrix_to_quat, quat_conj, quat_from_rotvec, quat_mul, quat_normalize,
                         quat_rotate, quat_slerp, quat_to_matrix, quat_to_rotvec)
 

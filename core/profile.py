@@ -18,7 +18,8 @@ from .blend_params import BlendParam, POINTS
 from .config_reader import TableReader
 from .errors import ConfigError
 from .grip import Grip
-from .posture_map import PostureMap, posture_map_from_config
+from .posture_config import posture_map_from_config
+from .posture_map import PostureMap
 from .rotations import matrix_to_quat, axis_rotation
 from .skeleton import DEFAULT_STATURE, Skeleton, build_skeleton
 

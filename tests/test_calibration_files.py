@@ -18,7 +18,7 @@ from toolpuppet.app.calib_files import (atomic_write_text, load_examples, proven
                                         write_profile)
 from toolpuppet.app.profiles import CALIBRATION_DIR, load_profile
 from toolpuppet.core.errors import ConfigError
-from toolpuppet.core.posture_map import LearnedMap
+from toolpuppet.core.learned_map import LearnedMap
 
 
 @pytest.fixture

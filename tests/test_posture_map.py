@@ -1,4 +1,4 @@
-"""Posture maps: table, function, learned; and the [posture] config factory."""
+"""Posture maps: table, function, learned (core.posture_map, core.learned_map); the [posture] config factory (core.posture_config)."""
 
 from __future__ import annotations
 
@@ -11,14 +11,9 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from toolpuppet.core.errors import ConfigError, ExpressionError
-from toolpuppet.core.posture_map import (
-    LEARNED_FORMAT_VERSION,
-    FunctionMap,
-    LearnedMap,
-    PostureMap,
-    TableMap,
-    posture_map_from_config,
-)
+from toolpuppet.core.learned_map import LEARNED_FORMAT_VERSION, LearnedMap
+from toolpuppet.core.posture_config import posture_map_from_config
+from toolpuppet.core.posture_map import FunctionMap, PostureMap, TableMap
 
 Z_NODES = [0.6, 0.9, 1.2]
 BEND = [0.5, 0.2, 0.0]

@@ -8,7 +8,8 @@ import pytest
 
 from toolpuppet.app.profiles import CALIBRATION_DIR, load_profile, profile_names
 from toolpuppet.core.errors import ConfigError
-from toolpuppet.core.posture_map import FunctionMap, LearnedMap, TableMap
+from toolpuppet.core.learned_map import LearnedMap
+from toolpuppet.core.posture_map import FunctionMap, TableMap
 
 
 def test_shipped_profiles_load_with_their_mapping_kinds():
