@@ -22,7 +22,7 @@ import numpy as np
 
 def run(frames: int, size, samples: int, ghost: bool, hud: bool, *, paced: bool = False, passes: bool = False):
     from toolpuppet.app.viewer.app import ViewOptions, Viewer
-    from toolpuppet.app.viewer.renderer import headless_context
+    from toolpuppet.app.viewer.gl import headless_context
 
     ctx = headless_context()
     v = Viewer(ctx, size, [("sim://hammer_strikes", "hammer")], options=ViewOptions(ghost=ghost), samples=samples,

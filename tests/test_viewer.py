@@ -149,7 +149,7 @@ def test_ghost_and_skeleton_change_the_image(renderer):
 
 @pytest.mark.parametrize("tool", profile_names())
 def test_work_surface_from_the_tool_kind(renderer, tool):
-    from toolpuppet.app.viewer.renderer import work_surface
+    from toolpuppet.app.viewer.scene import work_surface
     p = load_profile(tool)
     wall = work_surface(p.tool.kind, p.work_target)
     if p.tool.kind not in ("drill", "rag"):
@@ -203,7 +203,7 @@ def test_default_view_frames_the_whole_motion(renderer, tool):
 def test_ghost_beside_the_avatar(renderer):
     from toolpuppet.core import IKOnlyAnimator
     from toolpuppet.app.viewer.app import KEYS_HELP
-    from toolpuppet.app.viewer.renderer import GHOST_BESIDE_M, ghost_offset_for
+    from toolpuppet.app.viewer.scene import GHOST_BESIDE_M, ghost_offset_for
     p, pose = fixed_pose("drill")
     t = np.arange(0.0, 0.6, 1 / 60)
     pos, q = MOTIONS[p.motions[0]](t)

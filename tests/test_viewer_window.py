@@ -123,7 +123,7 @@ def test_recording_key_stops_the_take_and_starts_the_next(tmp_path):
     are complete sessions that replay."""
     pytest.importorskip("moderngl")
     from toolpuppet.app.viewer.app import Outputs, ViewOptions, Viewer
-    from toolpuppet.app.viewer.renderer import headless_context
+    from toolpuppet.app.viewer.gl import headless_context
     from toolpuppet.drivers.session import read_manifest, replay_samples
     try:
         ctx = headless_context()

@@ -23,7 +23,9 @@ from toolpuppet.drivers.session import SessionError
 
 from ..live_loop import LiveLoop
 from .camera import project
-from .renderer import SceneFrame, SceneRenderer, ghost_offset_for, gl_flush, headless_context, save_png
+from .gl import gl_flush, headless_context, save_png
+from .renderer import SceneRenderer
+from .scene import SceneFrame, ghost_offset_for
 
 HUD_REFRESH_HZ = 15.0          # the HUD's panels (text, rolling plots) are redrawn this often
 KEYS_HELP = ("drag orbit | right-drag pan | wheel zoom | Space pause | . step | R view | K skeleton | G ghost | "

@@ -1,10 +1,11 @@
 """The scene renderer (moderngl): avatar, tool, ghost, floor with contact shadows, the work surface
 (the wall of the drill and the rag), markers, trail.
 
-One `SceneRenderer` draws into any framebuffer: the window's screen or an offscreen one. Headless
-use goes through EGL:
+One `SceneRenderer` draws a `SceneFrame` (scene.py: what a frame shows, the wall, the default
+view) into any framebuffer: the window's screen or an offscreen one. Headless use goes through EGL
+(gl.py: the context, `gl_flush`, the pass timer, PNG I/O):
 
-    r = SceneRenderer.headless((1280, 720))          # moderngl.create_standalone_context(backend="egl")
+    r = SceneRenderer.headless((1280, 720))          # gl.headless_context(): EGL, OpenGL 3.3
     r.set_profile(profile)
     img = r.render_image(SceneFrame(pose))           # (H, W, 3) uint8, rows top-down
     save_png("out.png", img)
@@ -26,9 +27,6 @@ glFinish or buffer swap overlaps the last part.
 
 from __future__ import annotations
 
-import os
-import time
-from dataclasses import dataclass, field
 from typing import Callable
 
 import moderngl
@@ -40,6 +38,9 @@ from . import shaders
 from .avatar import AvatarBuilder
 from .camera import OrbitCamera
 from .geometry import capsule_template, srgb, uv_sphere
+from .gl import PassTimer, gl_flush, headless_context
+from .scene import (VIEW_PITCH_DEG, VIEW_YAW_DEFAULT_DEG, VIEW_YAW_DEG, SceneFrame, ghost_offset_for, view_bounds,
+                    work_surface)
 from .tools import SHADOW_CAPSULES, tool_mesh
 
 SHADOW_SIZE = 256
@@ -69,147 +70,11 @@ GHOST_ALPHA = 0.32
 GHOST_INFLATE = 1.04
 TRAIL_COLOR = (1.0, 0.55, 0.05)
 ID_BODY, ID_HAND, ID_TOOL, ID_GHOST, ID_MARK = (1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (1, 0, 1)
-GHOST_BESIDE_M = 1.1                         # the ghost "beside" the avatar: this far along ±Y
 WALL_COLOR = srgb("#e6e2da")                 # light warm grey
-# Default view azimuth per tool kind (from +X toward +Y). Tools on a wall facing the person (normal
-# −X) are seen from behind the person's right shoulder, on the wall's lit side; the others from the
-# front right.
-VIEW_YAW_DEG = {"drill": -128.0, "rag": -128.0}
-VIEW_YAW_DEFAULT_DEG = -58.0
-VIEW_PITCH_DEG = 12.0
-
-
-def work_surface(kind: str, target) -> np.ndarray | None:
-    """The surface the tool acts on, from its kind (no profile key): (4, 3) quad corners, wound
-    counter-clockwise seen from the person, or None.
-
-    drill, rag: the wall, the vertical plane through T facing the person (normal −X), 3.2 m wide
-    (wide enough for the ghost beside the avatar too) and 2.2 m high, standing on the floor (the
-    rag's cloth is a few mm thick: its wall sits that much behind T). hammer, bat, broom: none
-    (the broom's surface is the floor).
-    """
-    if target is None or kind not in ("drill", "rag"):
-        return None
-    t = np.asarray(target, float)
-    x = t[0] + (0.006 if kind == "rag" else 0.0)
-    y0, y1, z1 = t[1] - 1.6, t[1] + 1.6, 2.2
-    # Seen from −X, +Y is to the left: (y1, 0) → (y0, 0) → (y0, z1) → (y1, z1) runs counter-clockwise.
-    return np.array([[x, y1, 0.0], [x, y0, 0.0], [x, y0, z1], [x, y1, z1]])
-
-
-def view_bounds(profile, *, ghost_offset=None) -> np.ndarray:
-    """Points the default view keeps in frame: the standing figure's box, the tool's reach around T
-    and a patch of the work surface (and the ghost's box when it stands beside)."""
-    body = np.array([[x, y, z] for x in (-0.30, 0.45) for y in (-0.42, 0.42) for z in (0.0, 1.80)])
-    pts = [body]
-    if ghost_offset is not None:
-        pts.append(body + np.asarray(ghost_offset, float))
-    t = getattr(profile, "work_target", None)
-    if t is not None:
-        t = np.asarray(t, float)
-        reach = float(np.clip(0.3 * getattr(profile.tool, "length", 0.3), 0.15, 0.45))
-        box = np.array([[dx, dy, dz] for dx in (-reach, reach) for dy in (-reach, reach) for dz in (-0.2, 0.2)])
-        pts.append(np.maximum(t + box, [-np.inf, -np.inf, 0.0]))
-    return np.vstack(pts)
-
-
-def ghost_offset_for(kind: str) -> np.ndarray:
-    """The offset of the ghost beside the avatar: along ±Y (along the wall for the wall tools),
-    away from the default view's eye (at azimuth yaw its Y side is sign(sin yaw)), so the live
-    avatar and its contact point stay in front of the ghost."""
-    yaw = np.radians(VIEW_YAW_DEG.get(kind, VIEW_YAW_DEFAULT_DEG))
-    return np.array([0.0, -GHOST_BESIDE_M * np.sign(np.sin(yaw)), 0.0])
-
-
-@dataclass
-class SceneFrame:
-    """What one frame shows: frame `index` of `pose` (a core BodyPose), optionally a ghost pose."""
-
-    pose: object
-    index: int = -1
-    ghost: object | None = None
-    ghost_index: int = -1
-    trail: np.ndarray | None = None            # (N, 3) contact-point history, oldest first
-    show_skeleton: bool = False
-    show_ghost: bool = True
-    show_target: bool = True
-    ghost_offset: np.ndarray | None = None     # shift of the ghost (None: drawn over the avatar)
-    work_target: np.ndarray | None = None
-    extra: dict = field(default_factory=dict)
-
-
-def save_png(path, img: np.ndarray) -> None:
-    from PIL import Image
-    Image.fromarray(np.ascontiguousarray(img)).save(path)
-
-
-def load_png(path) -> np.ndarray:
-    from PIL import Image
-    return np.asarray(Image.open(path).convert("RGB"))
 
 
 def _mat(m: np.ndarray) -> bytes:
     return np.ascontiguousarray(m.T, dtype="f4").tobytes()
-
-
-def _load_gl_flush() -> Callable[[], None]:
-    import ctypes
-    import ctypes.util
-    for name in ("libOpenGL.so.0", "libGL.so.1", ctypes.util.find_library("OpenGL"), ctypes.util.find_library("GL")):
-        if name:
-            try:
-                return ctypes.CDLL(name).glFlush
-            except (OSError, AttributeError):
-                continue
-    return lambda: None
-
-
-def leave_a_core_for_python() -> None:
-    """Mesa's llvmpipe rasterises on one thread per CPU by default, and so competes with the Python
-    thread that animates and submits the next frame while it rasterises this one; one raster thread
-    fewer (unless LP_NUM_THREADS is set) lets the two overlap (2 CPUs, ghost and HUD on: 20 -> 16 ms
-    a frame). Call before the process's first GL context; other GL drivers ignore it."""
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    os.environ.setdefault("LP_NUM_THREADS", str(max(1, cpus - 1)))
-
-
-def headless_context() -> moderngl.Context:
-    """An offscreen OpenGL 3.3 context through EGL."""
-    leave_a_core_for_python()
-    return moderngl.create_standalone_context(backend="egl", require=330)
-
-
-gl_flush = _load_gl_flush()
-gl_flush.__doc__ = """glFlush on the current context (moderngl has none; a no-op where no GL library is found).
-A software renderer (llvmpipe) rasterises on its worker threads only once commands are flushed:
-flushing part-way through a frame lets them draw it while the CPU submits the rest."""
-
-
-class PassTimer:
-    """Wall time per render pass (ms, summed into `ms`), measured only while `enabled`: each pass
-    then starts and ends with glFinish, so the GL work it queued counts in it. For profiling (the
-    finishes serialise the frame), off by default."""
-
-    def __init__(self, ctx) -> None:
-        self.ctx = ctx
-        self.enabled = False
-        self.ms: dict[str, float] = {}
-        self._name = ""
-        self._t = 0.0
-
-    def __call__(self, name: str) -> "PassTimer":
-        self._name = name
-        return self
-
-    def __enter__(self) -> None:
-        if self.enabled:
-            self.ctx.finish()
-            self._t = time.perf_counter()
-
-    def __exit__(self, *exc) -> None:
-        if self.enabled:
-            self.ctx.finish()
-            self.ms[self._name] = self.ms.get(self._name, 0.0) + (time.perf_counter() - self._t) * 1e3
 
 
 class SceneRenderer:

@@ -9,7 +9,7 @@ import numpy as np
 from toolpuppet.core.errors import ToolpuppetError
 
 from .app import Outputs, ViewOptions, Viewer
-from .renderer import leave_a_core_for_python, save_png
+from .gl import leave_a_core_for_python, save_png
 
 
 class WindowError(ToolpuppetError):
