@@ -11,9 +11,10 @@ view) into any framebuffer: the window's screen or an offscreen one. Headless us
     save_png("out.png", img)
 
 Per frame, in order (the names of `SceneRenderer.passes`): "upload" (every primitive of the frame
-built on the CPU, one instance-buffer write), "shadow" (contact-shadow blobs into a small floor
-map, when the figure moved; the wall's occlusion map), "background" (cached sky, floor and wall, colour and depth),
-"floor shadow" (the map multiplied onto the floor), "avatar" (opaque body, hands, markers), "tool",
+built on the CPU by instances.py, one instance-buffer write), "shadow" (contact-shadow blobs into
+a small floor map, when the figure moved; the wall's occlusion map), "background" (cached sky,
+floor and wall, colour and depth), "floor shadow" (the map multiplied onto the floor), "avatar"
+(opaque body, hands, markers), "tool",
 "wall shade" (the tool's and hands' occlusion on the wall), "trail", "ghost" (the IK-only baseline:
 depth pre-pass, then one translucent layer), "markers" (x-ray contact point and T, skeleton), and
 an optional "hud" callback drawn over the image.
@@ -35,13 +36,13 @@ import numpy as np
 from toolpuppet.core.rotations import quat_to_matrix
 
 from . import shaders
-from .avatar import AvatarBuilder
 from .camera import OrbitCamera
 from .geometry import capsule_template, srgb, uv_sphere
 from .gl import PassTimer, gl_flush, headless_context
+from .instances import BONE_COLOR, ID_TOOL, FrameInstances
 from .scene import (VIEW_PITCH_DEG, VIEW_YAW_DEFAULT_DEG, VIEW_YAW_DEG, SceneFrame, ghost_offset_for, view_bounds,
                     work_surface)
-from .tools import SHADOW_CAPSULES, tool_mesh
+from .tools import tool_mesh
 
 SHADOW_SIZE = 256
 WALL_AO_SIZE = 64                            # texels of the wall's occlusion map over its footprint
@@ -49,7 +50,6 @@ SHADOW_RECT = (-1.8, -1.8, 3.6, 3.6)        # floor area (x0, y0, width, height)
 SHADOW_DIR = np.array([0.18, 0.12])          # horizontal shift per metre of height (light from above-front)
 LIGHT = np.array([-0.45, -0.35, 1.0])        # toward the key light (same tilt as the shadow)
 LIGHT_T = tuple(float(x) for x in LIGHT / np.linalg.norm(LIGHT))
-BIG_ELLIPSOID_M = 0.06                       # semi-axis above which an ellipsoid gets the fine sphere
 # The instance buffer: one slot per (kind, role) with its capacity; its floats per instance by kind.
 SLOTS = {("caps", "body"): 32, ("caps", "hand"): 64, ("caps", "marks"): 16, ("caps", "ghost"): 96,
          ("caps", "bones"): 64, ("ells", "body"): 16, ("ells", "small"): 16, ("ells", "ghost"): 32,
@@ -62,14 +62,8 @@ INSTANCE_ATTRS = {"caps": (("i_a", 4), ("i_b", 4), ("i_col", 3)),
 # (drawn twice: depth, then colour; its hands are mittens) do not need the limbs' 12 sides.
 LOD = {("caps", "body"): (3, 12), ("caps", "hand"): (1, 6), ("caps", "marks"): (2, 8), ("caps", "ghost"): (2, 12),
        ("caps", "bones"): (2, 8), ("ells", "body"): (8, 16), ("ells", "small"): (5, 8), ("ells", "ghost"): (6, 12)}
-GHOST_SRGB = np.array([0x8f, 0xc4, 0xff]) / 255.0     # the ghost is shaded in display space
-TARGET_COLOR, CONTACT_COLOR, BONE_COLOR = srgb("#d62f2f"), srgb("#ffd21a"), srgb("#ff7b00")
 GHOST_ALPHA = 0.32
-# Drawn this much thicker: where the ghost coincides with the avatar it lies just in front of it
-# instead of cutting through it in the saw-tooth of two faceted surfaces.
-GHOST_INFLATE = 1.04
 TRAIL_COLOR = (1.0, 0.55, 0.05)
-ID_BODY, ID_HAND, ID_TOOL, ID_GHOST, ID_MARK = (1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (1, 0, 1)
 WALL_COLOR = srgb("#e6e2da")                 # light warm grey
 
 
@@ -207,8 +201,7 @@ class SceneRenderer:
         if profile is self._profile:
             return
         self._profile = profile
-        self.avatar = AvatarBuilder(profile)
-        self.ghost_avatar = self.avatar
+        self.instances = FrameInstances(profile)
         mesh = tool_mesh(profile.tool.kind)
         if self.tool_vao is not None:
             self.tool_vao.release()
@@ -216,7 +209,6 @@ class SceneRenderer:
         ibo = self.ctx.buffer(mesh.indices.astype("u4").tobytes())
         self.tool_vao = self.ctx.vertex_array(self.p_mesh, [(vbo, "3f 3f 3f", "in_pos", "in_n", "in_col")], ibo)
         self.tool_mesh = mesh
-        self._tool_shadow = np.array([[*a, r, *b, r] for a, b, r in SHADOW_CAPSULES[profile.tool.kind]], dtype=float)
         self._shadow_key = None
         if self.wall_vao is not None:
             self.wall_vao.release()
@@ -398,24 +390,7 @@ class SceneRenderer:
         self.tool_vao.render()
         self.frame_draw_calls += 1
 
-    @staticmethod
-    def _colored(caps: np.ndarray, color) -> np.ndarray:
-        out = np.empty((len(caps), 11))
-        out[:, :8] = caps[:, :8]
-        out[:, 8:11] = color
-        return out
 
-    def _markers(self, frame: SceneFrame, pose, i) -> np.ndarray:
-        caps = []
-        t = frame.work_target if frame.work_target is not None else getattr(self._profile, "work_target", None)
-        if frame.show_target and t is not None:
-            t = np.asarray(t, float)
-            for ax in np.eye(3):
-                caps.append([*(t - 0.05 * ax), 0.0045, *(t + 0.05 * ax), 0.0045, *TARGET_COLOR])
-            caps.append([*t, 0.012, *t, 0.012, *TARGET_COLOR])
-        c = pose.contact[i]
-        caps.append([*c, 0.011, *c, 0.011, *CONTACT_COLOR])
-        return np.array(caps)
 
     def _trail_vertices(self, trail: np.ndarray, eye: np.ndarray) -> np.ndarray:
         n = len(trail)
@@ -432,12 +407,6 @@ class SceneRenderer:
         v[:, :, 3] = a[:, None]
         return v.reshape(-1, 4)
 
-    def _tool_shadow_caps(self, pose, i) -> np.ndarray:
-        rot = quat_to_matrix(pose.tool_quat[i])
-        tc = self._tool_shadow
-        a = pose.tool_pos[i] + tc[:, 0:3] @ rot.T
-        b = pose.tool_pos[i] + tc[:, 4:7] @ rot.T
-        return np.hstack([a, tc[:, 3:4], b, tc[:, 7:8], np.zeros((len(tc), 3))])
 
     @staticmethod
     def _shadow_footprint(blobs: np.ndarray) -> tuple[float, float, float, float]:
@@ -453,43 +422,6 @@ class SceneRenderer:
         x0, y0, sw, sh = SHADOW_RECT
         return (max(lo[0], x0), max(lo[1], y0), min(hi[0], x0 + sw), min(hi[1], y0 + sh))
 
-    def _instances(self, frame: SceneFrame, id_mode: bool):
-        """Every instanced primitive of the frame by (kind, role), the tool's shadow capsules, the
-        contact-shadow blobs (None in id mode)."""
-        pose, i = frame.pose, frame.index
-        prims = self.avatar.build(pose, i)
-        caps, ells = prims.capsules, prims.ellipsoids
-        if id_mode:
-            caps = caps.copy()
-            ells = ells.copy()
-            caps[:, 8:11] = np.where(prims.capsule_kind[:, None] >= 1, ID_HAND, ID_BODY)
-            ells[:, 12:15] = np.where(prims.ellipsoid_kind[:, None] == 1, ID_HAND, ID_BODY)
-        hand = prims.capsule_kind >= 1
-        big = np.linalg.norm(ells[:, 3:12].reshape(-1, 3, 3), axis=-1).max(axis=-1) > BIG_ELLIPSOID_M
-        tool_sh = self._tool_shadow_caps(pose, i)
-        inst = {("caps", "body"): caps[~hand], ("caps", "hand"): caps[hand],
-                ("ells", "body"): ells[big], ("ells", "small"): ells[~big]}
-        if id_mode:
-            return inst, tool_sh, None
-        inst["caps", "marks"] = self._markers(frame, pose, i)
-        if frame.show_skeleton:
-            inst["caps", "bones"] = self._colored(self.avatar.bones(pose, i), BONE_COLOR)
-        if frame.ghost is not None and frame.show_ghost:
-            ghost = self.ghost_avatar.build(frame.ghost, frame.ghost_index)
-            gc = self._colored(ghost.capsules[ghost.capsule_kind < 2], GHOST_SRGB)     # mittens: no fingers
-            ge = ghost.ellipsoids.copy()
-            ge[:, 12:15] = GHOST_SRGB
-            gc[:, [3, 7]] *= GHOST_INFLATE
-            ge[:, 3:12] *= GHOST_INFLATE
-            if frame.ghost_offset is not None:
-                off = np.asarray(frame.ghost_offset, float)
-                gc[:, 0:3] += off
-                gc[:, 4:7] += off
-                ge[:, 0:3] += off
-            inst["caps", "ghost"], inst["ells", "ghost"] = gc, ge
-        blobs = np.vstack([prims.shadow_capsules(), tool_sh[:, :8]])
-        inst["blobs", "all"] = blobs
-        return inst, tool_sh, blobs
 
     # --- the frame ------------------------------------------------------------------------------
     def view_projection(self) -> np.ndarray:
@@ -508,7 +440,7 @@ class SceneRenderer:
             vp = self.view_projection()
             vpb = _mat(vp)
             eye = self.camera.eye
-            inst, tool_sh, blobs = self._instances(frame, id_mode)
+            inst, tool_sh, blobs = self.instances.build(frame, id_mode)
             self._upload(inst)
             m = np.eye(4)
             m[:3, :3] = quat_to_matrix(pose.tool_quat[i])
