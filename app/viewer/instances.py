@@ -25,7 +25,7 @@ TARGET_COLOR, CONTACT_COLOR, BONE_COLOR = srgb("#d62f2f"), srgb("#ffd21a"), srgb
 # Drawn this much thicker: where the ghost coincides with the avatar it lies just in front of it
 # instead of cutting through it in the saw-tooth of two faceted surfaces.
 GHOST_INFLATE = 1.04
-ID_BODY, ID_HAND, ID_TOOL, ID_GHOST, ID_MARK = (1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (1, 0, 1)
+ID_BODY, ID_HAND, ID_TOOL = (1, 0, 0), (0, 1, 0), (0, 0, 1)
 
 
 def colored(caps: np.ndarray, color) -> np.ndarray:

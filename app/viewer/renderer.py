@@ -96,7 +96,7 @@ class SceneRenderer:
         self.p_wall = c.program(vertex_shader=shaders.WALL_VS, fragment_shader=shaders.WALL_FS)
         self.p_wall_ao = c.program(vertex_shader=shaders.WALL_AO_MAP_VS, fragment_shader=shaders.WALL_AO_FS)
         self.p_wall_shade = c.program(vertex_shader=shaders.WALL_VS, fragment_shader=shaders.WALL_SHADE_FS)
-        full = c.buffer(np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], dtype="f4").tobytes())
+        full = c.buffer(np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], dtype="f4").tobytes())  # a strip over [-1, 1]^2
         self.vao_wall_ao = c.vertex_array(self.p_wall_ao, [(full, "2f", "in_xy")])
         self._wall_shade_vbo = c.buffer(reserve=4 * 12, dynamic=True)
         self.vao_wall_shade = c.vertex_array(self.p_wall_shade, [(self._wall_shade_vbo, "3f", "in_pos")])
@@ -130,15 +130,13 @@ class SceneRenderer:
                                             c.buffer(sph.indices.astype("u4").tobytes()), "3f 3f", ("in_pos", "in_n"))
             prog = self.p_ghost[kind] if key[1] == "ghost" else self.p_caps if kind == "caps" else self.p_ell
             self._vaos[key] = self._instanced(prog, templates[kind, lod], key)
-        corners = c.buffer(np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], dtype="f4").tobytes())
-        self._vaos["blobs", "all"] = self._instanced(self.p_blob, (corners, None, "2f", ("in_corner",)), ("blobs", "all"))
+        self._vaos["blobs", "all"] = self._instanced(self.p_blob, (full, None, "2f", ("in_corner",)), ("blobs", "all"))
         self._ucache: dict = {}
         quad = np.array([[-30, -30], [30, -30], [-30, 30], [30, 30]], dtype="f4") + np.array([1.0, 0.0], dtype="f4")
         self.vao_floor = c.vertex_array(self.p_floor, [(c.buffer(quad.tobytes()), "2f", "in_xy")])
         self._shadowq_vbo = c.buffer(reserve=4 * 8, dynamic=True)      # per frame: the shadow's footprint
         self.vao_shadowq = c.vertex_array(self.p_shadowq, [(self._shadowq_vbo, "2f", "in_xy")])
-        sky = np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], dtype="f4")
-        self.vao_sky = c.vertex_array(self.p_sky, [(c.buffer(sky.tobytes()), "2f", "in_xy")])
+        self.vao_sky = c.vertex_array(self.p_sky, [(full, "2f", "in_xy")])
         self._trail_vbo = c.buffer(reserve=4096 * 16, dynamic=True)
         self.vao_trail = c.vertex_array(self.p_trail, [(self._trail_vbo, "3f 1f", "in_pos", "in_a")])
         # Contact shadows: the floor's brightness factor over SHADOW_RECT (1 = unshaded).
