@@ -371,7 +371,7 @@ register_replay_kind("samples", "toolpuppet.drivers.session:RecordStreamReplay",
                      "decoded samples as recorded (sim://, csv://; beside OAK streams)")
 register_replay_kind("serial-bytes", "toolpuppet.drivers.session:RecordStreamReplay", 10,
                      "serial IMU bytes through the WitMotion / BNO08x parser")
-register_replay_kind("can-frames", "toolpuppet.drivers.can_encoders:open_replay_stream", 10,
+register_replay_kind("can-frames", "toolpuppet.drivers.can_log:open_replay_stream", 10,
                      "CAN frames (candump log) through the CiA 406 decoder and rig kinematics")
 register_replay_kind("oak-detections", "toolpuppet.drivers.oak_session:open_replay_stream", 10,
                      "OAK detections through the tag pose chain (no depthai needed)")

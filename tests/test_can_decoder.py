@@ -9,7 +9,8 @@ from hypothesis import given, settings, strategies as st
 
 from toolpuppet.core.rig import counts_to_joints, joints_to_counts, rig_fk
 from toolpuppet.drivers import canopen as co
-from toolpuppet.drivers.can_encoders import CanDecoder, load_rig
+from toolpuppet.drivers.can_decoder import CanDecoder
+from toolpuppet.drivers.rigs import load_rig
 
 RAIL, _, _ = load_rig("drill_rail")
 HOME = [j.zero for j in RAIL.joints]          # counts of the home pose

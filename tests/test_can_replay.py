@@ -11,7 +11,8 @@ import pytest
 from toolpuppet.app.emulate_can import CanRigEmulator
 from toolpuppet.core.rig import counts_to_joints, rig_fk
 from toolpuppet.drivers import RingBuffer, SourceError, open_source
-from toolpuppet.drivers.can_encoders import load_rig, replay_can_samples
+from toolpuppet.drivers.can_log import replay_can_samples
+from toolpuppet.drivers.rigs import load_rig
 
 from can_helpers import channel_name, wait_for
 

@@ -8,7 +8,7 @@ from toolpuppet.app.calibrate_can import can_zero, set_zeros_in_text
 from toolpuppet.app.emulate_can import CanRigEmulator
 from toolpuppet.core.rig import rig_fk
 from toolpuppet.drivers import RingBuffer, open_source
-from toolpuppet.drivers.can_encoders import RIGS_DIR, load_rig
+from toolpuppet.drivers.rigs import RIGS_DIR, load_rig
 
 from can_helpers import channel_name, wait_for
 
@@ -17,7 +17,7 @@ def test_set_zeros_keeps_comments_and_layout():
     text = (RIGS_DIR / "drill_rail.toml").read_text()
     new = set_zeros_in_text(text, [11, 22, 33, 44])
     rig, _, _ = load_rig("drill_rail")
-    from toolpuppet.drivers.can_encoders import rig_from_text
+    from toolpuppet.drivers.rigs import rig_from_text
     r2 = rig_from_text(new)
     assert [j.zero for j in r2.joints] == [11, 22, 33, 44]
     old_lines, new_lines = text.splitlines(), new.splitlines()
