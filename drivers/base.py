@@ -9,6 +9,8 @@
 
 A subclass implements `_open()`, `_run(stop)` and `_close()`; `_run` calls `self._emit(sample)` for
 every sample and `self._error(text)` for every problem it survives. Drivers are context managers.
+A driver over a link that can vanish (serial port, CAN bus) derives from `LinkDriver`, which
+re-opens the link with back-off.
 """
 
 from __future__ import annotations
@@ -37,6 +39,15 @@ class Option:
     default: Any
     help: str
     choices: tuple[str, ...] | None = None
+
+
+def parse_bool(text: str) -> bool:
+    """A yes/no URI option: 1/true/yes/on or 0/false/no/off."""
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise ValueError("needs 1 or 0")
 
 
 @dataclass(frozen=True)
@@ -253,3 +264,89 @@ class Driver:
         return SourceStatus(self.name, self._state, self._state == "connected", rate, age, self._samples,
                             self._errors, self._device_drops + ring_drops, ring_drops, self._device_drops,
                             self._reconnects, self._last_error, self.extra_status())
+
+
+RETRY_MIN_S = 0.05     # first wait before re-opening a lost link; it doubles up to `retry_max`
+
+
+class LinkDriver(Driver):
+    """A driver over a link that can vanish (a serial port, a CAN bus) and is re-opened.
+
+    A failure closes the link (`_drop_link`: state "disconnected", an event in the recording) and
+    `_run` re-opens it, waiting 50 ms, then twice as long after each failed attempt, at most
+    `retry_max` s. A subclass implements `_connect()` (open the device and `_attach` it, or raise
+    SourceError), `_serve(link, stop)` (one read and decode; `_drop_link(why)` when the link
+    failed) and `_close_link(link)`. I/O problems are counted apart, in `_io_errors`.
+    """
+
+    def __init__(self, name: str, retry_max: float = 2.0) -> None:
+        super().__init__(name)
+        self.retry_max = retry_max
+        self._link = None
+        self._lock = threading.Lock()      # guards _link between the thread and close()
+        self._io_errors = 0
+
+    def _connect(self) -> None:
+        raise NotImplementedError
+
+    def _serve(self, link, stop: threading.Event) -> None:
+        raise NotImplementedError
+
+    def _close_link(self, link) -> None:
+        raise NotImplementedError
+
+    def _attach(self, link) -> None:
+        with self._lock:
+            self._link = link
+
+    def _detach(self):
+        with self._lock:
+            link, self._link = self._link, None
+        return link
+
+    def _open(self) -> None:
+        self._connect()
+
+    def _run(self, stop: threading.Event) -> None:
+        backoff = RETRY_MIN_S
+        while not stop.is_set():
+            link = self._link
+            if link is not None:
+                self._serve(link, stop)
+                continue
+            if stop.wait(backoff):
+                break
+            try:
+                self._connect()
+            except SourceError as e:
+                self._last_error = str(e).splitlines()[0]
+                backoff = min(backoff * 2.0, self.retry_max)
+                continue
+            backoff = RETRY_MIN_S
+            self._set_state("connected")
+
+    def _drop_link(self, why: str) -> None:
+        """Close the link after a failure; `_run` re-opens it."""
+        link = self._detach()
+        if link is not None:
+            try:
+                self._close_link(link)
+            except Exception:
+                pass
+        self._io_error(why)
+        self._set_state("disconnected")
+        self._event(f"disconnected: {why}")
+
+    def _close(self) -> None:
+        link = self._detach()
+        if link is not None:
+            self._close_link(link)
+
+    def _io_error(self, text: str) -> None:
+        self._io_errors += 1
+        super()._error(text)
+
+    def _event(self, text: str) -> None:
+        """A connection event into the recording, if one is made."""
+        if self.recorder is not None:
+            self.recorder.event(text, time.monotonic_ns())

@@ -23,6 +23,8 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
+from .framing import FramedParser
+
 HEADER = b"\xaa\xaa"
 FRAME_LEN = 19
 MG_TO_MS2 = 0.00980665
@@ -60,7 +62,7 @@ def checksum(frame: bytes) -> int:
     return sum(frame[2:18]) & 0xFF
 
 
-class Bno08xRvcParser:
+class Bno08xRvcParser(FramedParser):
     """``feed(bytes) -> list[BnoFrame | BnoBanner]``; resynchronises on AA AA, drops bad checksums.
 
     Counters: `frames`, `checksum_errors` (candidates whose checksum failed; each costs one byte
@@ -68,20 +70,9 @@ class Bno08xRvcParser:
     """
 
     def __init__(self) -> None:
-        self._buf = bytearray()
+        super().__init__()
         self.frames = 0
-        self.checksum_errors = 0
-        self.skipped_bytes = 0
         self.banners = 0
-        self.bytes_in = 0
-
-    @property
-    def buffered(self) -> int:
-        return len(self._buf)
-
-    def reset(self) -> None:
-        self.skipped_bytes += len(self._buf)
-        self._buf.clear()
 
     def _banner_end(self, buf: bytearray, i: int, n: int) -> int:
         """End (exclusive, after the newline) of a banner line at i; 0 = not a banner; -1 = wait."""
@@ -119,13 +110,8 @@ class Bno08xRvcParser:
                 self.banners += 1
                 i = end
                 continue
-            if j < 0:
-                self.skipped_bytes += n - i
-                i = n
-                break
-            self.skipped_bytes += j - i
-            i = j
-            if n - i < 2:
+            i = self._skip_to(i, j, n)
+            if n - i < 2:                # no header candidate, or its second byte not here yet
                 break
             if buf[i + 1] != 0xAA:
                 self.skipped_bytes += 1

@@ -30,10 +30,10 @@ from pathlib import Path
 from toolpuppet.core.rig import Rig
 
 from . import canopen as co
-from .base import Driver, Option, SourceError
+from .base import LinkDriver, Option, SourceError, parse_bool
 from .can_decoder import CanDecoder
 from .can_log import CanLogSource, replay_can_samples
-from .can_uri import COMMON_OPTIONS, load_rig_option, parse_bool, parse_nonneg, parse_positive, rig_with_nodes, split_target
+from .can_uri import COMMON_OPTIONS, load_rig_option, parse_nonneg, parse_positive, rig_with_nodes, split_target
 from .rigs import RIGS_DIR, load_rig, rig_from_text, rig_names
 
 # The rig-file and replay names are re-exported: app/, bench/ and some tests import them from here.
@@ -55,7 +55,7 @@ INSTALL_HINTS = {
 }
 
 
-class CanEncoderSource(Driver):
+class CanEncoderSource(LinkDriver):
     """`can://<interface>/<channel>?…` — a live CANopen encoder rig (module docstring)."""
 
     scheme = "can"
@@ -79,7 +79,7 @@ class CanEncoderSource(Driver):
                  window_ms: float | None = None, heartbeat_ms: float | None = None, pdo: int | None = None,
                  nmt: str = "start", retry_max: float = 2.0, bus_kwargs: dict | None = None,
                  name: str | None = None) -> None:
-        super().__init__(name or f"can://{interface}/{channel}")
+        super().__init__(name or f"can://{interface}/{channel}", retry_max)
         self.interface, self.channel, self.rig, self.rig_text = interface, channel, rig, rig_text
         self.bitrate = bitrate or rig.bus.bitrate
         self.decoder = CanDecoder(rig, self.name, mode=mode, window_ms=window_ms, heartbeat_ms=heartbeat_ms, pdo=pdo)
@@ -87,12 +87,8 @@ class CanEncoderSource(Driver):
         self.sync_hz = (rig.bus.sync_hz if sync_hz is None else sync_hz) if self.mode == "sync" else 0.0
         self.sync_counter = sync_counter
         self.nmt = nmt
-        self.retry_max = retry_max
         self.bus_kwargs = dict(bus_kwargs or {})
-        self.bus = None
-        self._lock = threading.Lock()
         self._logger = None
-        self._io_errors = 0
         self.counts = {"sync_sent": 0, "nmt_sent": 0, "send_errors": 0, "bus_restarts": 0, "opens": 0,
                        "open_failures": 0, "vanished": 0, "sync_late": 0}
         self._counter = 0
@@ -143,11 +139,12 @@ class CanEncoderSource(Driver):
                 self._logger = None
                 self._io_error(f"recording stopped: {e}")
 
-    def _event(self, text: str) -> None:
-        if self.recorder is not None:
-            self.recorder.event(text, time.monotonic_ns())
-
     # --- bus ------------------------------------------------------------------------------------
+    @property
+    def bus(self):
+        """The open python-can Bus; None while disconnected."""
+        return self._link
+
     def _make_bus(self):
         import can
         kw = dict(self.bus_kwargs)
@@ -161,8 +158,7 @@ class CanEncoderSource(Driver):
         except Exception as e:  # python-can raises CanError, OSError, ImportError, NameError … by interface
             self.counts["open_failures"] += 1
             raise SourceError(interface_error_message(self.interface, self.channel, e)) from None
-        with self._lock:
-            self.bus = bus
+        self._attach(bus)
         self.counts["opens"] += 1
         self.decoder.reset_groups()
         self._event(f"connected {self.interface}/{self.channel} bitrate={self.bitrate}")
@@ -171,20 +167,15 @@ class CanEncoderSource(Driver):
                 self._send(*co.nmt_frame(co.NMT_START, n))
         self._next_sync = time.time()
 
-    def _open(self) -> None:
-        self._connect()
+    def _close_link(self, bus) -> None:
+        try:
+            bus.shutdown()
+        except Exception:
+            pass
 
-    def _drop_bus(self, why: str) -> None:
-        with self._lock:
-            bus, self.bus = self.bus, None
-        if bus is not None:
-            try:
-                bus.shutdown()
-            except Exception:
-                pass
-        self._io_error(why)
-        self._set_state("disconnected")
-        self._event(f"disconnected: {why}")
+    def _drop_link(self, why: str) -> None:
+        """Close the bus after a failure; the pose turns invalid until it is re-opened."""
+        super()._drop_link(why)
         self.decoder.reset_groups()
         for s in self.decoder._invalid(time.monotonic_ns()):
             self._emit(s)
@@ -214,73 +205,58 @@ class CanEncoderSource(Driver):
 
     _send_failed = ""
 
-    def _io_error(self, text: str) -> None:
-        self._io_errors += 1
-        super()._error(text)
-
     def _run(self, stop: threading.Event) -> None:
-        backoff = 0.05
-        period = 1.0 / self.sync_hz if self.sync_hz > 0 else math.inf
+        self._sync_period = 1.0 / self.sync_hz if self.sync_hz > 0 else math.inf
         self._next_sync = time.time()
-        last_flush = time.monotonic()
+        self._last_flush = time.monotonic()
+        super()._run(stop)
+
+    def _serve(self, bus, stop: threading.Event) -> None:
+        """Produce the SYNC when due, then take one frame (or a heartbeat-watch tick)."""
         dec = self.decoder
-        while not stop.is_set():
-            if self.bus is None:
-                if stop.wait(backoff):
-                    break
-                try:
-                    self._connect()
-                except SourceError as e:
-                    self._last_error = str(e).splitlines()[0]
-                    backoff = min(backoff * 2.0, self.retry_max)
-                    continue
-                backoff = 0.05
-                self._set_state("connected")
-                continue
-            now = time.time()
-            if now >= self._next_sync:
-                if self.sync_counter:
-                    self._counter = co.next_sync_counter(self._counter)
-                self._send(*co.sync_frame(self._counter if self.sync_counter else None))
-                self._next_sync += period
-                if self._next_sync < now:
-                    self.counts["sync_late"] += 1
-                    self._next_sync = now + period
-            timeout = max(0.0, min(self._next_sync - time.time(), 0.02))
-            try:
-                msg = self.bus.recv(timeout)
-            except Exception as e:  # the interface vanished (unplugged adapter, closed bus, I/O error)
-                if stop.is_set():
-                    break
+        now = time.time()
+        if now >= self._next_sync:
+            if self.sync_counter:
+                self._counter = co.next_sync_counter(self._counter)
+            self._send(*co.sync_frame(self._counter if self.sync_counter else None))
+            self._next_sync += self._sync_period
+            if self._next_sync < now:
+                self.counts["sync_late"] += 1
+                self._next_sync = now + self._sync_period
+        timeout = max(0.0, min(self._next_sync - time.time(), 0.02))
+        try:
+            msg = bus.recv(timeout)
+        except Exception as e:  # the interface vanished (unplugged adapter, closed bus, I/O error)
+            if not stop.is_set():
                 self.counts["vanished"] += 1
-                self._drop_bus(f"receive failed: {type(e).__name__}: {e}")
-                continue
-            host_ns = time.monotonic_ns()
-            if msg is not None:
-                self._log(msg)
-                for s in dec.feed(msg, host_ns):
-                    self._emit(s)
-            else:
-                for s in dec.tick(time.time(), host_ns):
-                    self._emit(s)
-            if self._send_failed:
-                why, self._send_failed = self._send_failed, ""
-                self.counts["vanished"] += 1
-                self._drop_bus(why)
-                continue
-            if dec.bus_off:
-                dec.bus_off = False
-                self.counts["bus_restarts"] += 1
-                self._drop_bus("bus-off: re-opening the interface")
-                continue
-            if dec.pending_starts:
-                nodes, dec.pending_starts = dec.pending_starts, []
-                if self.nmt == "start":
-                    for n in nodes:
-                        self._send(*co.nmt_frame(co.NMT_START, n))
-            if self._logger is not None and time.monotonic() - last_flush > 0.25:
-                last_flush = time.monotonic()
-                self._flush_log()
+                self._drop_link(f"receive failed: {type(e).__name__}: {e}")
+            return
+        host_ns = time.monotonic_ns()
+        if msg is not None:
+            self._log(msg)
+            for s in dec.feed(msg, host_ns):
+                self._emit(s)
+        else:
+            for s in dec.tick(time.time(), host_ns):
+                self._emit(s)
+        if self._send_failed:
+            why, self._send_failed = self._send_failed, ""
+            self.counts["vanished"] += 1
+            self._drop_link(why)
+            return
+        if dec.bus_off:
+            dec.bus_off = False
+            self.counts["bus_restarts"] += 1
+            self._drop_link("bus-off: re-opening the interface")
+            return
+        if dec.pending_starts:
+            nodes, dec.pending_starts = dec.pending_starts, []
+            if self.nmt == "start":
+                for n in nodes:
+                    self._send(*co.nmt_frame(co.NMT_START, n))
+        if self._logger is not None and time.monotonic() - self._last_flush > 0.25:
+            self._last_flush = time.monotonic()
+            self._flush_log()
 
     def _flush_log(self) -> None:
         lg = self._logger
@@ -292,13 +268,7 @@ class CanEncoderSource(Driver):
                 pass
 
     def _close(self) -> None:
-        with self._lock:
-            bus, self.bus = self.bus, None
-        if bus is not None:
-            try:
-                bus.shutdown()
-            except Exception:
-                pass
+        super()._close()
         if self._logger is not None:
             lg, self._logger = self._logger, None
             try:

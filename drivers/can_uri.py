@@ -23,14 +23,6 @@ def _nodes(text: str) -> tuple[int, ...]:
     return v
 
 
-def parse_bool(text: str) -> bool:
-    if text.lower() in ("1", "true", "yes", "on"):
-        return True
-    if text.lower() in ("0", "false", "no", "off"):
-        return False
-    raise ValueError("needs 1 or 0")
-
-
 def parse_nonneg(text: str) -> float:
     v = float(text)
     if not (v >= 0 and math.isfinite(v)):

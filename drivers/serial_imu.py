@@ -6,9 +6,10 @@
     serial:///dev/ttyUSB0?protocol=bno08x-rvc                 (115200, 100 Hz fixed)
     serial://COM5?protocol=witmotion&baud=115200&tool=hammer&mount=0,0,90
 
-The transport (open, read, reconnect with back-off) is `SerialImuSource`; decoding is a
-`SerialDecoder` (parser → IMU orientation → pivot model → ToolSample), the same object the replay
-source uses, so a recorded session replays through exactly the code a live one ran.
+The transport (open, read; reconnect with back-off from base.LinkDriver) is `SerialImuSource`;
+decoding is a `SerialDecoder` (parser → IMU orientation → pivot model → ToolSample), the same
+object the replay source uses, so a recorded session replays through exactly the code a live one
+ran.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from collections import deque
 
 import numpy as np
 
-from .base import Driver, Option, SourceError
+from .base import LinkDriver, Option, SourceError, parse_bool
 from .bno08x_rvc import Bno08xRvcParser, BnoBanner
 from .pivot import PivotModel, euler_zyx_quat, pivot_for_tool
 from .sample import ToolSample, pose_is_sane
@@ -306,15 +307,7 @@ def _baud(text: str):
     return "auto" if text == "auto" else int(text)
 
 
-def _bool(text: str) -> bool:
-    if text.lower() in ("1", "true", "yes", "on"):
-        return True
-    if text.lower() in ("0", "false", "no", "off"):
-        return False
-    raise ValueError("needs 1 or 0")
-
-
-class SerialImuSource(Driver):
+class SerialImuSource(LinkDriver):
     scheme = "serial"
     usage = "serial://<device>?protocol=witmotion|bno08x-rvc&baud=N|auto&rate=HZ&setbaud=N&tool=NAME"
     options = {
@@ -324,7 +317,7 @@ class SerialImuSource(Driver):
         "setbaud": Option(int, None, "witmotion: switch the module to this baud on connect"),
         "outputs": Option(lambda s: tuple(s.split(",")), None,
                           "witmotion: outputs to enable when configuring (default time,accel,gyro,angle,quat)"),
-        "save": Option(_bool, True, "witmotion: save the configuration in the module (1/0)"),
+        "save": Option(parse_bool, True, "witmotion: save the configuration in the module (1/0)"),
         "orientation": Option(str, "auto", "witmotion: orientation from quat, angle or auto", ("auto", "quat", "angle")),
         "tool": Option(str, None, "tool kind for the pivot defaults: hammer, drill, rag, bat, broom, generic "
                                   "(default: the app's --tool profile)"),
@@ -342,7 +335,7 @@ class SerialImuSource(Driver):
         if protocol != "witmotion" and (rate_hz is not None or setbaud is not None or outputs is not None):
             raise SourceError(f"{protocol} has no configuration commands (rate, setbaud, outputs are for witmotion); "
                               "the BNO08x in RVC mode always sends 100 Hz at 115200 baud")
-        super().__init__(name or f"serial://{port}?protocol={protocol}")
+        super().__init__(name or f"serial://{port}?protocol={protocol}", retry_max)
         self.port = port
         self.protocol = protocol
         self.baud_option = DEFAULT_BAUD[protocol] if baud in ("default", None) else baud
@@ -356,11 +349,8 @@ class SerialImuSource(Driver):
         if outputs is not None:
             wit.outputs_value(outputs)
         self.rate_hz, self.setbaud, self.outputs, self.save = rate_hz, setbaud, outputs, save
-        self.retry_max = retry_max
         self.decoder = make_decoder(protocol, pivot, self.name, orientation=orientation)
         self.config_report: dict | None = None
-        self._ser = None
-        self._lock = threading.Lock()  # guards _ser between the thread and close()
 
     @classmethod
     def from_uri(cls, uri, *, profile=None, **_ignored) -> "SerialImuSource":
@@ -416,73 +406,33 @@ class SerialImuSource(Driver):
             ser.close()
             raise
         self.decoder.reset()
-        with self._lock:
-            self._ser = ser
-        if self.recorder is not None:
-            self.recorder.event(f"connected {self.port} baud={self.baud}", time.monotonic_ns())
+        self._attach(ser)
+        self._event(f"connected {self.port} baud={self.baud}")
 
-    def _open(self) -> None:
-        self._connect()
-
-    def _drop_port(self, why: str) -> None:
-        with self._lock:
-            ser, self._ser = self._ser, None
-        if ser is not None:
-            try:
-                ser.close()
-            except Exception:
-                pass
-        self._error(why)
-        self._set_state("disconnected")
-        if self.recorder is not None:
-            self.recorder.event(f"disconnected: {why}", time.monotonic_ns())
-
-    def _run(self, stop: threading.Event) -> None:
+    def _serve(self, ser, stop: threading.Event) -> None:
         import serial
-        backoff = 0.05
-        while not stop.is_set():
-            ser = self._ser
-            if ser is None:
-                if stop.wait(backoff):
-                    break
-                try:
-                    self._connect()
-                except SourceError as e:
-                    self._last_error = str(e).splitlines()[0]
-                    backoff = min(backoff * 2.0, self.retry_max)
-                    continue
-                backoff = 0.05
-                self._set_state("connected")
-                continue
-            try:
-                data = ser.read(max(1, ser.in_waiting))
-            except (serial.SerialException, OSError, TypeError, AttributeError) as e:
-                if stop.is_set():
-                    break
-                self._drop_port(f"read failed: {e}")
-                continue
-            if not data:
-                continue
-            host_ns = time.monotonic_ns()
-            rec = self.recorder
-            if rec is not None:
-                rec.chunk(data, host_ns)
-            for s in self.decoder.feed(data, host_ns):
-                self._emit(s)
-            self._errors = self.decoder.checksum_errors + self.decoder.rejected + self._io_errors
+        try:
+            data = ser.read(max(1, ser.in_waiting))
+        except (serial.SerialException, OSError, TypeError, AttributeError) as e:
+            if not stop.is_set():
+                self._drop_link(f"read failed: {e}")
+            return
+        if not data:
+            return
+        host_ns = time.monotonic_ns()
+        rec = self.recorder
+        if rec is not None:
+            rec.chunk(data, host_ns)
+        for s in self.decoder.feed(data, host_ns):
+            self._emit(s)
+        self._errors = self.decoder.checksum_errors + self.decoder.rejected + self._io_errors
 
-    # Driver._error counts I/O problems; the decoder's counters are added on top.
-    _io_errors = 0
+    def _close_link(self, ser) -> None:
+        ser.close()
 
     def _error(self, text: str) -> None:
-        self._io_errors += 1
-        super()._error(text)
-
-    def _close(self) -> None:
-        with self._lock:
-            ser, self._ser = self._ser, None
-        if ser is not None:
-            ser.close()
+        """Every problem this driver reports is an I/O one; status() adds the decoder's counters."""
+        self._io_error(text)
 
     def status(self):
         self._device_drops = self.decoder.device_drops

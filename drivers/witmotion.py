@@ -26,6 +26,8 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
+from .framing import FramedParser
+
 HEADER = 0x55
 PACKET_LEN = 11
 TIME, ACCEL, GYRO, ANGLE, MAG, QUAT, REGISTERS = 0x50, 0x51, 0x52, 0x53, 0x54, 0x59, 0x5F
@@ -91,7 +93,7 @@ def decode_packet(frame: bytes) -> WitPacket:
     return WitPacket(t, v, bytes(frame))
 
 
-class WitMotionParser:
+class WitMotionParser(FramedParser):
     """Incremental parser: ``feed(bytes) -> list[WitPacket]``; keeps a partial packet between calls.
 
     Counters: `packets` decoded, `checksum_errors` (candidate packets whose SUM failed; each costs
@@ -100,21 +102,8 @@ class WitMotionParser:
     """
 
     def __init__(self) -> None:
-        self._buf = bytearray()
+        super().__init__()
         self.packets = 0
-        self.checksum_errors = 0
-        self.skipped_bytes = 0
-        self.bytes_in = 0
-
-    @property
-    def buffered(self) -> int:
-        """Bytes held back as the start of an incomplete packet."""
-        return len(self._buf)
-
-    def reset(self) -> None:
-        """Forget a partial packet (after a reconnect)."""
-        self.skipped_bytes += len(self._buf)
-        self._buf.clear()
 
     def feed(self, data: bytes) -> list[WitPacket]:
         self.bytes_in += len(data)
@@ -126,13 +115,8 @@ class WitMotionParser:
         valid_type = _VALID_TYPE
         while True:
             j = buf.find(HEADER, i)
-            if j < 0:
-                self.skipped_bytes += n - i
-                i = n
-                break
-            self.skipped_bytes += j - i
-            i = j
-            if n - i < 2:
+            i = self._skip_to(i, j, n)
+            if n - i < 2:                # no header candidate, or its second byte not here yet
                 break
             if not valid_type[buf[i + 1]]:
                 self.skipped_bytes += 1
