@@ -23,7 +23,7 @@ import numpy as np
 
 from toolpuppet.core.errors import ConfigError
 from toolpuppet.drivers.base import SourceError
-from toolpuppet.drivers.can_encoders import load_rig, rig_from_text
+from toolpuppet.drivers.rigs import load_rig, rig_from_text
 from toolpuppet.drivers.uri import open_source
 
 _JOINT = re.compile(r"^\s*\[\[\s*joint\s*\]\]\s*(#.*)?$")

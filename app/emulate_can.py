@@ -305,7 +305,7 @@ class CanRigEmulator:
                  mode: str | None = None, rate: float | None = None, heartbeat_ms: float | None = None,
                  speed: float = 1.0, ik_rate: float = 100.0, start_operational: bool = False,
                  record: str | None = None, history: int = 20000) -> None:
-        from toolpuppet.drivers.can_encoders import load_rig
+        from toolpuppet.drivers.rigs import load_rig
         if isinstance(rig, Rig):
             self.rig, self.rig_arg = rig, rig.name
         else:

@@ -24,7 +24,8 @@ import numpy as np
 from toolpuppet.app.emulate_can import CanRigEmulator
 from toolpuppet.core.rig import joints_to_counts
 from toolpuppet.drivers import RingBuffer, open_source
-from toolpuppet.drivers.can_encoders import CanDecoder, load_rig
+from toolpuppet.drivers.can_decoder import CanDecoder
+from toolpuppet.drivers.rigs import load_rig
 
 
 def decode_throughput(rig_name: str, n_vectors: int = 20000) -> None:

@@ -58,10 +58,6 @@ def decode_frame(frame: bytes) -> BnoFrame:
                     (ax, ay, az), mi, mr, bytes(frame))
 
 
-def checksum(frame: bytes) -> int:
-    return sum(frame[2:18]) & 0xFF
-
-
 class Bno08xRvcParser(FramedParser):
     """``feed(bytes) -> list[BnoFrame | BnoBanner]``; resynchronises on AA AA, drops bad checksums.
 

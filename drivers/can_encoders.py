@@ -32,13 +32,10 @@ from toolpuppet.core.rig import Rig
 from . import canopen as co
 from .base import LinkDriver, Option, SourceError, parse_bool
 from .can_decoder import CanDecoder
-from .can_log import CanLogSource, replay_can_samples
+from .can_log import CanLogSource
 from .can_uri import COMMON_OPTIONS, load_rig_option, parse_nonneg, parse_positive, rig_with_nodes, split_target
-from .rigs import RIGS_DIR, load_rig, rig_from_text, rig_names
 
-# The rig-file and replay names are re-exported: app/, bench/ and some tests import them from here.
-__all__ = ["CanEncoderSource", "interface_error_message", "CanDecoder", "CanLogSource", "replay_can_samples",
-           "RIGS_DIR", "load_rig", "rig_from_text", "rig_names"]
+__all__ = ["CanEncoderSource", "interface_error_message"]
 
 INSTALL_HINTS = {
     "socketcan": "a Linux SocketCAN interface that exists and is up (sudo ip link set can0 up type can bitrate "

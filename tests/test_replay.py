@@ -55,7 +55,7 @@ def test_shipped_session_meets_the_quality_bars(shipped):
 def test_shipped_session_frames_cover_the_samples(shipped):
     f = shipped.frames
     if f.stream.get("kind") == "can-frames":
-        from toolpuppet.drivers.can_encoders import replay_can_samples
+        from toolpuppet.drivers.can_log import replay_can_samples
         samples, _ = replay_can_samples(f.directory)
     else:
         samples = replay_samples(f.directory)

@@ -32,7 +32,7 @@ def test_every_recorded_kind_has_a_decoder():
 
 
 def test_can_session_replays_through_the_can_decoder():
-    from toolpuppet.drivers.can_encoders import replay_can_samples
+    from toolpuppet.drivers.can_log import replay_can_samples
     got = replay_samples(LOGS / "can_drill")
     direct, _ = replay_can_samples(LOGS / "can_drill")       # can://log/DIR
     assert same(got, direct)

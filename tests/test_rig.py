@@ -10,7 +10,7 @@ from toolpuppet.core.motions import MOTIONS
 from toolpuppet.core.rig import (counts_to_joints, joints_to_counts, rig_fk, rig_fk_matrix, rig_ik, rig_jacobian,
                                  rotation_log, within_limits)
 from toolpuppet.core.rotations import quat_angle
-from toolpuppet.drivers.can_encoders import RIGS_DIR, load_rig, rig_from_text, rig_names
+from toolpuppet.drivers.rigs import RIGS_DIR, load_rig, rig_from_text, rig_names
 
 RIGS = ["drill_rail", "measuring_arm6"]
 
