@@ -172,15 +172,3 @@ def can_zero(source: str, rig: str = "drill_rail", *, output: str | None = None,
         return 1
     out(f"home pose recorded in {target}")
     return 0
-
-
-def add_arguments(p) -> None:
-    """The arguments of `toolpuppet calibrate can-zero` (for app.cli), named as can_zero's."""
-    p.add_argument("--source", required=True, help="can:// URI of the rig's bus, e.g. can://slcan//dev/ttyACM0?bitrate=500000")
-    p.add_argument("--rig", default="drill_rail", help="rig name in calibration/rigs or a rig file")
-    p.add_argument("--output", help="write the zeros here instead of into the rig file")
-    p.add_argument("--samples", type=int, default=20, help="complete joint vectors to average (median)")
-    p.add_argument("--timeout", type=float, default=10.0)
-    p.add_argument("--max-spread-counts", type=int, default=4, dest="max_spread_counts",
-                   help="refuse if an encoder moves more than this while zeroing")
-    p.add_argument("--dry-run", action="store_true", dest="dry_run", help="show the zeros, change nothing")

@@ -118,11 +118,18 @@ def _cmd_emulate(args: argparse.Namespace) -> int:
                                    corrupt=args.corrupt, baud=args.baud, seconds=args.seconds, link=args.link,
                                    seed=args.seed)
     if args.device == "can":
-        from .emulate_can import run_can_emulator
+        from .emulate_can import record_can_session, run_can_emulator
 
+        if args.session:
+            detail = record_can_session(args.session, args.rig, args.motion, seconds=args.seconds or 6.0,
+                                        mode=args.mode, faults=not args.no_faults)
+            print(f"recorded {args.session}: {detail.get('frames', 0)} frames, {detail.get('groups', 0)} joint vectors")
+            for line in detail.get("problems", []):
+                print(f"  on the bus: {line}")
+            return 0
         return run_can_emulator(args.rig, args.motion, transport=args.transport, channel=args.channel, link=args.link,
-                                bitrate=args.bitrate, mode=args.mode, rate=args.rate, speed=args.speed,
-                                seconds=args.seconds, record=args.record)
+                                bitrate=args.bitrate, mode=args.mode, rate=args.rate, heartbeat_ms=args.heartbeat_ms,
+                                speed=args.speed, seconds=args.seconds, record=args.record)
     from .emulate_oak import record_emulated_session, run_oak_emulator
 
     if args.record:
@@ -150,7 +157,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     if args.what == "can-zero":
         from .calibrate_can import can_zero
 
-        return can_zero(args.source, args.rig, output=args.output, samples=args.samples, dry_run=args.dry_run)
+        return can_zero(args.source, args.rig, output=args.output, samples=args.samples, timeout=args.timeout,
+                        max_spread_counts=args.max_spread_counts, dry_run=args.dry_run)
     from .calibrate_camera import calibrate_camera
 
     calib = calibrate_camera(args.source, world_tag_id=args.tag_id, world_tag_size=args.tag_size,
@@ -244,7 +252,12 @@ def build_parser() -> argparse.ArgumentParser:
     ec.add_argument("--rate", type=float, help="PDO rate, Hz")
     ec.add_argument("--speed", type=float, default=1.0, help="motion playback speed")
     ec.add_argument("--seconds", type=float, help="stop after this long")
+    ec.add_argument("--heartbeat-ms", type=float, help="heartbeat period of every encoder, ms (default: the rig file's)")
     ec.add_argument("--record", metavar="LOG", help="also log every frame (.asc or .log, python-can formats)")
+    ec.add_argument("--session", metavar="DIR", help="instead of serving the bus: record a replayable session "
+                    "(python-can's virtual bus into the can:// driver's recorder, --seconds long, default 6)")
+    ec.add_argument("--no-faults", action="store_true", help="--session without the lab-bus faults midway "
+                    "(a wrong DLC, an unknown id, an EMCY, the last encoder lost and started again)")
     ec.set_defaults(func=_cmd_emulate)
     eo = em_sub.add_parser("oak", help="render what an OAK-D sees of a tagged tool and run the host tag chain")
     eo.add_argument("--motion", default="rag", help="tool motion or tool name (default rag)")
@@ -281,6 +294,9 @@ def build_parser() -> argparse.ArgumentParser:
     cz.add_argument("--rig", default="drill_rail", help="rig description (default drill_rail)")
     cz.add_argument("--output", help="write the rig file here (default: over the rig file)")
     cz.add_argument("--samples", type=int, default=20, help="readings to average (default 20)")
+    cz.add_argument("--timeout", type=float, default=10.0, help="give up after this long, s (default 10)")
+    cz.add_argument("--max-spread-counts", type=int, default=4,
+                    help="refuse when an encoder moves more than this while zeroing (default 4)")
     cz.add_argument("--dry-run", action="store_true", help="show the counts, write nothing")
     cc = ca_sub.add_parser("camera", help="camera→world extrinsics from a world tag of known pose")
     cc.add_argument("--source", default="oak://", help="oak:// source (default oak://; oak://?emulate=rag_wipe to try)")

@@ -620,25 +620,7 @@ def record_can_session(directory: str, rig: str = "drill_rail", motion: str = "d
     return detail
 
 
-def add_arguments(p) -> None:
-    """The arguments of `toolpuppet emulate can` (for app.cli), named as run_can_emulator's."""
-    p.add_argument("--rig", default="drill_rail", help="rig name in calibration/rigs (drill_rail, measuring_arm6) or a file")
-    p.add_argument("--motion", default="drill", help="core motion or tool name (drill, hammer, …), or home")
-    p.add_argument("--transport", default="slcan", choices=TRANSPORTS)
-    p.add_argument("--channel", default="toolpuppet-rig", help="virtual/socketcan channel (e.g. can0)")
-    p.add_argument("--link", help="slcan: a stable symlink to the pty (e.g. /tmp/ttySLCAN)")
-    p.add_argument("--bitrate", type=int)
-    p.add_argument("--mode", choices=("sync", "event"))
-    p.add_argument("--rate", type=float, help="event mode: PDOs per second per encoder")
-    p.add_argument("--heartbeat-ms", type=float, dest="heartbeat_ms")
-    p.add_argument("--speed", type=float, default=1.0)
-    p.add_argument("--seconds", type=float)
-    p.add_argument("--record", help="keep every frame on the bus in a .log (candump) or .asc file")
-
-
 if __name__ == "__main__":  # python -m toolpuppet.app.emulate_can --rig drill_rail --motion drill --link /tmp/tty
-    import argparse
-    ap = argparse.ArgumentParser(prog="python -m toolpuppet.app.emulate_can", description=run_can_emulator.__doc__)
-    add_arguments(ap)
-    args = vars(ap.parse_args())
-    sys.exit(run_can_emulator(args.pop("rig"), args.pop("motion"), **args, out=lambda s: print(s, flush=True)))
+    from toolpuppet.app.cli import main
+
+    sys.exit(main(["emulate", "can", *sys.argv[1:]]))

@@ -46,3 +46,15 @@ def test_demo_without_any_opengl_falls_back_to_the_quality_table(capsys, monkeyp
     assert main(["demo", "--tool", "bat"]) == 0
     captured = capsys.readouterr()
     assert "libegl1" in captured.err and "blend+IK" in captured.out
+
+
+def test_emulate_can_session_records_a_replayable_session_with_its_faults(tmp_path, capsys):
+    """`emulate can --session DIR`: the lab-bus faults go over python-can's virtual bus into the
+    can:// driver's recorder, and the session replays (how replay_logs/can_drill was made)."""
+    d = tmp_path / "can_take"
+    assert main(["emulate", "can", "--session", str(d), "--seconds", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "needs 4..8 bytes, has 2" in out and "heartbeat lost" in out and "heartbeat back" in out
+    assert (d / "manifest.json").exists() and (d / "can.log").stat().st_size > 0
+    assert main(["replay", str(d), "--headless", "--fast"]) == 0
+    assert "hand position error max 0.00 mm" in capsys.readouterr().out
