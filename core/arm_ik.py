@@ -68,7 +68,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .arm import ArmChain, arm_fk, arm_jacobian, manipulability, sr_inverse
-from .arm_ik_batch import _FINE, _GRID, _ZERO, _coeff_array, _search
+from .arm_ik_batch import _FINE, _GRID, _LOCAL, _ZERO, _absorb, _coeff_array, _gimbal_offset, _search
 from .arm_ik_scalar import _scalar_try, arm_frames_s
 from .arm_swivel import (_A, _COLD_PEN2, _DEFAULT_DIR, _PI, _TWO_PI, _arm_geometry, _basis, _fk_components, _geom,
                          _pose_error, _soft_reach, natural_elbow_hint, swivel_basis)
@@ -362,13 +362,21 @@ def solve_arm_ik(
     q_sh, phi, ok, viol = _search(g, K, phi_pref, pen, _ZERO, need_margin=True)
 
     def stages(cand, Kc, q4c):
-        """Retry the grid, then the fine grid, on targets `cand` (coefficients Kc, elbow q4c)."""
-        for rings in (_GRID, _FINE):
-            keep = ~ok[cand] & ~(far[cand] & (rings is _FINE))
+        """Retry the grid, then the fine grid, then a 0.0025 deg grid about the swivel where the
+        upper arm passes closest to the shoulder's gimbal (a feasible interval there can be narrower
+        than the fine grid's step), on targets `cand` (coefficients Kc, elbow q4c)."""
+        for rings in (_GRID, _FINE, _LOCAL):
+            keep = ~ok[cand] & ~(far[cand] & (rings is not _GRID))
             redo = cand[keep]
             if redo.size == 0:
                 break
-            q2_, phi2, ok2, viol2 = _search(g, Kc[:, keep], phi_pref[redo], pen[redo], rings, refine=rings is _GRID)
+            Kr, centre = Kc[:, keep], phi_pref[redo]
+            if rings is _LOCAL:
+                o = _gimbal_offset(Kr)
+                centre = phi_pref[redo] + o
+                Kr = Kr.copy()
+                _absorb(Kr, o)
+            q2_, phi2, ok2, viol2 = _search(g, Kr, centre, pen[redo], rings, refine=rings is _GRID)
             better = ok2 | (viol2 < viol[redo])
             idx = redo[better]
             q_sh[idx], phi[idx], ok[idx], viol[idx] = q2_[better], phi2[better], ok2[better], viol2[better]

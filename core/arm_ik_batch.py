@@ -5,7 +5,8 @@ Every swivel quantity is C + A cos phi + B sin phi with per-target coefficients 
 [C A B] [1; cos o; sin o], then the arctangents (`_joint_rows`) and the limit margins (`_scores`).
 `_search` evaluates the rings in growing |offset| -- a target stops after the ring where its best J
 is below every later ring's offset^2, so the pick is the whole grid's -- and refines the 5 deg grid
-(`_GRID`) by one parabolic step; `_ZERO` is the preferred swivel alone, `_FINE` the 0.5 deg grid.
+(`_GRID`) by one parabolic step; `_ZERO` is the preferred swivel alone, `_FINE` the 0.5 deg grid,
+`_LOCAL` a 0.0025 deg grid about the shoulder's gimbal (`_gimbal_offset`).
 """
 
 from __future__ import annotations
@@ -42,6 +43,23 @@ _FAR = 10.0  # rad: pushes an angle outside every limit
 _GRID = _rings(np.radians(np.arange(-180.0, 180.0, 5.0)), (20.0, 40.0, 60.0, 90.0, 130.0))  # the cold search (parabolic refinement)
 _FINE = _rings(np.radians(np.arange(-180.0, 180.0, 0.5)), ())
 _ZERO = _rings(np.zeros(1), ())
+# about one swivel (`_gimbal_offset`), 0.0025 deg apart
+_LOCAL = _rings(np.radians(np.arange(-0.25, 0.25 + 1e-9, 0.0025)), ())
+
+
+def _gimbal_offset(K):
+    """Per target, the swivel offset (M,) where the upper arm passes closest to the shoulder's
+    gimbal (q2 = 90 deg: u = -z_s nearest (0, -1, 0), ux^2 + uz^2 least), to ~0.01 deg: the least
+    on the fine grid, then on a 0.01 deg grid about it. There q1 and q3 sweep through their ranges
+    within a fraction of a degree of swivel, so a feasible interval can lie between grid points."""
+    def least(offsets):                     # offsets (M, C) -> the one with the least ux^2 + uz^2
+        co, so = np.cos(offsets), np.sin(offsets)
+        ux = K[0, :, 0:1] + K[0, :, 1:2] * co + K[0, :, 2:3] * so
+        uz = K[2, :, 0:1] + K[2, :, 1:2] * co + K[2, :, 2:3] * so
+        return offsets[np.arange(offsets.shape[0]), np.argmin(ux * ux + uz * uz, axis=1)]
+    m = K.shape[1]
+    o = least(np.broadcast_to(np.concatenate([r.off for r in _FINE]), (m, sum(r.off.size for r in _FINE))))
+    return least(o[:, None] + np.radians(np.arange(-0.5, 0.5 + 1e-9, 0.01)))
 
 
 def _coeff_array(g, n, basis, c, r, cq4, sq4, rt, phi_pref=None):

@@ -41,11 +41,8 @@ def _rot(axis, deg):
 
 # Interior of the limits (0.1 % margin): configurations with several joints exactly at their limits
 # and the elbow straight are isolated points of the feasible set (a known gap, see the report).
-# Abduction within 0.5 deg of 90 deg is left out too: there the two shoulder branches meet and a
-# target can end a little over 1 mm off (a known gap: test_near_90_deg_abduction_gap below).
 joint_configs = st.lists(st.floats(0.001, 0.999), min_size=7, max_size=7).map(
-    lambda u: RIGHT.lower + np.array(u) * (RIGHT.upper - RIGHT.lower)
-).filter(lambda q: abs(q[1] - math.pi / 2) > math.radians(0.5))
+    lambda u: RIGHT.lower + np.array(u) * (RIGHT.upper - RIGHT.lower))
 
 
 @settings(max_examples=150, deadline=None)
@@ -389,9 +386,11 @@ def test_reachable_target_near_90_deg_abduction_is_met(side):
     assert res.pos_err[0] < 1e-3 and res.rot_err[0] < np.radians(1.0)
 
 
-@pytest.mark.xfail(reason="known gap: at ~89.9 deg abduction the analytic search misses the branch-1 "
-                          "answer and the restarted SR loop stalls ~1.5 mm from the target", strict=False)
-def test_near_90_deg_abduction_gap():
+def test_narrow_feasible_swivel_interval_at_the_shoulder_gimbal_is_found():
+    """At ~89.9 deg abduction q1 and q3 sweep through their ranges within a fraction of a degree of
+    swivel: this target's only feasible interval is 0.16 deg wide, between the 0.5 deg grid's
+    points (the SR loop from the least-violating one stalled 1.5 mm off); the 0.05 deg grid about
+    the gimbal finds it."""
     q = RIGHT.lower + np.array([0.875, 0.666015625, 0.125, 0.875, 0.5, 0.75, 0.5]) * (RIGHT.upper - RIGHT.lower)
     fk = arm_fk(RIGHT, q[None])
     res = solve_arm_ik(RIGHT, fk.points[:, 3], fk.tip_rot)
