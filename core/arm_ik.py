@@ -426,9 +426,8 @@ def solve_arm_ik(
         ax, ay, az, bx, by, bz = _basis(_A, nw[:, 0], nw[:, 1], nw[:, 2])
         phi[idx] = np.arctan2(elbow[:, 0] * bx + elbow[:, 1] * by + elbow[:, 2] * bz,
                               elbow[:, 0] * ax + elbow[:, 1] * ay + elbow[:, 2] * az)
-    # Still missed though reachable: the analytic pick sat in a joint-limit corner (it happens near
-    # 90 deg abduction, where the two shoulder branches meet and the decomposition is ill-
-    # conditioned). Restart the loop from fixed spread-out configurations, as random restarts lift
+    # Still missed though reachable: the analytic pick sat in a joint-limit corner (rare since the
+    # gimbal stage above). Restart the loop from fixed spread-out configurations, as random restarts lift
     # a limit-respecting loop out of such minima (shared/bench/IK_ANCHORS.md), keeping the best.
     miss = ~((pe < tol_pos) & (re < tol_rot)) & ~far & ~bad_in & ~line
     if miss.any() and max_iter > 0:
