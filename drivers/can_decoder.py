@@ -107,12 +107,14 @@ class CanDecoder:
         self.window = (rig.bus.window_ms if window_ms is None else window_ms) * 1e-3
         self.heartbeat_s = (rig.bus.heartbeat_ms if heartbeat_ms is None else heartbeat_ms) * 1e-3
         self.pdo = pdo or rig.bus.pdo
+        # sync mode: the answers to one SYNC span less than this (0.9 SYNC period)
+        self.sync_span = 0.9 / rig.bus.sync_hz if getattr(rig.bus, "sync_hz", 0) else math.inf
         self.nodes = rig.nodes
         self._order = {n: i for i, n in enumerate(self.nodes)}
         self.node = {n: NodeState(n) for n in self.nodes}
         self.counters = {k: 0 for k in ("frames", "tpdo", "heartbeat", "emcy", "sync", "nmt", "sdo", "rpdo", "other",
                                         "groups", "incomplete", "startup_incomplete", "replaced", "out_of_window", "before_sync",
-                                        "lost_nodes", "recoveries", *FAULT_KEYS)}
+                                        "lost_nodes", "recoveries", "stale_runs", *FAULT_KEYS)}
         self.unknown_seen: deque[int] = deque(maxlen=16)
         self.emcy_log: deque[str] = deque(maxlen=16)
         self.problems: deque[str] = deque(maxlen=16)
@@ -248,6 +250,9 @@ class CanDecoder:
             st.bootups += 1
             if node not in self.pending_starts:
                 self.pending_starts.append(node)
+        if state != st.state and state in (co.PREOPERATIONAL, co.STOPPED):
+            self._problem(f"node {node} ({self.rig.joints[self._order[node]].name}): {co.STATES[state]}; "
+                          f"it sends no PDOs until NMT start")
         st.state = state
         if st.lost:
             st.lost = False
@@ -281,6 +286,12 @@ class CanDecoder:
         g = self.group
         if g is not None and node in g.readings:
             c["replaced"] += 1
+            self.group = g = None
+            out += self._incomplete(host_ns)
+        elif g is not None and ts - min(t for _, t in g.readings.values()) > self.sync_span:
+            # answers to one SYNC come as a burst; a reading a SYNC period after the run began is the
+            # next SYNC's (this SYNC's answer from that node was lost): no vector mixing two SYNCs
+            c["stale_runs"] += 1
             self.group = g = None
             out += self._incomplete(host_ns)
         if g is None:

@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 from toolpuppet.core.rig import Rig
@@ -27,6 +29,149 @@ from .rigs import DEFAULT_RIG, rig_from_text
 from .sample import ToolSample
 
 LOG_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".csv", ".log.gz", ".asc.gz")
+
+
+# --- text log formats, read line by line (a bad line is skipped, not the rest of the log) ------------
+CAN_EFF_FLAG, CAN_RTR_FLAG, CAN_ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
+_HEX = re.compile(r"[0-9A-Fa-f]*\Z")
+_TS = re.compile(r"\((\d+(?:\.\d*)?)\)\Z")
+FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+
+
+def _hex_bytes(text: str, what: str = "data") -> bytes:
+    if len(text) % 2 or not _HEX.match(text):
+        raise ValueError(f"{what} {text!r} is not whole hex bytes")
+    return bytes.fromhex(text)
+
+
+def parse_candump_line(line: str):
+    """One candump -l / -L line, `(sec.usec) iface frame [R|T]`, as a python-can Message; None for
+    an empty line; ValueError (with the reason) for anything else. frame is `III#data` (11-bit id,
+    3 hex digits), `IIIIIIII#data` (29-bit, 8 digits), `…#R[dlc]` (remote), `…##F<data>` (CAN FD,
+    F the flags nibble), `…#<8 bytes>_D` (classic frame with raw DLC 9..F); an 8-digit id with
+    CAN_ERR_FLAG (0x20000000) is an error frame whose class bits are kept in arbitration_id
+    (linux/can/error.h), as python-can's socketcan bus delivers them live."""
+    import can
+    parts = line.split()
+    if not parts:
+        return None
+    is_rx = True
+    if len(parts) == 4 and parts[3].upper() in ("R", "T", "RX", "TX"):
+        is_rx = parts[3].upper().startswith("R")
+        parts = parts[:3]
+    if len(parts) != 3:
+        raise ValueError(f"{len(parts)} fields, candump has (time) interface frame [R|T]")
+    m = _TS.match(parts[0])
+    if not m:
+        raise ValueError(f"timestamp {parts[0]!r} is not (seconds.fraction)")
+    ts = float(m.group(1))
+    ident, sep, body = parts[2].partition("#")
+    if not sep or len(ident) not in (3, 8) or not _HEX.match(ident) or not ident:
+        raise ValueError(f"frame {parts[2]!r} is not ID#DATA with a 3- or 8-digit hex id")
+    raw = int(ident, 16)
+    ext = len(ident) == 8
+    channel = parts[1]
+    if ext and raw & CAN_ERR_FLAG:
+        data = _hex_bytes(body)
+        return can.Message(timestamp=ts, arbitration_id=raw & 0x1FFFFFFF, is_extended_id=False,
+                           is_error_frame=True, data=data, dlc=len(data), channel=channel, is_rx=is_rx)
+    if ext and raw & (CAN_EFF_FLAG | CAN_RTR_FLAG):
+        raise ValueError(f"id {ident} has flag bits above the 29-bit id")
+    if body.startswith("#"):            # CAN FD: ##<flags nibble><data>
+        if len(body) < 2 or not _HEX.match(body[1]):
+            raise ValueError(f"CAN FD frame {parts[2]!r} lacks its flags digit")
+        flags = int(body[1], 16)
+        data = _hex_bytes(body[2:])
+        if len(data) not in FD_LENGTHS:
+            raise ValueError(f"CAN FD frame of {len(data)} bytes (lengths are {FD_LENGTHS})")
+        return can.Message(timestamp=ts, arbitration_id=raw, is_extended_id=ext, is_fd=True,
+                           bitrate_switch=bool(flags & 1), error_state_indicator=bool(flags & 2),
+                           data=data, dlc=len(data), channel=channel, is_rx=is_rx)
+    if body[:1] in ("R", "r"):
+        rest = body[1:]
+        if rest and not (len(rest) == 1 and rest in "012345678"):
+            raise ValueError(f"remote frame {parts[2]!r}: length must be one digit 0..8")
+        return can.Message(timestamp=ts, arbitration_id=raw, is_extended_id=ext, is_remote_frame=True,
+                           dlc=int(rest or 0), channel=channel, is_rx=is_rx)
+    body, _, raw_dlc = body.partition("_")
+    data = _hex_bytes(body)
+    if len(data) > 8:
+        raise ValueError(f"classic CAN frame with {len(data)} data bytes (at most 8)")
+    if raw_dlc and not (len(data) == 8 and len(raw_dlc) == 1 and raw_dlc in "9ABCDEFabcdef"):
+        raise ValueError(f"raw DLC suffix _{raw_dlc} needs 8 data bytes and a DLC 9..F")
+    return can.Message(timestamp=ts, arbitration_id=raw, is_extended_id=ext, data=data, dlc=len(data),
+                       channel=channel, is_rx=is_rx)
+
+
+_ASC_FRAME = re.compile(r"(\d+\.\d+)\s+(\d+)\s+(\S+)\s+(Rx|Tx)\s+(\S+)(.*)\Z", re.IGNORECASE)
+_ASC_ERROR = re.compile(r"(\d+\.\d+)\s+(\d+)\s+ErrorFrame\b", re.IGNORECASE)
+_ASC_EVENT = re.compile(r"\d+\.\d+\s+(\S+)")
+
+
+class AscParser:
+    """Vector ASC, line by line: the header (`date …`, `base hex|dec  timestamps absolute|relative`,
+    `[no] internal events logged`, `Begin Triggerblock …`, `// …`) is read wherever it stands and
+    never eats a frame; classic `t ch id[x] Rx|Tx d|r dlc bytes…` lines and `t ch ErrorFrame` become
+    Messages (time as written, relative to the measurement start); CANFD lines become FD Messages
+    with no data (the decoder ignores FD frames); other events (statistics, chip status, J1939,
+    `Start of measurement`, `End TriggerBlock`) are skipped silently. A frame line that does not
+    parse raises ValueError."""
+
+    HEADER = re.compile(r"(date\b|base\b|(no\s+)?internal\s+events\s+logged|begin\s+triggerblock|"
+                        r"end\s+triggerblock|//)", re.IGNORECASE)
+
+    def __init__(self) -> None:
+        self.base = 16
+
+    def parse(self, line: str):
+        import can
+        text = line.strip()
+        if not text:
+            return None
+        if self.HEADER.match(text):
+            m = re.match(r"base\s+(hex|dec)\b", text, re.IGNORECASE)
+            if m:
+                self.base = 16 if m.group(1).lower() == "hex" else 10
+            return None
+        m = _ASC_ERROR.match(text)
+        if m:
+            return can.Message(timestamp=float(m.group(1)), is_error_frame=True, channel=int(m.group(2)) - 1)
+        m = _ASC_FRAME.match(text)
+        if not m:
+            ev = _ASC_EVENT.match(text)
+            if ev and ev.group(1).upper() == "CANFD":
+                return can.Message(timestamp=float(text.split()[0]), is_fd=True)
+            if ev:
+                return None                 # statistic, chip status, J1939 TP, start of measurement …
+            raise ValueError("neither an ASC header, event nor frame line")
+        ts, ch, ident, direction, kind, rest = m.groups()
+        ext = ident[-1:] in ("x", "X")
+        try:
+            cob = int(ident[:-1] if ext else ident, self.base)
+        except ValueError:
+            raise ValueError(f"id {ident!r} is not a number") from None
+        if cob > (0x1FFFFFFF if ext else 0x7FF):
+            raise ValueError(f"id {ident!r} out of range")
+        fields = rest.split()
+        if kind.lower() == "r":
+            dlc = int(fields[0], self.base) if fields and fields[0].isalnum() else 0
+            return can.Message(timestamp=float(ts), arbitration_id=cob, is_extended_id=ext, is_remote_frame=True,
+                               dlc=min(dlc, 8), channel=int(ch) - 1, is_rx=direction.lower() == "rx")
+        if kind.lower() != "d" or not fields:
+            raise ValueError(f"frame type {kind!r} is not d or r")
+        try:
+            dlc = int(fields[0], self.base)
+        except ValueError:
+            raise ValueError(f"DLC {fields[0]!r} is not a number") from None
+        n = min(dlc, 8)
+        if not 0 <= dlc <= 15 or len(fields) - 1 < n:
+            raise ValueError(f"DLC {dlc} but {len(fields) - 1} data fields")
+        try:
+            data = bytes(int(b, self.base) for b in fields[1:1 + n])
+        except ValueError:
+            raise ValueError(f"data {' '.join(fields[1:1 + n])!r} is not bytes") from None
+        return can.Message(timestamp=float(ts), arbitration_id=cob, is_extended_id=ext, data=data, dlc=n,
+                           channel=int(ch) - 1, is_rx=direction.lower() == "rx")
 
 
 def _speed(text: str) -> float:
@@ -110,6 +255,8 @@ class CanLogSource(Driver):
         except ValueError as e:
             raise SourceError(f"{self.name}: {e}") from None
         self.frames = 0
+        self.bad_lines = 0
+        self.bad_line_log: deque[str] = deque(maxlen=16)
 
     @classmethod
     def from_uri(cls, uri, **_context):
@@ -127,12 +274,38 @@ class CanLogSource(Driver):
         if not str(self.log_path).lower().endswith(LOG_SUFFIXES):
             raise SourceError(f"{self.log_path}: not a log python-can reads (suffixes {', '.join(LOG_SUFFIXES)})")
 
+    def _bad_line(self, n: int, why: str, line: str) -> None:
+        """A line that is no frame: counted, named (line number) and skipped."""
+        self.bad_lines += 1
+        text = f"line {n}: {why}: {line.strip()[:80]!r}"
+        self.bad_line_log.append(text)
+        self._error(f"{self.log_path}: {text}")
+
+    def _text_lines(self):
+        with open(self.log_path, encoding="utf-8", errors="replace", newline=None) as f:
+            yield from enumerate(f, 1)
+
     def messages(self):
-        import can
-        try:
-            yield from can.LogReader(str(self.log_path))
-        except (ValueError, IndexError, UnicodeDecodeError) as e:
-            self._error(f"{self.log_path}: unreadable line after frame {self.frames}: {e}")
+        name = str(self.log_path).lower()
+        if name.endswith(".log"):
+            parse = parse_candump_line
+        elif name.endswith(".asc"):
+            parse = AscParser().parse
+        else:
+            import can
+            try:
+                yield from can.LogReader(str(self.log_path))
+            except (ValueError, IndexError, UnicodeDecodeError) as e:
+                self._error(f"{self.log_path}: unreadable record after frame {self.frames}: {e}")
+            return
+        for n, line in self._text_lines():
+            try:
+                msg = parse(line)
+            except ValueError as e:
+                self._bad_line(n, str(e), line)
+                continue
+            if msg is not None:
+                yield msg
 
     def _run(self, stop: threading.Event) -> None:
         start = time.monotonic_ns()
@@ -169,7 +342,8 @@ class CanLogSource(Driver):
 
     def extra_status(self) -> dict:
         d = self.decoder.stats()
-        d.update(log=str(self.log_path), frames_read=self.frames, rig=self.rig.name)
+        d.update(log=str(self.log_path), frames_read=self.frames, rig=self.rig.name, bad_lines=self.bad_lines,
+                 bad_line_log=list(self.bad_line_log))
         return d
 
 
