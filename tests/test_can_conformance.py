@@ -378,3 +378,16 @@ def test_vector_asc_junk_and_error_frames(tmp_path):
     d = src.extra_status()
     assert d["error_frames"] == 1
     assert d["bad_lines"] >= 1 and any(w.startswith("line 41:") for w in d["bad_line_log"])
+
+
+def test_lost_tpdo_does_not_mix_two_syncs(tmp_path):
+    b = booted_bus()
+    b.run(0.01, 30, q_path)
+    drop = sorted(f for f in b.frames if f[1] == 0x181)[10]
+    b.frames.remove(drop)
+    b.poses.pop(round(drop[0] - 0.0002, 6))
+    f = tmp_path / "lost.log"
+    f.write_text("\n".join(b.candump()) + "\n")
+    samples, src = replay_can_samples(f, rig(), heartbeat_ms=100)
+    assert len(check_samples(samples, b.poses, rig())) == 29
+    assert src.decoder.stats()["incomplete"] == 1
