@@ -9,7 +9,8 @@ Grouping, one reading per encoder into a consistent joint vector:
   * `mode=sync` — the TPDOs answering one SYNC (0x080) form the vector. Answers are matched to
     SYNCs by bus order (a node repeating starts the next SYNC's answers), tolerating up to 50 ms
     of adapter latency; a SYNC not answered by every node yields no pose (`incomplete`, a device
-    drop).
+    drop), and answers older than 0.9 SYNC periods are not completed with the next SYNC's
+    (`stale_runs`): a lost TPDO costs one pose and never mixes two instants into one.
   * `mode=event` — encoders send on their own timer; the newest reading of every node, all within
     `window_ms` of each other, form the vector; each reading is used once.
 Counts become joint values (resolution, direction, zero, home; core.rig.counts_to_joints) and the
