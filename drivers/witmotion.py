@@ -10,8 +10,11 @@ four signed int16 little-endian ("Data = (short)(DataH<<8 | DataL)") except wher
     0x53 angle       roll pitch yaw VER  angle = v/32768·180 °  (Z-Y-X: yaw, then pitch, then roll)
     0x54 magnetic    hx hy hz T          raw counts
     0x59 quaternion  q0 q1 q2 q3         q = v/32768, q0 is the scalar w
+    0x56 pressure    P (int32, Pa) H (int32, cm)             raw integers
+    0x57 lon/lat     Lon (int32) Lat (int32)                 raw (NMEA ddmm.mmmmm × 1e5)
+    0x58 GPS         height (int16) yaw (u16) speed (int32)  raw (the datasheets disagree on scales)
     0x5F registers   4 × u16             reply to a read command (FF AA 27 reg 00)
-    0x55–0x58, 0x5A, 0x5B                decoded as 4 raw int16 (ports, pressure, GPS …)
+    0x55, 0x5A, 0x5B                     decoded as 4 raw int16 (ports, GPS accuracy …)
 
 Parser rules (as the vendor's resolver): drop bytes until 0x55; require a type byte 0x50–0x5B or
 0x5F; collect 11 bytes; check SUM; on a bad SUM drop *one* byte and rescan (0x55 also occurs inside
@@ -31,6 +34,7 @@ from .framing import FramedParser
 HEADER = 0x55
 PACKET_LEN = 11
 TIME, ACCEL, GYRO, ANGLE, MAG, QUAT, REGISTERS = 0x50, 0x51, 0x52, 0x53, 0x54, 0x59, 0x5F
+PRESSURE, LONLAT, GPS = 0x56, 0x57, 0x58
 TYPE_NAMES = {0x50: "time", 0x51: "accel", 0x52: "gyro", 0x53: "angle", 0x54: "mag", 0x55: "ports",
               0x56: "pressure", 0x57: "lonlat", 0x58: "gps", 0x59: "quat", 0x5A: "gps_accuracy",
               0x5B: "type_5b", 0x5F: "registers"}
@@ -44,6 +48,8 @@ QUAT_SCALE = 1.0 / 32768.0
 _h4 = struct.Struct("<hhhh")
 _H4 = struct.Struct("<HHHH")
 _time = struct.Struct("<BBBBBBH")
+_ii = struct.Struct("<ii")
+_hHi = struct.Struct("<hHi")
 
 
 @dataclass(frozen=True, slots=True)
@@ -53,7 +59,8 @@ class WitPacket:
     time (year, month, day, hour, minute, second, ms) · accel (ax, ay, az g, temp °C) ·
     gyro (wx, wy, wz °/s, raw 4th) · angle (roll, pitch, yaw °, version/temp raw) ·
     mag (hx, hy, hz counts, temp °C) · quat (w, x, y, z) as sent · registers (4 × u16) ·
-    others: 4 raw int16.
+    pressure (Pa, height cm) · lonlat (lon, lat raw int32) · gps (height int16, yaw u16, speed
+    int32, raw) · others: 4 raw int16.
     """
 
     type: int
@@ -88,6 +95,10 @@ def decode_packet(frame: bytes) -> WitPacket:
         v = (a, b, c, d / 100.0)
     elif t == REGISTERS:
         v = _H4.unpack_from(frame, 2)
+    elif t in (PRESSURE, LONLAT):
+        v = _ii.unpack_from(frame, 2)
+    elif t == GPS:
+        v = _hHi.unpack_from(frame, 2)
     else:
         v = _h4.unpack_from(frame, 2)
     return WitPacket(t, v, bytes(frame))
