@@ -72,6 +72,13 @@ class SerialDecoder:
         self.parser.reset()
 
 
+def euler_in_range(roll_deg: float, pitch_deg: float, yaw_deg: float) -> bool:
+    """Both protocols send Z-Y-X Euler angles with roll and yaw in ±180° and pitch in ±90°: a
+    packet outside that is a chance checksum match on noise (one in 256 for an 8-bit sum), to be
+    rejected rather than turned into a wrong orientation."""
+    return abs(pitch_deg) <= 90.0 and abs(roll_deg) <= 180.0 and abs(yaw_deg) <= 180.0
+
+
 class WitMotionDecoder(SerialDecoder):
     """WIT packets → samples. Orientation from the quaternion packet (0x59) when the module sends
     it, else from the angle packet (0x53) (`orientation="auto"`; or force "quat" / "angle").
@@ -111,7 +118,11 @@ class WitMotionDecoder(SerialDecoder):
                 self._quat_since_angle = False
                 if use:
                     r, pi, y, _ = p.values
-                    s = self._sample(euler_zyx_quat(r, pi, y), self.seq, self.device_time, host_ns)
+                    s = None
+                    if euler_in_range(r, pi, y):
+                        s = self._sample(euler_zyx_quat(r, pi, y), self.seq, self.device_time, host_ns)
+                    else:
+                        self.rejected += 1
                     if s is not None:
                         self.seq += 1
                         out.append(s)
@@ -144,6 +155,9 @@ class Bno08xRvcDecoder(SerialDecoder):
             if isinstance(f, BnoBanner):
                 self.banners.append(f.text)
                 self._last_index = None
+                continue
+            if not euler_in_range(f.roll_deg, f.pitch_deg, f.yaw_deg):
+                self.rejected += 1      # not a frame: its index is noise too
                 continue
             if self._last_index is None:
                 seq = f.index if self._frames == 0 else self.seq + 1

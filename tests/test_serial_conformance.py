@@ -90,7 +90,9 @@ def gen_wit_packet(kind, rng):
             exp = (w[0] / 32768 * 16, w[1] / 32768 * 16, w[2] / 32768 * 16, w[3] / 100)
         elif kind == 0x52:
             exp = (w[0] / 32768 * 2000, w[1] / 32768 * 2000, w[2] / 32768 * 2000, w[3])
-        elif kind == 0x53:
+        elif kind == 0x53:                               # the module's pitch stays within ±90°
+            w[1] = rng.randint(-16384, 16384)
+            pay = b"".join(le16(x) for x in w)
             exp = (w[0] / 32768 * 180, w[1] / 32768 * 180, w[2] / 32768 * 180, w[3])
         else:
             exp = (w[0], w[1], w[2], w[3] / 100)
@@ -302,9 +304,11 @@ def rvc_stream(rng, n, *, start_index=250, garbage=0.1, flips=0.05, banner=True,
     good, damaged = [], 0
     idx = start_index
     for _ in range(n):
-        vals = [i16(s16(rng)) for _ in range(6)]
+        # yaw and roll within ±180°, pitch ±90° (the chip's ranges), accel any int16
+        vals = [rng.randint(-18000, 18000), rng.randint(-9000, 9000), rng.randint(-18000, 18000)]
+        vals += [i16(s16(rng)) for _ in range(3)]
         if rng.random() < 0.1:
-            vals[0] = i16(0xAAAA)                               # AA AA inside the payload
+            vals[3] = i16(0xAAAA)                               # AA AA inside the payload
         mi, mr = rng.choice(((0, 0), (0, 0), (1, 2), (7, 0)))
         raw = rvc_frame(idx, *vals, mi=mi, mr=mr)
         r = rng.random()
@@ -455,3 +459,20 @@ def test_serial_source_over_pty_with_generated_rvc_stream():
         drv.close()
         os.close(master)
         os.close(slave)
+
+
+def test_angles_outside_the_devices_ranges_are_rejected_not_turned_into_orientations():
+    """An 8-bit checksum passes on noise once in 256: a 'packet' whose pitch is beyond ±90° (or roll
+    or yaw beyond ±180°) cannot come from either device and is rejected (counted), and an RVC
+    one's index is not taken as a gap either."""
+    wd = WitMotionDecoder(orientation="angle")
+    ok = wit_frame(0x53, le16(1000) + le16(2000) + le16(3000) + le16(0))
+    bad = wit_frame(0x53, le16(1000) + le16(0x6000) + le16(3000) + le16(0))    # pitch 135°
+    got = wd.feed(ok + bad + ok, 0)
+    assert len(got) == 2 and wd.rejected == 1
+    bd = Bno08xRvcDecoder()
+    frames = [rvc_frame(10, 100, 200, 300, 0, 0, 1000), rvc_frame(77, 100, 12000, 300, 0, 0, 1000),
+              rvc_frame(11, 100, 200, 300, 0, 0, 1000)]
+    got = bd.feed(b"".join(frames), 0)
+    assert len(got) == 2 and bd.rejected == 1 and bd.device_drops == 0
+    assert [s.seq for s in got] == [10, 11]
