@@ -1,7 +1,6 @@
 """Shared helpers for the CAN tests (not a test module)."""
 
 import itertools
-import threading
 import time
 
 import numpy as np
@@ -15,15 +14,6 @@ _ids = itertools.count()
 def channel_name(tag: str) -> str:
     """A virtual-bus channel no other test shares."""
     return f"tp-test-{tag}-{next(_ids)}-{time.monotonic_ns()}"
-
-
-def wait_for(cond, timeout=5.0, step=0.005):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(step)
-    return bool(cond())
 
 
 def capture_groups(drv):
@@ -48,7 +38,3 @@ def pose_errors(emu, samples, groups):
         pe.append(float(np.linalg.norm(s.position - p)))
         ae.append(float(np.degrees(quat_angle(s.orientation, q))))
     return np.array(pe), np.array(ae)
-
-
-def driver_threads():
-    return [t for t in threading.enumerate() if t.name.startswith("toolpuppet-") and t.is_alive()]

@@ -14,7 +14,8 @@ from toolpuppet.drivers import RingBuffer, SourceError, open_source
 from toolpuppet.drivers.can_log import replay_can_samples
 from toolpuppet.drivers.rigs import load_rig
 
-from can_helpers import channel_name, wait_for
+from can_helpers import channel_name
+from polling import wait_for
 
 SHIPPED = Path(__file__).resolve().parent.parent / "replay_logs" / "can_drill"
 

@@ -9,7 +9,8 @@ import time
 from toolpuppet.app.emulate_can import CanRigEmulator
 from toolpuppet.drivers import RingBuffer, open_source
 
-from can_helpers import capture_groups, pose_errors, wait_for
+from can_helpers import capture_groups, pose_errors
+from polling import wait_for
 
 
 def test_slcan_pty_end_to_end_unplug_replug(tmp_path):

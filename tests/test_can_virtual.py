@@ -8,7 +8,8 @@ import pytest
 from toolpuppet.app.emulate_can import CanRigEmulator
 from toolpuppet.drivers import RingBuffer, SourceError, open_source
 
-from can_helpers import capture_groups, channel_name, driver_threads, pose_errors, wait_for
+from can_helpers import capture_groups, channel_name, pose_errors
+from polling import driver_threads, wait_for
 
 
 @pytest.fixture

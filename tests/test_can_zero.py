@@ -10,7 +10,8 @@ from toolpuppet.core.rig import rig_fk
 from toolpuppet.drivers import RingBuffer, open_source
 from toolpuppet.drivers.rigs import RIGS_DIR, load_rig
 
-from can_helpers import channel_name, wait_for
+from can_helpers import channel_name
+from polling import wait_for
 
 
 def test_set_zeros_keeps_comments_and_layout():

@@ -15,7 +15,6 @@ or with app/emulate_serial.py. Expected values are computed from the documented 
 
 import os
 import random
-import struct
 import threading
 import time
 
@@ -29,6 +28,8 @@ from toolpuppet.drivers.pivot import euler_zyx_quat
 from toolpuppet.drivers.ring import RingBuffer
 from toolpuppet.drivers.serial_imu import Bno08xRvcDecoder, WitMotionDecoder
 from toolpuppet.drivers.uri import open_source
+
+from polling import wait_for
 
 
 # --- independent generator: WitMotion ------------------------------------------------------------
@@ -372,15 +373,6 @@ def test_rvc_datasheet_frame_after_lone_aa_bytes():
 
 
 # --- the whole serial source over a pty ----------------------------------------------------------
-def _wait(cond, timeout=5.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return False
-
-
 def _pty_feed(data, rng, path_ready):
     master, slave = os.openpty()
     path = os.ttyname(slave)
@@ -410,7 +402,7 @@ def test_serial_source_over_pty_with_generated_witmotion_stream():
         drv.start(ring)
         ready.set()
         quats = [g for g in good if g.kind == 0x59]
-        assert _wait(lambda: ring.written >= len(quats), 10.0), (ring.written, len(quats))
+        assert wait_for(lambda: ring.written >= len(quats), 10.0), (ring.written, len(quats))
         t.join(5.0)
         time.sleep(0.2)
         got = ring.read_new()
@@ -441,7 +433,7 @@ def test_serial_source_over_pty_with_generated_rvc_stream():
     try:
         drv.start(ring)
         ready.set()
-        assert _wait(lambda: ring.written >= len(good), 10.0), (ring.written, len(good))
+        assert wait_for(lambda: ring.written >= len(good), 10.0), (ring.written, len(good))
         t.join(5.0)
         time.sleep(0.2)
         got = ring.read_new()

@@ -1,7 +1,6 @@
 """End to end through a pseudo-terminal: emulator → serial:// driver → ring buffer."""
 
 import os
-import threading
 import time
 
 import numpy as np
@@ -13,18 +12,7 @@ from toolpuppet.drivers.base import SourceError
 from toolpuppet.drivers.ring import RingBuffer
 from toolpuppet.drivers.uri import open_source
 
-
-def wait_for(cond, timeout=5.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return False
-
-
-def driver_threads():
-    return [t for t in threading.enumerate() if t.name.startswith("toolpuppet-") and t.is_alive()]
+from polling import driver_threads, wait_for
 
 
 def match_truth(emu, samples, key_of):

@@ -2,7 +2,6 @@
 names, Unity's left-handed Y-up values, and `replay --vmc` / `live --vmc` end to end."""
 
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +16,8 @@ from toolpuppet.core.errors import ToolpuppetError
 pytest.importorskip("pythonosc")
 from pythonosc.dispatcher import Dispatcher  # noqa: E402
 from pythonosc.osc_server import ThreadingOSCUDPServer  # noqa: E402
+
+from polling import wait_for  # noqa: E402
 
 LOGS = Path(__file__).resolve().parents[1] / "replay_logs"
 
@@ -41,13 +42,6 @@ def receiver():
         server.shutdown()
         server.server_close()
         th.join(2)
-
-
-def wait_for(cond, timeout=5.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end and not cond():
-        time.sleep(0.01)
-    return cond()
 
 
 def test_parse_hostport():
