@@ -1,7 +1,7 @@
 """toolpuppet benchmark: prints figures measured in one run (not a test; the machine is noisy).
 
 - animate, one frame per call (both arms, as live): p50 / p99 µs per frame;
-- animate, batch: frames/s over a 3,600-frame session (60 s at 60 Hz);
+- animate, batch: frames/s over a 3,600-frame session (60 s at 60 Hz), the median of 5 runs;
 - per-arm IK against Pinocchio on the identical problem (bench_ik.py: cold, warm, unreachable).
 
 Run: make bench   (or .venv/bin/python bench/bench.py [--quick])
@@ -27,16 +27,19 @@ from toolpuppet.core.animator import Animator  # noqa: E402
 from toolpuppet.core.motions import motion  # noqa: E402
 
 
-def animate_figures(tool: str, frames: int = 3600, single: int = 600, fps: float = 60.0) -> dict:
+def animate_figures(tool: str, frames: int = 3600, single: int = 600, fps: float = 60.0, batches: int = 5) -> dict:
     profile = load_profile(tool)
     t = np.arange(frames) / fps
     pos, quat = motion(profile.motions[0])(t)
     anim = Animator(profile)
     anim.animate(pos[:10], quat[:10], t[:10])           # warm caches
-    anim.reset()
-    t0 = time.perf_counter()
-    anim.animate(pos, quat, t)
-    batch = time.perf_counter() - t0
+    batch_s = []
+    for _ in range(batches):                            # the median of a few whole-session batches
+        anim.reset()
+        t0 = time.perf_counter()
+        anim.animate(pos, quat, t)
+        batch_s.append(time.perf_counter() - t0)
+    batch = float(np.median(batch_s))
     anim.reset()
     times = np.empty(single)
     for i in range(single):
