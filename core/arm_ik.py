@@ -69,9 +69,9 @@ import numpy as np
 
 from .arm import ArmChain, arm_fk, arm_jacobian, manipulability, sr_inverse
 from .arm_ik_batch import _FINE, _GRID, _LOCAL, _ZERO, _absorb, _coeff_array, _gimbal_offset, _search
-from .arm_ik_scalar import _scalar_try, arm_frames_s
-from .arm_swivel import (_A, _COLD_PEN2, _DEFAULT_DIR, _PI, _TWO_PI, _arm_geometry, _basis, _fk_components, _geom,
-                         _pose_error, _soft_reach, natural_elbow_hint, swivel_basis)
+from .arm_ik_scalar import _scalar_try
+from .arm_swivel import (_A, _COLD_PEN2, _DEFAULT_DIR, _PI, _S, _TWO_PI, _arm_frames, _arm_geometry, _basis,
+                         _fk_components, _geom, _pose_error, _soft_reach, natural_elbow_hint, swivel_basis)
 from .rotations import rotation_log
 
 __all__ = ["ArmIKResult", "ArmSolution", "arm_frames_one", "solve_arm_ik", "solve_arm_ik_one", "natural_elbow_hint",
@@ -503,7 +503,7 @@ def _unmirror(frames: tuple) -> tuple:
 def arm_frames_one(chain: ArmChain, q, soft_reach: float = 0.01) -> tuple:
     """The upper arm's, forearm's and hand's rotations R1R2R3, R1...R4, R1...R7 (row-major 9-tuples)
     of the arm at joint angles q (7 floats), in its shoulder frame."""
-    frames, _ = arm_frames_s(_geom(chain, soft_reach), q)
+    frames, _ = _arm_frames(_S, _geom(chain, soft_reach), *q)
     return _unmirror(frames) if chain.side == "left" else frames
 
 

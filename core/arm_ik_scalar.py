@@ -13,8 +13,8 @@ from __future__ import annotations
 import math
 
 from .arm_ik_batch import _GRID, _GRID_STEP
-from .arm_swivel import (_B0x, _B0y, _B0z, _COLD_PEN2, _PI, _S, _T0x, _T0y, _T0z, _TWO_PI, _fk_components,
-                         _scalar_coeffs, _soft_reach)
+from .arm_swivel import (_B0x, _B0y, _B0z, _COLD_PEN2, _PI, _S, _T0x, _T0y, _T0z, _TWO_PI, _arm_frames,
+                         _fk_components, _scalar_coeffs, _soft_reach)
 
 _FD_STEP = math.radians(0.5)  # warm descent: finite-difference step
 _MAX_STEP = math.radians(2.0)  # warm descent: largest swivel change per solve
@@ -26,35 +26,10 @@ _GRID_S = tuple((tuple(zip(r.off.tolist(), r.T[1].tolist(), r.T[2].tolist(), r.d
                 for r in _GRID)
 
 
-def arm_frames_s(g, q):
-    """Forward kinematics of one arm on floats (right-arm frame): the upper arm's, forearm's and
-    hand's rotations R1R2R3, R1...R4, R1...R7 (row-major 9-tuples) and the hand tip (3)."""
-    cos, sin = math.cos, math.sin
-    q1, q2, q3, q4, q5, q6, q7 = q
-    c1, s1, c2, s2, c3, s3, c4, s4 = cos(q1), sin(q1), cos(q2), sin(q2), cos(q3), sin(q3), cos(q4), sin(q4)
-    yx, yz = s1 * s2, -c1 * s2
-    zx, zy, zz = -s1 * c2, s2, c1 * c2
-    sxx, sxy, sxz = c3 * c1 + s3 * yx, s3 * c2, c3 * s1 + s3 * yz
-    syx, syy, syz = -s3 * c1 + c3 * yx, c3 * c2, -s3 * s1 + c3 * yz
-    exx, exy, exz = c4 * sxx + s4 * zx, c4 * sxy + s4 * zy, c4 * sxz + s4 * zz
-    ezx, ezy, ezz = -s4 * sxx + c4 * zx, -s4 * sxy + c4 * zy, -s4 * sxz + c4 * zz
-    U, F, H = g.U, g.F, g.H
-    c5, s5, c6, s6, c7, s7 = cos(q5), sin(q5), cos(q6), sin(q6), cos(q7), sin(q7)
-    ax_, ay_, az_ = c5 * exx + s5 * syx, c5 * exy + s5 * syy, c5 * exz + s5 * syz
-    bx_, by_, bz_ = -s5 * exx + c5 * syx, -s5 * exy + c5 * syy, -s5 * exz + c5 * syz
-    hyx, hyy, hyz = c6 * bx_ + s6 * ezx, c6 * by_ + s6 * ezy, c6 * bz_ + s6 * ezz
-    zpx, zpy, zpz = -s6 * bx_ + c6 * ezx, -s6 * by_ + c6 * ezy, -s6 * bz_ + c6 * ezz
-    hxx, hxy, hxz = c7 * ax_ + s7 * zpx, c7 * ay_ + s7 * zpy, c7 * az_ + s7 * zpz
-    hzx, hzy, hzz = -s7 * ax_ + c7 * zpx, -s7 * ay_ + c7 * zpy, -s7 * az_ + c7 * zpz
-    tip = (-U * zx - F * ezx - H * hzx, -U * zy - F * ezy - H * hzy, -U * zz - F * ezz - H * hzz)
-    return ((sxx, syx, zx, sxy, syy, zy, sxz, syz, zz), (exx, syx, ezx, exy, syy, ezy, exz, syz, ezz),
-            (hxx, hyx, hzx, hxy, hyy, hzy, hxz, hyz, hzz)), tip
-
-
 def _pose_error_s(g, q, p, rt):
     """Position and orientation error of the arm at q for the target (p (3), rt row-major (9)),
-    with the frames of `arm_frames_s`: (pos_err, rot_err, frames)."""
-    frames, (tx, ty, tz) = arm_frames_s(g, q)
+    with the frames of `_arm_frames`: (pos_err, rot_err, frames)."""
+    frames, (tx, ty, tz) = _arm_frames(_S, g, *q)
     dx, dy, dz = tx - p[0], ty - p[1], tz - p[2]
     h = frames[2]
     tr = (h[0] * rt[0] + h[3] * rt[3] + h[6] * rt[6]) + (h[1] * rt[1] + h[4] * rt[4] + h[7] * rt[7]) \
@@ -73,7 +48,7 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
     when that is infeasible, the nearest feasible swivel found by bisection), a bounded descent on
     J(phi) = wrap(phi - phi_pref)^2 + w_margin * sum_j b_j(phi) on the same shoulder branch: the
     elbow moves off the joint limits gradually, staying inside the feasible interval it is in.
-    Returns (q, phi, pos_err, rot_err, frames of `arm_frames_s`), or None to fall back to the
+    Returns (q, phi, pos_err, rot_err, frames of `_arm_frames`), or None to fall back to the
     batched path."""
     S = _S
     px, py, pz = p

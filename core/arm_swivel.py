@@ -72,8 +72,9 @@ def _arm_geometry(xp, g, d):
     return q4, cq4, sq4, c, r
 
 
-def _fk_components(xp, g, q1, q2, q3, q4, q5, q6, q7):
-    """Right-arm FK in components: tip position (3) and hand rotation columns (x, y, z) (9)."""
+def _arm_frames(xp, g, q1, q2, q3, q4, q5, q6, q7):
+    """Right-arm FK in components: the upper arm's, forearm's and hand's rotations R1R2R3, R1...R4,
+    R1...R7 (row-major 9-tuples) and the hand tip (3)."""
     c1, s1, c2, s2 = xp.cos(q1), xp.sin(q1), xp.cos(q2), xp.sin(q2)
     c3, s3, c4, s4 = xp.cos(q3), xp.sin(q3), xp.cos(q4), xp.sin(q4)
     # R1 R2 columns: X = (c1, 0, s1), Y = (s1 s2, c2, -c1 s2), Z = (-s1 c2, s2, c1 c2)
@@ -99,7 +100,14 @@ def _fk_components(xp, g, q1, q2, q3, q4, q5, q6, q7):
     hxx, hxy, hxz = c7 * ax_ + s7 * zpx, c7 * ay_ + s7 * zpy, c7 * az_ + s7 * zpz
     hzx, hzy, hzz = -s7 * ax_ + c7 * zpx, -s7 * ay_ + c7 * zpy, -s7 * az_ + c7 * zpz
     H = g.H
-    return (wx - H * hzx, wy - H * hzy, wz - H * hzz), (hxx, hxy, hxz, hyx, hyy, hyz, hzx, hzy, hzz)
+    return (((sxx, syx, zx, sxy, syy, zy, sxz, syz, zz), (exx, syx, ezx, exy, syy, ezy, exz, syz, ezz),
+             (hxx, hyx, hzx, hxy, hyy, hzy, hxz, hyz, hzz)), (wx - H * hzx, wy - H * hzy, wz - H * hzz))
+
+
+def _fk_components(xp, g, q1, q2, q3, q4, q5, q6, q7):
+    """Right-arm FK in components: tip position (3) and hand rotation columns (x, y, z) (9)."""
+    (_, _, h), tip = _arm_frames(xp, g, q1, q2, q3, q4, q5, q6, q7)
+    return tip, (h[0], h[3], h[6], h[1], h[4], h[7], h[2], h[5], h[8])
 
 
 def _pose_error(xp, tip, cols, p, rt):
