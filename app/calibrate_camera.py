@@ -26,6 +26,7 @@ from typing import Iterable
 
 import numpy as np
 
+from toolpuppet.app.calib_files import atomic_write_text
 from toolpuppet.core.pnp import average_poses
 from toolpuppet.core.rotations import matrix_to_quat, quat_to_matrix
 from toolpuppet.drivers.base import SourceError
@@ -69,17 +70,6 @@ class CameraCalibration:
                 f"{q[3]:.5f}); {self.frames_used}/{self.frames_seen} frames; residual: position "
                 f"{self.position_rms_m * 1e3:.2f} mm RMS, rotation {self.rotation_rms_deg:.3f}° RMS, corners "
                 f"{self.reprojection_rms_px:.2f} px RMS{where}")
-
-
-def write_json_atomic(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
-        json.dump(data, f, indent=2, allow_nan=False)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def extrinsics_from_frames(frames: Iterable[CameraFrame], *, world_tag_id: int, world_tag_size: float,
@@ -140,7 +130,8 @@ def calibrate_camera(source: str = "oak://", *, world_tag_id: int = 0, world_tag
                                  R_world_tag=R_wt, t_world_tag=t_wt, family=family)
     if save:
         path = Path(out) if out is not None else default_path(name)
-        write_json_atomic(path, cal.to_dict())
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(path, json.dumps(cal.to_dict(), indent=2, allow_nan=False) + "\n")
         cal.path = path
     return cal
 

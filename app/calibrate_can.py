@@ -13,14 +13,13 @@ where missing). The new text is validated as a rig before it replaces the old fi
 
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from toolpuppet.app.calib_files import atomic_write_text
 from toolpuppet.core.errors import ConfigError
 from toolpuppet.drivers.base import SourceError
 from toolpuppet.drivers.rigs import load_rig, rig_from_text
@@ -63,32 +62,6 @@ def set_zeros_in_text(text: str, zeros) -> str:
                 lines[at - 1] += "\n"
             lines.insert(at, f"zero = {int(z)}\n")
     return "".join(lines)
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Replace `path` with `text`: a temporary file beside it, fsync, rename (never half written)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        if path.exists():
-            os.chmod(tmp, path.stat().st_mode & 0o777)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    try:
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass
 
 
 def _with_rig(source: str, rig_file: str) -> str:
@@ -166,7 +139,7 @@ def can_zero(source: str, rig: str = "drill_rail", *, output: str | None = None,
         out(f"dry run: {target} not changed")
         return 0
     try:
-        write_atomic(target, new_text)
+        atomic_write_text(target, new_text)
     except OSError as e:
         out(f"cannot write {target}: {e}")
         return 1
