@@ -42,6 +42,7 @@ from collections import deque
 
 import numpy as np
 
+from toolpuppet.app.pty_link import point_link, remove_link
 from toolpuppet.core.motions import motion
 from toolpuppet.core.rig import Rig, joints_to_counts, rig_ik
 
@@ -156,19 +157,14 @@ class _SlcanPort:
             self._buf.clear()
             self.opened = False
         if self.link:
-            tmp = self.link + ".tmp"
-            if os.path.lexists(tmp):
-                os.unlink(tmp)
-            os.symlink(self._path, tmp)
-            os.replace(tmp, self.link)
+            point_link(self.link, self._path)
 
     def unplug(self) -> None:
         with self._lock:
             fds = (self.master, self.slave)
             self.master = self.slave = None
             self.opened = False
-        if self.link and os.path.lexists(self.link):
-            os.unlink(self.link)
+        remove_link(self.link)
         for fd in fds:
             if fd is not None:
                 try:

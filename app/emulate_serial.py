@@ -37,6 +37,7 @@ from collections import deque
 
 import numpy as np
 
+from toolpuppet.app.pty_link import point_link, remove_link
 from toolpuppet.core.motions import motion
 from toolpuppet.core.rotations import quat_conj, quat_from_axis_angle, quat_mul, quat_normalize, quat_to_matrix
 
@@ -171,11 +172,7 @@ class SerialEmulator:
         self._master, self._slave = master, slave
         self._path = os.ttyname(slave)
         if self.link:
-            tmp = self.link + ".tmp"
-            if os.path.lexists(tmp):
-                os.unlink(tmp)
-            os.symlink(self._path, tmp)
-            os.replace(tmp, self.link)
+            point_link(self.link, self._path)
         self._power_on()
 
     def _power_on(self) -> None:
@@ -200,8 +197,7 @@ class SerialEmulator:
     def unplug(self) -> None:
         """Close the pty (the host sees the device vanish); the stable link is removed too."""
         with self._plug:
-            if self.link and os.path.lexists(self.link):
-                os.unlink(self.link)
+            remove_link(self.link)
             for fd in (self._master, self._slave):
                 if fd is not None:
                     try:
