@@ -50,6 +50,19 @@ def parse_bool(text: str) -> bool:
     raise ValueError("needs 1 or 0")
 
 
+def parse_speed(text: str) -> float:
+    """A playback speed URI option: a finite number > 0 (1 = real time), or max (as fast as possible)."""
+    if text in ("max", "fast"):
+        return math.inf
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (v > 0 and math.isfinite(v)):
+        raise ValueError("must be a number > 0 (1 = real time), or max")
+    return v
+
+
 @dataclass(frozen=True)
 class SourceStatus:
     source: str

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from toolpuppet.core.rig import Rig
 
-from .base import Driver, Option, SourceError
+from .base import Driver, Option, SourceError, parse_speed
 from .can_decoder import CanDecoder
 from .can_uri import COMMON_OPTIONS, load_rig_option, rig_with_nodes, split_target
 from .rigs import DEFAULT_RIG, rig_from_text
@@ -174,15 +174,6 @@ class AscParser:
                            channel=int(ch) - 1, is_rx=direction.lower() == "rx")
 
 
-def _speed(text: str) -> float:
-    if text in ("max", "fast"):
-        return math.inf
-    v = float(text)
-    if not v > 0:
-        raise ValueError("must be > 0, or max")
-    return v
-
-
 def _safe_log_name(name) -> bool:
     return (isinstance(name, str) and "/" not in name and "\\" not in name and not name.startswith(".")
             and name.lower().endswith(LOG_SUFFIXES))
@@ -207,7 +198,7 @@ class CanLogSource(Driver):
 
     scheme = "can"
     usage = "can://log/<session dir or log file>?speed=1|max&rig=NAME"
-    options = {**COMMON_OPTIONS, "speed": Option(_speed, 1.0, "playback speed, or max")}
+    options = {**COMMON_OPTIONS, "speed": Option(parse_speed, 1.0, "playback speed, or max")}
 
     def __init__(self, path: str, rig: Rig | None = None, *, speed: float = 1.0, mode=None, window_ms=None,
                  heartbeat_ms=None, pdo=None, name: str | None = None) -> None:

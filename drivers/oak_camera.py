@@ -45,7 +45,7 @@ from typing import Iterator
 
 import numpy as np
 
-from .base import Driver, Option, SourceError
+from .base import Driver, Option, SourceError, parse_speed
 from .oak_host import (FAMILIES, CameraFrame, CameraRig, HostTagChain, Intrinsics, PoseSettings, ToolPoseMapper,
                        import_depthai, RAG_TAG_R, RAG_TAG_T)
 from .oak_session import OakReplaySource, OakSessionWriter, _rerun
@@ -69,10 +69,6 @@ def _positive(text: str) -> float:
     if not v > 0:
         raise ValueError("must be > 0")
     return v
-
-
-def _speed(text: str) -> float:
-    return math.inf if text == "max" else _positive(text)
 
 
 def load_extrinsics(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -135,7 +131,7 @@ class OakSource(Driver):
                             "`calibrate camera` needs (1/0)"),
         "replay": Option(str, "", "replay a recorded OAK session directory"),
         "rerun": Option(_rerun, "auto", "replay: frames (depthai nodes again), detections, or auto"),
-        "speed": Option(_speed, 1.0, "replay: playback speed or max"),
+        "speed": Option(parse_speed, 1.0, "replay: playback speed or max"),
         "record_frames": Option(lambda s: s not in ("0", "false", "no"), False,
                                 "when recording, keep the rectified mono and depth frames too"),
     }

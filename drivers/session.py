@@ -37,7 +37,7 @@ import numpy as np
 
 from toolpuppet.core.errors import ToolpuppetError
 
-from .base import Driver, Option, SourceError, SourceStatus
+from .base import Driver, Option, SourceError, SourceStatus, parse_speed
 from .sample import ToolSample
 
 FORMAT = "toolpuppet-session"
@@ -329,15 +329,6 @@ def decode_sample(rec: Record, source: str = "") -> ToolSample:
     return ToolSample(np.array(v[0:3]), np.array(v[3:7]), bool(v[7]), int(v[8]), float(v[9]), rec.host_ns, source)
 
 
-def _speed(text: str) -> float:
-    if text == "max":
-        return math.inf
-    v = float(text)
-    if not v > 0:
-        raise ValueError("must be > 0 or max")
-    return v
-
-
 # --- replay by stream kind -------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ReplayKind:
@@ -480,7 +471,7 @@ class ReplaySource(Driver):
     scheme = "replay"
     usage = "replay://<session dir>?speed=1|max&stream=NAME"
     options = {
-        "speed": Option(_speed, 1.0, "playback speed, or max"),
+        "speed": Option(parse_speed, 1.0, "playback speed, or max"),
         "stream": Option(str, None, "which stream to replay (default: the raw input)"),
     }
 
