@@ -23,8 +23,12 @@ $(VENV)/.installed: pyproject.toml | $(BIN)/python
 
 $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e ".[test]"
-	# the Khronos glTF validator for tests/test_export_gltf.py (skipped there when npm is absent)
-	-command -v npm >/dev/null 2>&1 && npm install --silent --no-audit --no-fund --prefix $(VENV)/node gltf-validator@2.0.0-dev.3.10
+	# the Khronos glTF validator for tests/test_export_*.py, and three.js, three-vrm(-animation) and
+	# puppeteer-core (which downloads no browser; it drives Debian's chromium) for
+	# tests/test_browser_vrm.py; those tests skip when npm or chromium is absent
+	-command -v npm >/dev/null 2>&1 && npm install --silent --no-audit --no-fund --prefix $(VENV)/node \
+		gltf-validator@2.0.0-dev.3.10 three@0.180.0 @pixiv/three-vrm@3.5.5 @pixiv/three-vrm-animation@3.5.5 \
+		puppeteer-core@24.43.1
 	touch $(VENV)/.installed $@
 
 demo: $(VENV)/.installed

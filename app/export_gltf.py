@@ -1,13 +1,18 @@
-"""glTF 2.0 binary (.glb) export: the skinned avatar, its animation, and the tool as its own node.
+"""glTF 2.0 binary (.glb) export: the skinned avatar, its animation, and the tool as its own node;
+the file is also a VRM 1.0 model (`VRMC_vrm`), so VRM apps and three-vrm load it as a humanoid.
 
 Layout of the file (pygltflib data model, packed from numpy here):
 
-* one node per core joint, in the core's hierarchy, rest translation = the bone offset, rest
-  rotation identity (the core's rest pose: arms hanging down, joint frames world-aligned);
+* one node per core joint, in the core's hierarchy, rest translation = the bone's T-pose offset
+  (retarget.tpose_offsets), rest rotation identity: the T-pose with world-aligned joint frames that
+  VRM 1.0 and Blender's and Unity's humanoid importers expect;
 * one skin over those joints: `joints` in core order, `skeleton` = the pelvis node, and
   `inverseBindMatrices` = the inverse rest world transform of each joint (pure translations);
 * a skinned mesh node at the scene root (no transform of its own, as the spec asks of skinned
-  meshes): a box per bone, every vertex rigidly bound (weight 1) to the joint that moves the bone;
+  meshes): a box per bone, every vertex rigidly bound (weight 1) to the joint that moves the bone,
+  posed into the T-pose;
+* the `VRMC_vrm` extension: a meta block and the humanoid map (retarget.HUMANOID_BONES); the grip
+  points `l_hand`/`r_hand` stay unmapped children of the hand bones;
 * a `tool` node at the scene root with the tool's mesh (handle along the tool's +x, a head at its
   contact point), animated with the tracked tool pose;
 * one animation, LINEAR samplers keyed at the session's frame times (seconds from the first
@@ -28,7 +33,8 @@ import pygltflib as g
 
 from toolpuppet.core.rotations import matrix_to_quat
 
-from .retarget import END_SITES, GLTF_FROM_WORLD, convert_rotations
+from .retarget import (END_SITES, GLTF_FROM_WORLD, HUMANOID_BONES, convert_rotations, tpose_corrections,
+                       tpose_local, tpose_offsets, tpose_rest_positions, vrm_bone_name)
 
 A = GLTF_FROM_WORLD
 FLOAT, USHORT, UINT = 5126, 5123, 5125
@@ -105,6 +111,25 @@ def avatar_mesh(skel):
     return np.concatenate(verts), np.concatenate(norms), np.concatenate(idx), np.concatenate(joints)
 
 
+def tpose_avatar_mesh(skel):
+    """avatar_mesh moved rigidly into the T-pose: v′ = p′_j + C_j (v − p_j), n′ = C_j n, for the
+    vertex's joint j at rest position p_j (arms down) and p′_j (T-pose), C_j its rest correction."""
+    v, n, idx, vj = avatar_mesh(skel)
+    c = tpose_corrections(skel)[vj]
+    v = tpose_rest_positions(skel)[vj] + np.einsum("nij,nj->ni", c, v - rest_world(skel)[vj])
+    return v, np.einsum("nij,nj->ni", c, n), idx, vj
+
+
+def vrm_extension(skel, name: str = "toolpuppet avatar") -> dict:
+    """The `VRMC_vrm` 1.0 block for joint nodes 0..J−1 in core order: meta and humanoid map."""
+    bones = {vrm_bone_name(HUMANOID_BONES[j]): {"node": skel.index(j)} for j in HUMANOID_BONES if j in skel.names}
+    return {"specVersion": "1.0",
+            "meta": {"name": name, "version": "1", "authors": ["toolpuppet"],
+                     "licenseUrl": "https://vrm.dev/licenses/1.0/", "avatarPermission": "everyone",
+                     "commercialUsage": "corporation", "allowRedistribution": True, "modification": "allowModificationRedistribution"},
+            "humanoid": {"humanBones": bones}}
+
+
 def tool_mesh(tool):
     """The tool in its own frame: a handle along +x of the tool's length, a head at the contact point."""
     length = float(tool.length)
@@ -119,7 +144,7 @@ def tool_mesh(tool):
     return np.concatenate(verts), np.concatenate(norms), np.concatenate(idx)
 
 
-def _continuous(q: np.ndarray) -> np.ndarray:
+def continuous_quats(q: np.ndarray) -> np.ndarray:
     """Flip quaternion signs (N, …, 4) so consecutive keys lie in the same hemisphere."""
     q = q.copy()
     if len(q) < 2:
@@ -130,7 +155,7 @@ def _continuous(q: np.ndarray) -> np.ndarray:
     return q
 
 
-class _Packer:
+class Packer:
     """Appends arrays to one binary buffer, one bufferView + accessor each (4-byte aligned)."""
 
     def __init__(self, gltf: g.GLTF2) -> None:
@@ -164,7 +189,7 @@ def gltf_document(pose, t: np.ndarray, tool) -> g.GLTF2:
     skel = pose.skeleton
     n, nj = len(pose), skel.n_joints
     gltf = g.GLTF2(asset=g.Asset(version="2.0", generator="toolpuppet"))
-    pk = _Packer(gltf)
+    pk = Packer(gltf)
     gltf.materials = [
         g.Material(name="avatar", pbrMetallicRoughness=g.PbrMetallicRoughness(
             baseColorFactor=[0.55, 0.62, 0.72, 1.0], metallicFactor=0.0, roughnessFactor=0.8)),
@@ -172,7 +197,7 @@ def gltf_document(pose, t: np.ndarray, tool) -> g.GLTF2:
             baseColorFactor=[0.9, 0.45, 0.1, 1.0], metallicFactor=0.0, roughnessFactor=0.6)),
     ]
     # Avatar mesh, skinned.
-    v, nrm, idx, vj = avatar_mesh(skel)
+    v, nrm, idx, vj = tpose_avatar_mesh(skel)
     joints4 = np.zeros((len(v), 4), np.uint16)
     joints4[:, 0] = vj
     weights4 = np.zeros((len(v), 4), np.float32)
@@ -191,10 +216,11 @@ def gltf_document(pose, t: np.ndarray, tool) -> g.GLTF2:
                    g.Mesh(name="tool", primitives=[g.Primitive(attributes=tool_attrs, indices=tool_idx, material=1)])]
 
     # Joint nodes 0..J-1 in core order; then the avatar mesh node and the tool node.
-    rest = rest_world(skel) @ A.T
+    rest = tpose_rest_positions(skel) @ A.T
+    offsets, _ = tpose_offsets(skel)
     for j, name in enumerate(skel.names):
         kids = [int(c) for c in np.flatnonzero(skel.parents == j)]
-        gltf.nodes.append(g.Node(name=name, translation=[float(x) for x in A @ skel.offsets[j]],
+        gltf.nodes.append(g.Node(name=name, translation=[float(x) for x in A @ offsets[j]],
                                  children=kids or []))
     ibm = np.broadcast_to(np.eye(4), (nj, 4, 4)).copy()
     ibm[:, :3, 3] = -rest
@@ -206,6 +232,8 @@ def gltf_document(pose, t: np.ndarray, tool) -> g.GLTF2:
     gltf.nodes.append(g.Node(name=f"tool_{tool.kind}", mesh=1))
     gltf.scenes = [g.Scene(name="toolpuppet", nodes=[root, nj, tool_node])]
     gltf.scene = 0
+    gltf.extensionsUsed = ["VRMC_vrm"]
+    gltf.extensions = {"VRMC_vrm": vrm_extension(skel)}
 
     # Animation.
     if n:
@@ -218,12 +246,12 @@ def gltf_document(pose, t: np.ndarray, tool) -> g.GLTF2:
             channels.append(g.AnimationChannel(sampler=len(samplers) - 1, target=g.AnimationChannelTarget(node=node, path=path)))
 
         channel(root, "translation", pose.positions[:, root] @ A.T, "VEC3")
-        local_q = _continuous(matrix_to_quat(convert_rotations(pose.local_matrices, A)))
+        local_q = continuous_quats(matrix_to_quat(convert_rotations(tpose_local(skel, pose.local_matrices), A)))
         for j in range(nj):
             channel(j, "rotation", local_q[:, j], "VEC4")
         tool_rot = convert_rotations(_tool_matrices(pose.tool_quat), A)
         channel(tool_node, "translation", pose.tool_pos @ A.T, "VEC3")
-        channel(tool_node, "rotation", _continuous(matrix_to_quat(tool_rot)), "VEC4")
+        channel(tool_node, "rotation", continuous_quats(matrix_to_quat(tool_rot)), "VEC4")
         gltf.animations = [g.Animation(name="session", samplers=samplers, channels=channels)]
 
     gltf.buffers = [g.Buffer(byteLength=len(pk.blob))]

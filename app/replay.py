@@ -40,7 +40,7 @@ import numpy as np
 from toolpuppet.core.errors import ToolpuppetError
 from toolpuppet.core.rotations import quat_normalize, quat_slerp
 
-EXPORT_KINDS = (".bvh", ".glb", ".csv", ".npz")
+EXPORT_KINDS = (".bvh", ".glb", ".vrma", ".csv", ".npz")
 CHUNK = 500                       # frames per Animator call (fixed: part of what makes replays repeatable)
 
 
@@ -313,7 +313,14 @@ def export(rep: Replay, path: str | os.PathLike, *, bvh_units: str = "m") -> str
         except ImportError:
             raise ToolpuppetError("glTF export needs pygltflib: pip install 'pygltflib>=1.16'") from None
         write_glb(path, pose, rep.t, rep.profile.tool)
-        what = f"glTF binary, skinned avatar + tool, {len(pose)} keys"
+        what = f"glTF binary and VRM 1.0, skinned avatar + tool, {len(pose)} keys"
+    elif ext == ".vrma":
+        try:
+            from .export_vrma import write_vrma
+        except ImportError:
+            raise ToolpuppetError("VRM Animation export needs pygltflib: pip install 'pygltflib>=1.16'") from None
+        write_vrma(path, pose, rep.t)
+        what = f"VRM Animation, humanoid bones + hips, {len(pose)} keys"
     elif ext == ".csv":
         from .export_table import write_csv
         write_csv(path, pose, rep.t)

@@ -74,6 +74,33 @@ def tpose_offsets(skel: Skeleton) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     return off, ends
 
 
+def vrm_bone_name(unity_name: str) -> str:
+    """VRM's humanoid bone name for a Unity HumanBodyBones name: "LeftUpperArm" → "leftUpperArm"."""
+    return unity_name[:1].lower() + unity_name[1:]
+
+
+def tpose_rest_positions(skel: Skeleton) -> np.ndarray:
+    """World positions (J, 3) of the joints in the T-pose rest, our frame."""
+    off, _ = tpose_offsets(skel)
+    p = np.zeros((skel.n_joints, 3))
+    for j, par in enumerate(skel.parents):
+        p[j] = off[j] + (p[par] if par >= 0 else 0.0)
+    return p
+
+
+def normalized_humanoid(pose) -> tuple[list[int], list[str], np.ndarray, np.ndarray, np.ndarray]:
+    """`pose` as VRM's normalised humanoid (world-aligned T-pose rest), our frame: the mapped joints'
+    indices, their Unity bone names, T-pose offsets from the parent (B, 3), local rotations against
+    the T-pose (N, B, 3, 3) and the hips' world positions (N, 3); the hips first. Every mapped
+    joint's parent is mapped too, so the offsets and rotations are those between humanoid bones."""
+    skel = pose.skeleton
+    idx = [skel.index(j) for j in HUMANOID_BONES if j in skel.names]
+    off, _ = tpose_offsets(skel)
+    local = tpose_local(skel, pose.local_matrices)[:, idx]
+    root = int(np.flatnonzero(skel.parents < 0)[0])
+    return idx, [HUMANOID_BONES[skel.names[j]] for j in idx], off[idx], local, pose.positions[:, root]
+
+
 def tpose_local(skel: Skeleton, local: np.ndarray) -> np.ndarray:
     """Local rotations against the T-pose rest: L′_j = C_p L_j C_jᵀ, (N, J, 3, 3)."""
     c = tpose_corrections(skel)

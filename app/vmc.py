@@ -22,7 +22,7 @@ import numpy as np
 from toolpuppet.core.errors import ToolpuppetError
 from toolpuppet.core.rotations import matrix_to_quat
 
-from .retarget import HUMANOID_BONES, UNITY_FROM_WORLD, convert_rotations, tpose_local, tpose_offsets
+from .retarget import UNITY_FROM_WORLD, convert_rotations, normalized_humanoid
 
 DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 39539
 
@@ -44,15 +44,10 @@ def parse_hostport(text: str) -> tuple[str, int]:
 
 def vmc_bones(pose) -> tuple[list[str], np.ndarray, np.ndarray]:
     """Humanoid bone names, local positions (N, B, 3) and local quaternions (N, B, 4), Unity frame."""
-    skel = pose.skeleton
-    idx = [skel.index(j) for j in HUMANOID_BONES if j in skel.names]
-    names = [HUMANOID_BONES[skel.names[j]] for j in idx]
-    off, _ = tpose_offsets(skel)
-    local = tpose_local(skel, pose.local_matrices)[:, idx]
+    idx, names, off, local, hips = normalized_humanoid(pose)
     q = matrix_to_quat(convert_rotations(local, UNITY_FROM_WORLD))
-    pos = np.broadcast_to(off[idx] @ UNITY_FROM_WORLD.T, (len(pose), len(idx), 3)).copy()
-    root = int(np.flatnonzero(skel.parents < 0)[0])
-    pos[:, idx.index(root)] = pose.positions[:, root] @ UNITY_FROM_WORLD.T
+    pos = np.broadcast_to(off @ UNITY_FROM_WORLD.T, (len(pose), len(idx), 3)).copy()
+    pos[:, 0] = hips @ UNITY_FROM_WORLD.T
     return names, pos, q
 
 

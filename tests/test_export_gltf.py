@@ -2,25 +2,16 @@
 animation against the core's joints, the hand-to-tool transform constant, and the Khronos glTF
 validator (npm gltf-validator) reporting no errors."""
 
-import json
-import os
-import shutil
-import subprocess
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from toolpuppet.app.export_gltf import write_glb
 from toolpuppet.app.profiles import load_profile
-from toolpuppet.app.retarget import GLTF_FROM_WORLD
+from gltf_helpers import gltf_world, read, validate
+from toolpuppet.app.retarget import GLTF_FROM_WORLD, HUMANOID_BONES, vrm_bone_name
 from toolpuppet.core import Animator, motion
-from toolpuppet.core.rotations import quat_to_matrix
 
 g = pytest.importorskip("pygltflib")
-ROOT = Path(__file__).resolve().parents[1]
-NP_OF = {5126: np.float32, 5123: np.uint16, 5125: np.uint32, 5121: np.uint8}
-WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
 
 
 @pytest.fixture(scope="module", params=["drill", "hammer"])
@@ -32,14 +23,6 @@ def exported(request, tmp_path_factory):
     path = tmp_path_factory.mktemp("gltf") / f"{request.param}.glb"
     write_glb(path, pose, t, p.tool)
     return p, pose, t, path, g.GLTF2.load(str(path))
-
-
-def read(doc, i):
-    acc = doc.accessors[i]
-    bv = doc.bufferViews[acc.bufferView]
-    blob = doc.binary_blob()
-    a = np.frombuffer(blob, NP_OF[acc.componentType], acc.count * WIDTH[acc.type], bv.byteOffset + (acc.byteOffset or 0))
-    return a.reshape(acc.count, WIDTH[acc.type]) if WIDTH[acc.type] > 1 else a
 
 
 def test_structure_skin_and_animation(exported):
@@ -81,38 +64,6 @@ def test_structure_skin_and_animation(exported):
         assert s.interpolation == "LINEAR" and doc.accessors[s.output].count == ti.count
 
 
-def gltf_world(doc, n_keys):
-    """World 4x4 of every node at every key, from the node rest TRS and the animation channels."""
-    n = len(doc.nodes)
-    trans = np.array([nd.translation or [0, 0, 0] for nd in doc.nodes], float)[None].repeat(n_keys, 0)
-    rot = np.array([nd.rotation or [0, 0, 0, 1] for nd in doc.nodes], float)[None].repeat(n_keys, 0)
-    (anim,) = doc.animations
-    for c in anim.channels:
-        vals = read(doc, anim.samplers[c.sampler].output).astype(float)
-        (trans if c.target.path == "translation" else rot)[:, c.target.node] = vals
-    local = np.zeros((n_keys, n, 4, 4))
-    local[..., :3, :3] = quat_to_matrix(rot / np.linalg.norm(rot, axis=-1, keepdims=True))
-    local[..., :3, 3] = trans
-    local[..., 3, 3] = 1
-    parent = {c: i for i, nd in enumerate(doc.nodes) for c in (nd.children or [])}
-    world = np.zeros_like(local)
-    done = set()
-
-    def visit(i):
-        if i in done:
-            return
-        if i in parent:
-            visit(parent[i])
-            world[:, i] = world[:, parent[i]] @ local[:, i]
-        else:
-            world[:, i] = local[:, i]
-        done.add(i)
-
-    for i in range(n):
-        visit(i)
-    return world
-
-
 def test_fk_of_the_node_animation_gives_the_joints(exported):
     _, pose, t, _, doc = exported
     world = gltf_world(doc, len(t))
@@ -144,26 +95,23 @@ def test_hand_holds_the_tool_rigidly(exported):
             assert np.abs(p - p[0]).max() <= 1e-3                     # constant to 1 mm over the clip
 
 
-def _validator():
-    node = shutil.which("node")
-    for d in filter(None, [os.environ.get("TOOLPUPPET_GLTF_VALIDATOR"), str(ROOT / ".venv" / "node")]):
-        if node and (Path(d) / "node_modules" / "gltf-validator").is_dir():
-            return node, d
-    return None
+def test_the_glb_is_a_vrm_in_t_pose(exported):
+    """VRMC_vrm maps every humanoid bone to its joint node; at rest the arms stand out sideways."""
+    _, pose, _, _, doc = exported
+    skel = pose.skeleton
+    assert "VRMC_vrm" in doc.extensionsUsed
+    vrm = doc.extensions["VRMC_vrm"]
+    assert vrm["specVersion"] == "1.0" and vrm["meta"]["name"] and vrm["meta"]["licenseUrl"]
+    bones = vrm["humanoid"]["humanBones"]
+    assert {doc.nodes[b["node"]].name for b in bones.values()} == set(HUMANOID_BONES) & set(skel.names)
+    for joint, bone in HUMANOID_BONES.items():
+        assert doc.nodes[bones[vrm_bone_name(bone)]["node"]].name == joint
+    node = {nd.name: np.array(nd.translation or [0, 0, 0], float) for nd in doc.nodes}
+    for side, sign in (("l_", 1.0), ("r_", -1.0)):        # glTF +X is the character's left
+        for j in ("elbow", "wrist", "hand"):
+            off = node[side + j]
+            assert sign * off[0] > 0.04 and abs(off[1]) < 1e-9, (side + j, off)
 
 
 def test_khronos_validator_reports_no_errors(exported, tmp_path):
-    found = _validator()
-    if found is None:
-        pytest.skip("the Khronos glTF validator is not installed (make test installs it with npm into .venv/node)")
-    node, d = found
-    script = tmp_path / "validate.cjs"
-    script.write_text("const v = require('gltf-validator'); const fs = require('fs');\n"
-                      "v.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2])), {maxIssues: 200})"
-                      ".then(r => console.log(JSON.stringify(r.issues)));\n")
-    env = dict(os.environ, NODE_PATH=str(Path(d) / "node_modules"))
-    r = subprocess.run([node, str(script), str(exported[3])], capture_output=True, text=True, env=env, timeout=60)
-    assert r.returncode == 0, r.stderr
-    issues = json.loads(r.stdout)
-    assert issues["numErrors"] == 0, issues["messages"]
-    assert issues["numWarnings"] == 0, issues["messages"]
+    validate(exported[3], tmp_path)
