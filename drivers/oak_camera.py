@@ -66,8 +66,8 @@ def _size(text: str) -> tuple[int, int]:
 
 def _positive(text: str) -> float:
     v = float(text)
-    if not v > 0:
-        raise ValueError("must be > 0")
+    if not (v > 0 and math.isfinite(v)):
+        raise ValueError("must be a finite number > 0")
     return v
 
 
@@ -80,7 +80,7 @@ def load_extrinsics(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:
         e = d["camera_to_world"]
         t = np.asarray(e["position"], float)
         q = np.asarray(e["quat_xyzw"], float)
-        if t.shape != (3,) or q.shape != (4,) or not abs(np.linalg.norm(q) - 1) < 1e-3:
+        if t.shape != (3,) or q.shape != (4,) or not np.all(np.isfinite(t)) or not abs(np.linalg.norm(q) - 1) < 1e-3:
             raise ValueError("camera_to_world needs position [x, y, z] and a unit quat_xyzw")
     except FileNotFoundError:
         raise SourceError(f"camera extrinsics {p} not found; run `toolpuppet calibrate camera` first") from None

@@ -47,7 +47,6 @@ FRAME_HEAD = struct.Struct("<4sqBBHHHHdd")   # magic, seq, plane, codec, width, 
 FRAME_MAGIC = b"OKF1"
 MONO, DEPTH = 1, 2
 ZLIB = 1
-MAX_FRAME_SIDE = 4096
 
 
 class OakSessionWriter:
@@ -116,8 +115,6 @@ def open_oak_session(directory: str | os.PathLike) -> OakSession:
         st = PoseSettings(**{k: v for k, v in (s.get("settings") or {}).items() if k in fields})
     except (ValueError, TypeError) as e:
         raise SessionError(f"{d}/manifest.json: OAK stream: {e}") from None
-    if intr.width > MAX_FRAME_SIDE or intr.height > MAX_FRAME_SIDE:
-        raise SessionError(f"{d}/manifest.json: frame size {intr.width}x{intr.height} refused")
     frames = [x for x in m["streams"] if x["kind"] == KIND_FRAMES]
     samples = [x for x in m["streams"] if x["kind"] == "samples" and x["name"] == "oak"]
     return OakSession(d, m, intr, rig, str(s.get("family", "tag36h11")), st, d / s["file"],

@@ -22,6 +22,7 @@ import json
 import math
 import os
 import platform
+import stat
 import struct
 import sys
 import threading
@@ -35,13 +36,12 @@ from typing import Iterator
 
 import numpy as np
 
-from toolpuppet.core.errors import ToolpuppetError
+from toolpuppet.core.errors import ConfigError, ToolpuppetError
 
 from .base import Driver, Option, SourceError, SourceStatus, parse_speed
+from .manifest import FORMAT, VERSION, validate_manifest
 from .sample import ToolSample
 
-FORMAT = "toolpuppet-session"
-VERSION = 1
 MAGIC = b"TPREC1"
 FILE_HEADER = struct.Struct("<6sHII")        # magic, version, flags, reserved: 16 bytes
 REC_HEADER = struct.Struct("<BBHIqI")        # type, flags, reserved, length, host_ns, crc32: 20 bytes
@@ -243,37 +243,46 @@ class Recorder:
 
 
 # --- reading -------------------------------------------------------------------------------------
+MAX_MANIFEST = 16 << 20        # bytes; a manifest is a few KiB (a rig's text, a profile snapshot)
+
+
+def _regular_file(path: Path, what: str) -> None:
+    """Refuse `path` unless it is a regular file: a FIFO would block the open, a device never end."""
+    st = os.stat(path)
+    if not stat.S_ISREG(st.st_mode):
+        raise SessionError(f"{path}: not a regular file (a pipe, device or directory) as a session's {what}")
+
+
 def read_manifest(directory: str | os.PathLike) -> dict:
-    """The validated manifest of a session directory (SessionError if missing, damaged or hostile)."""
+    """The validated manifest of a session directory (SessionError if missing, damaged or hostile:
+    larger than MAX_MANIFEST, not a regular file, not JSON, or a key of the wrong type or range,
+    named by its path as drivers.manifest.validate_manifest reports it)."""
     d = Path(directory)
     path = d / "manifest.json"
     try:
-        text = path.read_text(encoding="utf-8")
+        _regular_file(path, "manifest")
+        with open(path, "rb") as f:
+            data = f.read(MAX_MANIFEST + 1)       # bounded: the size a stat reports may be 0 (/proc)
     except FileNotFoundError:
         raise SessionError(f"{d} is not a recorded session (no manifest.json)") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise SessionError(f"{path}: cannot read: {e}") from None
-    if len(text) > 16 << 20:
-        raise SessionError(f"{path}: manifest larger than 16 MiB; refused")
+    except OSError as e:
+        raise SessionError(f"{path}: cannot read: {e.strerror or e}") from None
+    if len(data) > MAX_MANIFEST:
+        raise SessionError(f"{path}: manifest larger than {MAX_MANIFEST >> 20} MiB refused")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise SessionError(f"{path}: not UTF-8 at byte offset {e.start}") from None
     try:
         m = json.loads(text)
     except json.JSONDecodeError as e:
         raise SessionError(f"{path}: not valid JSON ({e.msg} at line {e.lineno}, column {e.colno})") from None
-    if not isinstance(m, dict) or m.get("format") != FORMAT:
-        raise SessionError(f"{path}: not a {FORMAT} manifest")
-    if not isinstance(m.get("version"), int) or m["version"] > VERSION:
-        raise SessionError(f"{path}: session format version {m.get('version')!r} is newer than this "
-                           f"toolpuppet reads ({VERSION}); upgrade toolpuppet")
-    streams = m.get("streams")
-    if not isinstance(streams, list) or not all(isinstance(s, dict) for s in streams):
-        raise SessionError(f"{path}: 'streams' must be a list of tables")
-    for s in streams:
-        f = s.get("file")
-        if not isinstance(f, str) or "/" in f or "\\" in f or f.startswith(".") or not f.endswith(".tprec"):
-            raise SessionError(f"{path}: stream file name {f!r} refused (must be a plain NAME.tprec in the session)")
-        if not isinstance(s.get("kind"), str) or not isinstance(s.get("name"), str):
-            raise SessionError(f"{path}: every stream needs a name and a kind")
-    return m
+    except RecursionError:
+        raise SessionError(f"{path}: JSON nested too deeply; refused") from None
+    try:
+        return validate_manifest(m)
+    except ConfigError as e:
+        raise SessionError(str(e.with_file(str(path)))) from None
 
 
 def read_records(path: str | os.PathLike, *, on_truncated=None) -> Iterator[Record]:
@@ -283,11 +292,12 @@ def read_records(path: str | os.PathLike, *, on_truncated=None) -> Iterator[Reco
     naming the byte offset. A record cut by the end of the file stops the iteration and warns
     (SessionTruncatedWarning; `on_truncated(warning)` is called too).
     """
-    path = str(path)
     try:
+        _regular_file(Path(path), "stream")
         f = open(path, "rb")
     except OSError as e:
         raise SessionError(f"{path}: cannot open: {e.strerror or e}") from None
+    path = str(path)
     with f:
         head = f.read(FILE_HEADER.size)
         if len(head) < FILE_HEADER.size or head[:6] != MAGIC:
