@@ -29,6 +29,7 @@ from .blend import ClipBlend, TrunkBlend, blend_ratio, critically_damped, spring
 from .blend_params import blend_parameter_components
 from .legs import LegSolver
 from .motions import motion
+from .posture_offsets import PostureOffsets
 from .profile import ToolProfile
 from .rotations import (ArrayOps, FloatOps, axis_rotation, c_axes_rotations, c_matmul, c_matvec, c_quat_to_matrix,
                         c_tmatmul, c_tmatvec, matrix_to_quat)
@@ -149,7 +150,12 @@ class Animator:
         self.skel = skel = profile.skeleton
         self.chains = arm_chains(skel)
         self.targets = HandTargets(profile)
-        self.legs = LegSolver(skel)
+        # the vocabulary's names the map drives, except a half's blend parameter (the rag's
+        # side_bend blends its base poses, as before the vocabulary)
+        self.offsets = PostureOffsets(skel, set(profile.posture.outputs) - {profile.upper.param, profile.lower.param},
+                                      profile.posture_weights)
+        # a profile that turns the pelvis shares the turn between the hips' and ankles' ranges
+        self.legs = LegSolver(skel, knee_follows_foot=0.5 if "pelvis_yaw" in self.offsets.names else 0.0)
         self.trunk = TrunkBlend(ClipBlend(profile.poses[profile.upper.pose_min], profile.poses[profile.upper.pose_max]),
                                 ClipBlend(profile.poses[profile.lower.pose_min], profile.poses[profile.lower.pose_max]),
                                 upper_body_weights(skel, {"spine1": profile.lumbar_upper_weight}))
@@ -266,7 +272,7 @@ class Animator:
         smooth, x, v = critically_damped(stacked, dt, prof.smoothing_halflife, x0, v0)
         self._smooth_state = (x, v)
         posture = {k: smooth[:, i] for i, k in enumerate(names)}
-        root, loc, wr, wp = self._trunk(ArrayOps, posture, t)
+        root, loc, wr, wp = self._trunk(ArrayOps, posture, t, contact_c)
 
         arm_q, reach, ikw = {}, {}, {}
         for side, (hp, hr, _) in zip(sides, hands_c):
@@ -327,7 +333,7 @@ class Animator:
             xs, vs = (a.tolist() if isinstance(a, np.ndarray) else list(a) for a in self._smooth_state)
             spring_step(xs, vs, goal, dt, 2.0 * math.log(2.0) / prof.smoothing_halflife)
         self._smooth_state = (xs, vs)
-        root, loc, wr, wp = self._trunk(FloatOps, dict(zip(names, xs)), t)
+        root, loc, wr, wp = self._trunk(FloatOps, dict(zip(names, xs)), t, contact_c)
 
         keep = math.exp(-math.log(2.0) * dt / self.swivel_return_halflife)
         qs, oks, ws, errs = [], [], [], []
@@ -410,23 +416,33 @@ class Animator:
         blend = blend_parameter_components(xp, self.profile.blend, points, self._feet_mid_t, self._target_t)
         return hands_c, contact_c, blend
 
-    def _trunk(self, xp, posture: dict, t):
+    def _trunk(self, xp, posture: dict, t, contact):
         """S105 on components: each half blended between its extremes, joined at the lumbar spine,
-        the feet planted; then FK of the shoulders' ancestors. Returns the (lowered) pelvis
-        position, the local rotations set so far {joint: (9)} (others are the identity) and the
-        world rotations {joint: (9)} and positions {joint: (3)} of every ancestor of a shoulder."""
+        the vocabulary's offsets applied (core.posture_offsets), the feet planted; then FK of the
+        shoulders' ancestors and the head turned toward the `contact` point where the profile asks.
+        Returns the (lowered) pelvis position, the local rotations set so far {joint: (9)} (others
+        are the identity) and the world rotations {joint: (9)} and positions {joint: (3)} of every
+        ancestor of a shoulder."""
         u, lo = self.profile.upper, self.profile.lower
         ru, rl = blend_ratio(posture[u.param], u.p_min, u.p_max), blend_ratio(posture[lo.param], lo.p_min, lo.p_max)
         root_off, loc = self.trunk.local_matrices(xp, ru, rl, t)
-        pelvis_r = loc.get(0, _IDENT)
         rp = self._rest_pelvis_t
-        root, legs = self.legs.plant_components(xp, (rp[0] + root_off[0], rp[1] + root_off[1], rp[2] + root_off[2]),
-                                                pelvis_r, self._ankles, self._foot_rot)
+        root = (rp[0] + root_off[0], rp[1] + root_off[1], rp[2] + root_off[2])
+        knees = None
+        if self.offsets:
+            root, pelvis_r = self.offsets.trunk(xp, posture, root, loc)
+            knees = self.offsets.knees(posture)
+        else:
+            pelvis_r = loc.get(0, _IDENT)
+        root, legs = self.legs.plant_components(xp, root, pelvis_r, self._ankles, self._foot_rot, knees)
         wr, wp = {0: pelvis_r}, {0: root}
         for joints, (rots, worlds, places) in zip(self._leg_idx, legs):
             for j, r, w, p in zip(joints, rots, worlds, places):
                 loc[j], wr[j], wp[j] = r, w, p
         self._fk(loc, wr, wp, self._pre_chain)
+        if self.offsets.head:
+            chest = self.offsets.spine[-1]
+            self.offsets.head_turn(xp, posture, wr[chest], wp[chest], contact, loc)
         return root, loc, wr, wp
 
     def _arm_target(self, side: str, hp, hr, wr: dict, wp: dict):

@@ -56,35 +56,57 @@ def c_leg_frames(xp, hip, ankle, thigh: float, shank: float, forward):
 class LegSolver:
     """Plants both feet of a skeleton (indices and bone lengths looked up once)."""
 
-    def __init__(self, skel: Skeleton, max_extension: float = 0.995) -> None:
+    def __init__(self, skel: Skeleton, max_extension: float = 0.995, knee_follows_foot: float = 0.0) -> None:
+        """`knee_follows_foot`: 0 bends each knee toward the pelvis's forward axis, 1 toward its
+        foot's, between on their bisector-like mix, so a turned pelvis shares the turn between the
+        hip's and the ankle's axial ranges."""
         self.hip, self.knee, self.ankle = (skel.indices(["l_" + j, "r_" + j]) for j in ("hip", "knee", "ankle"))
         self._hip_off = tuple(tuple(o) for o in skel.offsets[self.hip].tolist())
         self.thigh = skel.length("l_knee")
         self.shank = skel.length("l_ankle")
         self.reach = max_extension * (self.thigh + self.shank)
+        self.knee_follows_foot = float(knee_follows_foot)
 
-    def plant_components(self, xp, pelvis_pos, pelvis_rot, ankles, foot_rot):
+    def hip_distance(self, xp, knee):
+        """Hip → ankle distance d = √(a² + b² + 2ab cos κ) of a leg whose knee flexes by κ, at most
+        the allowed reach."""
+        a, b = self.thigh, self.shank
+        return xp.minimum(xp.sqrt(a * a + b * b + 2.0 * a * b * xp.cos(knee)), self.reach)
+
+    def plant_components(self, xp, pelvis_pos, pelvis_rot, ankles, foot_rot, knees=None):
         """`plant` on components: pelvis position (3) and rotation (9), the two ankles' positions
         ((3), (3)) and planted foot rotations ((9), (9)); floats for one frame, arrays for N.
+        `knees` (left, right flexion, rad), when given, sets the pelvis height instead of
+        pelvis_pos's: the mean of the heights at which each leg flexes its knee so.
 
         Returns the (lowered) pelvis position and, per leg, the hip, knee and ankle local
         rotations (9-tuples) and their world rotations and positions (the thigh's, shank's and
         foot's frames; hip, knee, ankle)."""
         px, py, pz = pelvis_pos
         r2 = self.reach**2
+        offs = [c_matvec(pelvis_rot, off) for off in self._hip_off]
+        if knees is not None:
+            pz = 0.0
+            for (ox, oy, oz), ank, kn in zip(offs, ankles, knees):
+                dx, dy = px + ox - ank[0], py + oy - ank[1]
+                d = self.hip_distance(xp, kn)
+                pz = pz + 0.5 * (ank[2] + xp.sqrt(xp.maximum(d * d - dx * dx - dy * dy, 0.0)) - oz)
         hips = []
         drop = 0.0
-        for off, ank in zip(self._hip_off, ankles):
-            ox, oy, oz = c_matvec(pelvis_rot, off)
+        for (ox, oy, oz), ank in zip(offs, ankles):
             hx, hy, hz = px + ox, py + oy, pz + oz
             hips.append((hx, hy, hz))
             dx, dy = hx - ank[0], hy - ank[1]
             h2 = xp.minimum(dx * dx + dy * dy, r2)
             drop = xp.maximum(drop, hz - ank[2] - xp.sqrt(r2 - h2))
-        forward = (pelvis_rot[0], pelvis_rot[3], pelvis_rot[6])
+        fw = (pelvis_rot[0], pelvis_rot[3], pelvis_rot[6])
         out = []
         for (hx, hy, hz), ank, foot in zip(hips, ankles, foot_rot):
             hip = (hx, hy, hz - drop)
+            forward = fw
+            if self.knee_follows_foot:
+                f = self.knee_follows_foot
+                forward = (fw[0] + f * (foot[0] - fw[0]), fw[1] + f * (foot[3] - fw[1]), fw[2] + f * (foot[6] - fw[2]))
             knee, r_thigh, r_shank = c_leg_frames(xp, hip, ank, self.thigh, self.shank, forward)
             out.append(((c_tmatmul(pelvis_rot, r_thigh), c_tmatmul(r_thigh, r_shank), c_tmatmul(r_shank, foot)),
                         (r_thigh, r_shank, foot), (hip, knee, ank)))

@@ -20,6 +20,7 @@ from .errors import ConfigError
 from .grip import Grip
 from .posture_config import posture_map_from_config
 from .posture_map import PostureMap
+from .posture_offsets import weights_from_config
 from .rotations import matrix_to_quat, axis_rotation
 from .skeleton import DEFAULT_STATURE, Skeleton, build_skeleton
 
@@ -70,6 +71,7 @@ class ToolProfile:
     lumbar_upper_weight: float
     motions: tuple[str, ...]
     extras: dict = field(default_factory=dict)
+    posture_weights: dict | None = None   # per-joint shares of the vocabulary (core.posture_offsets)
 
     @property
     def hands(self) -> tuple[str, ...]:
@@ -199,6 +201,7 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
         if inp not in names:
             raise ConfigError("posture.inputs", f"{inp!r} is not a blend parameter (defined: {', '.join(sorted(names))})")
 
+    posture_weights = weights_from_config(rd.raw("posture_weights", {}))
     upper, lower = _half(rd, "upper"), _half(rd, "lower")
     for key, half in (("upper.param", upper), ("lower.param", lower)):
         if half.param not in posture.outputs:
@@ -235,4 +238,5 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
     rd.done()
 
     return ToolProfile(name, description, skel, tool, grips, work_target, ankles, foot_yaw,
-                       tuple(blend), constants, posture, upper, lower, poses, halflife, lumbar, motions, extras)
+                       tuple(blend), constants, posture, upper, lower, poses, halflife, lumbar, motions, extras,
+                       posture_weights)
