@@ -39,9 +39,10 @@ from . import shaders
 from .camera import OrbitCamera
 from .geometry import capsule_template, srgb, uv_sphere
 from .gl import PassTimer, gl_flush, headless_context
-from .instances import BONE_COLOR, ID_TOOL, FrameInstances
+from .instances import BONE_COLOR, ID_BODY, ID_TOOL, FrameInstances
 from .scene import (VIEW_PITCH_DEG, VIEW_YAW_DEFAULT_DEG, VIEW_YAW_DEG, SceneFrame, ghost_offset_for, view_bounds,
                     work_surface)
+from .skinned import SkinnedAvatar, SkinnedDrawer
 from .tools import tool_mesh
 
 SHADOW_SIZE = 256
@@ -149,6 +150,7 @@ class SceneRenderer:
         self.p_sky["u_bottom"].value = (0.913, 0.925, 0.937)    # the fog's colour at the horizon
         self.fog = tuple(srgb("#e9ecef"))
         self.tool_vao = None
+        self.skinned: SkinnedDrawer | None = None
         self.frame_draw_calls = 0
 
     def _instanced(self, prog, template, key) -> moderngl.VertexArray:
@@ -217,6 +219,15 @@ class SceneRenderer:
             q = self.wall[[0, 1, 3, 2]].astype("f4")           # as a triangle strip
             self.wall_vao = self.ctx.vertex_array(self.p_wall, [(self.ctx.buffer(q.tobytes()), "3f", "in_pos")])
         self.fit_view()
+
+    def set_avatar(self, avatar: SkinnedAvatar | None) -> None:
+        """Draw `avatar`'s own skinned mesh instead of the mannequin (None: the mannequin again);
+        its shadows, wall shade and the ghost stay the mannequin's, placed from the same pose."""
+        if self.skinned is not None:
+            if self.skinned.avatar is avatar:
+                return
+            self.skinned.release()
+        self.skinned = SkinnedDrawer(self.ctx, avatar) if avatar is not None else None
 
     def fit_view(self, ghost_beside: bool = False) -> None:
         """Default view (and key R's) framing the avatar, the tool's reach around T, the ghost when
@@ -440,6 +451,8 @@ class SceneRenderer:
             eye = self.camera.eye
             inst, tool_sh, blobs = self.instances.build(frame, id_mode)
             self._upload(inst)
+            if self.skinned is not None:
+                self.skinned.upload(pose, i)
             m = np.eye(4)
             m[:3, :3] = quat_to_matrix(pose.tool_quat[i])
             m[:3, 3] = pose.tool_pos[i]
@@ -478,10 +491,13 @@ class SceneRenderer:
             self._uniforms(vpb, eye, mode=1 if id_mode else 0)
             c.enable(moderngl.CULL_FACE)
             c.cull_face = "back"
-            self._draw("ells", "body")
-            self._draw("caps", "body")
-            self._draw("ells", "small")
-            self._draw("caps", "hand")
+            if self.skinned is not None:
+                self.frame_draw_calls += self.skinned.draw(vpb, eye, LIGHT_T, id_color=ID_BODY if id_mode else None)
+            else:
+                self._draw("ells", "body")
+                self._draw("caps", "body")
+                self._draw("ells", "small")
+                self._draw("caps", "hand")
             if not id_mode:
                 self._draw("caps", "marks")
             else:

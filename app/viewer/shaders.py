@@ -292,3 +292,53 @@ void main() {
     f_color = vec4(vec3(sqrt(ao)), 1.0);                           // multiplied onto the display colour
 }
 """
+
+# Linear blend skinning (skinned.py): a vertex's world position is Σ w_k M_{j_k} p over its four
+# joints, M_j = the joint's world transform × its inverse bind matrix, read from a float texture
+# (4 texels per row: the matrix's columns; one row per joint), so any joint count fits.
+SKINNED_VS = """
+#version 330
+in vec3 in_pos; in vec3 in_n; in vec2 in_uv; in vec4 in_j; in vec4 in_w;
+uniform sampler2D u_joints; uniform mat4 u_vp;
+out vec3 v_p; out vec3 v_n; out vec2 v_uv;
+mat4 joint(float j) {
+    int r = int(j + 0.5);
+    return mat4(texelFetch(u_joints, ivec2(0, r), 0), texelFetch(u_joints, ivec2(1, r), 0),
+                texelFetch(u_joints, ivec2(2, r), 0), texelFetch(u_joints, ivec2(3, r), 0));
+}
+void main() {
+    mat4 m = in_w.x * joint(in_j.x) + in_w.y * joint(in_j.y) + in_w.z * joint(in_j.z) + in_w.w * joint(in_j.w);
+    vec4 p = m * vec4(in_pos, 1.0);
+    v_p = p.xyz;
+    v_n = mat3(m) * in_n;               // rigid joints (uniform scale at most): no inverse transpose
+    v_uv = in_uv;
+    gl_Position = u_vp * p;
+}
+"""
+
+# MToon approximated: the base colour (factor × sRGB texture, decoded by the sampler) lit by a
+# two-tone ramp between it and its shade colour (MToon's shadeColorFactor; shading shift and
+# toony width as its defaults suggest), the sky/ground ambient of LIT_FS, and a soft rim. Alpha
+# mode MASK discards below the cutoff; BLEND parts are drawn last, blended.
+TOON_FS = """
+#version 330
+in vec3 v_p; in vec3 v_n; in vec2 v_uv;
+uniform sampler2D u_tex; uniform int u_has_tex; uniform vec4 u_color; uniform vec3 u_shade;
+uniform float u_cutoff; uniform vec3 u_eye; uniform vec3 u_light; uniform int u_mode; uniform vec3 u_id;
+out vec4 f_color;
+""" + GAMMA_GLSL + """
+void main() {
+    vec4 base = u_color * (u_has_tex == 1 ? texture(u_tex, v_uv) : vec4(1.0));
+    if (base.a < u_cutoff) discard;
+    if (u_mode == 1) { f_color = vec4(u_id, 1.0); return; }            // flat id colours (tests)
+    vec3 N = normalize(v_n);
+    if (!gl_FrontFacing) N = -N;
+    vec3 V = normalize(u_eye - v_p);
+    float ramp = smoothstep(-0.05, 0.25, dot(N, u_light));
+    vec3 lit = mix(base.rgb * u_shade, base.rgb, ramp) * vec3(1.0, 0.97, 0.92);
+    vec3 sky = vec3(0.62, 0.70, 0.82), ground = vec3(0.34, 0.31, 0.28);
+    vec3 amb = base.rgb * mix(ground, sky, 0.5 + 0.5 * N.z) * 0.35;
+    float e = 1.0 - max(dot(N, V), 0.0);
+    f_color = vec4(to_display(0.85 * lit + amb + 0.12 * e * e * e * sky), base.a);
+}
+"""
