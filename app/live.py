@@ -38,6 +38,7 @@ class Takes:
         self.n = 0
         self.dir: str | None = None
         self._rec = self._driver = None
+        self._failed: str | None = None
 
     @property
     def active(self) -> bool:
@@ -52,8 +53,14 @@ class Takes:
                 break
         rec = Recorder(d, source_uri=source_uri, tool=tool, calibration=calibration_snapshot(tool))
         driver.record_to(rec)
-        self._rec, self._driver, self.dir = rec, driver, d
+        self._rec, self._driver, self.dir, self._failed = rec, driver, d, None
         return d
+
+    @property
+    def failure(self) -> str | None:
+        """Why the take being recorded (or, once stopped, the last one) stopped writing early,
+        e.g. "recording stopped (disk full)"; None when it did not."""
+        return self._rec.failure if self._rec is not None else self._failed
 
     def stop(self) -> str | None:
         """End the take (the session is closed, the source keeps running); its directory."""
@@ -61,6 +68,7 @@ class Takes:
             return None
         self._driver.stop_recording()
         self._rec.close()
+        self._failed = self._rec.failure
         self._rec = self._driver = None
         return self.dir
 
@@ -71,7 +79,8 @@ def run_live(source_uri: str, tool: str, seconds: float | None = None, record_di
 
     Each frame the pose `delay_ms` in the past is interpolated from the ring buffer (smooth at any
     source rate) and animated. `record_dir` keeps the raw input (drivers/SESSION_FORMAT.md).
-    Returns a process exit code: 0 ok, 2 the source or the profile could not be opened.
+    Returns a process exit code: 0 ok, 1 the recording stopped early (a full disk: the source and
+    the avatar ran on), 2 the source or the profile could not be opened.
     """
     try:
         profile = load_profile(tool)
@@ -119,6 +128,7 @@ def run_live(source_uri: str, tool: str, seconds: float | None = None, record_di
         end = math.inf if seconds is None else t_start + seconds
         period = 1.0 / fps
         hand_err = []
+        told = None
         while True:
             now = time.monotonic()
             if now >= end:
@@ -132,11 +142,17 @@ def run_live(source_uri: str, tool: str, seconds: float | None = None, record_di
                 if sender is not None:
                     sender.send_frame(body, 0, now - t_start)
                 frames += 1
+            failure = rec.failure if rec is not None else None
+            if failure != told:       # said at once; the source and the avatar keep running
+                out(f"{failure}: {record_dir} keeps what was written before it")
+                told = failure
             if now >= next_print:
                 line = drv.status().line()
                 if hand_err:
                     line += f" | animated {frames} frames, hand error {1e3 * max(hand_err):.1f} mm"
                     hand_err = []
+                if failure:
+                    line += f" | {failure}"
                 out(line)
                 next_print += 1.0
             if not drv.running and drv.status().state in ("finished", "disconnected"):
@@ -151,5 +167,9 @@ def run_live(source_uri: str, tool: str, seconds: float | None = None, record_di
             sender.close()
         if rec is not None:
             rec.close()
-            out(f"recorded {record_dir}")
+            if rec.failure is None:
+                out(f"recorded {record_dir}")
+            else:
+                out(f"{rec.failure}: {record_dir} holds what was recorded before it (it replays)")
+                return 1
     return 0

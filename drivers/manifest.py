@@ -145,7 +145,7 @@ def validate_manifest(m: Any) -> dict:
     if v > VERSION:
         raise ConfigError("version", f"session format version {v} is newer than this toolpuppet reads "
                                      f"({VERSION}); upgrade toolpuppet")
-    for key in ("app_version", "created_utc", "source_uri"):
+    for key in ("app_version", "created_utc", "source_uri", "failure"):
         _optional(r, key, r.string)
     if m.get("tool") is not None:
         r.string("tool")

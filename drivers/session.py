@@ -18,6 +18,7 @@ with a `SessionTruncatedWarning` naming the offset of the cut.
 from __future__ import annotations
 
 import dataclasses
+import errno
 import json
 import math
 import os
@@ -83,12 +84,26 @@ def _app_version() -> str:
 
 
 def _write_json_atomic(path: Path, data: dict) -> None:
+    """Write `path` whole or not at all (a full disk leaves the previous file and no temp file)."""
     tmp = path.with_suffix(".json.tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
-        json.dump(data, f, indent=2, sort_keys=True, allow_nan=False)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump(data, f, indent=2, sort_keys=True, allow_nan=False)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_failure(e: OSError) -> str:
+    """Why a write failed, in the user's words: "disk full", "file size limit" or the OS's text."""
+    if e.errno in (errno.ENOSPC, errno.EDQUOT):
+        return "disk full"
+    if e.errno == errno.EFBIG:
+        return "file size limit"
+    return e.strerror or str(e)
 
 
 def _jsonable(obj):
@@ -114,11 +129,32 @@ class StreamWriter:
         self._q: deque = deque()
         self.records = 0
         self.dropped = 0
-        self._f = open(path, "xb")
-        self._f.write(FILE_HEADER.pack(MAGIC, VERSION, 0, 0))
-        self.bytes_written = FILE_HEADER.size
+        self.bytes_written = 0
+        # unbuffered: the writer thread batches 0.1 s of records into one write, and on a failed
+        # write the file is cut back to the last whole record (`_write`), so nothing half-written
+        # can be flushed later
+        self._f = open(path, "xb", buffering=0)
+        self._write(FILE_HEADER.pack(MAGIC, VERSION, 0, 0))
+
+    def _write(self, blob: bytes) -> None:
+        """Write `blob` whole; when that fails (a full disk), cut the file back to where it
+        started, so the stream still ends on a whole record and replays, and re-raise."""
+        view, done = memoryview(blob), 0
+        try:
+            while done < len(blob):
+                done += self._f.write(view[done:])
+        except OSError:
+            try:
+                os.ftruncate(self._f.fileno(), self.bytes_written)
+            except OSError:
+                pass
+            raise
+        self.bytes_written += len(blob)
 
     def _put(self, rtype: int, host_ns: int, payload: bytes) -> None:
+        if self.recorder.failure is not None:
+            self.dropped += 1
+            return
         if len(self._q) >= QUEUE_LIMIT:
             self.dropped += 1
             return
@@ -150,17 +186,20 @@ class StreamWriter:
                 head = REC_HEADER.pack(rtype, 0, 0, len(piece), host_ns, 0)[:16]
                 crc = zlib.crc32(piece, zlib.crc32(head))
                 parts.append(head + struct.pack("<I", crc) + piece)
-                self.records += 1
         if parts:
-            blob = b"".join(parts)
-            self._f.write(blob)
-            self.bytes_written += len(blob)
+            self._write(b"".join(parts))
+            self.records += len(parts)
 
     def _close(self) -> None:
-        self._drain()
-        self._f.flush()
-        os.fsync(self._f.fileno())
-        self._f.close()
+        """Write what is queued (unless recording has failed), fsync and close; raises OSError
+        after closing the file."""
+        try:
+            if self.recorder.failure is None:
+                self._drain()
+                os.fsync(self._f.fileno())
+        finally:
+            self._q.clear()
+            self._f.close()
 
 
 class Recorder:
@@ -183,6 +222,7 @@ class Recorder:
         }
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self.failure: str | None = None     # e.g. "recording stopped (disk full)"; then nothing more is written
         self._write_manifest()
         self._thread = threading.Thread(target=self._writer, name="toolpuppet-recorder", daemon=True)
         self._thread.start()
@@ -213,27 +253,47 @@ class Recorder:
             if now - last_clock >= CLOCK_S and streams:
                 streams[0]._put(CLOCK, time.monotonic_ns(), CLOCK_PAYLOAD.pack(time.time()))
                 last_clock = now
-            for w in streams:
-                w._drain()
-                w._f.flush()
-            if now - last_sync >= FSYNC_S:
+            try:
                 for w in streams:
-                    os.fsync(w._f.fileno())
-                last_sync = now
+                    w._drain()
+                if now - last_sync >= FSYNC_S:
+                    for w in streams:
+                        os.fsync(w._f.fileno())
+                    last_sync = now
+            except OSError as e:
+                self._fail(e)
+                return
+
+    def _fail(self, e: OSError) -> None:
+        """Stop recording after a failed write; the source, the avatar and the files so far live on."""
+        if self.failure is None:
+            self.failure = f"recording stopped ({write_failure(e)})"
+            for w in list(self.streams.values()):
+                w._q.clear()
 
     def close(self) -> None:
+        """Write what is queued, close the streams and complete the manifest. Never raises for a
+        failed write: `failure` says what stopped the recording (what was written replays)."""
         if self._stop.is_set():
             return
         self._stop.set()
         self._thread.join(5.0)
         with self._lock:
             for w in self.streams.values():
-                w._close()
+                try:
+                    w._close()
+                except OSError as e:
+                    self._fail(e)
             self.manifest.update(closed=True, end_monotonic_ns=time.monotonic_ns(), end_unix=time.time())
             for entry in self.manifest["streams"]:
                 w = self.streams[entry["name"]]
                 entry.update(records=w.records, bytes=w.bytes_written, dropped=w.dropped)
-            self._write_manifest()
+            if self.failure is not None:
+                self.manifest["failure"] = self.failure
+            try:
+                self._write_manifest()
+            except OSError as e:     # the manifest written at the start (closed: false) stays
+                self._fail(e)
 
     def __enter__(self):
         return self

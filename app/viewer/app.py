@@ -106,6 +106,7 @@ class Viewer:
         self.takes = Takes(outputs.record or time.strftime("sessions/take-%Y%m%d-%H%M%S"))
         self._record = outputs.record is not None     # record each tool's source from its start
         self.notice = ""                              # the last recording/VMC message, for the HUD
+        self.take_failure: str | None = None          # why a take stopped early (a full disk)
         self.vmc = None
         if outputs.vmc is not None:
             from ..vmc import VmcSender, parse_hostport
@@ -158,9 +159,17 @@ class Viewer:
         self._say(f"recording into {d}")
 
     def _stop_take(self) -> None:
+        """End the take; one whose writes failed (a full disk) is said so, and no next take starts."""
         d = self.takes.stop()
-        if d is not None:
+        if d is None:
+            return
+        why = self.takes.failure
+        if why is None:
             self._say(f"recorded {d}")
+            return
+        self._record = False
+        self.take_failure = why
+        self._say(f"{why}: {d} keeps what was written before it (it replays)")
 
     def _say(self, text: str) -> None:
         self.notice = text
@@ -192,6 +201,8 @@ class Viewer:
         """
         if self.cycle_s and len(self.playlist) > 1 and time.monotonic() - self._since > self.cycle_s:
             self.next_tool()
+        if self.takes.active and self.takes.failure:       # the avatar runs on
+            self._stop_take()
         loop = self.loop
         loop.ghost_enabled = self.options.ghost
         o = self.options
@@ -309,7 +320,8 @@ def run_viewer(playlist, *, headless: bool = False, frames: int | None = None, s
                size=(1280, 720), screenshot: str | None = None, cycle_s: float | None = None,
                options: ViewOptions | None = None, samples: int | None = None, fps: float = 60.0,
                loop_kwargs: dict | None = None, hud: bool = True, outputs: Outputs | None = None, out=print) -> int:
-    """Run until the window closes, `frames` are drawn or `seconds` pass; 0 on success.
+    """Run until the window closes, `frames` are drawn or `seconds` pass; 0 on success, 1 when a
+    recording stopped early (a full disk; the avatar ran on).
 
     Without a display (no DISPLAY or WAYLAND_DISPLAY, e.g. over ssh or on a server) the window
     cannot open: the run goes headless instead, saying so, and keeps a screenshot of what it drew.
@@ -358,4 +370,4 @@ def _run_headless(playlist, frames, seconds, size, screenshot, cycle_s, options,
     finally:
         v.close()
         ctx.release()
-    return 0
+    return 1 if v.take_failure else 0

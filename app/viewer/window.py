@@ -139,4 +139,4 @@ def run_window(playlist, *, frames=None, seconds=None, size=(1280, 720), screens
         if viewer is not None:
             viewer.close()
         glfw.terminate()
-    return 0
+    return 1 if viewer.take_failure else 0
