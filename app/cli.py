@@ -29,6 +29,32 @@ def _cmd_quality(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_mocap_import(args: argparse.Namespace) -> int:
+    from .mocap import describe, import_mocap, read_joint_map, write_take
+
+    joints = read_joint_map(args.joints) if args.joints else None
+    take = import_mocap(args.file, args.tool, joint_map=joints)
+    print("\n".join(describe(take)))
+    if args.out:
+        for path in write_take(take, args.out):
+            print(f"wrote {path}")
+    return 0
+
+
+def _cmd_naturalness(args: argparse.Namespace) -> int:
+    from .mocap import read_joint_map
+    from .naturalness import heading_line, naturalness, write_report
+
+    joints = read_joint_map(args.joints) if args.joints else None
+    nat = naturalness(args.bvh, args.tool, joint_map=joints)
+    print(heading_line(nat))
+    print(nat.table())
+    if args.report:
+        for line in write_report(nat, args.report):
+            print(line)
+    return 0
+
+
 def _parse_size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
@@ -194,6 +220,24 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--seconds", type=float, help="length (default: one period of the motion)")
     q.add_argument("--fps", type=float, default=60.0, help="frame rate (default 60)")
     q.set_defaults(func=_cmd_quality)
+
+    mc = sub.add_parser("mocap", help="motion capture: import a BVH actor as posture and a tool trajectory")
+    mc_sub = mc.add_subparsers(dest="mocap_command", required=True)
+    mi = mc_sub.add_parser("import", help="a BVH clip as the actor's joints, posture, tool trajectory and blend parameters")
+    mi.add_argument("file", help="the .bvh file")
+    mi.add_argument("--tool", required=True, help="profile name from calibration/ or a profile file")
+    mi.add_argument("--joints", metavar="TOML", help="explicit joint map: [joints] role = \"joint name\" "
+                    "(default: CMU, Mixamo and Unity-humanoid names)")
+    mi.add_argument("--out", metavar="DIR", help="write NAME.npz and NAME_tool.csv (a csv:// source) here")
+    mi.set_defaults(func=_cmd_mocap_import)
+
+    na = sub.add_parser("naturalness", help="the avatar against a real actor (BVH): posture and hands, "
+                        "blend+IK beside IK-only")
+    na.add_argument("--bvh", required=True, help="the .bvh clip of a real person using the tool")
+    na.add_argument("--tool", required=True, help="profile name from calibration/ or a profile file")
+    na.add_argument("--joints", metavar="TOML", help="explicit joint map (see `mocap import --joints`)")
+    na.add_argument("--report", metavar="DIR", help="also write the table, JSON and plots of actor against avatar here")
+    na.set_defaults(func=_cmd_naturalness)
 
     lv = sub.add_parser("live", help="run a tracked source into the avatar", epilog=_sources_help())
     lv.add_argument("--source", default="sim://hammer_strikes", help="source URI (default sim://hammer_strikes)")

@@ -24,6 +24,9 @@ neck base). The stance frame is Z up with its forward heading `forward` (rad abo
   chest's heading (no turn to measure).
 
 Yaws are unwrapped along the first axis (the frames) so a turn past ±180° stays continuous.
+`neutral` (name → value, e.g. `NEUTRAL` measures of a skeleton's upright rest pose) is subtracted:
+skeletons place their landmarks differently (a CMU actor's hip centres sit in front of his spine),
+so each one's upright rest reads as zero.
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ ROLES = ("l_hip", "r_hip", "l_knee", "r_knee", "l_ankle", "r_ankle", "l_shoulder
 MEASURES = ("pelvis_yaw", "chest_yaw", "twist", "forward_bend", "side_bend", "pelvis_shift_x", "pelvis_shift_y",
             "pelvis_drop", "knee_l", "knee_r")
 ANGLES = frozenset(MEASURES) - {"pelvis_shift_x", "pelvis_shift_y", "pelvis_drop"}
+NEUTRAL = ("chest_yaw", "twist", "forward_bend", "side_bend")   # the measures a rest pose sets to zero
 FOLLOW_MIN_BEARING = np.radians(10.0)
 
 
@@ -63,10 +67,11 @@ def _knee_flexion(hip: np.ndarray, knee: np.ndarray, ankle: np.ndarray) -> np.nd
 
 def measure_posture(joints: Mapping[str, np.ndarray], *, forward: float | np.ndarray = 0.0,
                     head_forward: np.ndarray | None = None, target: np.ndarray | None = None,
-                    head: np.ndarray | None = None) -> dict[str, np.ndarray]:
+                    head: np.ndarray | None = None, neutral: Mapping[str, float] | None = None
+                    ) -> dict[str, np.ndarray]:
     """The vocabulary (`MEASURES`, radians and metres, each of the batch shape) of joint world
-    positions by role (`ROLES`). `head_forward` (…, 3), `head` (…, 3, the head's position) and
-    `target` (…, 3) together add `head_follow`."""
+    positions by role (`ROLES`), less `neutral`. `head_forward` (…, 3), `head` (…, 3, the head's
+    position) and `target` (…, 3) together add `head_follow`."""
     missing = [r for r in ROLES if r not in joints]
     if missing:
         raise KeyError(f"posture measurement needs the joint roles {', '.join(missing)}")
@@ -104,6 +109,8 @@ def measure_posture(joints: Mapping[str, np.ndarray], *, forward: float | np.nda
         "knee_l": _knee_flexion(j["l_hip"], j["l_knee"], j["l_ankle"]),
         "knee_r": _knee_flexion(j["r_hip"], j["r_knee"], j["r_ankle"]),
     }
+    for name, v in (neutral or {}).items():
+        out[name] = out[name] - v
     if head_forward is not None and target is not None and head is not None:
         out["head_follow"] = head_follow(np.asarray(head_forward, float), np.asarray(head, float),
                                          np.asarray(target, float), chest_h)
@@ -120,6 +127,12 @@ def head_follow(head_forward: np.ndarray, head: np.ndarray, target: np.ndarray, 
     with np.errstate(invalid="ignore", divide="ignore"):
         share = np.clip(turned / bearing, 0.0, 1.0)
     return np.where(np.abs(bearing) >= FOLLOW_MIN_BEARING, share, np.nan)
+
+
+def neutral_of(rest_joints: Mapping[str, np.ndarray]) -> dict[str, float]:
+    """The `NEUTRAL` measures of one upright rest pose (roles → (3,))."""
+    m = measure_posture(rest_joints)
+    return {k: float(m[k]) for k in NEUTRAL}
 
 
 def roles_of(names, positions: np.ndarray) -> dict[str, np.ndarray]:

@@ -187,3 +187,16 @@ def test_head_follow_is_the_share_of_the_target_bearing_the_head_turned():
     m = measure_posture(j, head_forward=look, head=head, target=target)
     np.testing.assert_allclose(m["head_follow"][:2], [0.0, 0.3 / (np.pi / 4)], atol=1e-9)
     assert np.isnan(m["head_follow"][2])
+
+
+def test_a_skeletons_rest_pose_is_its_upright_neutral():
+    from toolpuppet.core.posture_measure import NEUTRAL, neutral_of
+    rng = np.random.default_rng(11)
+    joints, _, _ = synthetic(1, rng)
+    rest = {r: joints[r][0] for r in ROLES}
+    neutral = neutral_of(rest)
+    assert set(neutral) == set(NEUTRAL)
+    m = measure_posture(rest, neutral=neutral)
+    for k in NEUTRAL:
+        assert abs(m[k]) < 1e-12, k
+    assert m["pelvis_drop"] == measure_posture(rest)["pelvis_drop"]      # lengths are not neutralised

@@ -1,0 +1,148 @@
+"""`toolpuppet mocap import FILE.bvh --tool NAME [--out DIR]`: a real actor as our data.
+
+`import_mocap` reads the BVH (core.bvh), places the actor in our frame scaled to the profile by
+leg length (core.mocap), measures his posture (core.posture_measure), fits the tool trajectory that
+puts the profile's grips on his hands and computes the profile's blend parameters from it (the
+Animator's own, pose.blend). `write_take` writes the take: `NAME.npz` (every array, numpy, no
+pickle) and `NAME_tool.csv` (the tool trajectory, playable as `csv://NAME_tool.csv`), each
+atomically and only once both are built.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from toolpuppet.core.animator import Animator, BodyPose
+from toolpuppet.core.bvh import BvhClip, BvhError, parse_bvh
+from toolpuppet.core.errors import ConfigError
+from toolpuppet.core.mocap import PlacedActor, fit_tool_trajectory, place_actor
+from toolpuppet.core.posture_measure import ANGLES
+from toolpuppet.core.profile import ToolProfile
+
+from .calib_files import atomic_write_bytes, atomic_write_text
+from .profiles import load_profile, read_toml
+
+MAX_BVH_BYTES = 64 * 1024 * 1024     # ~20 min of a 31-joint clip at 120 fps; more is not a take
+
+
+@dataclass
+class MocapTake:
+    """One imported clip: the actor, his posture, the tool trajectory and the profile's view of it."""
+
+    name: str
+    file: str
+    profile: ToolProfile
+    actor: PlacedActor
+    posture: dict[str, np.ndarray]         # the vocabulary per frame (rad, m)
+    tool_pos: np.ndarray                   # (N, 3)
+    tool_quat: np.ndarray                  # (N, 4)
+    grip_residual: np.ndarray              # (N, H) m: the fitted grips off the real hands
+    blend: dict[str, np.ndarray]           # the profile's blend parameters per frame
+    avatar: BodyPose                       # blend+IK on the tool trajectory
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.actor.t
+
+
+def read_bvh(path: str | os.PathLike) -> BvhClip:
+    """Parse a BVH file; every problem is one BvhError naming the file."""
+    path = str(path)
+    try:
+        size = os.path.getsize(path)
+        if size > MAX_BVH_BYTES:
+            raise BvhError(f"{size / 2**20:.0f} MiB is more than the {MAX_BVH_BYTES // 2**20} MiB a take may be",
+                           file=path)
+        with open(path, "rb") as f:
+            data = f.read()
+    except FileNotFoundError:
+        raise BvhError("file not found", file=path) from None
+    except IsADirectoryError:
+        raise BvhError("is a folder, not a BVH file", file=path) from None
+    except OSError as e:
+        raise BvhError(f"cannot read ({e.strerror})", file=path) from None
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise BvhError(f"byte {e.start}: not UTF-8 text (is this a BVH file?)", file=path) from None
+    return parse_bvh(text, path)
+
+
+def read_joint_map(path: str | os.PathLike) -> dict[str, str]:
+    """An explicit joint map: a TOML file whose [joints] table maps roles to the file's joint names."""
+    doc = read_toml(Path(path))
+    joints = doc.get("joints")
+    if not isinstance(joints, dict) or not joints:
+        raise ConfigError("joints", "a [joints] table of role = \"joint name\" is required", file=str(path))
+    out = {}
+    for role, name in joints.items():
+        if not isinstance(name, str):
+            raise ConfigError(f"joints.{role}", f"must be a joint name (a string), not {name!r}", file=str(path))
+        out[role] = name
+    return out
+
+
+def import_mocap(path: str | os.PathLike, tool: str | Path | ToolProfile, *, joint_map: dict[str, str] | None = None
+                 ) -> MocapTake:
+    """Import a BVH clip for a tool profile (module doc)."""
+    profile = tool if isinstance(tool, ToolProfile) else load_profile(tool)
+    clip = read_bvh(path)
+    actor = place_actor(clip, profile, joint_map)
+    pos, quat, resid = fit_tool_trajectory(profile, actor.hands, actor.hand_rot)
+    avatar = Animator(profile).animate(pos, quat, actor.t)
+    return MocapTake(Path(path).stem, str(path), profile, actor, actor.posture(), pos, quat, resid,
+                     dict(avatar.blend), avatar)
+
+
+def take_arrays(take: MocapTake) -> dict[str, np.ndarray]:
+    """Every array of a take by a flat name (what `write_take` stores)."""
+    out = {"t": take.t, "tool_pos": take.tool_pos, "tool_quat": take.tool_quat,
+           "grip_residual": take.grip_residual, "scale": np.array(take.actor.scale),
+           "heading": np.array(take.actor.heading)}
+    out.update({f"joint_{r}": p for r, p in take.actor.joints.items()})
+    out.update({f"hand_{s}": p for s, p in take.actor.hands.items()})
+    out.update({f"hand_rot_{s}": r for s, r in take.actor.hand_rot.items()})
+    out.update({f"posture_{k}": v for k, v in take.posture.items()})
+    out.update({f"blend_{k}": np.asarray(v) for k, v in take.blend.items()})
+    return out
+
+
+def write_take(take: MocapTake, out_dir: str | os.PathLike) -> list[Path]:
+    """Write `NAME.npz` and `NAME_tool.csv` into `out_dir` (created if missing), both built first."""
+    folder = Path(out_dir)
+    buf = io.BytesIO()
+    np.savez(buf, **take_arrays(take))
+    lines = [f"# {take.name}: tool trajectory for {take.profile.name} from {take.file} (m, Z up, quaternion x y z w)",
+             "time,x,y,z,qx,qy,qz,qw"]
+    lines += [",".join(f"{v:.6f}" for v in (t, *p, *q)) for t, p, q in zip(take.t, take.tool_pos, take.tool_quat)]
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(None, f"cannot create the output folder ({e.strerror})", file=str(folder)) from None
+    paths = [folder / f"{take.name}.npz", folder / f"{take.name}_tool.csv"]
+    atomic_write_bytes(paths[0], buf.getvalue())
+    atomic_write_text(paths[1], "\n".join(lines) + "\n")
+    return paths
+
+
+def describe(take: MocapTake) -> list[str]:
+    """The import's summary lines (what the CLI prints)."""
+    a, n = take.actor, len(take.t)
+    lines = [f"{take.file}: {n} frames, {take.t[-1] + (take.t[1] - take.t[0] if n > 1 else 0):.2f} s; "
+             f"up {a.up_axis}, unit {a.unit}, leg {a.leg_length:.2f} units → scale {a.scale:.4f} m/unit "
+             f"(stature {take.profile.skeleton.stature:.2f} m by leg length); faced {np.degrees(a.heading):.0f}° "
+             f"in the file, turned to +X",
+             f"  tool {take.profile.name}: grips off the real hands median "
+             + ", ".join(f"{s} {1000 * np.median(take.grip_residual[:, i]):.0f} mm"
+                         for i, s in enumerate(take.profile.hands))]
+    for k, v in take.posture.items():
+        s, u = (np.degrees(1.0), "°") if k in ANGLES else (1000.0, " mm")
+        lines.append(f"  {k:15s} {s * np.nanmin(v):8.1f} … {s * np.nanmax(v):8.1f}{u}")
+    for k, v in take.blend.items():
+        lines.append(f"  blend {k:9s} {np.min(v):8.3f} … {np.max(v):8.3f}")
+    return lines
