@@ -173,6 +173,7 @@ def test_import_and_write_a_take(tmp_path):
     with np.load(npz, allow_pickle=False) as z:
         np.testing.assert_allclose(z["tool_pos"], take.tool_pos)
         np.testing.assert_allclose(z["posture_twist"], take.posture["twist"])
-    t, p, q, valid = read_trajectory(str(csv))[:4]
-    np.testing.assert_allclose(p, take.tool_pos, atol=1e-5)
-    assert valid.all()
+    traj = read_trajectory(str(csv))
+    np.testing.assert_allclose(traj.pos, take.tool_pos, atol=1e-5)
+    np.testing.assert_allclose(traj.t, take.t, atol=1e-6)
+    assert traj.valid.all()
