@@ -33,7 +33,7 @@ import numpy as np
 
 from toolpuppet.core.skeleton import Skeleton
 
-from .retarget import GLTF_FROM_WORLD, tpose_corrections, tpose_offsets
+from .retarget import GLTF_FROM_WORLD, HumanoidMotion, tpose_corrections, tpose_offsets
 
 UNITS = {"m": 1.0, "cm": 100.0}
 BVH_AXES = GLTF_FROM_WORLD          # the same Y-up, +Z-forward, right-handed frame as glTF
@@ -67,22 +67,22 @@ def _euler_zxy(m21, m01, m11, m20, m22, lock_entries) -> np.ndarray:
     return out
 
 
-def _hierarchy(skel: Skeleton, offsets: np.ndarray, ends: dict[str, np.ndarray], scale: float) -> str:
-    children: dict[int, list[int]] = {j: [] for j in range(skel.n_joints)}
-    for j, p in enumerate(skel.parents):
-        if p >= 0:
-            children[int(p)].append(j)
+def _hierarchy(names, parents: np.ndarray, offsets: np.ndarray, ends: dict[str, np.ndarray], scale: float,
+               axes: np.ndarray = BVH_AXES, default_end: float = 0.0875) -> str:
+    """The HIERARCHY section: offsets and end sites turned by `axes` into the file's frame; a leaf
+    without an end site gets one `default_end` up our Z."""
+    children = _children(parents)
     out = ["HIERARCHY"]
 
     def vec(v) -> str:
-        g = BVH_AXES @ np.asarray(v, float) * scale
+        g = axes @ np.asarray(v, float) * scale
         g = np.where(np.abs(g) < 5e-7, 0.0, g)
         return " ".join(f"{x:.6f}" for x in g)
 
     def joint(j: int, depth: int) -> None:
         ind = "\t" * depth
-        name = skel.names[j]
-        if skel.parents[j] < 0:
+        name = names[j]
+        if parents[j] < 0:
             out.append(f"{ind}ROOT {name}")
             out.append(f"{ind}{{")
             out.append(f"{ind}\tOFFSET 0.000000 0.000000 0.000000")
@@ -95,24 +95,29 @@ def _hierarchy(skel: Skeleton, offsets: np.ndarray, ends: dict[str, np.ndarray],
         for c in children[j]:
             joint(c, depth + 1)
         if not children[j]:
-            end = ends.get(name, np.array([0.0, 0.0, 0.05 * skel.stature]))
+            end = ends.get(name, np.array([0.0, 0.0, default_end]))
             out.append(f"{ind}\tEnd Site")
             out.append(f"{ind}\t{{")
             out.append(f"{ind}\t\tOFFSET {vec(end)}")
             out.append(f"{ind}\t}}")
         out.append(f"{ind}}}")
 
-    joint(int(np.flatnonzero(skel.parents < 0)[0]), 0)
+    joint(int(np.flatnonzero(parents < 0)[0]), 0)
     return "\n".join(out) + "\n"
 
 
-def _joint_order(skel: Skeleton) -> list[int]:
-    """Depth-first order of the joints, as the hierarchy declares them (the channels' order)."""
-    children: dict[int, list[int]] = {j: [] for j in range(skel.n_joints)}
-    for j, p in enumerate(skel.parents):
+def _children(parents: np.ndarray) -> dict[int, list[int]]:
+    children: dict[int, list[int]] = {j: [] for j in range(len(parents))}
+    for j, p in enumerate(parents):
         if p >= 0:
             children[int(p)].append(j)
-    order, stack = [], [int(np.flatnonzero(skel.parents < 0)[0])]
+    return children
+
+
+def _joint_order(parents: np.ndarray) -> list[int]:
+    """Depth-first order of the joints, as the hierarchy declares them (the channels' order)."""
+    children = _children(parents)
+    order, stack = [], [int(np.flatnonzero(parents < 0)[0])]
     while stack:
         j = stack.pop()
         order.append(j)
@@ -144,12 +149,19 @@ def motion_channels(skel: Skeleton, positions: np.ndarray, local: np.ndarray, sc
     (a, d) is Σ_bc P_ab Q_dc L_bc, so the seven entries the angles need are one (7, 9) matrix
     (rows of kron(P_j, Q_j)) applied to the flattened L_j, joint by joint.
     """
-    n, nj = local.shape[0], skel.n_joints
-    order = _joint_order(skel)
     c = tpose_corrections(skel)
     cp = c[np.where(skel.parents < 0, 0, skel.parents)]
     cp[skel.parents < 0] = np.eye(3)
-    P, Q = BVH_AXES @ cp, BVH_AXES @ c                                  # (J, 3, 3)
+    return _channels(skel.parents, BVH_AXES @ cp, BVH_AXES @ c, positions[:, _joint_order(skel.parents)[0]] @ BVH_AXES.T,
+                     local, scale)
+
+
+def _channels(parents: np.ndarray, P: np.ndarray, Q: np.ndarray, root: np.ndarray, local: np.ndarray,
+              scale: float) -> np.ndarray:
+    """motion_channels for any hierarchy: rotations P_j L_j Q_jᵀ (P, Q (J, 3, 3)), the root's
+    position `root` (N, 3) already in the file's frame."""
+    n, nj = local.shape[0], len(parents)
+    order = _joint_order(parents)
     K = np.einsum("jab,jdc->jadbc", P, Q).reshape(nj, 9, 9)[:, _EULER_ENTRIES]   # (J, 7, 9)
     flat = np.asarray(local, float).reshape(n, nj, 9)
     rad = np.empty((n, len(order), 3))
@@ -159,8 +171,7 @@ def motion_channels(skel: Skeleton, positions: np.ndarray, local: np.ndarray, sc
                                lambda j=j: (flat[:, j] @ K[j, 5], flat[:, j] @ K[j, 6]))
     eul = _unwrap_deg(rad.reshape(n, -1))                               # continuous over time, same matrices
     out = np.empty((n, 3 + eul.shape[1]))
-    np.matmul(positions[:, order[0]], BVH_AXES.T, out=out[:, :3])
-    out[:, :3] *= scale
+    out[:, :3] = root * scale
     out[:, 3:] = eul
     return out
 
@@ -225,14 +236,35 @@ def _format_block(x: np.ndarray, decimals: int, scale: float) -> str:
 
 def bvh_text(skel: Skeleton, positions: np.ndarray, local: np.ndarray, rate: float, *, units: str = "m") -> str:
     """The whole BVH file as text. `positions` (N, J, 3) world, `local` (N, J, 3, 3), `rate` Hz."""
+    scale = _scale(units)
+    offsets, ends = tpose_offsets(skel)
+    return _file(_hierarchy(skel.names, skel.parents, offsets, ends, scale, default_end=0.05 * skel.stature),
+                 motion_channels(skel, positions, local, scale), rate)
+
+
+def humanoid_bvh_text(motion, rate: float, *, units: str = "m") -> str:
+    """A retarget.HumanoidMotion (a loaded avatar's humanoid) as BVH: its bones under the model's
+    own names, its rest (the avatar's bind pose, world-aligned frames) as the zero channels, in
+    VRM 1.0's frame, which is already BVH's (Y up, facing +Z). A leaf's end site continues its bone
+    by half its length."""
+    scale = _scale(units)
+    eye = np.broadcast_to(np.eye(3), (len(motion.bones), 3, 3))
+    leaves = set(range(len(motion.bones))) - set(int(p) for p in motion.parents)
+    ends = {motion.names[j]: 0.5 * motion.offsets[j] for j in leaves}
+    values = _channels(motion.parents, eye, eye, motion.hips, motion.rotations, scale)
+    return _file(_hierarchy(motion.names, motion.parents, motion.offsets, ends, scale, axes=np.eye(3)), values, rate)
+
+
+def _scale(units: str) -> float:
     if units not in UNITS:
         raise ValueError(f"BVH units must be one of {', '.join(UNITS)}, not {units!r}")
-    scale = UNITS[units]
-    offsets, ends = tpose_offsets(skel)
-    values = motion_channels(skel, positions, local, scale)
+    return UNITS[units]
+
+
+def _file(hierarchy: str, values: np.ndarray, rate: float) -> str:
     values = np.where(np.abs(values) < 5e-7, 0.0, values)       # no "-0.000000": stable bytes
     buf = io.StringIO()
-    buf.write(_hierarchy(skel, offsets, ends, scale))
+    buf.write(hierarchy)
     buf.write(f"MOTION\nFrames: {len(values)}\nFrame Time: {1.0 / rate:.8f}\n")
     if len(values):
         buf.write(format_fixed(values, 6))
@@ -240,7 +272,10 @@ def bvh_text(skel: Skeleton, positions: np.ndarray, local: np.ndarray, rate: flo
 
 
 def write_bvh(path: str | os.PathLike, pose, rate: float, *, units: str = "m") -> None:
-    """Write `pose` (a core BodyPose) as BVH at `rate` frames per second."""
-    text = bvh_text(pose.skeleton, pose.positions, pose.local_matrices, rate, units=units)
+    """Write `pose` (a core BodyPose, or a retarget.HumanoidMotion) as BVH at `rate` frames per second."""
+    if isinstance(pose, HumanoidMotion):
+        text = humanoid_bvh_text(pose, rate, units=units)
+    else:
+        text = bvh_text(pose.skeleton, pose.positions, pose.local_matrices, rate, units=units)
     with open(path, "w", encoding="ascii", newline="\n") as f:
         f.write(text)

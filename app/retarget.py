@@ -22,6 +22,8 @@ put it, and all-zero channels are the T-pose.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from toolpuppet.core.rotations import axis_rotation
@@ -88,17 +90,52 @@ def tpose_rest_positions(skel: Skeleton) -> np.ndarray:
     return p
 
 
-def normalized_humanoid(pose) -> tuple[list[int], list[str], np.ndarray, np.ndarray, np.ndarray]:
-    """`pose` as VRM's normalised humanoid (world-aligned T-pose rest), our frame: the mapped joints'
-    indices, their Unity bone names, T-pose offsets from the parent (B, 3), local rotations against
-    the T-pose (N, B, 3, 3) and the hips' world positions (N, 3); the hips first. Every mapped
-    joint's parent is mapped too, so the offsets and rotations are those between humanoid bones."""
+# VRM 1.0's frame (glTF's: +Y up, facing +Z, +X the character's left) → Unity's (VMC): x flips.
+UNITY_FROM_VRM = np.diag([-1.0, 1.0, 1.0])
+
+
+@dataclass(frozen=True, eq=False)
+class HumanoidMotion:
+    """A humanoid's motion as VRM's normalised humanoid, in VRM 1.0's frame (+Y up, facing +Z, +X
+    the character's left, metres): its rest is the model's bind pose with world-aligned bone frames
+    (a T-pose for ours and for VRM 1.0), and a bone's rotation is its world rotation's change from
+    that rest, seen in its parent bone's frame — what .vrma, VMC and a BVH against that rest carry.
+
+    bones: VRM bone names, the hips first, parents before children; names: the model's own names of
+    those bones (BVH writes them); parents (B,) index into bones, −1 for the hips; offsets (B, 3):
+    rest offset from the parent bone (the hips': their rest world position); rotations (N, B, 3, 3);
+    hips (N, 3): the hips' world positions."""
+
+    bones: tuple[str, ...]
+    names: tuple[str, ...]
+    parents: np.ndarray
+    offsets: np.ndarray
+    rotations: np.ndarray
+    hips: np.ndarray
+
+    def __post_init__(self) -> None:
+        if not self.bones or self.bones[0] != "hips" or self.parents[0] >= 0:
+            raise ValueError("a humanoid motion starts at the hips, its root")
+        if any(p >= b for b, p in enumerate(self.parents[1:], 1)):
+            raise ValueError("a humanoid motion lists every bone after its parent")
+
+    def __len__(self) -> int:
+        return len(self.hips)
+
+
+def pose_motion(pose) -> HumanoidMotion:
+    """A BodyPose on our skeleton as a HumanoidMotion: the joints of HUMANOID_BONES (hips first,
+    every mapped joint's parent mapped too) against the T-pose rest (tpose_offsets, tpose_local),
+    turned into VRM 1.0's frame (GLTF_FROM_WORLD)."""
     skel = pose.skeleton
     idx = [skel.index(j) for j in HUMANOID_BONES if j in skel.names]
     off, _ = tpose_offsets(skel)
-    local = tpose_local(skel, pose.local_matrices)[:, idx]
+    local = convert_rotations(tpose_local(skel, pose.local_matrices)[:, idx], GLTF_FROM_WORLD)
     root = int(np.flatnonzero(skel.parents < 0)[0])
-    return idx, [HUMANOID_BONES[skel.names[j]] for j in idx], off[idx], local, pose.positions[:, root]
+    parents = np.array([idx.index(p) if p in idx else -1 for p in skel.parents[idx]])
+    return HumanoidMotion(tuple(vrm_bone_name(HUMANOID_BONES[skel.names[j]]) for j in idx),
+                          tuple(skel.names[j] for j in idx), parents, off[idx] @ GLTF_FROM_WORLD.T, local,
+                          pose.positions[:, root] @ GLTF_FROM_WORLD.T)
 
 
 def tpose_local(skel: Skeleton, local: np.ndarray) -> np.ndarray:

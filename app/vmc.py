@@ -9,10 +9,12 @@ Each frame is one OSC bundle:
   /VMC/Ext/Bone/Pos  <HumanBodyBones name>  p.x p.y p.z  q.x q.y q.z q.w   for every humanoid bone
   /VMC/Ext/T  <seconds>       /VMC/Ext/OK 1
 Bone values are *local* poses (as the reference sender sends `Transform.localPosition/
-localRotation`) in Unity's left-handed frame (Y up, Z forward, X right; metres), against a
-T-pose rest whose bone frames are world-aligned (VRM's normalised humanoid): `Hips` carries the
-pelvis's world position, every other bone its T-pose offset from its parent. Bone names are the
-Unity `HumanBodyBones` names of retarget.HUMANOID_BONES. OSC floats are float32.
+localRotation`) in Unity's left-handed frame (Y up, Z forward, X right; metres), against the
+model's rest with world-aligned bone frames (VRM's normalised humanoid, retarget.HumanoidMotion:
+the T-pose for ours, a loaded avatar's own bind pose for it, so a receiver that loaded the same
+model puts its hands on the tool): `Hips` carries the hips' world position, every other bone its
+rest offset from its parent. Bone names are Unity's `HumanBodyBones` names (VRM's, capitalised;
+VRM 1.0's thumb metacarpal/proximal are Unity's proximal/intermediate). OSC floats are float32.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import numpy as np
 from toolpuppet.core.errors import ToolpuppetError
 from toolpuppet.core.rotations import matrix_to_quat
 
-from .retarget import UNITY_FROM_WORLD, convert_rotations, normalized_humanoid
+from .retarget import UNITY_FROM_VRM, HumanoidMotion, convert_rotations, pose_motion
 
 DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 39539
 
@@ -42,13 +44,26 @@ def parse_hostport(text: str) -> tuple[str, int]:
     return host, p
 
 
-def vmc_bones(pose) -> tuple[list[str], np.ndarray, np.ndarray]:
-    """Humanoid bone names, local positions (N, B, 3) and local quaternions (N, B, 4), Unity frame."""
-    idx, names, off, local, hips = normalized_humanoid(pose)
-    q = matrix_to_quat(convert_rotations(local, UNITY_FROM_WORLD))
-    pos = np.broadcast_to(off @ UNITY_FROM_WORLD.T, (len(pose), len(idx), 3)).copy()
-    pos[:, 0] = hips @ UNITY_FROM_WORLD.T
-    return names, pos, q
+def vmc_bones(motion) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """Unity bone names, local positions (N, B, 3) and local quaternions (N, B, 4), Unity frame, of a
+    retarget.HumanoidMotion (or a BodyPose on our skeleton): R_u = D R D, p_u = D p with
+    D = UNITY_FROM_VRM (Unity's x is the character's right)."""
+    if not isinstance(motion, HumanoidMotion):
+        motion = pose_motion(motion)
+    d = UNITY_FROM_VRM
+    q = matrix_to_quat(convert_rotations(motion.rotations, d))
+    pos = np.broadcast_to(motion.offsets @ d.T, (len(motion), len(motion.bones), 3)).copy()
+    pos[:, 0] = motion.hips @ d.T
+    return [unity_bone_name(b) for b in motion.bones], pos, q
+
+
+def unity_bone_name(vrm_bone: str) -> str:
+    """Unity's HumanBodyBones name of a VRM 1.0 bone: "leftUpperArm" → "LeftUpperArm"."""
+    for vrm, unity in (("ThumbMetacarpal", "ThumbProximal"), ("ThumbProximal", "ThumbIntermediate")):
+        if vrm_bone.endswith(vrm):
+            vrm_bone = vrm_bone[: -len(vrm)] + unity
+            break
+    return vrm_bone[:1].upper() + vrm_bone[1:]
 
 
 class VmcSender:
@@ -68,7 +83,7 @@ class VmcSender:
         self._cache = None
 
     def send_frame(self, pose, i: int, t: float) -> None:
-        """Frame `i` of `pose` as one bundle (Root, every bone, T, OK)."""
+        """Frame `i` of `pose` (a BodyPose or a HumanoidMotion) as one bundle (Root, every bone, T, OK)."""
         if self._cache is None or self._cache[0] is not pose:
             self._cache = (pose, *vmc_bones(pose))
         _, names, pos, q = self._cache

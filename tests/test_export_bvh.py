@@ -105,7 +105,25 @@ def test_motion_channels_match_the_matrix_route(drill_pose):
 
     skel, pose = drill_pose.skeleton, drill_pose
     ref = euler_zxy_deg(convert_rotations(tpose_local(skel, pose.local_matrices), BVH_AXES))
-    ref = np.degrees(np.unwrap(np.radians(ref), axis=0))[:, _joint_order(skel)].reshape(len(pose), -1)
+    ref = np.degrees(np.unwrap(np.radians(ref), axis=0))[:, _joint_order(skel.parents)].reshape(len(pose), -1)
     got = motion_channels(skel, pose.positions, pose.local_matrices, 100.0)
     np.testing.assert_allclose(got[:, 3:], ref, atol=1e-9)
     np.testing.assert_allclose(got[:, :3], pose.positions[:, 0] @ BVH_AXES.T * 100.0, atol=1e-12)
+
+
+def test_humanoid_motion_bvh_keeps_the_models_names_and_lands_on_the_joints(tmp_path, drill_pose):
+    """A HumanoidMotion (what a loaded avatar exports) as BVH: its names, its rest, its FK."""
+    from toolpuppet.app.retarget import pose_motion
+
+    pose = drill_pose
+    motion = pose_motion(pose)
+    path = tmp_path / "h.bvh"
+    write_bvh(path, motion, 50.0)
+    root, joints = _read(path)
+    assert root.Name == "pelvis" and set(joints) == set(motion.names)
+    worst = 0.0
+    for f in range(0, 150, 11):
+        root.loadPose(f)
+        for name, jt in joints.items():
+            worst = max(worst, float(np.abs(np.array(jt.PositionWorld) - BVH_AXES @ pose.position(name)[f]).max()))
+    assert worst <= 1e-3

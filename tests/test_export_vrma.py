@@ -8,7 +8,7 @@ import pytest
 from gltf_helpers import gltf_world, validate
 from toolpuppet.app.export_vrma import vrma_document, write_vrma
 from toolpuppet.app.profiles import load_profile
-from toolpuppet.app.retarget import GLTF_FROM_WORLD, HUMANOID_BONES, vrm_bone_name
+from toolpuppet.app.retarget import GLTF_FROM_WORLD, HUMANOID_BONES, HumanoidMotion, vrm_bone_name
 from toolpuppet.core import Animator, motion
 
 g = pytest.importorskip("pygltflib")
@@ -65,8 +65,13 @@ def test_khronos_validator_reports_no_errors(exported, tmp_path):
     validate(exported[2], tmp_path)
 
 
-def test_the_hips_must_lead():
+def test_a_motion_is_rooted_at_the_hips_and_ordered():
     with pytest.raises(ValueError, match="hips"):
-        vrma_document(["spine", "hips"], np.array([1, -1]), np.zeros((2, 3)), np.zeros((1, 2, 4)), np.zeros((1, 3)), [0.0])
-    doc = vrma_document(["hips"], np.array([-1]), np.array([[0, 0.9, 0]]), np.zeros((0, 1, 4)), np.zeros((0, 3)), [])
-    assert not doc.animations
+        HumanoidMotion(("spine", "hips"), ("a", "b"), np.array([1, -1]), np.zeros((2, 3)), np.zeros((1, 2, 3, 3)),
+                       np.zeros((1, 3)))
+    with pytest.raises(ValueError, match="after its parent"):
+        HumanoidMotion(("hips", "chest", "spine"), ("a", "b", "c"), np.array([-1, 2, 0]), np.zeros((3, 3)),
+                       np.zeros((1, 3, 3, 3)), np.zeros((1, 3)))
+    still = HumanoidMotion(("hips",), ("pelvis",), np.array([-1]), np.array([[0, 0.9, 0]]), np.zeros((0, 1, 3, 3)),
+                           np.zeros((0, 3)))
+    assert not vrma_document(still, []).animations

@@ -106,3 +106,11 @@ def test_live_streams_vmc(receiver):
     assert run_live("sim://hammer_strikes", "hammer", 1.0, vmc=f"127.0.0.1:{port}", out=lambda s: None) == 0
     assert wait_for(lambda: sum(a == "/VMC/Ext/OK" for a, _ in got) > 10)
     assert any(a == "/VMC/Ext/Bone/Pos" and args[0] == "RightHand" for a, args in got)
+
+
+def test_unity_bone_names_of_vrm_bones():
+    from toolpuppet.app.vmc import unity_bone_name
+    assert unity_bone_name("hips") == "Hips" and unity_bone_name("leftUpperArm") == "LeftUpperArm"
+    assert unity_bone_name("leftThumbMetacarpal") == "LeftThumbProximal"
+    assert unity_bone_name("rightThumbProximal") == "RightThumbIntermediate"
+    assert unity_bone_name("rightThumbDistal") == "RightThumbDistal"
