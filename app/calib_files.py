@@ -42,7 +42,7 @@ import numpy as np
 
 from toolpuppet.core.config_reader import TableReader
 from toolpuppet.core.errors import ConfigError
-from toolpuppet.core.learned_map import LearnedMap
+from toolpuppet.core.learned_map import LearnedMap, read_npz
 from toolpuppet.core.profile import PROVENANCE_SECTIONS, SCHEMA_VERSION, profile_from_dict
 
 from .profiles import BASE_POSES, CALIBRATION_DIR, read_toml
@@ -105,8 +105,7 @@ def save_learned_model(model: LearnedMap, path: str | os.PathLike) -> None:
     buf = io.BytesIO()
     np.savez(buf, **model.to_arrays())
     data = buf.getvalue()
-    with np.load(io.BytesIO(data), allow_pickle=False) as z:
-        LearnedMap.from_arrays({k: z[k] for k in z.files}, source=str(path))
+    LearnedMap.from_arrays(read_npz(data, source=str(path)), source=str(path))
     atomic_write_bytes(path, data)
 
 

@@ -2,26 +2,27 @@
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 
+from toolpuppet.core.config_reader import parse_toml
 from toolpuppet.core.errors import ConfigError
+from toolpuppet.core.input_files import read_input_file
 from toolpuppet.core.profile import ToolProfile, profile_from_dict
 
 CALIBRATION_DIR = Path(__file__).resolve().parent.parent / "calibration"
 BASE_POSES = "base_poses.toml"
 _NOT_PROFILES = {"base_poses", "hammer_examples"}
+MAX_TOML_BYTES = 4 * 2**20
+"""The largest profile or examples file read (the shipped ones are < 8 KiB)."""
 
 
-def read_toml(path: Path) -> dict:
-    """Parse a TOML file; a syntax error becomes a ConfigError naming the file and line."""
+def read_toml(path: Path, what: str = "TOML file") -> dict:
+    """Parse a TOML file; anything wrong with it becomes a ConfigError naming the file (and line)."""
+    data = read_input_file(path, limit=MAX_TOML_BYTES, what=what)
     try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(None, "file not found", file=str(path)) from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(None, f"not valid TOML ({e})", file=str(path)) from None
+        return parse_toml(data)
+    except ConfigError as e:
+        raise e.with_file(str(path)) from None
 
 
 def profile_names(directory: Path = CALIBRATION_DIR) -> list[str]:
@@ -45,7 +46,7 @@ def resolve_profile(tool: str, directory: Path = CALIBRATION_DIR) -> Path:
 def load_profile(tool: str | Path, directory: Path = CALIBRATION_DIR) -> ToolProfile:
     """Load and validate a profile; every error names the file, the key and the reason."""
     path = resolve_profile(str(tool), directory)
-    data = read_toml(path)
+    data = read_toml(path, "tool profile")
     poses_path = path.parent / BASE_POSES
     if not poses_path.exists():
         poses_path = directory / BASE_POSES

@@ -16,6 +16,7 @@ from typing import Mapping
 
 import numpy as np
 
+from .config_reader import TableReader
 from .errors import ConfigError
 from .rotations import (ArrayOps, FloatOps, c_quat_mul, c_quat_slerp, c_quat_to_matrix, quat_conj, quat_from_rotvec,
                         quat_mul, quat_slerp, quat_to_matrix, quat_to_rotvec)
@@ -51,6 +52,10 @@ class Clip:
         return root, rots
 
 
+ROOT_OFFSET_LIMIT_M = 2.0
+"""Largest offset of a base pose's root (m): beyond it the pose is a typo, not a posture."""
+
+
 def clip_from_config(skel: Skeleton, name: str, cfg: Mapping) -> Clip:
     """Build a clip from its config table.
 
@@ -58,38 +63,26 @@ def clip_from_config(skel: Skeleton, name: str, cfg: Mapping) -> Clip:
     A clip: ``{fps = 30, frames = [<pose>, <pose>, ...]}``. Rotation vectors are in the joint's
     parent frame, in degrees (x: side bend to the right, y: forward bend, z: twist to the left).
     """
-    key = f"poses.{name}"
-    if "frames" in cfg:
-        frames = cfg["frames"]
+    rd = TableReader(cfg, f"poses.{name}")
+    if rd.has("frames"):
+        frames = rd.raw("frames")
         if not isinstance(frames, list) or not frames:
-            raise ConfigError(f"{key}.frames", "must be a non-empty list of poses")
-        fps = cfg.get("fps", 30.0)
-        if not isinstance(fps, (int, float)) or fps <= 0:
-            raise ConfigError(f"{key}.fps", "must be a positive number")
-        unknown = set(cfg) - {"frames", "fps"}
+            raise ConfigError(rd.key("frames"), "must be a non-empty list of poses")
+        fps = rd.number("fps", 30.0, lo=0.1, hi=1000.0)
+        frame_readers = [TableReader(fr, f"{rd.key('frames')}[{i}]") for i, fr in enumerate(frames)]
+        rd.done()
     else:
-        frames, fps = [cfg], 30.0
-        unknown = set()
-    if unknown:
-        raise ConfigError(f"{key}.{sorted(unknown)[0]}", "unknown key (expected frames, fps)")
+        fps, frame_readers = 30.0, [rd]
     roots, rots = [], []
-    for i, fr in enumerate(frames):
-        fkey = f"{key}.frames[{i}]" if "frames" in cfg else key
-        extra = set(fr) - {"rotvec_deg", "root_offset"}
-        if extra:
-            raise ConfigError(f"{fkey}.{sorted(extra)[0]}", "unknown key (expected rotvec_deg, root_offset)")
-        root = np.asarray(fr.get("root_offset", [0.0, 0.0, 0.0]), dtype=float)
-        if root.shape != (3,):
-            raise ConfigError(f"{fkey}.root_offset", "must be 3 numbers (m)")
+    for fr in frame_readers:
+        roots.append(fr.vector("root_offset", 3, [0.0, 0.0, 0.0], limit=ROOT_OFFSET_LIMIT_M, unit="m"))
         rv = np.zeros((skel.n_joints, 3))
-        for joint, v in fr.get("rotvec_deg", {}).items():
+        joints = fr.table("rotvec_deg", {})
+        for joint in list(joints.data):
             if joint not in skel.names:
-                raise ConfigError(f"{fkey}.rotvec_deg.{joint}", f"unknown joint; joints are {', '.join(skel.names)}")
-            v = np.asarray(v, dtype=float)
-            if v.shape != (3,) or not np.all(np.isfinite(v)):
-                raise ConfigError(f"{fkey}.rotvec_deg.{joint}", "must be 3 finite numbers (deg)")
-            rv[skel.index(joint)] = np.radians(v)
-        roots.append(root)
+                raise ConfigError(joints.key(joint), f"unknown joint; joints are {', '.join(skel.names)}")
+            rv[skel.index(joint)] = np.radians(joints.vector(joint, 3, limit=720.0, unit="deg"))
+        fr.done()
         rots.append(quat_from_rotvec(rv))
     return Clip(name, np.array(roots), np.array(rots), float(fps))
 

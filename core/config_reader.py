@@ -1,9 +1,13 @@
-"""Strict reading of a parsed config table: every key checked for type and range, unknown keys
-refused, each error naming the key path (the loader adds the file).
+"""Strict reading of config text and tables: the bytes of a TOML file checked before parsing
+(UTF-8, nesting depth), then every key checked for type and range, unknown keys refused, each
+error naming the key path (the loader adds the file).
 """
 
 from __future__ import annotations
 
+import math
+import re
+import tomllib
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -11,6 +15,58 @@ import numpy as np
 from .errors import ConfigError
 
 _MISSING = object()
+
+MAX_NESTING = 64
+"""Deepest nesting of arrays and inline tables accepted in a TOML file (a profile needs < 6).
+tomllib parses nesting by recursion and fails near depth 500 with a RecursionError."""
+
+# What can hold a bracket that is not one: strings (the four TOML kinds) and comments.
+_TOML_TOKEN = re.compile(r'"""(?:\\.|[^\\])*?"""|\'\'\'.*?\'\'\'|"(?:\\.|[^"\\\n])*"|\'[^\'\n]*\'|#[^\n]*|[\[\]{}]',
+                         re.S)
+
+
+def parse_toml(data: bytes) -> dict:
+    """Parse the bytes of a TOML file, refusing what tomllib would turn into a traceback.
+
+    Text must be UTF-8 (a UTF-8 byte-order mark is dropped; UTF-16/32 is named as such); arrays
+    and inline tables may nest at most `MAX_NESTING` deep, checked by a linear scan before
+    tomllib recurses. Raises ConfigError(None, reason); the caller adds the file.
+    """
+    if data.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise ConfigError(None, "is UTF-16 (or UTF-32) text; TOML files are UTF-8: save it as UTF-8")
+    data = data.removeprefix(b"\xef\xbb\xbf")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = data.count(b"\n", 0, e.start) + 1
+        raise ConfigError(None, f"byte 0x{data[e.start]:02x} at offset {e.start} (line {line}) is not UTF-8; "
+                                "TOML files are UTF-8: save it as UTF-8") from None
+    depth = 0
+    for m in _TOML_TOKEN.finditer(text):
+        ch = m.group()
+        if ch in "[{":
+            depth += 1
+            if depth > MAX_NESTING:
+                line = text.count("\n", 0, m.start()) + 1
+                raise ConfigError(None, f"line {line}: arrays or tables nested more than {MAX_NESTING} deep")
+        elif ch in "]}":
+            depth = max(depth - 1, 0)
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(None, f"not valid TOML ({e})") from None
+    except RecursionError:  # nesting the scan could not see (e.g. inside a malformed string)
+        raise ConfigError(None, "not valid TOML (nested too deeply)") from None
+
+
+def _finite(v: Any) -> bool:
+    """True for an int or float (not a bool) that is a finite float64 (a 20-digit int is not)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
 
 
 class TableReader:
@@ -51,24 +107,29 @@ class TableReader:
     def number(self, name: str, default: Any = _MISSING, lo: float | None = None,
                hi: float | None = None) -> float:
         v = self.raw(name, default)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-            raise ConfigError(self.key(name), f"must be a finite number, not {v!r}")
+        if not _finite(v):
+            raise ConfigError(self.key(name), f"must be a finite number, not {_show(v)}")
         if (lo is not None and v < lo) or (hi is not None and v > hi):
             raise ConfigError(self.key(name), f"{v} is outside [{lo}, {hi}]")
         return float(v)
 
-    def vector(self, name: str, size: int, default: Any = _MISSING) -> np.ndarray:
+    def vector(self, name: str, size: int, default: Any = _MISSING, limit: float | None = None,
+               unit: str = "") -> np.ndarray:
+        """A list of `size` finite numbers, each at most `limit` (in `unit`) in magnitude when given."""
         v = self.raw(name, default)
-        ok = isinstance(v, (list, tuple)) and len(v) == size and all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) for x in v)
+        ok = isinstance(v, (list, tuple)) and len(v) == size and all(_finite(x) for x in v)
         if not ok:
-            raise ConfigError(self.key(name), f"must be a list of {size} finite numbers, not {v!r}")
-        return np.array(v, dtype=float)
+            raise ConfigError(self.key(name), f"must be a list of {size} finite numbers, not {_show(v)}")
+        a = np.array(v, dtype=float)
+        if limit is not None and np.max(np.abs(a)) > limit:
+            raise ConfigError(self.key(name), f"{_show(v)} is implausible: each number must be within "
+                                              f"±{limit:g}{' ' + unit if unit else ''}")
+        return a
 
     def string_list(self, name: str, default: Any = _MISSING) -> list[str]:
         v = self.raw(name, default)
         if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
-            raise ConfigError(self.key(name), f"must be a list of strings, not {v!r}")
+            raise ConfigError(self.key(name), f"must be a list of strings, not {_show(v)}")
         return list(v)
 
     def done(self) -> None:
@@ -76,3 +137,11 @@ class TableReader:
         extra = sorted(set(self.data) - self.taken)
         if extra:
             raise ConfigError(self.key(extra[0]), "unknown key")
+
+
+def _show(v: Any, width: int = 60) -> str:
+    """`repr` of a config value cut to `width` characters, so one bad value stays one short line."""
+    r = repr(v)
+    if len(r) <= width:
+        return r
+    return r[:width - 4] + (" ...]" if r[0] == "[" else " ...")

@@ -399,10 +399,14 @@ class _Compiler:
         if isinstance(v, bool) or v is None or v is Ellipsis or not isinstance(v, (int, float)):
             seg = self._segment(node)
             return self._raise(f"literal {seg!r} is not allowed (numbers only)", node, token=seg)
-        value = np.float64(v)
+        try:
+            value = np.float64(v)
+        except OverflowError:  # an int past float64's range (~1.8e308)
+            value = np.float64(np.inf)
         if not np.isfinite(value):
             seg = self._segment(node)
-            return self._raise(f"number {seg!r} is not finite", node, token=seg)
+            shown = seg if len(seg) <= 24 else f"{seg[:20]}... ({len(seg)} digits)"
+            return self._raise(f"number {shown!r} is not finite (too large for a float)", node, token=seg)
         return self._const(value)
 
     @staticmethod

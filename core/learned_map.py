@@ -1,12 +1,13 @@
 """The learned posture map: blend parameters → posture parameters by a radial-basis interpolant
 with an affine tail, fitted with numpy to example pairs (core.posture_map's third kind).
 
-I/O note: `LearnedMap.save`/`LearnedMap.load` read and write one ``.npz`` file; the pure halves are
-`LearnedMap.to_arrays`/`LearnedMap.from_arrays`.
+I/O note: `LearnedMap.save`/`LearnedMap.load` write and read one ``.npz`` file; the pure halves are
+`LearnedMap.to_arrays`/`LearnedMap.from_arrays` and `read_npz` (an archive's bytes, checked).
 """
 
 from __future__ import annotations
 
+import io
 import math
 import os
 import zipfile
@@ -15,9 +16,10 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from .errors import ConfigError
+from .input_files import format_size, read_input_file
 from .posture_map import PostureMap, _names
 
-__all__ = ["LearnedMap", "LEARNED_FORMAT_VERSION"]
+__all__ = ["LearnedMap", "LEARNED_FORMAT_VERSION", "MAX_MODEL_BYTES", "read_npz"]
 
 LEARNED_FORMAT_VERSION = 1
 """Version of the ``.npz`` layout written by :meth:`LearnedMap.save`."""
@@ -262,25 +264,65 @@ class LearnedMap(PostureMap):
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "LearnedMap":
-        """Read a model written by :meth:`save`; ConfigError naming the file (and key) otherwise."""
+        """Read a model written by :meth:`save`; ConfigError naming the file (and key) otherwise.
+
+        The file is read through `read_input_file` (a FIFO, a device or a directory refused at
+        once, at most `MAX_MODEL_BYTES`), and its archive checked by `read_npz` before any array
+        is decompressed, so a zip bomb is refused in milliseconds.
+        """
         source = os.fspath(path)
-        try:
-            with np.load(source, allow_pickle=False) as data:
-                if not isinstance(data, np.lib.npyio.NpzFile):
-                    raise ConfigError(None, "not an .npz archive (a single .npy array?)",
-                                      file=source)
-                arrays = {}
-                for key in data.files:
-                    try:
-                        arrays[key] = data[key]
-                    except Exception as e:
-                        raise ConfigError(key, f"cannot be read ({type(e).__name__}: {e})",
-                                          file=source) from e
-        except ConfigError:
-            raise
-        except FileNotFoundError as e:
-            raise ConfigError(None, "file not found", file=source) from e
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as e:
-            raise ConfigError(None, f"not a readable .npz model ({type(e).__name__}: {e})",
-                              file=source) from e
-        return cls.from_arrays(arrays, source=source)
+        data = read_input_file(source, limit=MAX_MODEL_BYTES, what="learned model (.npz)")
+        return cls.from_arrays(read_npz(data, source=source), source=source)
+
+
+MAX_MODEL_BYTES = 16 * 2**20
+"""The largest model file read, and the most its arrays may take unpacked (a fitted map of a few
+hundred examples takes a few KiB)."""
+_MAX_MEMBERS = 64
+
+
+def read_npz(data: bytes, *, source: str, limit: int = MAX_MODEL_BYTES) -> dict[str, np.ndarray]:
+    """The arrays of an ``.npz`` archive held in `data`, checked before they are unpacked.
+
+    Each member must be a ``.npy`` whose declared size (the zip's) and header (shape × item size)
+    agree and whose sizes sum to at most `limit`; pickled objects are refused. ConfigError names
+    `source` and the member otherwise.
+    """
+    if data.startswith(b"\x93NUMPY"):
+        raise ConfigError(None, "is a single .npy array, not an .npz archive of a learned model "
+                                "(written by toolpuppet calibrate posture)", file=source)
+    try:
+        archive = zipfile.ZipFile(io.BytesIO(data))
+    except (zipfile.BadZipFile, ValueError, EOFError) as e:
+        raise ConfigError(None, f"not a readable .npz model ({e})", file=source) from None
+    with archive:
+        members = archive.infolist()
+        if len(members) > _MAX_MEMBERS:
+            raise ConfigError(None, f"holds {len(members)} arrays; a learned model has {len(LearnedMap._KEYS)}",
+                              file=source)
+        if sum(m.file_size for m in members) > limit:
+            raise ConfigError(None, f"unpacks to {format_size(sum(m.file_size for m in members))}, more than "
+                                    f"the {format_size(limit)} a learned model may (a zip bomb?)", file=source)
+        arrays = {}
+        for m in members:
+            key = m.filename.removesuffix(".npy")
+            try:
+                with archive.open(m) as f:
+                    version = np.lib.format.read_magic(f)
+                    read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                                   else np.lib.format.read_array_header_2_0)
+                    shape, _, dtype = read_header(f)
+                    if dtype.hasobject:
+                        raise ConfigError(key, "holds Python objects (pickled), not numbers or names",
+                                          file=source)
+                    need = math.prod(shape) * dtype.itemsize
+                    if need != m.file_size - f.tell():
+                        raise ConfigError(key, f"declares {shape} of {dtype} ({need} bytes) but holds "
+                                               f"{m.file_size - f.tell()}", file=source)
+                with archive.open(m) as f:
+                    arrays[key] = np.lib.format.read_array(f, allow_pickle=False)
+            except ConfigError:
+                raise
+            except (OSError, ValueError, EOFError, zipfile.BadZipFile, NotImplementedError) as e:
+                raise ConfigError(key, f"cannot be read ({type(e).__name__}: {e})", file=source) from None
+    return arrays

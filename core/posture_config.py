@@ -15,7 +15,7 @@ from .expression import compile_expression
 from .learned_map import LearnedMap
 from .posture_map import FunctionMap, PostureMap, TableMap, _check_nodes, _names
 
-__all__ = ["posture_map_from_config"]
+__all__ = ["posture_map_from_config", "check_posture_map"]
 
 _POSTURE_KEYS = {"kind", "inputs", "outputs", "table", "function", "learned"}
 
@@ -195,3 +195,41 @@ def _learned_from_config(section, inputs, base_dir, err) -> LearnedMap:
         raise err("inputs", f"are {', '.join(inputs)} but the model {model} was fitted on "
                   f"{', '.join(pm.inputs)}")
     return pm
+
+
+POSTURE_LIMIT = 1e4
+"""Largest posture-parameter magnitude accepted from a map (they are radians, metres and ratios:
+anything near this is a typo, and the posture smoothing would overflow on values near 1e308)."""
+
+
+def check_posture_map(pm: PostureMap, samples: Mapping[str, np.ndarray], *, prefix: str = "posture",
+                      limit: float = POSTURE_LIMIT) -> None:
+    """Refuse a map that gives a non-finite or implausibly large posture anywhere on a grid.
+
+    `samples` holds, per input, the values it can take (e.g. from the profile's geometry); the map
+    is evaluated on their full grid, and a table's nodes and the midpoints between them are added
+    to its inputs' values. ConfigError names the output's key (``posture.function.twist``), the
+    value and the inputs that gave it.
+    """
+    axes = []
+    for i, name in enumerate(pm.inputs):
+        v = np.asarray(samples[name], dtype=float)
+        if isinstance(pm, TableMap):
+            nodes = pm.nodes[i]
+            v = np.union1d(v, np.concatenate([nodes, (nodes[:-1] + nodes[1:]) / 2]))
+        axes.append(v)
+    grid = [a.reshape(-1) for a in np.meshgrid(*axes, indexing="ij")]
+    with np.errstate(all="ignore"):
+        out = pm(dict(zip(pm.inputs, grid)))
+    kind = {TableMap: "table", FunctionMap: "function"}.get(type(pm))
+    for name in pm.outputs:
+        y = np.asarray(out[name], dtype=float)
+        bad = ~(np.abs(y) <= limit)
+        if bad.any():
+            i = int(np.argmax(bad))
+            at = ", ".join(f"{n} = {g[i]:.3g}" for n, g in zip(pm.inputs, grid))
+            span = "; ".join(f"{n} in [{a.min():.3g}, {a.max():.3g}]" for n, a in zip(pm.inputs, axes))
+            what = "is not finite" if not np.isfinite(y[i]) else f"exceeds ±{limit:g}"
+            key = f"{prefix}.{kind}.{name}" if kind else f"{prefix}.learned.model"
+            raise ConfigError(key, f"{what} ({y[i]:.3g}) at {at} (checked where the blend "
+                                   f"parameters can be: {span})")

@@ -18,7 +18,8 @@ from .blend_params import BlendParam, POINTS
 from .config_reader import TableReader
 from .errors import ConfigError
 from .grip import Grip
-from .posture_config import posture_map_from_config
+from .motions import MOTIONS, motion
+from .posture_config import check_posture_map, posture_map_from_config
 from .posture_map import PostureMap
 from .posture_offsets import weights_from_config
 from .rotations import matrix_to_quat, axis_rotation
@@ -29,6 +30,11 @@ SCHEMA_VERSION = 2
 PROVENANCE_SECTIONS = ("grip_left", "grip_right", "imu", "posture")
 TOOL_KINDS = ("hammer", "drill", "rag", "bat", "broom", "generic")
 SIDES = ("left", "right")
+# Magnitude bounds of profile vectors, beyond which a value is a typo, not a tool: tool-frame
+# offsets (grip, contact) in m, world positions (work target, blend origin, IMU pivot) in m, angles.
+TOOL_FRAME_LIMIT_M = 5.0
+WORLD_LIMIT_M = 50.0
+ANGLE_LIMIT_DEG = 720.0
 
 
 @dataclass(frozen=True)
@@ -130,6 +136,32 @@ def _provenance(rd: TableReader) -> dict:
     return out
 
 
+def _plausible_inputs(blend, skel: Skeleton, tool: ToolShape, ankles, target) -> dict[str, np.ndarray]:
+    """Values each blend parameter can take, to check the posture map over at load.
+
+    Every tracked point lies in a box about the feet: within the arms' reach (0.6 stature, the
+    body bending and stepping included) plus the tool's length of the feet's midpoint across, and
+    from the floor to stature + reach up. `axis` parameters range over the box's projection on
+    their axis, `target_distance` from 0 to the farthest corner; 65 values each (17 with two or
+    more inputs), 0 among them when in range.
+    """
+    reach = 0.6 * skel.stature + tool.length
+    feet = np.array([*np.mean(ankles[:, :2], axis=0), 0.0])
+    lo, hi = feet + [-reach, -reach, 0.0], feet + [reach, reach, skel.stature + reach]
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    n = 65 if len(blend) == 1 else 17
+    out = {}
+    for b in blend:
+        if b.measure == "axis":
+            v = (corners - feet - b.origin) @ b.axis
+            a, c = float(v.min()), float(v.max())
+        else:
+            a, c = 0.0, float(np.max(np.hypot(*(corners[:, :2] - np.asarray(target)[:2]).T)))
+        values = np.linspace(a, c, n)
+        out[b.name] = np.union1d(values, [0.0]) if a <= 0.0 <= c else values
+    return out
+
+
 def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
                       base_dir: str | Path = ".") -> ToolProfile:
     """Validate a parsed profile table (and the shared base-pose table) into a `ToolProfile`."""
@@ -142,7 +174,8 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
     skel = build_skeleton(rd.number("stature", DEFAULT_STATURE, lo=0.5, hi=2.5))
 
     t = rd.table("tool")
-    tool = ToolShape(t.string("kind", choices=TOOL_KINDS), t.number("length", lo=0.01, hi=3.0), t.vector("contact", 3))
+    tool = ToolShape(t.string("kind", choices=TOOL_KINDS), t.number("length", lo=0.01, hi=3.0),
+                     t.vector("contact", 3, limit=TOOL_FRAME_LIMIT_M, unit="m"))
     t.done()
 
     g = rd.table("grip")
@@ -150,14 +183,15 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
     for side in SIDES:
         if g.has(side):
             gs = g.table(side)
-            grips[side] = Grip(gs.vector("position", 3), rpy_quat(gs.vector("rpy_deg", 3, [0, 0, 0])))
+            grips[side] = Grip(gs.vector("position", 3, limit=TOOL_FRAME_LIMIT_M, unit="m"),
+                               rpy_quat(gs.vector("rpy_deg", 3, [0, 0, 0], limit=ANGLE_LIMIT_DEG, unit="deg")))
             gs.done()
     g.done()
     if not grips:
         raise ConfigError("grip", "needs at least one of grip.left, grip.right")
 
     w = rd.table("work")
-    work_target = w.vector("target", 3)
+    work_target = w.vector("target", 3, limit=WORLD_LIMIT_M, unit="m")
     w.done()
 
     st = rd.table("stance")
@@ -177,9 +211,11 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
         point = bt.string("point", choices=POINTS)
         measure = bt.string("measure", "axis", choices=("axis", "target_distance"))
         axis = bt.vector("axis", 3, [0, 0, 1])
-        if measure == "axis" and np.linalg.norm(axis) < 1e-9:
+        scale = np.max(np.abs(axis))   # normalised in two steps: |[1e308]*3| overflows
+        if measure == "axis" and scale < 1e-9:
             raise ConfigError(bt.key("axis"), "must be a non-zero vector")
-        origin = bt.vector("origin", 3, [0, 0, 0])
+        axis = axis / scale if scale > 0 else axis
+        origin = bt.vector("origin", 3, [0, 0, 0], limit=WORLD_LIMIT_M, unit="m")
         bt.done()
         blend.append(BlendParam(pname, point, measure, axis / max(np.linalg.norm(axis), 1e-12), origin))
     b.done()
@@ -213,12 +249,22 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
     sm.done()
 
     motions = tuple(rd.string_list("motions", []))
+    if rd.has("motions") and not motions:
+        raise ConfigError("motions", f"must name at least one built-in motion ({', '.join(MOTIONS)}), "
+                                     "or be left out")
+    for i, m in enumerate(motions):
+        try:
+            motion(m)
+        except KeyError as e:
+            raise ConfigError(f"motions[{i}]", e.args[0]) from None
 
     # Optional: how an IMU on the tool maps to the tool pose (drivers/pivot.py's pivot model).
     extras = {}
     if rd.has("imu"):
         im = rd.table("imu")
-        imu = {k: im.vector(k, 3).tolist() for k in ("pivot_world", "pivot_in_tool", "mount_rpy_deg") if im.has(k)}
+        limits = {"pivot_world": (WORLD_LIMIT_M, "m"), "pivot_in_tool": (TOOL_FRAME_LIMIT_M, "m"),
+                  "mount_rpy_deg": (ANGLE_LIMIT_DEG, "deg")}
+        imu = {k: im.vector(k, 3, limit=lim, unit=u).tolist() for k, (lim, u) in limits.items() if im.has(k)}
         if im.has("heading_deg"):
             imu["heading_deg"] = im.number("heading_deg", lo=-360.0, hi=360.0)
         im.done()
@@ -227,15 +273,17 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
         extras["provenance"] = _provenance(rd)
 
     pose_tables = dict(base_poses or {})
-    pose_tables.update(rd.raw("poses", {}))
+    pose_tables.update(rd.table("poses", {}).data)
     poses = {}
     for half, key in ((upper, "upper.poses"), (lower, "lower.poses")):
         for pose_name in (half.pose_min, half.pose_max):
             if pose_name not in pose_tables:
                 raise ConfigError(key, f"base pose {pose_name!r} is not defined (known: {', '.join(sorted(pose_tables))})")
             if pose_name not in poses:
+                TableReader(pose_tables[pose_name], f"poses.{pose_name}")   # a table, or one line saying so
                 poses[pose_name] = clip_from_config(skel, pose_name, pose_tables[pose_name])
     rd.done()
+    check_posture_map(posture, _plausible_inputs(blend, skel, tool, ankles, work_target))
 
     return ToolProfile(name, description, skel, tool, grips, work_target, ankles, foot_yaw,
                        tuple(blend), constants, posture, upper, lower, poses, halflife, lumbar, motions, extras,
