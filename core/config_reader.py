@@ -145,3 +145,26 @@ def _show(v: Any, width: int = 60) -> str:
     if len(r) <= width:
         return r
     return r[:width - 4] + (" ...]" if r[0] == "[" else " ...")
+
+
+def number_from_text(text: str, *, lo: float | None = None, hi: float | None = None, lo_open: bool = False,
+                     integer: bool = False) -> float | int:
+    """A command-line or URI number: finite, whole when `integer`, within [lo, hi] (lo excluded
+    when `lo_open`). ValueError with the reason (for the caller to name the option) otherwise."""
+    kind = "whole number" if integer else "number"
+    try:
+        v = int(text) if integer else float(text)
+    except (TypeError, ValueError):
+        raise ValueError(f"{text!r} is not a {kind}") from None
+    if not _finite(v):
+        raise ValueError(f"{text!r} is not a finite {kind}")
+    low = lo is not None and (v <= lo if lo_open else v < lo)
+    if low or (hi is not None and v > hi):
+        if hi is None:
+            want = f"{'>' if lo_open else '≥'} {lo:.12g}"
+        elif lo is None:
+            want = f"≤ {hi:.12g}"
+        else:
+            want = f"in {'(' if lo_open else '['}{lo:.12g}, {hi:.12g}]"
+        raise ValueError(f"must be {want}, not {text}")
+    return v

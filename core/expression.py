@@ -336,8 +336,9 @@ class _Compiler:
         if column is None and node is not None:
             column = _node_column(self.text, node)
         where = f" at column {column}" if column is not None else ""
+        shown = self.text if len(self.text) <= 80 else self.text[:72] + " ..."
         return ExpressionError(
-            f"{what}{where} in {self.text!r}{'; ' + hint if hint else ''}",
+            f"{what}{where} in {shown!r}{'; ' + hint if hint else ''}",
             text=self.text, column=column, token=token,
         )
 

@@ -21,6 +21,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, ClassVar
 
+from toolpuppet.core.config_reader import number_from_text
 from toolpuppet.core.errors import ToolpuppetError
 
 from .ring import RingBuffer
@@ -39,6 +40,20 @@ class Option:
     default: Any
     help: str
     choices: tuple[str, ...] | None = None
+
+
+def number_option(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
+                  integer: bool = False) -> Callable[[str], float | int]:
+    """An `Option` parser: a finite number (whole when `integer`) in [lo, hi], lo excluded when
+    `lo_open`; the same checks as the command line's numbers (core.config_reader.number_from_text)."""
+    def parse(text: str):
+        return number_from_text(text, lo=lo, hi=hi, lo_open=lo_open, integer=integer)
+    return parse
+
+
+BAUD = number_option(50, 12_000_000, integer=True)
+"""A serial line rate, bit/s (pyserial overflows on a 20-digit one)."""
+SEED = number_option(0, 2**32 - 1, integer=True)
 
 
 def parse_bool(text: str) -> bool:

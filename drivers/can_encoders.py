@@ -30,7 +30,7 @@ from pathlib import Path
 from toolpuppet.core.rig import Rig
 
 from . import canopen as co
-from .base import LinkDriver, Option, SourceError, parse_bool
+from .base import BAUD, LinkDriver, Option, SourceError, number_option, parse_bool
 from .can_decoder import CanDecoder
 from .can_log import CanLogSource
 from .can_uri import COMMON_OPTIONS, load_rig_option, parse_nonneg, parse_positive, rig_with_nodes, split_target
@@ -60,14 +60,14 @@ class CanEncoderSource(LinkDriver):
              " | can://log/<session dir or .log/.asc>?speed=1|max")
     options = {
         **COMMON_OPTIONS,
-        "bitrate": Option(int, None, "bit/s (default: the rig file's); not used by virtual"),
+        "bitrate": Option(number_option(10_000, 1_000_000, integer=True), None, "bit/s (default: the rig file's); not used by virtual"),
         "sync": Option(parse_nonneg, None, "sync mode: produce SYNC at this rate, Hz (0 = another node produces it)"),
         "sync_counter": Option(parse_bool, False, "send the SYNC counter byte (1..240)"),
         "nmt": Option(str, "start", "start: send NMT start to the nodes at open and on boot-up; none: never",
                       ("start", "none")),
         "retry_max": Option(parse_positive, 2.0, "longest wait between re-open attempts, seconds"),
         "sleep_after_open": Option(parse_nonneg, None, "slcan: seconds to wait after opening the port (python-can: 2)"),
-        "tty_baudrate": Option(int, None, "slcan: serial baud of the adapter"),
+        "tty_baudrate": Option(BAUD, None, "slcan: serial baud of the adapter"),
         "receive_own_messages": Option(parse_bool, False, "python-can bus option"),
     }
 

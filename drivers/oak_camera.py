@@ -45,7 +45,7 @@ from typing import Iterator
 
 import numpy as np
 
-from .base import Driver, Option, SourceError, parse_speed
+from .base import SEED, Driver, Option, SourceError, number_option, parse_speed
 from .oak_host import (FAMILIES, CameraFrame, CameraRig, HostTagChain, Intrinsics, PoseSettings, ToolPoseMapper,
                        import_depthai, RAG_TAG_R, RAG_TAG_T)
 from .oak_session import OakReplaySource, OakSessionWriter, _rerun
@@ -116,16 +116,16 @@ class OakSource(Driver):
              "&emulate=MOTION&replay=DIR&rerun=auto|frames|detections")
     options = {
         "family": Option(str, "tag36h11", "AprilTag family", FAMILIES),
-        "tag": Option(int, 3, "id of the tool's tag"),
+        "tag": Option(number_option(0, 586, integer=True), 3, "id of the tool's tag"),
         "tag_size": Option(_positive, 0.12, "black-square side of the tool's tag, metres"),
         "fps": Option(_positive, 30.0, "camera frame rate"),
         "size": Option(_size, (640, 400), "mono resolution WxH"),
         "extrinsics": Option(str, "", "camera→world JSON from `toolpuppet calibrate camera`"),
-        "decimate": Option(int, 2, "AprilTag quad decimation (1 = full resolution)"),
+        "decimate": Option(number_option(1, 8, integer=True), 2, "AprilTag quad decimation (1 = full resolution)"),
         "imu": Option(lambda s: s not in ("0", "false", "no"), True, "enable the OAK's IMU (1/0)"),
         "emulate": Option(str, "", "no camera: emulate one watching this motion (e.g. rag_wipe)"),
         "seconds": Option(_positive, math.inf, "emulate: stop after this much motion time"),
-        "seed": Option(int, 0, "emulate: random seed"),
+        "seed": Option(SEED, 0, "emulate: random seed"),
         "world_tag": Option(lambda s: s not in ("0", "false", "no"), True,
                             "emulate: show the world tag (tag36h11 id 0, 0.16 m, on the wall) that "
                             "`calibrate camera` needs (1/0)"),

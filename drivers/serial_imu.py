@@ -22,7 +22,7 @@ from collections import deque
 
 import numpy as np
 
-from .base import LinkDriver, Option, SourceError, parse_bool
+from .base import BAUD, LinkDriver, Option, SourceError, number_option, parse_bool
 from .bno08x_rvc import Bno08xRvcParser, BnoBanner
 from .pivot import PivotModel, euler_zyx_quat, pivot_for_tool
 from .sample import ToolSample, pose_is_sane
@@ -318,7 +318,7 @@ def _float_list(n):
 
 
 def _baud(text: str):
-    return "auto" if text == "auto" else int(text)
+    return "auto" if text == "auto" else BAUD(text)
 
 
 class SerialImuSource(LinkDriver):
@@ -327,8 +327,9 @@ class SerialImuSource(LinkDriver):
     options = {
         "protocol": Option(str, None, "witmotion or bno08x-rvc", PROTOCOLS),
         "baud": Option(_baud, None, "port baud, or auto to probe (witmotion default auto, bno08x-rvc 115200)"),
-        "rate": Option(float, None, "witmotion: set the output rate (Hz) on connect (FF AA writes)"),
-        "setbaud": Option(int, None, "witmotion: switch the module to this baud on connect"),
+        "rate": Option(number_option(0, 1000, lo_open=True), None,
+                       "witmotion: set the output rate (Hz) on connect (FF AA writes)"),
+        "setbaud": Option(BAUD, None, "witmotion: switch the module to this baud on connect"),
         "outputs": Option(lambda s: tuple(s.split(",")), None,
                           "witmotion: outputs to enable when configuring (default time,accel,gyro,angle,quat)"),
         "save": Option(parse_bool, True, "witmotion: save the configuration in the module (1/0)"),
@@ -336,9 +337,9 @@ class SerialImuSource(LinkDriver):
         "tool": Option(str, None, "tool kind for the pivot defaults: hammer, drill, rag, bat, broom, generic "
                                   "(default: the app's --tool profile)"),
         "mount": Option(_float_list(3), None, "IMU mounting rotation in the tool frame, roll,pitch,yaw degrees"),
-        "heading": Option(float, None, "yaw of the IMU's reference frame in the world, degrees"),
+        "heading": Option(number_option(-360, 360), None, "yaw of the IMU's reference frame in the world, degrees"),
         "pivot": Option(_float_list(3), None, "world point the tool swings about, x,y,z metres"),
-        "retry_max": Option(float, 2.0, "longest wait between reconnect attempts, seconds"),
+        "retry_max": Option(number_option(0, 3600, lo_open=True), 2.0, "longest wait between reconnect attempts, seconds"),
     }
 
     def __init__(self, port: str, protocol: str, *, baud="default", pivot: PivotModel | None = None,

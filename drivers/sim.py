@@ -20,7 +20,7 @@ import numpy as np
 from toolpuppet.core.motions import motion
 from toolpuppet.core.rotations import quat_from_rotvec, quat_mul, quat_normalize
 
-from .base import Driver, Option, SourceError
+from .base import SEED, Driver, Option, SourceError, number_option
 from .sample import ToolSample
 
 
@@ -35,14 +35,14 @@ class SimSource(Driver):
     scheme = "sim"
     usage = "sim://<motion or tool>?rate=HZ&noise=M&rot_noise=DEG&jitter=MS&dropouts=P&seed=N&speed=X"
     options = {
-        "rate": Option(float, 100.0, "samples per second"),
-        "noise": Option(float, 0.001, "position noise std, metres"),
-        "rot_noise": Option(float, 0.2, "orientation noise std per axis, degrees"),
-        "jitter": Option(float, 1.0, "arrival-time jitter std, milliseconds"),
-        "dropouts": Option(float, 0.0, "probability a sample is lost"),
-        "seed": Option(int, 0, "random seed"),
-        "speed": Option(float, 1.0, "playback speed (1 = real time)"),
-        "seconds": Option(float, math.inf, "stop after this much motion time"),
+        "rate": Option(number_option(0, 10_000, lo_open=True), 100.0, "samples per second"),
+        "noise": Option(number_option(0, 1), 0.001, "position noise std, metres"),
+        "rot_noise": Option(number_option(0, 180), 0.2, "orientation noise std per axis, degrees"),
+        "jitter": Option(number_option(0, 1000), 1.0, "arrival-time jitter std, milliseconds"),
+        "dropouts": Option(number_option(0, 0.99), 0.0, "probability a sample is lost"),
+        "seed": Option(SEED, 0, "random seed"),
+        "speed": Option(number_option(0, 1000, lo_open=True), 1.0, "playback speed (1 = real time)"),
+        "seconds": Option(number_option(0, lo_open=True), math.inf, "stop after this much motion time"),
     }
 
     def __init__(self, motion: str, *, rate=100.0, noise=0.001, rot_noise=0.2, jitter=1.0, dropouts=0.0,
