@@ -323,7 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
     mi.add_argument("--tool", required=True, help="profile name from calibration/ or a profile file")
     mi.add_argument("--joints", metavar="TOML", help="explicit joint map: [joints] role = \"joint name\" "
                     "(default: CMU, Mixamo and Unity-humanoid names)")
-    mi.add_argument("--out", metavar="DIR", help="write NAME.npz and NAME_tool.csv (a csv:// source) here")
+    mi.add_argument("--out", metavar="DIR", type=_output_dir("--out"), help="write NAME.npz and NAME_tool.csv (a csv:// source) here")
     mi.set_defaults(func=_cmd_mocap_import)
 
     na = sub.add_parser("naturalness", help="the avatar against a real actor (BVH): posture and hands, "
@@ -331,7 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     na.add_argument("--bvh", required=True, help="the .bvh clip of a real person using the tool")
     na.add_argument("--tool", required=True, help="profile name from calibration/ or a profile file")
     na.add_argument("--joints", metavar="TOML", help="explicit joint map (see `mocap import --joints`)")
-    na.add_argument("--report", metavar="DIR", help="also write the table, JSON and plots of actor against avatar here")
+    na.add_argument("--report", metavar="DIR", type=_output_dir("--report"), help="also write the table, JSON and plots of actor against avatar here")
     na.set_defaults(func=_cmd_naturalness)
 
     lv = sub.add_parser("live", help="run a tracked source into the avatar", epilog=_sources_help())
