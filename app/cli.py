@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from typing import Callable, Sequence
 
 from toolpuppet.core.config_reader import number_from_text
@@ -469,11 +470,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A warning as one line for the user ("toolpuppet: warning: …"), not Python's file:line form."""
+    print(f"toolpuppet: warning: {message}", file=file or sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as e:   # a bad option (2, its one line already printed) or --help (0)
         return int(e.code or 0)
+    warnings.showwarning = _show_warning
     func: Callable[[argparse.Namespace], int] = args.func
     if args.command in ("live", "demo", "calibrate"):
         # Driver threads then get the interpreter within 0.5 ms of a frame arriving instead of

@@ -95,6 +95,7 @@ class SessionFrames:
     device_drops: int = 0            # samples lost: device counter gaps, or gaps in the sample times
     truncated_at: int | None = None  # byte offset where a cut-short stream ends
     stream: dict = field(default_factory=dict)
+    truncated_file: str | None = None  # which stream file was cut short
 
     def __len__(self) -> int:
         return len(self.t)
@@ -181,7 +182,8 @@ def load_session(directory: str | os.PathLike, *, rate: float | None = None) -> 
     missing = int(np.sum(np.maximum(gaps - 1, 0)[gaps >= 2]))
     return SessionFrames(str(directory), src.manifest or {}, r, t, p, q, valid, len(samples), int((~ok).sum()),
                          parser_errors, max(status.device_drops, missing),
-                         src.truncated.offset if src.truncated is not None else None, dict(src.stream))
+                         src.truncated.offset if src.truncated is not None else None, dict(src.stream),
+                         src.truncated.path if src.truncated is not None else None)
 
 
 # --- frames → poses -------------------------------------------------------------------------------
@@ -427,7 +429,8 @@ def run_replay(session: str, *, tool: str | None = None, speed: float = 1.0, fas
     out(f"replay {session}: {rep.tool}, {f.samples} samples ({f.invalid_samples} invalid, {f.device_drops} missing, "
         f"{f.parser_errors} parser errors), {len(rep.pose)} frames at {rep.rate:g} Hz ({int((~rep.pose.valid).sum())} held), "
         f"{rep.t[0]:.2f}–{rep.t[-1]:.2f} s, animated in {time.perf_counter() - t0:.2f} s"
-        + (f"; stream cut short at byte {f.truncated_at}" if f.truncated_at is not None else ""))
+        + (f"; {f.truncated_file} cut short at byte offset {f.truncated_at}, replayed up to the cut"
+           if f.truncated_at is not None else ""))
     err = max(float(np.max(v)) for v in rep.pose.hand_pos_err.values())
     out(f"hand position error max {err * 1e3:.2f} mm")
     for p in exports:

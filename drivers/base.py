@@ -270,6 +270,14 @@ class Driver:
         self._errors += 1
         self._last_error = text
 
+    # A replay's stream that ends inside a record (a session.SessionTruncatedWarning: file, offset):
+    # replayed up to the cut, counted as an error and named in the status.
+    truncated = None
+
+    def _stream_truncated(self, warning) -> None:
+        self.truncated = warning
+        self._error(str(warning))
+
     def _set_state(self, state: str) -> None:
         if state == "connected" and self._state == "disconnected":
             self._reconnects += 1

@@ -203,7 +203,7 @@ class OakSource(Driver):
             self.intrinsics = self._emulator.intr
             self.device_info = f"emulator ({self.emulate})"
         else:
-            self._dai = import_depthai()
+            self._dai = import_depthai(device=True)
             self._connect(first=True)
         if self._recorder is not None:
             self._writer = OakSessionWriter(self._recorder, self.name, rig=self.rig,

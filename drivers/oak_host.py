@@ -31,6 +31,8 @@ from __future__ import annotations
 import datetime
 import json
 import math
+import os
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -51,13 +53,25 @@ GRID = np.array([-0.6, 0.0, 0.6])   # depth ROI centres on the tag, in half-size
 ROI_HALF = 0.12                     # ROI half-width as a fraction of the tag's pixel side
 
 
-def import_depthai():
-    """depthai, or a SourceError saying which extra to install."""
+def import_depthai(device: bool = False):
+    """depthai, or a SourceError saying which extra to install.
+
+    Importing depthai initialises its USB link layer, which warns "USB protocol not available"
+    wherever there is no USB (a container, a server). That matters only to a live camera
+    (`device=True`); for host nodes alone (replay, the emulator) the import runs with depthai's
+    log level at "error" (unless DEPTHAI_LEVEL is set), so that warning is not printed.
+    """
+    quiet = not device and "depthai" not in sys.modules and "DEPTHAI_LEVEL" not in os.environ
+    if quiet:
+        os.environ["DEPTHAI_LEVEL"] = "error"
     try:
         import depthai as dai
     except ImportError:
         raise SourceError("oak:// sources and the OAK emulator need depthai 3: "
                           "install it with `pip install toolpuppet[oak]`") from None
+    finally:
+        if quiet:
+            del os.environ["DEPTHAI_LEVEL"]
     if not hasattr(dai, "node") or not hasattr(dai.node, "AprilTag"):
         raise SourceError(f"depthai {getattr(dai, '__version__', '?')} is too old: oak:// needs depthai 3 "
                           "(`pip install toolpuppet[oak]`)")

@@ -121,8 +121,9 @@ def open_oak_session(directory: str | os.PathLike) -> OakSession:
                       d / frames[0]["file"] if frames else None, d / samples[0]["file"] if samples else None)
 
 
-def iter_detections(sess: OakSession) -> Iterator[FrameObservation]:
-    for rec in read_records(sess.detections_file):
+def iter_detections(sess: OakSession, on_truncated=None) -> Iterator[FrameObservation]:
+    """The recorded observations; a stream cut short ends at the cut (`on_truncated(warning)`)."""
+    for rec in read_records(sess.detections_file, on_truncated=on_truncated):
         if rec.type != RX:
             continue
         try:
@@ -131,8 +132,9 @@ def iter_detections(sess: OakSession) -> Iterator[FrameObservation]:
             raise SessionError(f"{sess.detections_file}: record at byte offset {rec.offset}: {e}") from None
 
 
-def iter_frames(sess: OakSession) -> Iterator[tuple[CameraFrame, int]]:
-    """(frame, host_ns) per recorded frame, mono and depth reassembled and checked."""
+def iter_frames(sess: OakSession, on_truncated=None) -> Iterator[tuple[CameraFrame, int]]:
+    """(frame, host_ns) per recorded frame, mono and depth reassembled and checked; a stream cut
+    short ends at the cut (`on_truncated(warning)`)."""
     if sess.frames_file is None:
         raise SessionError(f"{sess.directory}: recorded without --record-frames (no {KIND_FRAMES} stream)")
     W, H = sess.intrinsics.width, sess.intrinsics.height
@@ -144,7 +146,7 @@ def iter_frames(sess: OakSession) -> Iterator[tuple[CameraFrame, int]]:
             return None
         return CameraFrame(planes[MONO], planes.get(DEPTH), sess.intrinsics, cur_seq, meta[0], meta[1]), meta[2]
 
-    for rec in read_records(sess.frames_file):
+    for rec in read_records(sess.frames_file, on_truncated=on_truncated):
         if rec.type != RX:
             continue
         p = rec.payload
@@ -240,10 +242,10 @@ class OakReplaySource(Driver):
     def _observations(self, stop) -> Iterator[FrameObservation]:
         sess = self.session
         if self.rerun == "detections":
-            yield from iter_detections(sess)
+            yield from iter_detections(sess, self._stream_truncated)
             return
         with HostTagChain(family=sess.family) as chain:
-            for frame, host_ns in iter_frames(sess):
+            for frame, host_ns in iter_frames(sess, self._stream_truncated):
                 if stop.is_set():
                     return
                 yield chain.process(frame, host_ns)
@@ -270,4 +272,7 @@ class OakReplaySource(Driver):
             raise
 
     def extra_status(self) -> dict:
-        return {"session": str(self.directory), "rerun": self.rerun}
+        d = {"session": str(self.directory), "rerun": self.rerun}
+        if self.truncated is not None:
+            d["truncated_at"] = self.truncated.offset
+        return d

@@ -465,7 +465,6 @@ class RecordStreamReplay(Driver):
         super().__init__(name or f"replay://{directory}")
         self.directory, self.stream, self.speed = directory, stream, speed
         self.decoder = None
-        self.truncated: SessionTruncatedWarning | None = None
         self.host_offset_ns = 0
         self.path = Path(directory) / stream["file"]
 
@@ -485,15 +484,11 @@ class RecordStreamReplay(Driver):
         if not self.path.exists():
             raise SourceError(f"{self.directory}: stream file {self.stream['file']} is missing")
 
-    def _truncated(self, w: SessionTruncatedWarning) -> None:
-        self.truncated = w
-        self._error(str(w))
-
     def _run(self, stop: threading.Event) -> None:
         start_now = time.monotonic_ns()
         first = None
         try:
-            for rec in read_records(self.path, on_truncated=self._truncated):
+            for rec in read_records(self.path, on_truncated=self._stream_truncated):
                 if stop.is_set():
                     return
                 if first is None:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import functools
 import glob
+import importlib.util
 import os
 import struct
 
@@ -47,14 +48,14 @@ BIT_X, BIT_Y = _bit_layout()
 
 
 def _depthai_libraries() -> list[str]:
-    try:
-        import depthai
-    except ImportError as e:
+    # found, not imported: importing depthai initialises its USB layer (and warns without USB)
+    spec = importlib.util.find_spec("depthai")
+    if spec is None or spec.origin is None:
         raise ImportError("the tag36h11 code table is read from the installed depthai; "
-                          "install it with `pip install toolpuppet[oak]`") from e
-    here = os.path.dirname(depthai.__file__)
+                          "install it with `pip install toolpuppet[oak]`")
+    here = os.path.dirname(spec.origin)
     cands = glob.glob(os.path.join(here, "depthai.libs", "libdepthai*.so*"))
-    cands += glob.glob(os.path.join(here, "depthai", "*.so*")) + [depthai.__file__]
+    cands += glob.glob(os.path.join(here, "depthai", "*.so*")) + [spec.origin]
     return [c for c in cands if os.path.isfile(c)]
 
 

@@ -110,7 +110,9 @@ def test_device_lost_then_back(monkeypatch):
 
 
 def test_emulated_live_source_runs_the_chain():
-    d = open_source("oak://?emulate=rag_wipe&seconds=0.5&fps=10")
+    # the emulator runs on the wall clock and skips the ticks it misses (as a camera whose host
+    # falls behind): 2 s of ticks, so a loaded machine still shows a few frames
+    d = open_source("oak://?emulate=rag_wipe&seconds=2&fps=10")
     ring = RingBuffer()
     d.start(ring)
     assert d.join(20)

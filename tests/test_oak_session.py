@@ -3,6 +3,7 @@ replay without them; the generic replay:// dispatches to the frames replay; dama
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -87,6 +88,35 @@ def test_manifest_and_damage(recorded, tmp_path):
         replay_oak(b, "frames")
 
 
+@pytest.mark.parametrize("stream", ["oak_frames", "oak_detections"])
+def test_a_stream_cut_mid_record_is_named_in_replay_and_status(recorded, tmp_path, capsys, stream):
+    """A cut `oak_frames.tprec` (or detections) replays up to the cut, and the user is told: the
+    replay summary names the file and offset, the live status names it as its last error."""
+    import shutil
+    import warnings
+
+    from toolpuppet.app.cli import main
+    from toolpuppet.drivers.session import read_records
+    d, live = recorded
+    c = tmp_path / "cut"
+    shutil.copytree(d, c)
+    f = c / f"{stream}.tprec"
+    last = list(read_records(f))[-1]
+    os.truncate(f, last.offset + 30)                 # inside the last record's payload
+    if stream == "oak_frames":                        # what `toolpuppet replay` decodes
+        assert main(["replay", str(c), "--fast", "--headless"]) == 0
+        out = capsys.readouterr().out
+        assert f"{f} cut short at byte offset {last.offset}, replayed up to the cut" in out
+    src = open_source(f"oak://?replay={c}&rerun={'frames' if stream == 'oak_frames' else 'detections'}&speed=max")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        src.start(RingBuffer())
+        assert src.join(20)
+    st = src.status()
+    src.close()
+    assert st.detail["truncated_at"] == last.offset and str(f) in st.last_error and st.errors == 1
+
+
 def test_shipped_session_replays():
     if not SHIPPED.exists():
         pytest.skip("replay_logs/camera_rag not generated")
@@ -121,3 +151,15 @@ def test_calibration_without_the_world_tag_says_so():
     cfg, frames = emulated_calibration_frames(0.4, fps=10)
     with pytest.raises(SourceError, match="world tag 9"):
         calibrate_camera(frames=frames, world_tag_id=9, save=False)
+
+
+def test_camera_replay_prints_no_depthai_usb_warning():
+    """A replay needs no camera: depthai's "USB protocol not available" (printed where there is
+    no USB, e.g. in a container) is not shown; the output is the replay's own two lines."""
+    import subprocess
+    import sys
+    env = {k: v for k, v in os.environ.items() if k != "DEPTHAI_LEVEL"}
+    r = subprocess.run([sys.executable, "-m", "toolpuppet.app.cli", "replay", str(SHIPPED), "--fast", "--headless"],
+                       capture_output=True, text=True, timeout=120, env=env)
+    assert r.returncode == 0 and "USB protocol" not in r.stderr and "[depthai]" not in r.stderr, r.stderr
+    assert len(r.stdout.splitlines()) == 2 and r.stdout.startswith(f"replay {SHIPPED}")
