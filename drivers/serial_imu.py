@@ -26,11 +26,10 @@ from .base import BAUD, LinkDriver, Option, SourceError, number_option, parse_bo
 from .bno08x_rvc import Bno08xRvcParser, BnoBanner
 from .pivot import PivotModel, euler_zyx_quat, pivot_for_tool
 from .sample import ToolSample, pose_is_sane
+from .serial_probe import PROBE_BAUDS, PROTOCOLS, LinkHint, probe_baud
 from . import witmotion as wit
 
-PROTOCOLS = ("witmotion", "bno08x-rvc")
 DEFAULT_BAUD = {"witmotion": "auto", "bno08x-rvc": 115200}
-PROBE_BAUDS = (115200, 9600, 230400, 460800, 921600, 57600, 38400, 19200, 4800)
 QUAT_NORM_TOL = 0.02      # |‖q‖ − 1| allowed in a device quaternion before it is rejected
 
 
@@ -232,24 +231,6 @@ def open_port(port: str, baud: int, timeout: float = 0.05):
         raise SourceError(port_error_message(port, e)) from None
 
 
-def probe_baud(ser, protocol: str, candidates=PROBE_BAUDS, dwell: float = 0.35) -> int | None:
-    """The baud at which `protocol` packets arrive with good checksums, or None."""
-    for baud in candidates:
-        ser.baudrate = baud
-        ser.reset_input_buffer()
-        parser = wit.WitMotionParser() if protocol == "witmotion" else Bno08xRvcParser()
-        good = 0
-        end = time.monotonic() + dwell
-        while time.monotonic() < end:
-            data = ser.read(max(1, ser.in_waiting))
-            if data:
-                recs = parser.feed(data)
-                good += sum(1 for r in recs if not isinstance(r, BnoBanner))
-            if good >= 3 and good > parser.checksum_errors:
-                return baud
-    return None
-
-
 def _read_registers(ser, first: int, timeout: float = 1.0) -> tuple | None:
     """Ask the module for registers first…first+3 and wait for its 0x5F reply."""
     parser = wit.WitMotionParser()
@@ -366,6 +347,7 @@ class SerialImuSource(LinkDriver):
         self.rate_hz, self.setbaud, self.outputs, self.save = rate_hz, setbaud, outputs, save
         self.decoder = make_decoder(protocol, pivot, self.name, orientation=orientation)
         self.config_report: dict | None = None
+        self.hint = LinkHint(port, protocol, self.baud)
 
     @classmethod
     def from_uri(cls, uri, *, profile=None, **_ignored) -> "SerialImuSource":
@@ -421,6 +403,7 @@ class SerialImuSource(LinkDriver):
             ser.close()
             raise
         self.decoder.reset()
+        self.hint.restart(time.monotonic(), self.baud)
         self._attach(ser)
         self._event(f"connected {self.port} baud={self.baud}")
 
@@ -432,15 +415,18 @@ class SerialImuSource(LinkDriver):
             if not stop.is_set():
                 self._drop_link(f"read failed: {e}")
             return
-        if not data:
-            return
-        host_ns = time.monotonic_ns()
-        rec = self.recorder
-        if rec is not None:
-            rec.chunk(data, host_ns)
-        for s in self.decoder.feed(data, host_ns):
-            self._emit(s)
-        self._errors = self.decoder.checksum_errors + self.decoder.rejected + self._io_errors
+        n = 0
+        if data:
+            host_ns = time.monotonic_ns()
+            rec = self.recorder
+            if rec is not None:
+                rec.chunk(data, host_ns)
+            for s in self.decoder.feed(data, host_ns):
+                self._emit(s)
+                n += 1
+            self._errors = self.decoder.checksum_errors + self.decoder.rejected + self._io_errors
+        if self.hint.feed(data, n, time.monotonic()) and self.hint.text:
+            self._last_error = self.hint.text      # the status line and the HUD show it
 
     def _close_link(self, ser) -> None:
         ser.close()
@@ -457,6 +443,8 @@ class SerialImuSource(LinkDriver):
     def extra_status(self) -> dict:
         d = self.decoder.stats()
         d.update(port=self.port, baud=self.baud)
+        if self.hint.text:
+            d["hint"] = self.hint.text
         if self.config_report:
             d["config"] = self.config_report
         return d

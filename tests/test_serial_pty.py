@@ -173,3 +173,40 @@ def test_setup_imu_configures_a_factory_module(no_leftover_threads, tmp_path):
         assert setup_imu(path, rate=30, out=lines.append) == 1 and "choose from" in lines[-1]
     finally:
         emu.close()
+
+
+@pytest.mark.parametrize("emulated, query, advice", [
+    ("witmotion", "protocol=witmotion&baud=9600", "at 9600 baud but no valid witmotion packet: try baud=auto"),
+    ("bno08x-rvc", "protocol=witmotion&baud=115200", "these are bno08x-rvc packets, use protocol=bno08x-rvc"),
+    ("witmotion", "protocol=bno08x-rvc", "these are witmotion packets, use protocol=witmotion"),
+    ("bno08x-rvc", "protocol=bno08x-rvc&baud=9600", "the BNO08x in RVC mode sends at 115200 baud, use baud=115200"),
+])
+def test_bytes_without_packets_say_which_baud_or_protocol_to_try(no_leftover_threads, monkeypatch,
+                                                                 emulated, query, advice):
+    """A wrong baud= or protocol= gave `connected, 0.0 Hz, 0 samples, 0 errors` and no clue: after
+    a window of bytes with no valid packet the status line says what to try (serial_probe.LinkHint)."""
+    monkeypatch.setattr("toolpuppet.drivers.serial_probe.HINT_WINDOW_S", 1.0)
+    emu = SerialEmulator(emulated, "rag", **({"baud": 115200, "rate": 50} if emulated == "witmotion" else {}))
+    path = emu.start()
+    drv = open_source(f"serial://{path}?{query}")
+    try:
+        drv.start(RingBuffer(256))
+        assert wait_for(lambda: "hint" in drv.status().detail, 5.0)
+        st = drv.status()
+        assert advice in st.line() and st.line().count("\n") == 0 and st.detail["hint"].startswith(path)
+    finally:
+        drv.close()
+        emu.close()
+
+
+def test_the_hint_goes_once_packets_flow(no_leftover_threads, monkeypatch):
+    monkeypatch.setattr("toolpuppet.drivers.serial_probe.HINT_WINDOW_S", 0.5)
+    emu = SerialEmulator("witmotion", "rag", baud=115200, rate=50)
+    drv = open_source(f"serial://{emu.start()}?protocol=witmotion&baud=115200")
+    try:
+        drv.start(RingBuffer(256))
+        time.sleep(1.3)
+        assert drv.status().samples > 20 and "hint" not in drv.status().detail and not drv.status().last_error
+    finally:
+        drv.close()
+        emu.close()
