@@ -69,7 +69,8 @@ import numpy as np
 
 from .arm import ArmChain, arm_fk, arm_jacobian, manipulability, sr_inverse
 from .arm_ik_batch import _FINE, _GRID, _LOCAL, _ZERO, _absorb, _coeff_array, _gimbal_offset, _search
-from .arm_ik_scalar import _scalar_try
+from .arm_ik_bounded import bounded_solve, swivel_of
+from .arm_ik_scalar import _WIDE_OFFSETS, _line, _scalar_try, _straight_arm_s
 from .arm_swivel import (_A, _COLD_PEN2, _DEFAULT_DIR, _PI, _S, _TWO_PI, _arm_frames, _arm_geometry, _basis,
                          _fk_components, _geom, _pose_error, _soft_reach, natural_elbow_hint, swivel_basis)
 from .rotations import rotation_log
@@ -85,6 +86,10 @@ _ZERO1 = np.zeros(1, dtype=int)
 _ZERO1.setflags(write=False)
 
 _CHUNK = 1200  # largest batch solved at once
+_BOUNDED_ITERS = 3        # SR steps of a warm one-target solve that no swivel meets (~40 us each)
+_BOUNDED_COLD_ITERS = 12  # the same without a seed (a live loop's first frame)
+_FAR_JUMP = 0.3           # rad: a warm answer beyond reach further than this from its seed is not taken
+_BOUNDED_SEEDED_ITERS = 20  # a seeded `solve_arm_ik` of one target (the batch walk's warm solves)
 
 
 @dataclass(frozen=True, eq=False)
@@ -261,12 +266,13 @@ def solve_arm_ik(
     elbow of q_seed (N, 7) (warm), elbow_hint (N, 3) (a vector the elbow should point toward, e.g.
     an elbow position; only its part perpendicular to the shoulder -> wrist axis matters), else the
     natural elbow (swivel 0). q_seed also picks the shoulder branch. See the module docstring."""
-    # ---- fast path: one target on floats (numpy's per-call cost would dominate)
+    # ---- fast path: one target on floats (numpy's per-call cost would dominate); a seeded one is
+    # the live loop's warm solve, bounded in cost like `solve_arm_ik_one`
     if (type(target_pos) is np.ndarray and type(target_rot) is np.ndarray and target_pos.size == 3
             and target_rot.size == 9 and elbow_hint is None):
-        out = _scalar_one(chain, target_pos.ravel().tolist(), target_rot.ravel().tolist(), q_seed,
-                          None if swivel_seed is None else float(np.asarray(swivel_seed, dtype=float).ravel()[0]),
-                          tol_pos, tol_rot, soft_reach)
+        out = _solve_one(chain, target_pos.ravel().tolist(), target_rot.ravel().tolist(), q_seed,
+                         None if swivel_seed is None else float(np.asarray(swivel_seed, dtype=float).ravel()[0]),
+                         tol_pos, tol_rot, soft_reach, bounded=_BOUNDED_SEEDED_ITERS if q_seed is not None else 0)
         if out is not None:
             q, phi, pe, re, _ = out
             buf = np.array((*q, phi, pe, re))
@@ -454,11 +460,17 @@ def solve_arm_ik(
     return ArmIKResult(q, phi, pe, re, reachable, within, iters)
 
 
-def _scalar_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach):
+def _solve_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach, bounded=_BOUNDED_ITERS):
     """`solve_arm_ik` of one target on floats (p (3), rt row-major (9) lists, modified; q_seed a
-    sequence of 7 or None, swivel_seed a float or None): `_scalar_try`'s (q (7), swivel, pos_err,
-    rot_err, frames), or None where the float path defers to the batched one (non-finite input,
-    no feasible swivel)."""
+    sequence of 7 or None, swivel_seed a float or None): (q (7), swivel, pos_err, rot_err, frames of
+    `_arm_frames`), or None where the float path defers to the batched one (non-finite input; no
+    feasible swivel, unless `bounded`). `bounded`: where no swivel near the preferred one is
+    feasible, at most that many task-priority SR steps from q_seed (`_BOUNDED_COLD_ITERS` from a
+    rest pose, or the straight arm for a tip beyond reach, when there is no seed;
+    core.arm_ik_bounded), also beyond reach where the swivel's answer would move a joint more than
+    `_FAR_JUMP` from q_seed; where they stall short of a target whose wrist is within reach, the
+    nearest feasible swivel on the rest of the circle, if any (an elbow jump, as a cold solve would
+    make; beyond reach the arm keeps pointing at the target instead)."""
     if not math.isfinite(sum(p) + sum(rt)):
         return None
     g = _geom(chain, soft_reach)
@@ -469,14 +481,34 @@ def _scalar_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach)
     phi = swivel_seed
     if q_seed is not None:
         if type(q_seed) is np.ndarray:
-            q1s, q2s = float(q_seed.item(0)), float(q_seed.item(1))
-        else:
-            q1s, q2s = float(q_seed[0]), float(q_seed[1])
+            q_seed = q_seed.ravel().tolist()
+        q1s, q2s = float(q_seed[0]), float(q_seed[1])
         c2 = math.cos(q2s)
         pref_branch = 1 if c2 >= 0.0 else 2
         if phi is None:  # the seed's elbow direction
             phi = (math.sin(q1s) * c2, -math.sin(q2s), -math.cos(q1s) * c2)
-    return _scalar_try(g, p, rt, phi, pref_branch, tol_pos, tol_rot, q_seed is not None or swivel_seed is not None)
+    out = _scalar_try(g, p, rt, phi, pref_branch, tol_pos, tol_rot, q_seed is not None or swivel_seed is not None)
+    if not bounded or (out is not None and out[2] < tol_pos and out[3] < tol_rot):
+        return out
+    w = (p[0] + g.H * rt[2], p[1] + g.H * rt[5], p[2] + g.H * rt[8])
+    in_reach = w[0] * w[0] + w[1] * w[1] + w[2] * w[2] <= g.dmax * g.dmax
+    if out is not None:
+        if in_reach or q_seed is None or max(abs(a - float(b)) for a, b in zip(out[0], q_seed)) <= _FAR_JUMP:
+            return out
+        # beyond reach the turned target's answer does not continue the seed's: steps instead
+    if q_seed is not None:
+        q, pe, re, stalled = bounded_solve(g, p, rt, [float(v) for v in q_seed], bounded)
+        if stalled and not (pe < tol_pos and re < tol_rot) and in_reach:
+            # stuck in a limit corner short of a target in reach: a feasible swivel elsewhere on the
+            # circle, if there is one
+            wide = _scalar_try(g, p, rt, phi, pref_branch, tol_pos, tol_rot, True, _WIDE_OFFSETS)
+            if wide is not None:
+                return wide
+    else:
+        dd = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+        seed = _straight_arm_s(g, p, rt) if not in_reach and _line(g, p, dd) else None
+        q, pe, re, _ = bounded_solve(g, p, rt, seed, max(bounded, _BOUNDED_COLD_ITERS))
+    return q, swivel_of(g, q), pe, re, _arm_frames(_S, g, *q)[0]
 
 
 class ArmSolution(NamedTuple):
@@ -510,19 +542,23 @@ def arm_frames_one(chain: ArmChain, q, soft_reach: float = 0.01) -> tuple:
 def solve_arm_ik_one(chain: ArmChain, target_pos, target_rot, q_seed=None, swivel_seed: float | None = None, *,
                      tol_pos: float = 1e-3, tol_rot: float = math.radians(1.0), soft_reach: float = 0.01
                      ) -> ArmSolution:
-    """`solve_arm_ik` for one target without arrays (the live loop's call): target_pos (3) and
-    target_rot (9, row-major) as float sequences, q_seed (7) and swivel_seed as in `solve_arm_ik`,
-    the same answers (where the float path finds no feasible swivel it runs the batched path for
-    this target)."""
-    out = _scalar_one(chain, list(target_pos), list(target_rot), q_seed, swivel_seed, tol_pos, tol_rot, soft_reach)
-    if out is not None:
-        q, phi, pe, re, frames = out
-        return ArmSolution(q, phi, pe, re, pe < tol_pos and re < tol_rot,
-                           _unmirror(frames) if chain.side == "left" else frames)
-    res = solve_arm_ik(chain, np.array([target_pos], dtype=float), np.array(target_rot, dtype=float).reshape(1, 3, 3),
-                       None if q_seed is None else np.asarray(q_seed, dtype=float)[None],
-                       None if swivel_seed is None else np.array([swivel_seed]),
-                       tol_pos=tol_pos, tol_rot=tol_rot, soft_reach=soft_reach)
-    q = tuple(res.q[0].tolist())
-    return ArmSolution(q, res.swivel.item(0), res.pos_err.item(0), res.rot_err.item(0), bool(res.reachable[0]),
-                       arm_frames_one(chain, q, soft_reach))
+    """`solve_arm_ik` for one target without arrays, in bounded time (the live loop's call):
+    target_pos (3) and target_rot (9, row-major) as float sequences, q_seed (7) and swivel_seed as
+    in `solve_arm_ik`. Where a swivel puts every joint inside its limits, `solve_arm_ik`'s answer;
+    where none does (beyond the wrist's limits, at the gimbal, out of reach with the hand turned
+    away), a few task-priority SR steps from q_seed (position first, then orientation; see
+    core.arm_ik_bounded), which converge over the following calls from their warm start."""
+    p, rt = list(target_pos), list(target_rot)
+    q, phi, pe, re, frames = (_solve_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach)
+                              or _non_finite(chain, q_seed, soft_reach))
+    return ArmSolution(q, phi, pe, re, pe < tol_pos and re < tol_rot,
+                       _unmirror(frames) if chain.side == "left" else frames)
+
+
+def _non_finite(chain, q_seed, soft_reach):
+    """The answer to a target with a NaN or infinite component: the seed (else the rest pose) held,
+    its errors infinite, never reachable."""
+    g = _geom(chain, soft_reach)
+    q = (0.0,) * 7 if q_seed is None else tuple(min(max(float(v), g.lo[j]), g.hi[j])
+                                                 for j, v in enumerate(np.asarray(q_seed, dtype=float).ravel()))
+    return q, 0.0, math.inf, math.inf, _arm_frames(_S, g, *q)[0]

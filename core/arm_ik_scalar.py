@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 from .arm_ik_batch import _GRID, _GRID_STEP
-from .arm_swivel import (_B0x, _B0y, _B0z, _COLD_PEN2, _PI, _S, _T0x, _T0y, _T0z, _TWO_PI, _arm_frames,
+from .arm_swivel import (_B0x, _B0y, _B0z, _COLD_PEN2, _PI, _S, _T0x, _T0y, _T0z, _TWO_PI, _arm_frames, _basis,
                          _fk_components, _scalar_coeffs, _soft_reach)
 
 _FD_STEP = math.radians(0.5)  # warm descent: finite-difference step
@@ -21,6 +21,7 @@ _MAX_STEP = math.radians(2.0)  # warm descent: largest swivel change per solve
 _DESCENT_ITERS = 1
 _WARM_OFFSETS = tuple(math.radians(v) for v in (0.0, 0.25, -0.25, 0.5, -0.5, 1.0, -1.0, 2.0, -2.0, 3.0, -3.0, 4.5, -4.5,
                                                 6.5, -6.5, 9.0, -9.0, 12.0, -12.0))
+_WIDE_OFFSETS = tuple(math.radians(s * v) for v in range(15, 181, 8) for s in (1.0, -1.0))
 # the rings of `_GRID` as float tuples: ((o, cos o, sin o, o^2), ...), bound of the later rings
 _GRID_S = tuple((tuple(zip(r.off.tolist(), r.T[1].tolist(), r.T[2].tolist(), r.d2.tolist())), r.bound_next)
                 for r in _GRID)
@@ -39,7 +40,7 @@ def _pose_error_s(g, q, p, rt):
             frames)
 
 
-def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
+def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, offsets=None):
     """Fast path for one target on floats.
 
     Cold: the preferred swivel is taken when it is feasible with every joint at least m0 from its
@@ -48,6 +49,8 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
     when that is infeasible, the nearest feasible swivel found by bisection), a bounded descent on
     J(phi) = wrap(phi - phi_pref)^2 + w_margin * sum_j b_j(phi) on the same shoulder branch: the
     elbow moves off the joint limits gradually, staying inside the feasible interval it is in.
+    `offsets` (warm): the swivel offsets tried, nearest first, where the preferred one is
+    infeasible (default: within 12 deg; `_WIDE_OFFSETS` the rest of the circle).
     Returns (q, phi, pos_err, rot_err, frames of `_arm_frames`), or None to fall back to the
     batched path."""
     S = _S
@@ -56,28 +59,9 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
     wx, wy, wz = px + H * rt[2], py + H * rt[5], pz + H * rt[8]
     dd = math.sqrt(wx * wx + wy * wy + wz * wz)
     far = dd > g.dmax
-    if far:  # tip beyond reach (cold only): solve for the tip at reach on the line, hand turned least
-        if warm:
-            return None
-        P = math.sqrt(px * px + py * py + pz * pz)
-        rho = _soft_reach(S, dd, g.dmax, g.band)
-        if not P > rho + H:
-            return None
-        ex, ey, ez = px / P, py / P, pz / P
-        z1x, z1y, z1z = rt[2], rt[5], rt[8]
-        kx, ky, kz = -(z1y * ez - z1z * ey), -(z1z * ex - z1x * ez), -(z1x * ey - z1y * ex)  # z1 x (-e)
-        cth = -(z1x * ex + z1y * ey + z1z * ez)
-        if cth <= -1.0 + 1e-9:
-            return None
-        f = 1.0 / (1.0 + cth)
-        k2 = kx * kx + ky * ky + kz * kz
-        Qm = (1.0 + (kx * kx - k2) * f, -kz + kx * ky * f, ky + kx * kz * f,
-              kz + ky * kx * f, 1.0 + (ky * ky - k2) * f, -kx + ky * kz * f,
-              -ky + kz * kx * f, kx + kz * ky * f, 1.0 + (kz * kz - k2) * f)
-        p0, rt0 = p, rt
-        rt = [Qm[3 * i] * rt0[j] + Qm[3 * i + 1] * rt0[3 + j] + Qm[3 * i + 2] * rt0[6 + j] for i in range(3) for j in range(3)]
-        p = [(rho + H) * ex, (rho + H) * ey, (rho + H) * ez]
-        wx, wy, wz = rho * ex, rho * ey, rho * ez
+    if far:  # wrist beyond reach: the position-first target of core.arm_ik._position_first
+        p0, rt0, dd0 = p, rt, dd
+        p, rt, (wx, wy, wz) = _position_first_s(g, p, rt, (wx, wy, wz), dd)
         dd = math.sqrt(wx * wx + wy * wy + wz * wz)
         d = dd if dd > g.dmin else g.dmin
     elif dd < g.dmin:
@@ -260,7 +244,7 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
                 q = tuple(lo[j] if v < lo[j] else (hi[j] if v > hi[j] else v)
                           for j, v in enumerate((qg[0], qg[1], qg[2], q4, qg[3], qg[4], qg[5])))
                 phi = phi_pref + o
-            elif far:
+            elif far and _line(g, p0, dd0):
                 q = _straight_arm_s(g, p0, rt0)
             else:
                 return None
@@ -281,7 +265,7 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
     else:
         if first is None:  # nearest feasible swivel, bisected toward the preferred one
             prev_off = {1.0: 0.0, -1.0: 0.0}
-            for off in _WARM_OFFSETS[1:]:
+            for off in offsets or _WARM_OFFSETS[1:]:
                 first = attempt(phi_pref + off)
                 if first is not None:
                     sgn = 1.0 if off > 0.0 else -1.0
@@ -338,14 +322,73 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False):
                 step *= 0.5
             if not moved or abs(step) < 1e-4:
                 break
-    pe, re, frames = _pose_error_s(g, q, p, rt)
-    if not (pe < tol_pos and re < tol_rot):
-        return None
+    if far:   # measured against the target itself, which the turned one only approaches
+        pe, re, frames = _pose_error_s(g, q, p0, rt0)
+    else:
+        pe, re, frames = _pose_error_s(g, q, p, rt)
+        if not (pe < tol_pos and re < tol_rot):
+            return None
     if phi > _PI:
         phi -= _TWO_PI
     elif phi < -_PI:
         phi += _TWO_PI
     return q, phi, pe, re, frames
+
+
+def _line(g, p, dd):
+    """The tip target p itself is beyond reach (wrist distance dd > dmax): the straight arm along
+    the shoulder -> target line is the answer of last resort."""
+    return math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]) > _soft_reach(_S, dd, g.dmax, g.band) + g.H
+
+
+def _position_first_s(g, p, rt, w, dd):
+    """`core.arm_ik._position_first` for one target on floats: the wrist w (beyond reach, at distance
+    dd) moved onto the reachable radius rho on the sphere |w' - p| = hand, or, when the tip itself
+    is beyond rho + hand, the tip at rho + hand on the shoulder -> target line; the hand turned by
+    the least rotation taking its z axis to (w' - p') / hand. Returns (p', R' row-major, w')."""
+    H = g.H
+    rho = _soft_reach(_S, dd, g.dmax, g.band)
+    P = math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
+    Pd = max(P, 1e-12)
+    hx, hy, hz = p[0] / Pd, p[1] / Pd, p[2] / Pd
+    if P > rho + H:   # the tip beyond reach: on the line, the hand's z axis along -line
+        w2 = (rho * hx, rho * hy, rho * hz)
+        p2 = [(rho + H) * hx, (rho + H) * hy, (rho + H) * hz]
+        z2x, z2y, z2z = -hx, -hy, -hz
+    else:
+        wx, wy, wz = w
+        wh = wx * hx + wy * hy + wz * hz
+        ex, ey, ez = wx - wh * hx, wy - wh * hy, wz - wh * hz
+        ne = math.sqrt(ex * ex + ey * ey + ez * ez)
+        if ne > 1e-9:
+            ex, ey, ez = ex / ne, ey / ne, ez / ne
+        else:
+            ex, ey, ez, _, _, _ = _basis(_S, hx, hy, hz)
+        alpha = min((rho * rho + P * P - H * H) / (2.0 * Pd), rho)
+        beta = math.sqrt(max(rho * rho - alpha * alpha, 0.0))
+        w2 = (alpha * hx + beta * ex, alpha * hy + beta * ey, alpha * hz + beta * ez)
+        p2 = p
+        z2x, z2y, z2z = (w2[0] - p2[0]) / H, (w2[1] - p2[1]) / H, (w2[2] - p2[2]) / H
+        nz = math.sqrt(z2x * z2x + z2y * z2y + z2z * z2z)
+        z2x, z2y, z2z = z2x / nz, z2y / nz, z2z / nz
+    z1x, z1y, z1z = rt[2], rt[5], rt[8]
+    kx, ky, kz = z1y * z2z - z1z * z2y, z1z * z2x - z1x * z2z, z1x * z2y - z1y * z2x
+    cth = z1x * z2x + z1y * z2y + z1z * z2z
+    if cth > -1.0 + 1e-9:   # Q = I + [k]x + [k]x^2 / (1 + cos)
+        f = 1.0 / (1.0 + cth)
+        k2 = kx * kx + ky * ky + kz * kz
+        Q = (1.0 + (kx * kx - k2) * f, -kz + kx * ky * f, ky + kx * kz * f,
+             kz + ky * kx * f, 1.0 + (ky * ky - k2) * f, -kx + ky * kz * f,
+             -ky + kz * kx * f, kx + kz * ky * f, 1.0 + (kz * kz - k2) * f)
+    else:                   # opposite: a half turn about an axis normal to z1
+        ex, ey, ez, _, _, _ = _basis(_S, z1x, z1y, z1z)
+        ax, ay, az = ey * z1z - ez * z1y, ez * z1x - ex * z1z, ex * z1y - ey * z1x
+        na = math.sqrt(ax * ax + ay * ay + az * az) or 1.0
+        ax, ay, az = ax / na, ay / na, az / na
+        Q = (2 * ax * ax - 1, 2 * ax * ay, 2 * ax * az, 2 * ay * ax, 2 * ay * ay - 1, 2 * ay * az,
+             2 * az * ax, 2 * az * ay, 2 * az * az - 1)
+    rt2 = [Q[3 * i] * rt[j] + Q[3 * i + 1] * rt[3 + j] + Q[3 * i + 2] * rt[6 + j] for i in range(3) for j in range(3)]
+    return p2, rt2, w2
 
 
 _ACT_JOINTS = tuple(tuple(j for bit, j in zip((1, 2, 4, 8, 16, 32), (0, 1, 2, 4, 5, 6)) if mask & bit)

@@ -236,7 +236,7 @@ def test_one_frame_path_equals_the_batch_path_and_fk():
 
 def test_forced_elbow_flip_in_a_long_batch_is_spliced_away():
     """rag_wipe past its 24 s period: at 60.1 s the feasible swivel interval the forward walk's
-    elbow is in closes (the wrist's deviation limit) and the walk alone flips the elbow by ~78 deg;
+    elbow is in closes (the wrist's deviation limit) and the walk alone flips the elbow;
     the backward continuation of the answer after the flip moves the elbow over earlier instead."""
     from toolpuppet.core import arm_continuity
     profile = load_profile("rag")
