@@ -290,6 +290,28 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_avatar(args: argparse.Namespace) -> int:
+    if args.what == "make-test":
+        from .avatars.make_test import write_test_avatars
+
+        for kind, path in write_test_avatars(args.directory, triangles=args.triangles).items():
+            print(f"{kind}: {path}")
+        return 0
+    from .avatars.avatar import load_avatar
+
+    a = load_avatar(args.file)
+    s = a.skeleton
+    print(f"{a.path}: {a.format} '{a.name}', {a.n_nodes} nodes, {len(a.bones)} humanoid bones, "
+          f"{sum(len(m.indices) // 3 for m in a.meshes)} triangles")
+    print(f"  stature {s.stature:.3f} m, legs {s.leg_length:.3f} m, arms "
+          f"{s.length('l_elbow') + s.length('l_wrist'):.3f} m + hand {s.length('l_hand'):.3f} m, "
+          f"foot {s.foot_length:.3f} m")
+    missing = sorted(set(s.names) - set(a.fit.present) - {"l_hand", "r_hand"})
+    if missing:
+        print(f"  no bone for {', '.join(missing)}: placed where the avatar's tree stays exact")
+    return 0
+
+
 def _cmd_setup_imu(args: argparse.Namespace) -> int:
     from toolpuppet.drivers.serial_imu import setup_imu
 
@@ -460,6 +482,16 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--new-baud", type=_BAUD, default=115200, help="baud rate to switch to (default 115200)")
     si.add_argument("--no-save", action="store_true", help="do not save to the device's flash")
     si.set_defaults(func=_cmd_setup_imu)
+
+    av = sub.add_parser("avatar", help="avatar files: show what is read from one, or write the test avatars")
+    av_sub = av.add_subparsers(dest="what", required=True)
+    ai = av_sub.add_parser("info", help="read an avatar (.vrm, .glb, .gltf or a .toml bone map) and show its skeleton")
+    ai.add_argument("file")
+    am = av_sub.add_parser("make-test", help="write the project's test avatars (VRM 1.0, VRM 0.x, Mixamo glTF)")
+    am.add_argument("directory")
+    am.add_argument("--triangles", type=int, default=2400, help="about this many triangles each (default 2400)")
+    for c in (ai, am):
+        c.set_defaults(func=_cmd_avatar)
 
     d = sub.add_parser("demo", help="the embedded default: every tool on the sim:// source, in the window")
     d.add_argument("--tool", help="only this profile")

@@ -196,7 +196,7 @@ class Animator:
         else the tool level at the work target."""
         if self.profile.motions:
             pos, quat = motion(self.profile.motions[0])(np.zeros(1))
-            return pos[0].tolist(), quat[0].tolist()
+            return (pos[0] * self.profile.workspace_scale).tolist(), quat[0].tolist()
         return np.asarray(self.profile.work_target, dtype=float).tolist(), [0.0, 0.0, 0.0, 1.0]
 
     def _ancestors(self, j: int) -> list[int]:
@@ -243,6 +243,8 @@ class Animator:
         overhead would dominate; a batch runs on (N,) arrays. Both make the same steps.
         """
         tool_pos = np.asarray(tool_pos, dtype=float)
+        if self.profile.workspace_scale != 1.0:           # another body's workspace (profile_on_skeleton)
+            tool_pos = tool_pos * self.profile.workspace_scale
         if tool_pos.size == 3:
             grip = None if gripping is None else {s: bool(np.asarray(g).reshape(-1)[-1]) for s, g in gripping.items()}
             return self._animate_one(tool_pos.reshape(-1).tolist(), np.asarray(tool_quat, dtype=float).reshape(-1).tolist(),

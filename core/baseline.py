@@ -47,7 +47,7 @@ class IKOnlyAnimator:
 
     def animate(self, tool_pos, tool_quat, t, *, valid=None, gripping=None) -> BodyPose:
         prof, skel = self.profile, self.skel
-        tool_pos = np.atleast_2d(np.asarray(tool_pos, dtype=float))
+        tool_pos = np.atleast_2d(np.asarray(tool_pos, dtype=float)) * prof.workspace_scale
         tool_quat = np.atleast_2d(np.asarray(tool_quat, dtype=float))
         n = tool_pos.shape[0]
         targets = {s: hand_pose(tool_pos, tool_quat, prof.grips[s]) for s in prof.hands}

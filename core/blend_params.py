@@ -8,6 +8,11 @@ tool's contact point P or the tool origin — in one of two ways:
   point's coordinates along the wall and up.
 * ``target_distance``: the horizontal distance |(P − T)_xy| from the point to the work target T
   (the bat's L).
+
+`scale` s measures for another body (an avatar, core/profile.py `profile_on_skeleton`): the value
+is the one the profile's own body would see in the workspace scaled by s about the feet,
+((point − feet midpoint)/s − origin) · axis and |(P − T)_xy|/s, so posture maps tuned for the
+profile's body keep their meaning.
 """
 
 from __future__ import annotations
@@ -26,10 +31,14 @@ class BlendParam:
     measure: str
     axis: np.ndarray
     origin: np.ndarray
+    scale: float = 1.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "_axis_origin", (tuple(np.asarray(self.axis, dtype=float).tolist()),
-                                                  tuple(np.asarray(self.origin, dtype=float).tolist())))
+        # ((p − f)/s − o) · a = (p − f − s o) · (a / s): the scale folds into the constants
+        s = float(self.scale)
+        object.__setattr__(self, "_axis_origin", (tuple((np.asarray(self.axis, dtype=float) / s).tolist()),
+                                                  tuple((np.asarray(self.origin, dtype=float) * s).tolist())))
+        object.__setattr__(self, "_inv_scale", 1.0 / s)
 
 
 def blend_parameter_components(xp, defs: tuple[BlendParam, ...], points: dict[str, tuple],
@@ -44,5 +53,5 @@ def blend_parameter_components(xp, defs: tuple[BlendParam, ...], points: dict[st
             out[d.name] = (px - feet_mid[0] - ox) * ax + (py - feet_mid[1] - oy) * ay + (pz - feet_mid[2] - oz) * az
         else:
             dx, dy = px - target[0], py - target[1]
-            out[d.name] = xp.sqrt(dx * dx + dy * dy)
+            out[d.name] = xp.sqrt(dx * dx + dy * dy) * d._inv_scale
     return out

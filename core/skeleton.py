@@ -1,11 +1,12 @@
-"""The humanoid: named joints, bone offsets scaled from stature, human joint ranges, batched FK.
+"""The humanoid: named joints, bone offsets (scaled from stature, or given), human joint ranges, batched FK.
 
 Rest pose: standing upright, arms hanging straight down, every joint frame aligned with the world
 (X forward, Y left, Z up), so a local rotation of identity everywhere is the rest pose. Segment
 proportions are Drillis & Contini's fractions of stature H as tabulated by Winter, *Biomechanics
 and Motor Control of Human Movement* (4th ed., fig. 4.1): shoulder height 0.818 H, hip 0.530 H,
 knee 0.285 H, ankle 0.039 H, upper arm 0.186 H, forearm 0.146 H, shoulder width 0.259 H,
-foot length 0.152 H, foot width 0.055 H.
+foot length 0.152 H, foot width 0.055 H. `skeleton_from_offsets` builds the same joint tree from
+measured offsets instead (an avatar's bind pose, core/bind_pose.py).
 """
 
 from __future__ import annotations
@@ -71,7 +72,9 @@ LOWER_BODY = ("pelvis", "spine1", "l_hip", "l_knee", "l_ankle", "l_toe", "r_hip"
 
 @dataclass(frozen=True)
 class Skeleton:
-    """Joint names, parent indices, rest offsets (m) and FK evaluation order by tree depth."""
+    """Joint names, parent indices, rest offsets (m), the feet's size and FK evaluation order by
+    tree depth. `foot_length`/`foot_width` size the support polygon; `toe_height` is the toe
+    joint's height above the sole when the foot is flat."""
 
     names: tuple[str, ...]
     parents: np.ndarray
@@ -79,6 +82,9 @@ class Skeleton:
     stature: float
     jumps: tuple[np.ndarray, ...] = field(repr=False)
     levels: tuple[tuple[np.ndarray, np.ndarray], ...] = field(repr=False)
+    foot_length: float = 0.0
+    foot_width: float = 0.0
+    toe_height: float = 0.0
 
     def index(self, name: str) -> int:
         try:
@@ -98,17 +104,9 @@ class Skeleton:
         return float(np.linalg.norm(self.offsets[self.index(child)]))
 
     @property
-    def foot_length(self) -> float:
-        return 0.152 * self.stature
-
-    @property
-    def foot_width(self) -> float:
-        return 0.055 * self.stature
-
-    @property
-    def toe_height(self) -> float:
-        """Height of the toe joint above the sole when the foot is flat."""
-        return 0.012 * self.stature
+    def leg_length(self) -> float:
+        """Thigh plus shank (m): what the stance and the pelvis's travel scale with."""
+        return self.length("l_knee") + self.length("l_ankle")
 
     @property
     def ankle_height(self) -> float:
@@ -120,9 +118,31 @@ def build_skeleton(stature: float = DEFAULT_STATURE) -> Skeleton:
     """The humanoid scaled to `stature` metres."""
     if not (0.5 <= stature <= 2.5):
         raise ValueError(f"stature {stature} m is outside 0.5–2.5 m")
-    names = tuple(n for n, _, _ in _LAYOUT)
-    parents = np.array([-1 if p is None else names.index(p) for _, p, _ in _LAYOUT], dtype=int)
     offsets = np.array([o for _, _, o in _LAYOUT], dtype=float) * stature
+    return skeleton_from_offsets(offsets, stature, foot_length=0.152 * stature, foot_width=0.055 * stature,
+                                 toe_height=0.012 * stature)
+
+
+JOINT_NAMES: tuple[str, ...] = tuple(n for n, _, _ in _LAYOUT)
+LIMB_JOINTS = ("l_elbow", "l_wrist", "l_hand", "r_elbow", "r_wrist", "r_hand", "l_knee", "l_ankle", "r_knee", "r_ankle")
+"""Joints whose offset must lie along the parent's −Z: the arm chain and the leg solver hang there."""
+
+
+def skeleton_from_offsets(offsets: np.ndarray, stature: float, *, foot_length: float, foot_width: float,
+                          toe_height: float) -> Skeleton:
+    """The joint tree of `JOINT_NAMES` with the given rest offsets (J, 3) in the parents' frames (m).
+
+    `offsets[0]` is the pelvis's rest position in the world. The limb joints (`LIMB_JOINTS`) must
+    be offset along the parent's −Z (arms and legs hang straight down in the rest pose)."""
+    names = JOINT_NAMES
+    offsets = np.array(offsets, dtype=float)
+    if offsets.shape != (len(names), 3) or not np.all(np.isfinite(offsets)):
+        raise ValueError(f"offsets must be {len(names)}×3 finite numbers, not shape {offsets.shape}")
+    for name in LIMB_JOINTS:
+        o = offsets[names.index(name)]
+        if not (o[2] < 0 and np.hypot(o[0], o[1]) <= 1e-9 * max(1.0, -o[2])):
+            raise ValueError(f"joint {name}: offset {o.tolist()} must point down the parent's −Z")
+    parents = np.array([-1 if p is None else names.index(p) for _, p, _ in _LAYOUT], dtype=int)
     # Ancestor tables for pointer-jumping FK: round k composes with the 2^k-th ancestor; index J
     # stands for the world (the root's parent), which is its own ancestor.
     j = len(names)
@@ -135,7 +155,8 @@ def build_skeleton(stature: float = DEFAULT_STATURE) -> Skeleton:
     for k, p in enumerate(parents):
         depth[k] = 0 if p < 0 else depth[p] + 1
     levels = tuple((np.flatnonzero(depth == d), parents[depth == d]) for d in range(1, int(depth.max()) + 1))
-    return Skeleton(names, parents, offsets, float(stature), tuple(jumps), levels)
+    return Skeleton(names, parents, offsets, float(stature), tuple(jumps), levels,
+                    float(foot_length), float(foot_width), float(toe_height))
 
 
 def forward_kinematics(skel: Skeleton, root_pos: np.ndarray, local_rot: np.ndarray
