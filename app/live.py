@@ -128,10 +128,22 @@ def run_live(source_uri: str, tool: str, seconds: float | None = None, record_di
         end = math.inf if seconds is None else t_start + seconds
         period = 1.0 / fps
         hand_err = []
-        told = None
+        told = failure = None
+
+        def report() -> None:
+            """The status line, with the frames animated and the worst hand error since the last."""
+            line = drv.status().line()
+            if hand_err:
+                line += f" | animated {frames} frames, hand error {1e3 * max(hand_err):.1f} mm"
+                hand_err.clear()
+            if failure:
+                line += f" | {failure}"
+            out(line)
+
         while True:
             now = time.monotonic()
             if now >= end:
+                report()         # where --seconds ends the run
                 break
             ring.read_new()      # consume, so drops are counted against the render loop
             s = ring.pose_at(time.monotonic_ns() - int(delay_ms * 1e6))
@@ -147,16 +159,10 @@ def run_live(source_uri: str, tool: str, seconds: float | None = None, record_di
                 out(f"{failure}: {record_dir} keeps what was written before it")
                 told = failure
             if now >= next_print:
-                line = drv.status().line()
-                if hand_err:
-                    line += f" | animated {frames} frames, hand error {1e3 * max(hand_err):.1f} mm"
-                    hand_err = []
-                if failure:
-                    line += f" | {failure}"
-                out(line)
+                report()
                 next_print += 1.0
             if not drv.running and drv.status().state in ("finished", "disconnected"):
-                out(drv.status().line())
+                report()
                 break
             time.sleep(max(0.0, period - (time.monotonic() - now)))
     except KeyboardInterrupt:

@@ -40,6 +40,23 @@ GRIP_Q = rpy_quat(np.array([12.0, -68.0, -25.0]))
 GUIDED_TOOL = quat_mul(matrix_to_quat(GUIDED_HAND_MATRIX), quat_conj(GRIP_Q))   # R_tool = R_hand R_gripᵀ
 
 
+@pytest.mark.parametrize("hand", ["right", "left"])
+def test_readme_grip_example_with_sim_pivot_rock(tmp_path, hand):
+    """The README's no-hardware grip calibration (`--source sim://pivot_rock`; drill_push, which
+    never rocks the tool, was refused): it finds the profile's own grip again and writes it to
+    --output, leaving the shipped profile alone."""
+    shipped = (CALIBRATION_DIR / "drill.toml").read_text()
+    out_file = tmp_path / "drill_sim.toml"
+    text, out = lines()
+    rc = calibrate_grip("drill", f"sim://pivot_rock?hand={hand}&speed=4", hand=hand, output=str(out_file),
+                        seconds=2.0, still_s=0.25, timeout_s=15, out=out)
+    assert rc == 0, "\n".join(text)
+    want, got = load_profile("drill").grips[hand], load_profile(out_file).grips[hand]
+    assert np.linalg.norm(got.position - want.position) <= 0.002
+    assert np.degrees(quat_angle(got.rotation, want.rotation)) < 1.0
+    assert (CALIBRATION_DIR / "drill.toml").read_text() == shipped
+
+
 def test_grip_sim_calibrate_save_live(tmp_path, monkeypatch):
     monkeypatch.setitem(MOTIONS, "calib_pivot", pivot_rocking_motion(GRIP_P, [0.45, -0.25, 1.05], hold_quat=GUIDED_TOOL,
                                                                       tool="drill"))
@@ -252,7 +269,10 @@ def test_grip_oak_emulator_calibrate_save_live(tmp_path):
 
     prof = copy_profile(tmp_path, "rag")
     text, out = lines()
-    rc = calibrate_grip(str(prof), "oak://?emulate=pivot_rock", hand="right", seconds=8.0, still_s=1.5,
+    # The emulator renders on the wall clock and skips the frames it misses: 11 s of its 12 s of
+    # rocking, so a loaded machine (~3.5 frames/s at load 12 on 2 cores, 28 frames in 8 s) still
+    # gets the 30 the pivot fit needs.
+    rc = calibrate_grip(str(prof), "oak://?emulate=pivot_rock", hand="right", seconds=11.0, still_s=1.5,
                         timeout_s=15, out=out)
     assert rc == 0, "\n".join(text)
     p = load_profile(prof)
