@@ -3,6 +3,7 @@
     calibrate_grip(tool, source, hand=None, grip=None)      grip point by pivoting + orientation
     calibrate_imu_mount(tool, source)                        IMU → tool rotation from static poses
     calibrate_posture(tool, examples)                        posture map fitted to example pairs
+    calibrate_posture_from_bvh(tool, clips)                  learned posture map fitted to real actors
 
 Each says what to do, shows live progress, reports the residual and whether it is good enough,
 then writes the profile (`app.calib_files.write_profile`: validated, atomic, with provenance).
@@ -29,7 +30,11 @@ from toolpuppet.drivers.base import SourceError
 from toolpuppet.drivers.ring import RingBuffer
 from toolpuppet.drivers.uri import open_source
 
-from .calib_files import load_examples, provenance_entry, save_learned_model, write_profile
+from toolpuppet.core.mocap_fit import HELD_OUT_SHARE, fit_posture_from_clips, held_out_frames
+from toolpuppet.core.posture_measure import ANGLES, MEASURES
+from toolpuppet.core.posture_offsets import VOCABULARY
+
+from .calib_files import atomic_write_bytes, load_examples, provenance_entry, save_learned_model, write_profile
 from .profiles import load_profile, read_toml, resolve_profile
 
 Out = Callable[[str], None]
@@ -431,4 +436,85 @@ def calibrate_posture(tool: str, examples: str, output: str | None = None, *, no
         out(f"not written: {e}")
         return 2
     out(f"wrote the {kind} posture map to {written}")
+    return 0
+
+
+def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | None = None, *,
+                               outputs: Sequence[str] | None = None, held_out: float = HELD_OUT_SHARE,
+                               out: Out = print) -> int:
+    """Fit `tool`'s learned posture map (blend parameters → the posture vocabulary) to real actors.
+
+    CLI: ``toolpuppet calibrate posture --tool NAME --from-bvh A.bvh B.bvh … [--outputs a,b]
+    [--held-out 0.3] [--output FILE]``. Each clip is imported for the profile (app.mocap); its last
+    `held_out` share of frames is never fitted on (core.mocap_fit) and the split is written in the
+    provenance note. Outputs: the vocabulary the animator applies (core.posture_offsets) as the
+    actor measures it, plus the profile's two blend parameters (the actor's measure where the name
+    is one, e.g. the bat's `twist`; else the profile's current map, so the halves blend as before).
+    The model (.npz, never pickle) and the profile are written atomically; a failed profile write
+    leaves the model as it was.
+    """
+    from toolpuppet.core.bvh import BvhError
+
+    from .mocap import import_mocap
+
+    try:
+        path = resolve_profile(tool)
+        profile = load_profile(path)
+        takes = [import_mocap(c, profile) for c in clips]
+    except (ConfigError, BvhError) as e:
+        out(f"cannot load: {e}")
+        return 2
+    inputs = tuple(profile.posture.inputs)
+    halves = (profile.upper.param, profile.lower.param)
+    vocab = tuple(outputs) if outputs else tuple(v for v in VOCABULARY if v != "head_follow")
+    unknown = [v for v in vocab if v not in MEASURES]
+    if unknown:
+        out(f"cannot fit: --outputs {unknown[0]!r} is not a measured posture name ({', '.join(MEASURES)})")
+        return 2
+    names = vocab + tuple(h for h in halves if h not in vocab)
+    X, Y = [], []
+    for take in takes:
+        x = np.stack([np.asarray(take.blend[i], float) for i in inputs], axis=-1)
+        current = profile.posture({i: x[:, k] for k, i in enumerate(inputs)})
+        cols = [take.posture[n] if n in MEASURES else np.broadcast_to(current[n], x.shape[:1]) for n in names]
+        X.append(x)
+        Y.append(np.stack(cols, axis=-1))
+    try:
+        fit = fit_posture_from_clips(inputs, names, X, Y, share=held_out)
+    except (ValueError, np.linalg.LinAlgError) as e:
+        out(f"cannot fit: {e}")
+        return 1
+    split = "; ".join(f"{Path(t.file).name} frames {h[0]}-{h[-1]} of {len(t.t)}"
+                      for t, h in ((t, held_out_frames(len(t.t), held_out)) for t in takes))
+    out(f"Posture fit from mocap: {profile.name} (learned map, {', '.join(inputs)} → {len(names)} outputs) from "
+        f"{fit.frames_fitted} frames of {len(takes)} clip(s), ridge {fit.smoothing:g}")
+    out(f"  held out by time, never fitted: {split}")
+    out(f"  {'output':15s} {'unit':4s} {'fit rms':>8s} {fit.cv_kind + ' rms':>24s} {'held-out rms':>13s}")
+    for n in names:
+        s, u = (np.degrees(1.0), "deg") if n in ANGLES else ((1000.0, "mm") if n in MEASURES else (1.0, ""))
+        out(f"  {n:15s} {u:4s} {s * fit.fit_rms[n]:8.2f} {s * fit.cv_rms[n]:24.2f} {s * fit.held_out_rms[n]:13.2f}")
+    dest = Path(output) if output is not None else Path(path)
+    doc = read_toml(Path(path))
+    model_name = doc["posture"].get("learned", {}).get("model") or f"{profile.name}_posture.npz"
+    target = Path(model_name) if Path(model_name).is_absolute() else dest.parent / model_name
+    before = target.read_bytes() if target.exists() else None
+    changes = {("posture",): {"kind": "learned", "inputs": list(inputs), "outputs": list(names)},
+               ("posture", "learned"): {"model": model_name}}
+    worst_cv = max(fit.cv_rms.values())
+    prov = provenance_entry(
+        f"learned fit from mocap: {fit.frames_fitted} frames, ridge {fit.smoothing:g}",
+        ", ".join(Path(t.file).name for t in takes), samples=fit.frames_fitted,
+        note=f"held out by time (never fitted): {split}; {fit.cv_kind} rms up to {worst_cv:.4g} (rad, m)")
+    try:
+        save_learned_model(fit.model, target)
+        written = write_profile(path, changes, {"posture": prov}, output=output)
+    except (ConfigError, OSError) as e:
+        if before is None:
+            target.unlink(missing_ok=True)
+        else:
+            atomic_write_bytes(target, before)
+        out(f"not written: {e}")
+        return 2
+    out(f"  wrote the model {target}")
+    out(f"wrote the learned posture map to {written}")
     return 0

@@ -127,7 +127,16 @@ def _cmd_naturalness(args: argparse.Namespace) -> int:
     from .naturalness import heading_line, naturalness, write_report
 
     joints = read_joint_map(args.joints) if args.joints else None
-    nat = naturalness(args.bvh, args.tool, joint_map=joints)
+    frames = None
+    if args.held_out is not None:
+        from toolpuppet.core.mocap_fit import held_out_frames
+
+        from .mocap import read_bvh
+        try:
+            frames = held_out_frames(read_bvh(args.bvh).n_frames, args.held_out)
+        except ValueError as e:
+            raise ToolpuppetError(f"--held-out: {e}") from None
+    nat = naturalness(args.bvh, args.tool, joint_map=joints, frames=frames)
     print(heading_line(nat))
     print(nat.table())
     if args.report:
@@ -274,6 +283,13 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         return calibrate.calibrate_imu_mount(args.tool, args.source, args.output, poses=tuple(args.poses.split(",")),
                                              heading=not args.no_heading, force=args.force)
     if args.what == "posture":
+        if args.from_bvh:
+            if args.examples:
+                raise ToolpuppetError("calibrate posture: give --from EXAMPLES.toml or --from-bvh CLIPS, not both")
+            return calibrate.calibrate_posture_from_bvh(args.tool, args.from_bvh, args.output, held_out=args.held_out,
+                                                        outputs=args.outputs.split(",") if args.outputs else None)
+        if not args.examples:
+            raise ToolpuppetError("calibrate posture: give --from EXAMPLES.toml or --from-bvh CLIPS")
         return calibrate.calibrate_posture(args.tool, args.examples, args.output, nodes=args.nodes,
                                            kernel=args.kernel, smoothing=args.smoothing, force=args.force)
     if args.what == "can-zero":
@@ -354,6 +370,8 @@ def build_parser() -> argparse.ArgumentParser:
     na.add_argument("--bvh", required=True, help="the .bvh clip of a real person using the tool")
     na.add_argument("--tool", required=True, help="profile name from calibration/ or a profile file")
     na.add_argument("--joints", metavar="TOML", help="explicit joint map (see `mocap import --joints`)")
+    na.add_argument("--held-out", type=float, metavar="SHARE", help="score only the clip's last SHARE of frames, "
+                    "those `calibrate posture --from-bvh --held-out SHARE` never fits on (e.g. 0.3)")
     na.add_argument("--report", metavar="DIR", type=_output_dir("--report"), help="also write the table, JSON and plots of actor against avatar here")
     na.set_defaults(func=_cmd_naturalness)
 
@@ -443,7 +461,11 @@ def build_parser() -> argparse.ArgumentParser:
     ci.add_argument("--poses", default="flat,upright,side", help="poses to hold, in order (default flat,upright,side)")
     ci.add_argument("--no-heading", action="store_true", help="do not store the heading (it resets at power-up)")
     cp = ca_sub.add_parser("posture", help="fit the profile's posture map to example (blend → posture) pairs")
-    cp.add_argument("--from", dest="examples", required=True, help="EXAMPLES.toml with the example pairs")
+    cp.add_argument("--from", dest="examples", help="EXAMPLES.toml with the example pairs")
+    cp.add_argument("--from-bvh", nargs="+", metavar="BVH", help="fit the learned map to real actors in these clips")
+    cp.add_argument("--held-out", type=float, default=0.3, help="--from-bvh: share of each clip's last frames "
+                    "never fitted on (default 0.3)")
+    cp.add_argument("--outputs", help="--from-bvh: the posture names to fit, comma-separated (default: all measured)")
     cp.add_argument("--nodes", choices=["examples", "keep"], default="examples", help="table nodes: at the examples or kept")
     cp.add_argument("--kernel", default="thin_plate", help="learned map kernel (default thin_plate)")
     cp.add_argument("--smoothing", type=_number(0, 1e6), default=0.0, help="learned map ridge term (0 interpolates)")

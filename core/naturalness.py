@@ -35,6 +35,9 @@ def compare_measure(name: str, actor: np.ndarray, avatar: np.ndarray) -> dict[st
     d = avatar - actor
     if name in ANGLES:
         d = _wrap(d)
+        # ranges of headings unwrapped over many frames: shown by the turn nearest zero on average
+        actor = actor - 2.0 * np.pi * np.round(np.mean(actor) / (2.0 * np.pi))
+        avatar = avatar - 2.0 * np.pi * np.round(np.mean(avatar) / (2.0 * np.pi))
     floor = SIGN_MIN_ANGLE if name in ANGLES else SIGN_MIN_LENGTH
     clear = np.abs(actor) >= floor
     sign = float(np.mean(np.sign(avatar[clear]) == np.sign(actor[clear]))) if clear.any() else float("nan")

@@ -1,0 +1,100 @@
+"""A learned posture map (core.learned_map) fitted to motion-capture clips, with frames held out.
+
+Each clip's last `share` of frames (`held_out_frames`) is held out by time and never fitted on, so
+the naturalness score can be taken on frames no model saw; the rest (`fit_frames`) is fitted. The
+map's ridge term λ is chosen on the fitted part alone: leave-one-clip-out where there are several
+clips (each clip predicted by the fit to the others), else the fitted part's own last `share` held
+out by time. The choice minimises the mean over outputs of the RMS error over the output's spread
+(so degrees and millimetres weigh alike).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .learned_map import LearnedMap
+
+HELD_OUT_SHARE = 0.3
+SMOOTHING_GRID = (1e-3, 1e-2, 1e-1, 1.0)
+
+
+def held_out_frames(n: int, share: float = HELD_OUT_SHARE) -> np.ndarray:
+    """The frames a fit never sees: the last round(share · n) of n (at least one, at most n − 2)."""
+    if not 0.0 < share < 1.0:
+        raise ValueError(f"held-out share {share} is not between 0 and 1")
+    k = min(max(1, int(round(share * n))), n - 2)
+    if k < 1:
+        raise ValueError(f"{n} frames are too few to hold any out")
+    return np.arange(n - k, n)
+
+
+def fit_frames(n: int, share: float = HELD_OUT_SHARE) -> np.ndarray:
+    """The frames a fit uses: all but `held_out_frames`."""
+    return np.arange(n - len(held_out_frames(n, share)))
+
+
+@dataclass
+class MocapFit:
+    """The fitted map, its λ, and per output the RMS at the fitted frames, in validation (`cv`,
+    by `cv_kind`) and on the held-out frames."""
+
+    model: LearnedMap
+    smoothing: float
+    fit_rms: dict[str, float]
+    cv_rms: dict[str, float]
+    cv_kind: str
+    held_out_rms: dict[str, float]
+    frames_fitted: int
+
+
+def _rms(model: LearnedMap, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    e = model.predict(X) - Y
+    return np.sqrt(np.mean(e * e, axis=0))
+
+
+def _validation(inputs, outputs, Xs, Ys, smoothing, share) -> tuple[np.ndarray, str]:
+    """(k,) RMS per output of the fit part's validation, and its kind."""
+    if len(Xs) >= 2:
+        errs = []
+        for i in range(len(Xs)):
+            train_x = np.concatenate([x for j, x in enumerate(Xs) if j != i])
+            train_y = np.concatenate([y for j, y in enumerate(Ys) if j != i])
+            m = LearnedMap.fit(inputs, outputs, train_x, train_y, smoothing=smoothing)
+            errs.append(m.predict(Xs[i]) - Ys[i])
+        e = np.concatenate(errs)
+        return np.sqrt(np.mean(e * e, axis=0)), "leave-one-clip-out"
+    x, y = Xs[0], Ys[0]
+    val = held_out_frames(len(x), share)
+    tr = np.arange(val[0])
+    m = LearnedMap.fit(inputs, outputs, x[tr], y[tr], smoothing=smoothing)
+    return _rms(m, x[val], y[val]), "held out by time"
+
+
+def fit_posture_from_clips(inputs: Sequence[str], outputs: Sequence[str], X: Sequence[np.ndarray],
+                           Y: Sequence[np.ndarray], *, share: float = HELD_OUT_SHARE,
+                           smoothing_grid: Sequence[float] = SMOOTHING_GRID) -> MocapFit:
+    """Fit blend parameters X[i] (N_i, d) → posture Y[i] (N_i, k) of every clip i (module doc)."""
+    inputs, outputs = tuple(inputs), tuple(outputs)
+    parts = [fit_frames(len(x), share) for x in X]
+    held = [held_out_frames(len(x), share) for x in X]
+    Xf = [np.asarray(x, float)[p] for x, p in zip(X, parts)]
+    Yf = [np.asarray(y, float)[p] for y, p in zip(Y, parts)]
+    spread = np.std(np.concatenate(Yf), axis=0)
+    spread = np.where(spread > 1e-9, spread, 1.0)
+    best = None
+    for lam in smoothing_grid:
+        cv, kind = _validation(inputs, outputs, Xf, Yf, lam, share)
+        score = float(np.mean(cv / spread))
+        if best is None or score < best[0]:
+            best = (score, lam, cv, kind)
+    _, lam, cv, kind = best
+    x_all, y_all = np.concatenate(Xf), np.concatenate(Yf)
+    model = LearnedMap.fit(inputs, outputs, x_all, y_all, smoothing=lam)
+    fit = _rms(model, x_all, y_all)
+    ho = _rms(model, np.concatenate([np.asarray(x, float)[h] for x, h in zip(X, held)]),
+              np.concatenate([np.asarray(y, float)[h] for y, h in zip(Y, held)]))
+    as_dict = lambda a: {o: float(v) for o, v in zip(outputs, a)}  # noqa: E731
+    return MocapFit(model, lam, as_dict(fit), as_dict(cv), kind, as_dict(ho), len(x_all))

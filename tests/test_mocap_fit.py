@@ -1,0 +1,78 @@
+"""Learned posture maps fitted to real actors: the held-out split, model selection that never sees
+it, and `toolpuppet calibrate posture --from-bvh` writing a model and a profile that animates."""
+
+import numpy as np
+import pytest
+
+from toolpuppet.app.cli import main
+from toolpuppet.app.profiles import CALIBRATION_DIR, load_profile
+from toolpuppet.core.animator import Animator
+from toolpuppet.core.learned_map import LearnedMap
+from toolpuppet.core.mocap_fit import fit_frames, fit_posture_from_clips, held_out_frames
+
+HAMMER = CALIBRATION_DIR / "mocap" / "cmu_62_08_hammering_nail.bvh"
+
+
+def test_split_holds_out_the_last_share_and_fits_the_rest():
+    for n in (3, 10, 42, 77):
+        h, f = held_out_frames(n), fit_frames(n)
+        assert len(h) >= 1 and len(f) >= 2
+        assert np.array_equal(np.r_[f, h], np.arange(n))
+    assert list(held_out_frames(77)) == list(range(54, 77))
+    with pytest.raises(ValueError):
+        held_out_frames(10, 1.5)
+
+
+def _clips(rng, n_clips):
+    X, Y = [], []
+    for _ in range(n_clips):
+        x = rng.uniform(0, 1, (60, 1))
+        X.append(x)
+        Y.append(np.c_[np.sin(3 * x[:, 0]), 0.1 * x[:, 0]] + rng.normal(0, 0.01, (60, 2)))
+    return X, Y
+
+
+@pytest.mark.parametrize("n_clips", [1, 3])
+def test_held_out_frames_never_reach_the_fit(n_clips):
+    rng = np.random.default_rng(9)
+    X, Y = _clips(rng, n_clips)
+    a = fit_posture_from_clips(["u"], ["p", "q"], X, Y)
+    spoiled = [y.copy() for y in Y]
+    for y in spoiled:
+        y[held_out_frames(len(y))] = 1e3               # wild values on the held-out frames only
+    b = fit_posture_from_clips(["u"], ["p", "q"], X, spoiled)
+    assert a.smoothing == b.smoothing and a.frames_fitted == b.frames_fitted == n_clips * 42
+    np.testing.assert_array_equal(a.model.weights, b.model.weights)
+    assert b.held_out_rms["p"] > 100 and a.held_out_rms["p"] < 0.1
+    assert a.cv_kind == ("leave-one-clip-out" if n_clips > 1 else "held out by time")
+
+
+def test_calibrate_posture_from_bvh_writes_a_model_and_a_profile_that_animates(tmp_path, capsys):
+    dest = tmp_path / "hammer.toml"
+    assert main(["calibrate", "posture", "--tool", "hammer", "--from-bvh", str(HAMMER),
+                 "--outputs", "forward_bend,side_bend,knee_l,knee_r", "--output", str(dest)]) == 0
+    text = capsys.readouterr().out
+    assert "held out by time, never fitted: cmu_62_08_hammering_nail.bvh frames 29-41 of 42" in text
+    prof = load_profile(dest)
+    prov = prof.extras["provenance"]["posture"]
+    assert "cmu_62_08_hammering_nail.bvh frames 29-41 of 42" in prov["note"] and prov["samples"] == 29
+    model = LearnedMap.load(tmp_path / "hammer_posture.npz")
+    assert set(model.outputs) == {"forward_bend", "side_bend", "knee_l", "knee_r", "bend", "squat"}
+    # the fitted map asks for the actor's bend (≈ 24° over the nail)
+    assert np.degrees(model.predict(model.lo[None])[0, list(model.outputs).index("forward_bend")]) > 15
+    t = np.arange(30) / 30
+    pose = Animator(prof).animate(np.tile([0.5, -0.2, 0.8], (30, 1)), np.tile([0, 0, 0, 1.0], (30, 1)), t)
+    assert np.isfinite(pose.positions).all()
+
+
+def test_calibrate_posture_from_bvh_refuses_a_bad_clip_and_writes_nothing(tmp_path, capsys):
+    bad = tmp_path / "bad.bvh"
+    bad.write_text(HAMMER.read_text().replace("Frames: 42", "Frames: 0"))
+    dest = tmp_path / "hammer.toml"
+    assert main(["calibrate", "posture", "--tool", "hammer", "--from-bvh", str(HAMMER), str(bad),
+                 "--output", str(dest)]) == 2
+    assert "bad.bvh" in capsys.readouterr().out
+    assert list(tmp_path.iterdir()) == [bad]
+    assert main(["calibrate", "posture", "--tool", "hammer", "--from-bvh", str(HAMMER), "--outputs", "elbow",
+                 "--output", str(dest)]) == 2
+    assert "'elbow' is not a measured posture name" in capsys.readouterr().out

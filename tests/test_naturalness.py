@@ -1,0 +1,169 @@
+"""Issue #13's must-shows against real people: every shipped clip imported for its tool, animated by
+blend+IK and by the IK-only baseline, and scored on its held-out frames (the last 30 %, which
+`calibrate posture --from-bvh` never fits on).
+
+Each check asserts the issue's threshold AND that blend+IK beats IK-only. Checks the avatar does
+not meet yet are strict xfails whose reason is the figure measured when they were written (one
+loaded-machine run, blend+IK vs IK-only): when a change meets one, its XPASS fails the run, and the
+entry is deleted here. Never loosen a threshold.
+"""
+
+import numpy as np
+import pytest
+
+from toolpuppet.app.mocap import import_mocap
+from toolpuppet.app.naturalness import score_take
+from toolpuppet.app.profiles import CALIBRATION_DIR, load_profile
+from toolpuppet.core.mocap_fit import HELD_OUT_SHARE, held_out_frames
+from toolpuppet.core.naturalness import compare_measure, hand_figures
+
+MOCAP = CALIBRATION_DIR / "mocap"
+CLIPS = {
+    "golf": ("cmu_64_01_golf_swing.bvh", "bat"),
+    "axe": ("cmu_79_01_chopping_wood.bvh", "bat"),
+    "hammering": ("cmu_62_08_hammering_nail.bvh", "hammer"),
+    "washing": ("cmu_143_27_washing_window.bvh", "rag"),
+    "broom": ("cmu_143_28_sweeping_push_broom.bvh", "broom"),
+    "digging": ("cmu_80_05_digging.bvh", "broom"),
+}
+DEG, MM = np.radians(1.0), 1e-3
+# check → (figure, threshold); posture RMS must be at or below, twist sign and reach at or above
+RMS_LIMITS = {"twist": 15 * DEG, "pelvis_yaw": 20 * DEG, "chest_yaw": 25 * DEG, "forward_bend": 8 * DEG,
+              "side_bend": 8 * DEG, "pelvis_shift_x": 40 * MM, "pelvis_shift_y": 40 * MM, "pelvis_drop": 15 * MM,
+              "knee_l": 10 * DEG, "knee_r": 10 * DEG}
+TWIST_SIGN = 0.9            # share of frames (actor's twist ≥ 5°) with the actor's sign
+HAND_MEDIAN = 20 * MM
+REACHABLE = 0.9
+CHECKS = ("twist_sign", *RMS_LIMITS, "hand_median", "reachable")
+
+# (clip, check) → the figure measured, blend+IK vs IK-only (deg, mm, share)
+NOT_YET = {
+    ("golf", "twist_sign"): "0 % vs 91 %",
+    ("golf", "twist"): "RMS 39.8 vs 93.0 deg",
+    ("golf", "pelvis_yaw"): "RMS 93.9 vs 100.5 deg",
+    ("golf", "chest_yaw"): "RMS 133.5 vs 81.0 deg",
+    ("golf", "forward_bend"): "RMS 9.8 vs 21.5 deg",
+    ("golf", "side_bend"): "RMS 8.2 vs 14.5 deg",
+    ("golf", "pelvis_shift_x"): "RMS 91 vs 70 mm",
+    ("golf", "pelvis_shift_y"): "RMS 250 vs 250 mm",
+    ("golf", "pelvis_drop"): "RMS 20 vs 24 mm",
+    ("golf", "knee_r"): "RMS 21.5 vs 18.2 deg",
+    ("golf", "hand_median"): "92 vs 62 mm",
+    ("golf", "reachable"): "0 % vs 52 %",
+    ("axe", "forward_bend"): "RMS 27.6 vs 47.9 deg",
+    ("axe", "pelvis_shift_x"): "RMS 62 vs 58 mm",
+    ("axe", "pelvis_drop"): "RMS 24 vs 20 mm",
+    ("axe", "knee_l"): "RMS 11.3 vs 21.5 deg",
+    ("axe", "knee_r"): "RMS 10.3 vs 22.9 deg",
+    ("axe", "hand_median"): "66 vs 60 mm",
+    ("axe", "reachable"): "0 % vs 100 %",
+    ("hammering", "twist_sign"): "0 % vs 77 %",
+    ("hammering", "twist"): "RMS 6.5 vs 6.0 deg",
+    ("hammering", "pelvis_yaw"): "RMS 0.7 vs 0.7 deg",
+    ("hammering", "chest_yaw"): "RMS 6.9 vs 6.5 deg",
+    ("hammering", "forward_bend"): "RMS 17.8 vs 47.1 deg",
+    ("hammering", "pelvis_shift_x"): "RMS 54 vs 45 mm",
+    ("hammering", "pelvis_shift_y"): "RMS 23 vs 23 mm",
+    ("washing", "twist_sign"): "0 % vs 18 %",
+    ("washing", "pelvis_yaw"): "RMS 14.4 vs 14.4 deg",
+    ("washing", "pelvis_shift_x"): "RMS 116 vs 116 mm",
+    ("washing", "pelvis_shift_y"): "RMS 50 vs 50 mm",
+    ("washing", "knee_l"): "RMS 13.0 vs 24.4 deg",
+    ("broom", "twist_sign"): "0 % vs 85 %",
+    ("broom", "twist"): "RMS 37.3 vs 6.6 deg",
+    ("broom", "pelvis_yaw"): "RMS 18.1 vs 18.1 deg",
+    ("broom", "chest_yaw"): "RMS 55.3 vs 22.6 deg",
+    ("broom", "forward_bend"): "RMS 19.6 vs 73.4 deg",
+    ("broom", "pelvis_shift_x"): "RMS 48 vs 27 mm",
+    ("broom", "pelvis_shift_y"): "RMS 30 vs 30 mm",
+    ("broom", "pelvis_drop"): "RMS 42 vs 33 mm",
+    ("broom", "knee_l"): "RMS 12.3 vs 33.0 deg",
+    ("broom", "knee_r"): "RMS 11.8 vs 40.4 deg",
+    ("broom", "hand_median"): "76 vs 50 mm",
+    ("broom", "reachable"): "24 % vs 71 %",
+    ("digging", "twist_sign"): "0 % vs 0 %",
+    ("digging", "twist"): "RMS 31.3 vs 25.7 deg",
+    ("digging", "pelvis_yaw"): "RMS 3.1 vs 3.1 deg",
+    ("digging", "chest_yaw"): "RMS 29.4 vs 22.9 deg",
+    ("digging", "forward_bend"): "RMS 35.5 vs 26.6 deg",
+    ("digging", "side_bend"): "RMS 12.8 vs 17.2 deg",
+    ("digging", "pelvis_shift_x"): "RMS 100 vs 71 mm",
+    ("digging", "pelvis_shift_y"): "RMS 43 vs 43 mm",
+    ("digging", "pelvis_drop"): "RMS 73 vs 4 mm",
+    ("digging", "knee_l"): "RMS 41.1 vs 4.0 deg",
+    ("digging", "knee_r"): "RMS 43.8 vs 3.0 deg",
+    ("digging", "hand_median"): "115 vs 101 mm",
+    ("digging", "reachable"): "0 % vs 100 %",
+}
+
+
+@pytest.fixture(scope="module")
+def scored():
+    cache = {}
+
+    def get(clip):
+        if clip not in cache:
+            file, tool = CLIPS[clip]
+            take = import_mocap(MOCAP / file, tool)
+            cache[clip] = score_take(take, held_out_frames(len(take.t), HELD_OUT_SHARE))
+        return cache[clip]
+    return get
+
+
+def _figures(nat, check):
+    """(blend+IK, IK-only, better-than-baseline) of one check."""
+    if check == "twist_sign":
+        a, b = (nat.rows[r]["twist"]["sign"] for r in ("blend+IK", "IK-only"))
+        return a, b, a >= TWIST_SIGN and a >= b
+    if check in RMS_LIMITS:
+        a, b = (nat.rows[r][check]["rms"] for r in ("blend+IK", "IK-only"))
+        return a, b, a <= RMS_LIMITS[check] and a < b
+    key = "hand_median" if check == "hand_median" else "reachable"
+    a, b = (nat.hands[r][key] for r in ("blend+IK", "IK-only"))
+    # beaten, or tied where neither can be beaten (both hands on the real ones, all frames reached)
+    if check == "hand_median":
+        return a, b, a <= HAND_MEDIAN and a <= max(b, 1 * MM)
+    return a, b, a >= REACHABLE and a >= b
+
+
+def _params():
+    for clip in CLIPS:
+        for check in CHECKS:
+            reason = NOT_YET.get((clip, check))
+            marks = [pytest.mark.xfail(strict=True, reason=f"not met yet: {reason}")] if reason else []
+            yield pytest.param(clip, check, marks=marks, id=f"{clip}-{check}")
+
+
+@pytest.mark.parametrize("clip, check", list(_params()))
+def test_held_out_naturalness(scored, clip, check):
+    nat = scored(clip)
+    a, b, ok = _figures(nat, check)
+    assert ok, f"{clip} {check}: blend+IK {a:.4g}, IK-only {b:.4g}"
+
+
+def test_no_profile_was_fitted_on_the_frames_scored_here():
+    """A profile fitted from mocap records its split; the frames this test scores must be held out."""
+    for clip, (file, tool) in CLIPS.items():
+        prov = load_profile(tool).extras.get("provenance", {}).get("posture", {})
+        note = prov.get("note", "")
+        if file in prov.get("source", ""):
+            take_n = len(import_mocap(MOCAP / file, tool).t)
+            h = held_out_frames(take_n, HELD_OUT_SHARE)
+            assert f"{file} frames {h[0]}-{h[-1]} of {take_n}" in note, (clip, note)
+
+
+def test_the_score_tells_a_good_imitation_from_a_bad_one():
+    """The scoring itself: the actor against himself is perfect, a lagging copy is worse, a mirrored
+    one has the wrong sign."""
+    rng = np.random.default_rng(4)
+    twist = np.radians(30) * np.sin(np.linspace(0, 6, 90)) + rng.normal(0, 0.01, 90)
+    same = compare_measure("twist", twist, twist)
+    assert same["rms"] == 0 and same["corr"] == pytest.approx(1) and same["sign"] == 1
+    late = compare_measure("twist", twist, np.roll(twist, 10))
+    assert late["rms"] > 0.1 and late["corr"] < 0.9
+    assert compare_measure("twist", twist, -twist)["sign"] == 0
+    # a heading a full turn off is the same heading
+    assert compare_measure("pelvis_yaw", twist, twist + 2 * np.pi)["rms"] == pytest.approx(0, abs=1e-12)
+    hands = {"right": rng.normal(0, 1, (90, 3))}
+    h = hand_figures(hands, {"right": hands["right"] + [0.01, 0, 0]}, {"right": np.arange(90) % 10 != 0})
+    assert h["hand_median"] == pytest.approx(0.01) and h["reachable"] == pytest.approx(0.9)
