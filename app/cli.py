@@ -255,7 +255,7 @@ def _cmd_emulate(args: argparse.Namespace) -> int:
             detail = record_can_session(args.session, args.rig, args.motion, seconds=args.seconds or 6.0,
                                         mode=args.mode, faults=not args.no_faults)
             print(f"recorded {args.session}: {detail.get('frames', 0)} frames, {detail.get('groups', 0)} joint vectors")
-            for line in detail.get("problems", []):
+            for line in detail.get("problems", []) + detail.get("events", []):
                 print(f"  on the bus: {line}")
             return 0
         return run_can_emulator(args.rig, args.motion, transport=args.transport, channel=args.channel, link=args.link,

@@ -572,6 +572,9 @@ def run_can_emulator(rig: str = "drill_rail", motion: str = "drill", *, transpor
         pass
     finally:
         emu.close()
+        out(f"emulator closed: sent {emu.frames_sent['tpdo']} position frames ({emu.snapshots} snapshots), "
+            f"{emu.frames_sent['heartbeat']} heartbeats; received {emu.frames_received['sync']} SYNC, "
+            f"{emu.frames_received['nmt']} NMT")
     return 0
 
 

@@ -88,7 +88,7 @@ def run_live(source_uri: str, tool: str, seconds: float | None = None, record_di
         out(f"cannot load tool profile {tool!r}: {e}")
         return 2
     try:
-        drv = open_source(source_uri, profile=profile)
+        drv = open_source(source_uri, profile=profile, io="process")
     except SourceError as e:
         out(str(e))
         return 2

@@ -188,7 +188,7 @@ class LiveLoop:
         self.clock = clock
         self.tool = tool
         self.profile = load_profile(tool)
-        self.driver = open_source(source, profile=self.profile) if isinstance(source, str) else source
+        self.driver = open_source(source, profile=self.profile, io="process") if isinstance(source, str) else source
         scheme = getattr(self.driver, "scheme", "") or str(source).split(":", 1)[0]
         pos_p, rot_p = filter_params or SOURCE_FILTERS.get(scheme, DEFAULT_FILTER)
         self.filter = OneEuroPose(pos_p, rot_p)

@@ -153,6 +153,10 @@ class Driver:
             out.setdefault(key, opt.default)
         return out
 
+    # Whether the device I/O can run in a process of its own (drivers.io_process): a real link
+    # (serial port, CAN adapter), not a file, a generator or an in-process bus.
+    io_process = False
+
     # Whether record_to may be called while the source runs (a take started from the viewer's key);
     # False where recording is set up when the device opens.
     records_while_running = True

@@ -13,6 +13,12 @@ Grouping, one reading per encoder into a consistent joint vector:
     (`stale_runs`): a lost TPDO costs one pose and never mixes two instants into one.
   * `mode=event` — encoders send on their own timer; the newest reading of every node, all within
     `window_ms` of each other, form the vector; each reading is used once.
+Time stamps: a sample's `host_time_ns` is when its positions were latched, not when they were read.
+In sync mode that is the host time of the SYNC (sent by the driver, or received from another SYNC
+producer), so the reply delay after a SYNC (1–34 ms on a real rig) does not smear the pose in time;
+in event mode each node's latch clock is estimated from its receive times (`LatchClock`) and the
+sample carries the mean of the nodes' estimates.
+
 Counts become joint values (resolution, direction, zero, home; core.rig.counts_to_joints) and the
 rig's forward kinematics (core.rig.rig_fk) gives the tool pose. A vector outside the joint limits
 (+5 %) is refused (`out_of_limits`).
@@ -63,16 +69,18 @@ class NodeState:
     lost: bool = False
     lost_events: int = 0
     emcy: int = 0
+    active_emcy: str | None = None    # the node's EMCY error until its reset (code 0000h)
 
     def as_dict(self, now: float) -> dict:
         return {"state": co.STATES.get(self.state, "unknown") if self.state is not None else "never heard",
                 "lost": self.lost, "heartbeat_age_s": round(now - self.last_heartbeat, 4)
                 if math.isfinite(self.last_heartbeat) else None,
                 "pdos": self.pdos, "heartbeats": self.heartbeats, "bootups": self.bootups,
-                "lost_events": self.lost_events, "emcy": self.emcy, "counts": self.counts}
+                "lost_events": self.lost_events, "emcy": self.emcy, "active_emcy": self.active_emcy,
+                "counts": self.counts}
 
 
-FAULT_KEYS = ("wrong_dlc", "unknown_ids", "error_frames", "bus_off", "bad_frames", "out_of_limits")
+FAULT_KEYS = ("wrong_dlc", "unknown_ids", "error_frames", "bus_off", "bad_frames", "out_of_limits", "emcy_errors")
 
 
 @dataclass
@@ -83,6 +91,54 @@ class Group:
     time: float                           # SYNC time (sync mode) or newest reading (event mode)
     counter: int | None = None
     readings: dict = field(default_factory=dict)   # node → (counts, timestamp)
+    host_ns: int = 0                      # sync mode: the SYNC's host time
+    latch_ns: dict = field(default_factory=dict)   # event mode: node → estimated latch host time
+
+
+class LatchClock:
+    """When an event-mode encoder latched each reading, from the host times it was received.
+
+    A node on its own timer latches every P seconds; a reading arrives d ≥ 0 later (bus load,
+    adapter, host). The estimate follows the lower envelope of the receive times:
+
+        P     = (t_last − t_first) / (n − 1)           mean interval since the last reset (unbiased)
+        pred  = est + k·P,   k = max(1, round((t − est) / P))   (k > 1 when a reading was lost)
+        est   = min(t, pred + LEAK·P)
+
+    so a late reading is stamped where the node's clock says it latched, and the small upward leak
+    lets the estimate follow the fastest arrivals (clock drift, a changed period). A silence of
+    more than RESET periods starts over (the node restarted, or its timer changed).
+    """
+
+    LEAK = 0.02
+    RESET = 8.0
+
+    def __init__(self, nominal_period_s: float) -> None:
+        self.nominal_ns = max(1.0, nominal_period_s * 1e9)
+        self.reset()
+
+    def reset(self) -> None:
+        self.n = 0
+        self.first = self.last = self.est = 0
+
+    @property
+    def period_ns(self) -> float:
+        return (self.last - self.first) / (self.n - 1) if self.n >= 3 else self.nominal_ns
+
+    def update(self, t_ns: int) -> int:
+        """The estimated latch host time of a reading received at `t_ns`."""
+        if self.n and (t_ns - self.last > self.RESET * self.period_ns or t_ns < self.last):
+            self.reset()
+        if self.n == 0:
+            self.n, self.first = 1, t_ns
+            self.last = self.est = t_ns
+            return t_ns
+        p = self.period_ns
+        self.n += 1
+        self.last = t_ns
+        k = max(1, round((t_ns - self.est) / p))
+        self.est = int(min(t_ns, self.est + k * p + self.LEAK * p))
+        return self.est
 
 
 class CanDecoder:
@@ -113,12 +169,16 @@ class CanDecoder:
         self.nodes = rig.nodes
         self._order = {n: i for i, n in enumerate(self.nodes)}
         self.node = {n: NodeState(n) for n in self.nodes}
+        self.clock = {n: LatchClock(1.0 / max(1e-3, float(getattr(rig.bus, "pdo_hz", 100.0) or 100.0)))
+                      for n in self.nodes}
         self.counters = {k: 0 for k in ("frames", "tpdo", "heartbeat", "emcy", "sync", "nmt", "sdo", "rpdo", "other",
                                         "groups", "incomplete", "startup_incomplete", "replaced", "out_of_window", "before_sync",
-                                        "lost_nodes", "recoveries", "stale_runs", *FAULT_KEYS)}
+                                        "lost_nodes", "recoveries", "stale_runs", "unanswerable_syncs", "emcy_resets", *FAULT_KEYS)}
         self.unknown_seen: deque[int] = deque(maxlen=16)
         self.emcy_log: deque[str] = deque(maxlen=16)
         self.problems: deque[str] = deque(maxlen=16)
+        self.events: deque[str] = deque(maxlen=16)      # recoveries: shown as events, never as errors
+        self.notices: list[str] = []
         self.pending_starts: list[int] = []
         self.on_group = None
         self.on_vector = None       # (seq, counts) of every complete vector, before the limit check
@@ -131,18 +191,35 @@ class CanDecoder:
         self._t0: float | None = None
         self._now = -math.inf
         self.last_host_ns = 0
+        self._last_sample_ns = 0
         self.first_valid_seq: int | None = None
 
     # --- helpers ----------------------------------------------------------------------------------
     def _problem(self, text: str) -> None:
         self.problems.append(text)
+        self.notices.append(text)
+
+    def _event(self, text: str) -> None:
+        """Something that is no fault (a recovery, an EMCY reset): never shown as an error."""
+        self.events.append(text)
+        self.notices.append(text)
+
+    def take_notices(self) -> list[str]:
+        """Problems and events since the last call (the live driver writes them into the session)."""
+        out, self.notices = self.notices, []
+        return out
 
     def _invalid(self, host_ns: int) -> list[ToolSample]:
         """One invalid sample when the pose stops being valid (consumers hold the last valid pose)."""
         if not self.valid:
             return []
         self.valid = False
-        return [invalid_sample(max(self.seq, 0), host_ns, self.source)]
+        return [invalid_sample(max(self.seq, 0), self._stamp(host_ns), self.source)]
+
+    def _stamp(self, host_ns: int) -> int:
+        """A sample's host time, never before the previous sample's (a log's order may not be)."""
+        self._last_sample_ns = max(int(host_ns), self._last_sample_ns)
+        return self._last_sample_ns
 
     @property
     def lost_nodes(self) -> list[int]:
@@ -177,6 +254,7 @@ class CanDecoder:
                               f"(no heartbeat for {now - last:.3f} s, period {self.heartbeat_s:.3f} s); pose invalid")
                 self.group = None
                 out += self._invalid(host_ns)
+        self._forget_unanswerable()
         return out
 
     # --- frames -----------------------------------------------------------------------------------
@@ -205,12 +283,9 @@ class CanDecoder:
             elif node in self.node and kind == "heartbeat":
                 self._heartbeat(node, co.decode_heartbeat(data), ts)
             elif node in self.node and kind == "emcy":
-                e = co.decode_emcy(node, data)
-                c["emcy"] += 1
-                self.node[node].emcy += 1
-                self.emcy_log.append(f"{ts:.6f} {e.text()}")
+                self._emcy(co.decode_emcy(node, data), ts)
             elif kind == "nmt":
-                co.decode_nmt(data)
+                self._nmt(*co.decode_nmt(data))
                 c["nmt"] += 1
             elif kind in ("sdo_tx", "sdo_rx"):
                 c["sdo"] += 1
@@ -242,6 +317,24 @@ class CanDecoder:
             return self._invalid(host_ns)
         return []
 
+    def _emcy(self, e: co.Emcy, ts: float) -> None:
+        """An EMCY: an error (counted as a fault, shown as the last error until reset) or the
+        node's error reset (code 0000h: no error any more), kept as an event."""
+        st = self.node[e.node]
+        self.counters["emcy"] += 1
+        st.emcy += 1
+        self.emcy_log.append(f"{ts:.6f} {e.text()}")
+        if e.code == 0:
+            self.counters["emcy_resets"] += 1
+            was, st.active_emcy = st.active_emcy, None
+            if was and self.problems and self.problems[-1] == was:
+                self.problems[-1] = f"{was}; reset"       # the last error says it is over
+            self._event(f"node {e.node}: EMCY reset" + (f" (was {was})" if was else ""))
+        else:
+            self.counters["emcy_errors"] += 1
+            st.active_emcy = e.text()
+            self._problem(e.text())
+
     def _heartbeat(self, node: int, state: int, ts: float) -> None:
         st = self.node[node]
         self.counters["heartbeat"] += 1
@@ -249,8 +342,8 @@ class CanDecoder:
         st.last_heartbeat = ts
         if state == co.BOOTUP:
             st.bootups += 1
-            if node not in self.pending_starts:
-                self.pending_starts.append(node)
+        if state in (co.BOOTUP, co.PREOPERATIONAL) and node not in self.pending_starts:
+            self.pending_starts.append(node)     # boot-up, or back in pre-operational without one
         if state != st.state and state in (co.PREOPERATIONAL, co.STOPPED):
             self._problem(f"node {node} ({self.rig.joints[self._order[node]].name}): {co.STATES[state]}; "
                           f"it sends no PDOs until NMT start")
@@ -258,13 +351,36 @@ class CanDecoder:
         if st.lost:
             st.lost = False
             self.counters["recoveries"] += 1
-            self._problem(f"node {node}: heartbeat back ({co.STATES[state]})")
+            self._event(f"node {node}: heartbeat back ({co.STATES[state]})")
+        self._forget_unanswerable()
+
+    def _answering(self) -> bool:
+        """Whether any node may answer a SYNC: not lost, and operational or not yet heard."""
+        return any(not st.lost and st.state in (None, co.OPERATIONAL) for st in self.node.values())
+
+    def _forget_unanswerable(self) -> None:
+        """No node can answer the SYNCs awaiting answers: drop them, so that answers after an NMT
+        start are matched with the SYNCs sent after it (not with ones from the silent span)."""
+        if self.pending and not self._answering():
+            self.pending.clear()
+
+    def _nmt(self, command: int, target: int) -> None:
+        """An NMT command on the bus (ours or another master's): the nodes' state follows it at once,
+        before their next heartbeat says so."""
+        state = {co.NMT_START: co.OPERATIONAL, co.NMT_STOP: co.STOPPED, co.NMT_PREOP: co.PREOPERATIONAL}.get(command)
+        for n, st in self.node.items():
+            if target in (0, n):
+                st.state = state if state is not None else co.BOOTUP
+        self._forget_unanswerable()
 
     def _sync(self, counter: int | None, ts: float, host_ns: int) -> list[ToolSample]:
         if self.mode != "sync":
             return []
         self.sync_index += 1
-        self.pending.append((self.sync_index, ts, counter))
+        if not self._answering():
+            self.counters["unanswerable_syncs"] += 1
+            return []
+        self.pending.append((self.sync_index, ts, counter, host_ns))
         out: list[ToolSample] = []
         while len(self.pending) > SYNC_PENDING_MAX:
             self.pending.popleft()
@@ -302,13 +418,13 @@ class CanDecoder:
             if not self.pending:
                 c["before_sync"] += 1
                 return out
-            index, t_sync, counter = self.pending.popleft()
+            index, t_sync, counter, sync_ns = self.pending.popleft()
             self.seq = index
-            g = self.group = Group(index, t_sync, counter)
+            g = self.group = Group(index, t_sync, counter, host_ns=sync_ns)
         g.readings[node] = (counts, ts)
         if len(g.readings) == len(self.nodes):
             self.group = None
-            out += self._complete(g, g.time, host_ns)
+            out += self._complete(g, g.time, g.host_ns or host_ns)
         return out
 
     def _tpdo(self, node: int, counts: int, ts: float, host_ns: int) -> list[ToolSample]:
@@ -320,22 +436,25 @@ class CanDecoder:
         st.last_pdo = ts
         if self.mode == "sync":
             return self._sync_round(node, counts, ts, host_ns)
+        latch_ns = self.clock[node].update(host_ns)
         # event mode: newest reading per node, all within the window of the newest
         g = self.group
         if g is None:
             g = self.group = Group(self.seq + 1, ts)
         for n in [n for n, (_, t) in g.readings.items() if ts - t > self.window]:
             del g.readings[n]
+            g.latch_ns.pop(n, None)
             c["out_of_window"] += 1
         if node in g.readings:
             c["replaced"] += 1
         g.readings[node] = (counts, ts)
+        g.latch_ns[node] = latch_ns
         if len(g.readings) < len(self.nodes):
             return []
         self.seq += 1
         g.index = self.seq
         self.group = None
-        return self._complete(g, ts, host_ns)
+        return self._complete(g, ts, round(sum(g.latch_ns.values()) / len(g.latch_ns)))
 
     def _complete(self, g: Group, t: float, host_ns: int) -> list[ToolSample]:
         readings = g.readings
@@ -358,7 +477,7 @@ class CanDecoder:
             self.first_valid_seq = g.index
         if self.on_group is not None:
             self.on_group(g.index, counts, q)
-        return [ToolSample(np.array(pos), np.array(quat), True, g.index, t, host_ns, self.source)]
+        return [ToolSample(np.array(pos), np.array(quat), True, g.index, t, self._stamp(host_ns), self.source)]
 
     # --- status -----------------------------------------------------------------------------------
     @property
@@ -374,7 +493,8 @@ class CanDecoder:
         d = dict(self.counters)
         d.update(mode=self.mode, nodes={n: self.node[n].as_dict(now) for n in self.nodes},
                  lost_nodes=self.lost_nodes, unknown_ids_seen=[f"0x{i:03X}" for i in self.unknown_seen],
-                 emcy_log=list(self.emcy_log), problems=list(self.problems)[-8:],
+                 emcy_log=list(self.emcy_log), problems=list(self.problems)[-8:], events=list(self.events)[-8:],
+                 active_emcy={n: st.active_emcy for n, st in self.node.items() if st.active_emcy},
                  heartbeat_timeout_s=HEARTBEAT_TIMEOUT * self.heartbeat_s, window_s=self.window)
         return d
 

@@ -2,7 +2,7 @@
 
     can://virtual/rig0?rig=drill_rail                        (python-can's in-process virtual bus)
     can://socketcan/can0?bitrate=500000&rig=measuring_arm6
-    can://slcan//dev/ttyACM0?bitrate=500000&sleep_after_open=0   (Lawicel/SLCAN USB adapters, a pty)
+    can://slcan//dev/ttyACM0?bitrate=500000                   (Lawicel/SLCAN USB adapters, a pty)
     can://pcan/PCAN_USBBUS1?bitrate=1000000&nodes=1,2,3,4&mode=event&window_ms=2
     can://log/replay_logs/can_drill?speed=max               (a recorded session: drivers.can_log)
 
@@ -66,7 +66,8 @@ class CanEncoderSource(LinkDriver):
         "nmt": Option(str, "start", "start: send NMT start to the nodes at open and on boot-up; none: never",
                       ("start", "none")),
         "retry_max": Option(parse_positive, 2.0, "longest wait between re-open attempts, seconds"),
-        "sleep_after_open": Option(parse_nonneg, None, "slcan: seconds to wait after opening the port (python-can: 2)"),
+        "sleep_after_open": Option(parse_nonneg, None, "slcan: seconds to wait after opening the port (default 0; "
+                                   "2 for adapters that reset on open)"),
         "tty_baudrate": Option(BAUD, None, "slcan: serial baud of the adapter"),
         "receive_own_messages": Option(parse_bool, False, "python-can bus option"),
     }
@@ -110,6 +111,11 @@ class CanEncoderSource(LinkDriver):
                    pdo=int(o["pdo"]) if o["pdo"] else None, nmt=o["nmt"], retry_max=o["retry_max"],
                    bus_kwargs=kw, name=uri.text)
 
+    @property
+    def io_process(self) -> bool:
+        """python-can's virtual bus lives inside one process; every other interface is a device."""
+        return self.interface != "virtual"
+
     # --- recording ------------------------------------------------------------------------------
     def record_to(self, recorder) -> None:
         """Record every frame (received and sent) to `can.log` (candump format) in the session."""
@@ -147,6 +153,10 @@ class CanEncoderSource(LinkDriver):
         kw = dict(self.bus_kwargs)
         if self.interface != "virtual":
             kw["bitrate"] = self.bitrate
+        if self.interface == "slcan":       # python-can's slcan, resyncing on a noisy line (drivers.can_slcan)
+            from .can_slcan import ResyncSlcanBus
+            kw.setdefault("sleep_after_open", 0.0)
+            return ResyncSlcanBus(channel=self.channel, **kw)
         return can.Bus(interface=self.interface, channel=self.channel, **kw)
 
     def _connect(self) -> None:
@@ -251,6 +261,8 @@ class CanEncoderSource(LinkDriver):
             if self.nmt == "start":
                 for n in nodes:
                     self._send(*co.nmt_frame(co.NMT_START, n))
+        for text in dec.take_notices():
+            self._event(text)
         if self._logger is not None and time.monotonic() - self._last_flush > 0.25:
             self._last_flush = time.monotonic()
             self._flush_log()
@@ -281,9 +293,12 @@ class CanEncoderSource(LinkDriver):
             self._shown_problem = self.decoder.problems[-1]
             self._last_error = self._shown_problem
         lost = self.decoder.lost_nodes
+        active = [st.active_emcy for st in self.decoder.node.values() if st.active_emcy]
         if lost:
             self._last_error = (f"node{'s' if len(lost) > 1 else ''} {', '.join(map(str, lost))} lost "
                                 f"(no heartbeat); pose invalid")
+        elif active:
+            self._last_error = "; ".join(active) + " (active)"
         return super().status()
 
     def extra_status(self) -> dict:

@@ -13,6 +13,12 @@ copy is good only if both reads equal 2n + 2. Anything else means the slot was (
 by sample n + capacity, so sample n is lost and is counted as a drop, never returned half-written.
 Under CPython the GIL orders these memory operations; no lock is ever taken.
 
+The storage can live in shared memory (`share()` on the consumer's side, `attach()` on the
+producer's), so the producer may be another process (drivers.io_process: a driver's device I/O in
+its own process, out of reach of the render loop's GIL). The counter of samples pushed is then a
+shared int64 as well. Across processes the seqlock relies on stores becoming visible in program
+order, as x86-64 guarantees (total store order).
+
 Accounting is exact: every sample pushed is, in the end, either returned by `read_new` exactly once
 or counted once in `dropped` (or still pending).
 """
@@ -20,6 +26,7 @@ or counted once in `dropped` (or still pending).
 from __future__ import annotations
 
 import math
+from multiprocessing import shared_memory
 
 import numpy as np
 
@@ -43,13 +50,65 @@ class RingBuffer:
             raise ValueError("ring buffer capacity must be at least 2")
         self.capacity = int(capacity)
         self.source = source
-        self._f = np.zeros((self.capacity, _NF), dtype=np.float64)
-        self._i = np.zeros((self.capacity, 2), dtype=np.int64)        # seq, host_time_ns
-        self._ver = np.zeros(self.capacity, dtype=np.int64)
-        self._head = 0            # number of samples ever pushed (written by the producer only)
+        self._shm: shared_memory.SharedMemory | None = None
+        self._bind(bytearray(self._nbytes(self.capacity)))
         self._cursor = 0          # next sample the consumer wants (consumer only)
         self._dropped = 0         # consumer only
         self._delivered = 0       # consumer only
+
+    @staticmethod
+    def _nbytes(capacity: int) -> int:
+        return 8 * (1 + capacity * (1 + 2 + _NF))
+
+    def _bind(self, buf) -> None:
+        """Lay the arrays over `buf`: head (1 int64), versions, (seq, host_time_ns), float table."""
+        c = self.capacity
+        self._hdr = np.ndarray((1,), np.int64, buf, 0)         # samples ever pushed (producer only)
+        self._ver = np.ndarray((c,), np.int64, buf, 8)
+        self._i = np.ndarray((c, 2), np.int64, buf, 8 + 8 * c)
+        self._f = np.ndarray((c, _NF), np.float64, buf, 8 + 24 * c)
+
+    @property
+    def _head(self) -> int:
+        return int(self._hdr[0])
+
+    # --- shared memory ------------------------------------------------------------------------
+    @property
+    def shared_name(self) -> str | None:
+        """The shared-memory block's name once `share()` was called (for `attach`)."""
+        return self._shm.name if self._shm is not None else None
+
+    def share(self) -> str:
+        """Move the storage, samples kept, into a new shared-memory block; returns its name.
+
+        The consumer keeps using this object; a producer process calls `attach(name, capacity)`.
+        """
+        if self._shm is None:
+            shm = shared_memory.SharedMemory(create=True, size=self._nbytes(self.capacity))
+            old = (self._hdr, self._ver, self._i, self._f)
+            self._shm = shm
+            self._bind(shm.buf)
+            for new, was in zip((self._hdr, self._ver, self._i, self._f), old):
+                new[...] = was
+        return self._shm.name
+
+    def unlink_shared(self) -> None:
+        """Remove the block's name (the mappings stay valid); call once the producer attached."""
+        if self._shm is not None:
+            try:
+                self._shm.unlink()
+            except FileNotFoundError:
+                pass
+
+    @classmethod
+    def attach(cls, name: str, capacity: int, source: str = "") -> "RingBuffer":
+        """The producer's view of a ring another process `share()`d (push only)."""
+        ring = cls.__new__(cls)
+        ring.capacity, ring.source = int(capacity), source
+        ring._shm = shared_memory.SharedMemory(name=name)
+        ring._bind(ring._shm.buf)
+        ring._cursor = ring._dropped = ring._delivered = 0
+        return ring
 
     # --- producer -----------------------------------------------------------------------------
     def push_values(self, position, orientation, valid: bool, seq: int, device_time: float,
@@ -66,7 +125,7 @@ class RingBuffer:
         self._i[slot, 0] = seq
         self._i[slot, 1] = host_time_ns
         self._ver[slot] = 2 * n + 2
-        self._head = n + 1
+        self._hdr[0] = n + 1
 
     def push(self, sample: ToolSample) -> None:
         if sample.source:

@@ -304,6 +304,7 @@ def _baud(text: str):
 
 class SerialImuSource(LinkDriver):
     scheme = "serial"
+    io_process = True
     usage = "serial://<device>?protocol=witmotion|bno08x-rvc&baud=N|auto&rate=HZ&setbaud=N&tool=NAME"
     options = {
         "protocol": Option(str, None, "witmotion or bno08x-rvc", PROTOCOLS),

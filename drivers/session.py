@@ -206,10 +206,14 @@ class Recorder:
     """A session directory being recorded: manifest.json plus one record file per stream."""
 
     def __init__(self, directory: str | os.PathLike, *, source_uri: str, tool: str | None = None,
-                 calibration: dict | None = None, extra: dict | None = None) -> None:
+                 calibration: dict | None = None, extra: dict | None = None, owns_manifest: bool = True) -> None:
+        """`owns_manifest=False`: write stream files only, into a directory whose manifest another
+        Recorder (in the app's process) keeps; a driver's I/O process records this way
+        (drivers.io_process) and hands its stream entries over (`adopt_streams`)."""
         self.dir = Path(directory)
         self.dir.mkdir(parents=True, exist_ok=True)
-        if (self.dir / "manifest.json").exists():
+        self.owns_manifest = owns_manifest
+        if owns_manifest and (self.dir / "manifest.json").exists():
             raise SessionError(f"{self.dir} already holds a recorded session; record into a new directory")
         self.streams: dict[str, StreamWriter] = {}
         self.manifest = {
@@ -228,7 +232,19 @@ class Recorder:
         self._thread.start()
 
     def _write_manifest(self) -> None:
-        _write_json_atomic(self.dir / "manifest.json", self.manifest)
+        if self.owns_manifest:
+            _write_json_atomic(self.dir / "manifest.json", self.manifest)
+
+    def adopt_streams(self, entries: list[dict]) -> None:
+        """Add or update manifest entries of streams another process writes into this directory."""
+        with self._lock:
+            known = {e["name"]: e for e in self.manifest["streams"]}
+            for entry in entries:
+                if entry["name"] in known:
+                    known[entry["name"]].update(entry)
+                else:
+                    self.manifest["streams"].append(dict(entry))
+            self._write_manifest()
 
     def open_stream(self, name: str, kind: str, **info) -> StreamWriter:
         """A new stream: `kind` is "serial-bytes" (RX/TX/EVENT) or "samples" (SAMPLE records);
@@ -286,8 +302,9 @@ class Recorder:
                     self._fail(e)
             self.manifest.update(closed=True, end_monotonic_ns=time.monotonic_ns(), end_unix=time.time())
             for entry in self.manifest["streams"]:
-                w = self.streams[entry["name"]]
-                entry.update(records=w.records, bytes=w.bytes_written, dropped=w.dropped)
+                w = self.streams.get(entry["name"])     # None: written by another process (adopt_streams)
+                if w is not None:
+                    entry.update(records=w.records, bytes=w.bytes_written, dropped=w.dropped)
             if self.failure is not None:
                 self.manifest["failure"] = self.failure
             try:

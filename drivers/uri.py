@@ -78,14 +78,35 @@ def driver_class(scheme: str) -> type[Driver]:
         raise SourceError(f"{scheme}:// sources need a package that is not installed: {e}") from None
 
 
-def open_source(uri: str, **context) -> Driver:
+IO_MODES = ("thread", "process")
+
+
+def open_source(uri: str, *, io: str = "thread", **context) -> Driver:
     """A driver for `uri`, constructed but not opened (call `.open()` / `.start(ring)`).
 
     `context` passes app-level settings a driver may use (``profile=ToolProfile`` for the serial
-    IMU's pivot model); drivers ignore the ones they do not need.
+    IMU's pivot model); drivers ignore the ones they do not need. `io="process"` runs the device
+    I/O of a driver over a real link (serial port, CAN adapter: `Driver.io_process`) in its own
+    process (drivers.io_process), as the live app does; the URI option ``io=thread|process``
+    overrides the caller's choice.
     """
+    drv, io = build_driver(uri, io, context)
+    if io == "process" and drv.io_process:
+        from .io_process import ProcessDriver
+        return ProcessDriver(uri, drv, context)
+    return drv
+
+
+def build_driver(uri: str, io: str = "thread", context: dict | None = None) -> tuple[Driver, str]:
+    """The driver itself (never wrapped) and the I/O mode: `io`, or the URI's ``io=`` option."""
     parsed = parse_source_uri(uri)
-    return driver_class(parsed.scheme).from_uri(parsed, **context)
+    if "io" in parsed.query:
+        io = parsed.query["io"]
+        query = {k: v for k, v in parsed.query.items() if k != "io"}
+        parsed = SourceURI(parsed.text, parsed.scheme, parsed.target, query)
+    if io not in IO_MODES:
+        raise SourceError(f"option io={io!r} in {uri!r} is not one of {', '.join(IO_MODES)}")
+    return driver_class(parsed.scheme).from_uri(parsed, **(context or {})), io
 
 
 def _valid_list() -> str:

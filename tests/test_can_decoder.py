@@ -78,7 +78,7 @@ def test_one_sync_one_pose():
     s = out[0]
     p, qq = rig_fk(RAIL, counts_to_joints(RAIL, c))
     assert s.valid and np.allclose(s.position, p) and np.allclose(s.orientation, qq)
-    assert s.seq == 0 and s.device_time == 0.010 and s.host_time_ns == 225      # SYNC time, completing frame
+    assert s.seq == 0 and s.device_time == 0.010 and s.host_time_ns == 111      # stamped with the SYNC (latch) time
     assert np.allclose(s.position, rig_fk(RAIL, q)[0], atol=1e-6)
 
 
@@ -149,7 +149,7 @@ def test_fault_frames_counted():
     dec.feed(msg(0x084, b"\x00\x50\x01\x00\x00\x00\x00\x00", 0.01), 0)
     c = dec.counters
     assert (c["wrong_dlc"], c["unknown_ids"], c["error_frames"], c["bus_off"], c["sdo"], c["emcy"]) == (3, 4, 2, 1, 1, 1)
-    assert dec.bus_off and dec.faults == 3 + 4 + 2 + 1
+    assert dec.bus_off and dec.faults == 3 + 4 + 2 + 1 + 1           # the EMCY error (5000h) too
     assert "0x5000" in dec.emcy_log[-1] and "bus-off" in " ".join(dec.problems)
 
 
