@@ -157,7 +157,7 @@ def _frames_from_source(source: str, seconds: float):
 
 def emulated_calibration_frames(seconds: float = 2.0, *, fps: float = 15.0, seed: int = 0, **overrides):
     """Frames of the emulator's scene with a world tag on the wall (for tests and the demo)."""
-    from toolpuppet.app.emulate_oak import EmulatorConfig, OakEmulator, WorldTag
+    from toolpuppet.drivers.oak_emulator import EmulatorConfig, OakEmulator, WorldTag
     cfg = EmulatorConfig(fps=fps, seed=seed, world_tag=WorldTag(), **overrides)
     emu = OakEmulator(cfg)
     return cfg, (f for f, _ in emu.frames(seconds))

@@ -193,7 +193,8 @@ def _add_output_flags(p: argparse.ArgumentParser) -> None:
 
 
 def _view(args: argparse.Namespace, playlist, cycle_s=None) -> int:
-    from .viewer.app import Outputs, ViewOptions, run_viewer
+    from .viewer.app import Outputs, ViewOptions
+    from .viewer.run import run_viewer
 
     opts = ViewOptions(ghost=not args.no_ghost, skeleton=args.skeleton)
     return run_viewer(playlist, headless=args.headless, frames=args.frames, seconds=args.seconds, size=args.size,

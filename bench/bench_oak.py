@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from toolpuppet.app.emulate_oak import EmulatorConfig, OakEmulator
+from toolpuppet.drivers.oak_emulator import EmulatorConfig, OakEmulator
 from toolpuppet.drivers.oak_host import FrameObservation, HostTagChain, estimate_tag_pose
 
 

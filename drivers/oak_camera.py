@@ -22,7 +22,7 @@ USB permission → the udev hint; a device lost mid-session (the pipeline's devi
 with back-off 0.5 s → 5 s, the app keeps running and gets invalid samples meanwhile (none at all:
 the ring simply receives nothing, so nothing stale is passed off as fresh).
 
-Emulation: `oak://?emulate=rag_wipe` renders the camera's view with app.emulate_oak and runs the
+Emulation: `oak://?emulate=rag_wipe` renders the camera's view with drivers.oak_emulator and runs the
 same host chain in real time, so `toolpuppet live --source "oak://?emulate=rag_wipe"` works with
 no camera. The emulated scene has a world tag on the wall (id 0, 0.16 m, where `toolpuppet
 calibrate camera` expects it by default; `world_tag=0` removes it), so camera calibration can be
@@ -187,7 +187,7 @@ class OakSource(Driver):
             R, t, _ = load_extrinsics(self.extrinsics_path)
             self.rig.R_world_cam, self.rig.t_world_cam = R, t
         if self.emulate:
-            from toolpuppet.app.emulate_oak import EmulatorConfig, OakEmulator, WorldTag
+            from .oak_emulator import EmulatorConfig, OakEmulator, WorldTag
             wt = WorldTag() if self.world_tag else None
             if wt is not None and wt.tag_id == self.rig.tag_id:
                 wt = None                           # the tool's own tag: never two of one id in view

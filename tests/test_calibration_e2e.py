@@ -264,7 +264,7 @@ def _oak_live_samples(uri, profile, seconds=1.5):
 def test_grip_oak_emulator_calibrate_save_live(tmp_path):
     # A person in front of the (emulated) OAK-D rocks the rag about its grip, then holds the guided pose.
     pytest.importorskip("depthai")
-    from toolpuppet.app.emulate_oak import PIVOT_GRIP, PIVOT_GRIP_RPY_DEG
+    from toolpuppet.drivers.oak_emulator import PIVOT_GRIP, PIVOT_GRIP_RPY_DEG
     from toolpuppet.core.animator import Animator
 
     prof = copy_profile(tmp_path, "rag")
@@ -305,7 +305,7 @@ def test_camera_extrinsics_oak_emulator_cli_then_live(tmp_path, capsys):
     import sys
 
     from toolpuppet.app.cli import main
-    from toolpuppet.app.emulate_oak import EmulatorConfig
+    from toolpuppet.drivers.oak_emulator import EmulatorConfig
     from toolpuppet.core.pnp import rotation_angle
     from toolpuppet.core.rotations import quat_to_matrix
 

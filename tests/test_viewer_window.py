@@ -12,7 +12,8 @@ import pytest
 
 SCRIPT = textwrap.dedent("""
     import threading, sys
-    from toolpuppet.app.viewer.app import Outputs, ViewOptions, run_viewer
+    from toolpuppet.app.viewer.app import Outputs, ViewOptions
+    from toolpuppet.app.viewer.run import run_viewer
     lines = []
     outputs = Outputs(record=sys.argv[2], vmc=sys.argv[3]) if len(sys.argv) > 2 else None
     rc = run_viewer([("sim://hammer_strikes", "hammer")], frames=12, size=(320, 240),
@@ -81,7 +82,8 @@ def test_window_opens_draws_and_closes_without_leaving_threads(tmp_path):
 def test_viewer_closes_the_driver_thread_in_process():
     """Headless, in this process: after the run no toolpuppet driver thread is alive."""
     pytest.importorskip("moderngl")
-    from toolpuppet.app.viewer.app import ViewOptions, run_viewer
+    from toolpuppet.app.viewer.app import ViewOptions
+    from toolpuppet.app.viewer.run import run_viewer
     try:
         rc = run_viewer([("sim://bat_swing", "bat")], headless=True, frames=3, size=(160, 120),
                         options=ViewOptions(ghost=False), hud=False, out=lambda *_: None)
