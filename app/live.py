@@ -128,11 +128,14 @@ def run_live(source_uri: str, tool: str, seconds: float | None = None, record_di
         end = math.inf if seconds is None else t_start + seconds
         period = 1.0 / fps
         hand_err = []
-        told = failure = None
+        told = failure = told_posture = None
 
         def report() -> None:
             """The status line, with the frames animated and the worst hand error since the last."""
             line = drv.status().line()
+            posture = animator.posture_note() if animator is not None else None
+            if posture:
+                line += f" | {posture}"
             if hand_err:
                 line += f" | animated {frames} frames, hand error {1e3 * max(hand_err):.1f} mm"
                 hand_err.clear()
@@ -158,6 +161,10 @@ def run_live(source_uri: str, tool: str, seconds: float | None = None, record_di
             if failure != told:       # said at once; the source and the avatar keep running
                 out(f"{failure}: {record_dir} keeps what was written before it")
                 told = failure
+            posture = animator.posture_note() if animator is not None else None
+            if posture and told_posture is None:     # said at once, then on every status line
+                out(posture)
+            told_posture = posture
             if now >= next_print:
                 report()
                 next_print += 1.0

@@ -308,7 +308,11 @@ class LiveLoop:
         core = time.perf_counter() - c0
         self.stats.core_s.append(core)
         self.frames += 1
-        return LiveFrame(pose, ghost, t, state, int(t_eff), core, st.line() if st is not None else "", read_ns=now_ns)
+        status = st.line() if st is not None else ""
+        note = self.animator.posture_note()
+        if note:
+            status += f" | {note}"
+        return LiveFrame(pose, ghost, t, state, int(t_eff), core, status, read_ns=now_ns)
 
     def solve_ghost(self, frame: LiveFrame):
         """The IK-only ghost for `frame`'s tool pose (the pose the avatar was animated at); also set

@@ -277,8 +277,11 @@ def replay_session(directory: str | os.PathLike, tool: str | None = None, *, t_f
             pass
     sel = _select(frames, t_from, t_to)
     bar = Progress(len(sel), "animate", stream=stream, enabled=progress)
-    pose = animate(Animator(profile), frames.tool_pos[sel], frames.tool_quat[sel], frames.t[sel], frames.valid[sel], bar)
+    animator = Animator(profile)
+    pose = animate(animator, frames.tool_pos[sel], frames.tool_quat[sel], frames.t[sel], frames.valid[sel], bar)
     bar.close()
+    if animator.posture_note():
+        notes.append(animator.posture_note())
     return Replay(frames, name, profile, frames.t[sel], pose, notes)
 
 

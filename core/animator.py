@@ -189,6 +189,10 @@ class Animator:
         self._arm_axes = {s: [(int(np.flatnonzero(a)[0]), float(a[np.flatnonzero(a)[0]])) for a in c.axes]
                           for s, c in self.chains.items()}
         self._sides = tuple(profile.hands)
+        # Frames whose posture map gave a non-finite value (the trunk then holds its last posture),
+        # and the latest such value with the blend parameters that gave it, for the status line.
+        self.posture_faults = 0
+        self.posture_fault: str | None = None
         self.reset()
 
     def _rest_tool(self) -> tuple[list, list]:
@@ -267,10 +271,14 @@ class Animator:
 
         hands_c, contact_c, blend = self._blend_parameters(ArrayOps, _comps(tool_pos, False),
                                                            c_quat_to_matrix(*_comps(tool_quat, False)))
-        raw = prof.posture(blend)
+        with np.errstate(all="ignore"):   # a non-finite posture is held below and counted, not warned of
+            raw = prof.posture(blend)
         names = list(raw)
         stacked = np.stack([np.broadcast_to(raw[k], (n,)) for k in names], axis=-1)
         x0, v0 = self._smooth_state if self._smooth_state is not None else (None, None)
+        bad = ~np.isfinite(stacked)
+        if bad.any():
+            stacked = self._hold_posture(stacked, bad, x0, names, blend)
         smooth, x, v = critically_damped(stacked, dt, prof.smoothing_halflife, x0, v0)
         self._smooth_state = (x, v)
         posture = {k: smooth[:, i] for i, k in enumerate(names)}
@@ -329,6 +337,10 @@ class Animator:
         raw = prof.posture.call_floats(blend)
         names = list(raw)
         goal = [raw[k] for k in names]
+        if not math.isfinite(sum(goal)):
+            prev = None if self._smooth_state is None else np.asarray(self._smooth_state[0], dtype=float)
+            g = np.array([goal])
+            goal = self._hold_posture(g, ~np.isfinite(g), prev, names, blend)[0].tolist()
         if self._smooth_state is None or prof.smoothing_halflife <= 0.0:
             xs, vs = goal, [0.0] * len(goal)
         else:
@@ -403,6 +415,28 @@ class Animator:
                         {n: v[k + 10 + i:k + 11 + i] for i, n in enumerate(blend)},
                         {n: v[post + i:post + i + 1] for i, n in enumerate(names)},
                         hand_targets, arm_q, pos_err, rot_err, reachable, ik_w)
+
+    def _hold_posture(self, stacked: np.ndarray, bad: np.ndarray, prev, names, blend) -> np.ndarray:
+        """Posture (N, K) with each non-finite value replaced by the last finite one of its column
+        (from `prev`, the smoothed posture before this batch, else 0), counted in `posture_faults`."""
+        out = stacked.copy()
+        last = np.zeros(out.shape[1]) if prev is None else np.where(np.isfinite(prev), prev, 0.0)
+        for i in range(out.shape[0]):
+            row = bad[i]
+            out[i, row] = last[row]
+            last = out[i]
+        i, j = (int(v[0]) for v in np.nonzero(bad))
+        at = ", ".join(f"{k} = {float(np.ravel(v)[min(i, np.size(v) - 1)]):.3g}" for k, v in blend.items())
+        self.posture_faults += int(bad.any(axis=1).sum())
+        self.posture_fault = f"posture {names[j]} = {stacked[i, j]} at {at}"
+        return out
+
+    def posture_note(self) -> str | None:
+        """One line for a status or a report when frames held their posture, else None."""
+        if not self.posture_faults:
+            return None
+        return (f"{self.posture_faults} frames held the last posture: the posture map gave "
+                f"{self.posture_fault} (check the profile's [posture] for that range)")
 
     def _blend_parameters(self, xp, tool_pos, tool_rot):
         """S102–S104 on components: each hand's (position, rotation, wrist), the contact point and

@@ -5,6 +5,7 @@ error naming the key path (the loader adds the file).
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import tomllib
@@ -15,6 +16,7 @@ import numpy as np
 from .errors import ConfigError
 
 _MISSING = object()
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 
 MAX_NESTING = 64
 """Deepest nesting of arrays and inline tables accepted in a TOML file (a profile needs < 6).
@@ -80,7 +82,8 @@ class TableReader:
         self.taken: set[str] = set()
 
     def key(self, name: str) -> str:
-        return f"{self.path}.{name}" if self.path else name
+        part = name if _BARE_KEY.fullmatch(name) else json.dumps(name)   # as TOML would quote it
+        return f"{self.path}.{part}" if self.path else part
 
     def has(self, name: str) -> bool:
         return name in self.data

@@ -11,6 +11,14 @@ Messages are meant for the person editing the profile, e.g.
 from __future__ import annotations
 
 
+def one_line(text: str) -> str:
+    """`text` with newlines and other unprintable characters escaped (\\n, \\x00), so a message
+    quoting a hostile file stays one line on the console."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 class ToolpuppetError(Exception):
     """Base class of the errors toolpuppet raises deliberately."""
 
@@ -30,7 +38,7 @@ class ConfigError(ToolpuppetError):
 
     def _format(self) -> str:
         parts = [p for p in (self.file, self.key) if p]
-        return ": ".join([*parts, self.reason])
+        return one_line(": ".join([*parts, self.reason]))
 
     def with_file(self, file: str) -> "ConfigError":
         """The same error, naming `file` (a new instance; chain with ``raise ... from``)."""

@@ -238,7 +238,7 @@ _FUZZ_DIR = Path(tempfile.mkdtemp(prefix="toolpuppet-fuzz-"))
 _profile_dir(_FUZZ_DIR)
 
 
-@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=int(os.environ.get("FUZZ_EXAMPLES", 120)), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(name=st.sampled_from(SHIPPED), data=st.data(), value=st.none() | _HOSTILE_VALUES)
 def test_any_value_anywhere_loads_or_is_refused_naming_its_key(name, data, value):
     doc = tomllib.loads(_text(name))
@@ -267,3 +267,29 @@ def test_random_bytes_parse_or_are_refused(data):
         assert isinstance(parse_toml(data), dict)
     except ConfigError as e:
         assert e.key is None and "\n" not in e.reason
+
+
+def test_posture_gone_non_finite_at_run_time_is_held_counted_and_said(tmp_path):
+    """sqrt(4 - L) is finite wherever the body can reach, so it loads; with the tool tracked 6 m away
+    (a wrong unit, a bad sample) it is NaN: the trunk holds its last posture, nothing warns, and the
+    animator says how many frames and what the map gave, for the status line and the replay."""
+    path = _profile_dir(tmp_path) / "bat.toml"
+    path.write_text(_with("bat", 'twist = "2*atan(L)"', 'twist = "sqrt(4 - L)"'))
+    profile = load_profile(str(path))
+    t = np.linspace(0, 3, 50)
+    pos, quat = motion("bat_swing")(t)
+    pos = pos.copy()
+    pos[20:30, 0] += 6.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        batch = Animator(profile)
+        pose = batch.animate(pos, quat, t)
+        one = Animator(profile)
+        frames = [one.animate(pos[i], quat[i], t[i]) for i in range(len(t))]
+    assert np.all(np.isfinite(pose.positions)) and all(np.all(np.isfinite(f.positions)) for f in frames)
+    held = pose.posture["twist"][19:30]       # smoothed toward the last finite goal, no jump
+    assert np.all(np.isfinite(held)) and np.ptp(held) < 0.01
+    for a in (batch, one):
+        assert a.posture_faults == 10
+        assert a.posture_note().startswith("10 frames held the last posture: the posture map gave posture twist = nan at L = 6")
+    assert Animator(profile).posture_note() is None
