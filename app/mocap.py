@@ -20,6 +20,7 @@ import numpy as np
 from toolpuppet.core.animator import Animator, BodyPose
 from toolpuppet.core.bvh import BvhClip, BvhError, parse_bvh
 from toolpuppet.core.errors import ConfigError
+from toolpuppet.core.input_files import read_input_file
 from toolpuppet.core.mocap import PlacedActor, fit_tool_trajectory, place_actor
 from toolpuppet.core.posture_measure import ANGLES
 from toolpuppet.core.profile import ToolProfile
@@ -53,19 +54,10 @@ class MocapTake:
 def read_bvh(path: str | os.PathLike) -> BvhClip:
     """Parse a BVH file; every problem is one BvhError naming the file."""
     path = str(path)
-    try:
-        size = os.path.getsize(path)
-        if size > MAX_BVH_BYTES:
-            raise BvhError(f"{size / 2**20:.0f} MiB is more than the {MAX_BVH_BYTES // 2**20} MiB a take may be",
-                           file=path)
-        with open(path, "rb") as f:
-            data = f.read()
-    except FileNotFoundError:
-        raise BvhError("file not found", file=path) from None
-    except IsADirectoryError:
-        raise BvhError("is a folder, not a BVH file", file=path) from None
-    except OSError as e:
-        raise BvhError(f"cannot read ({e.strerror})", file=path) from None
+    try:   # a FIFO, /dev/zero or a folder refused at once, at most MAX_BVH_BYTES read
+        data = read_input_file(path, limit=MAX_BVH_BYTES, what="BVH file")
+    except ConfigError as e:
+        raise BvhError(e.reason, file=path) from None
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as e:

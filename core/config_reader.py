@@ -27,22 +27,28 @@ _TOML_TOKEN = re.compile(r'"""(?:\\.|[^\\])*?"""|\'\'\'.*?\'\'\'|"(?:\\.|[^"\\\n
                          re.S)
 
 
-def parse_toml(data: bytes) -> dict:
-    """Parse the bytes of a TOML file, refusing what tomllib would turn into a traceback.
-
-    Text must be UTF-8 (a UTF-8 byte-order mark is dropped; UTF-16/32 is named as such); arrays
-    and inline tables may nest at most `MAX_NESTING` deep, checked by a linear scan before
-    tomllib recurses. Raises ConfigError(None, reason); the caller adds the file.
-    """
+def config_text(data: bytes) -> str:
+    """The text of a config file's bytes: UTF-8 (a byte-order mark dropped; UTF-16/32 named as
+    such, a bad byte by its offset and line). Raises ConfigError(None, reason)."""
     if data.startswith((b"\xff\xfe", b"\xfe\xff")):
         raise ConfigError(None, "is UTF-16 (or UTF-32) text; TOML files are UTF-8: save it as UTF-8")
     data = data.removeprefix(b"\xef\xbb\xbf")
     try:
-        text = data.decode("utf-8")
+        return data.decode("utf-8")
     except UnicodeDecodeError as e:
         line = data.count(b"\n", 0, e.start) + 1
         raise ConfigError(None, f"byte 0x{data[e.start]:02x} at offset {e.start} (line {line}) is not UTF-8; "
                                 "TOML files are UTF-8: save it as UTF-8") from None
+
+
+def parse_toml(data: bytes | str) -> dict:
+    """Parse a TOML file's bytes (or text), refusing what tomllib would turn into a traceback.
+
+    Bytes are read by `config_text`; arrays and inline tables may nest at most `MAX_NESTING`
+    deep, checked by a linear scan before tomllib recurses. Raises ConfigError(None, reason);
+    the caller adds the file.
+    """
+    text = data if isinstance(data, str) else config_text(data)
     depth = 0
     for m in _TOML_TOKEN.finditer(text):
         ch = m.group()
@@ -104,14 +110,14 @@ class TableReader:
         if not isinstance(v, str):
             raise ConfigError(self.key(name), f"must be a string, not {type(v).__name__}")
         if choices is not None and v not in choices:
-            raise ConfigError(self.key(name), f"{v!r} is not one of {', '.join(choices)}")
+            raise ConfigError(self.key(name), f"{show_value(v)} is not one of {', '.join(choices)}")
         return v
 
     def number(self, name: str, default: Any = _MISSING, lo: float | None = None,
                hi: float | None = None) -> float:
         v = self.raw(name, default)
         if not _finite(v):
-            raise ConfigError(self.key(name), f"must be a finite number, not {_show(v)}")
+            raise ConfigError(self.key(name), f"must be a finite number, not {show_value(v)}")
         if (lo is not None and v < lo) or (hi is not None and v > hi):
             raise ConfigError(self.key(name), f"{v} is outside [{lo}, {hi}]")
         return float(v)
@@ -122,17 +128,17 @@ class TableReader:
         v = self.raw(name, default)
         ok = isinstance(v, (list, tuple)) and len(v) == size and all(_finite(x) for x in v)
         if not ok:
-            raise ConfigError(self.key(name), f"must be a list of {size} finite numbers, not {_show(v)}")
+            raise ConfigError(self.key(name), f"must be a list of {size} finite numbers, not {show_value(v)}")
         a = np.array(v, dtype=float)
         if limit is not None and np.max(np.abs(a)) > limit:
-            raise ConfigError(self.key(name), f"{_show(v)} is implausible: each number must be within "
+            raise ConfigError(self.key(name), f"{show_value(v)} is implausible: each number must be within "
                                               f"±{limit:g}{' ' + unit if unit else ''}")
         return a
 
     def string_list(self, name: str, default: Any = _MISSING) -> list[str]:
         v = self.raw(name, default)
         if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
-            raise ConfigError(self.key(name), f"must be a list of strings, not {_show(v)}")
+            raise ConfigError(self.key(name), f"must be a list of strings, not {show_value(v)}")
         return list(v)
 
     def done(self) -> None:
@@ -142,7 +148,7 @@ class TableReader:
             raise ConfigError(self.key(extra[0]), "unknown key")
 
 
-def _show(v: Any, width: int = 60) -> str:
+def show_value(v: Any, width: int = 60) -> str:
     """`repr` of a config value cut to `width` characters, so one bad value stays one short line."""
     r = repr(v)
     if len(r) <= width:
@@ -158,9 +164,9 @@ def number_from_text(text: str, *, lo: float | None = None, hi: float | None = N
     try:
         v = int(text) if integer else float(text)
     except (TypeError, ValueError):
-        raise ValueError(f"{text!r} is not a {kind}") from None
+        raise ValueError(f"{show_value(text)} is not a {kind}") from None
     if not _finite(v):
-        raise ValueError(f"{text!r} is not a finite {kind}")
+        raise ValueError(f"{show_value(text)} is not a finite {kind}")
     low = lo is not None and (v <= lo if lo_open else v < lo)
     if low or (hi is not None and v > hi):
         if hi is None:

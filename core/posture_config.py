@@ -10,6 +10,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from .config_reader import show_value
 from .errors import ConfigError, ExpressionError
 from .expression import compile_expression
 from .learned_map import LearnedMap
@@ -54,7 +55,7 @@ def posture_map_from_config(
     if kind is None:
         raise err("kind", "missing (one of 'table', 'function', 'learned')")
     if kind not in ("table", "function", "learned"):
-        raise err("kind", f"{kind!r} is not one of 'table', 'function', 'learned'")
+        raise err("kind", f"{show_value(kind)} is not one of 'table', 'function', 'learned'")
     if "inputs" not in cfg:
         raise err("inputs", "missing (a list of blend-parameter names)")
     try:
@@ -63,7 +64,7 @@ def posture_map_from_config(
         raise err("inputs", str(e).removeprefix("inputs: ")) from None
     section = cfg.get(kind)
     if section is None:
-        raise err(kind, f"missing (kind = {kind!r} needs a [{prefix}.{kind}] table)")
+        raise err(kind, f"missing (kind = {show_value(kind)} needs a [{prefix}.{kind}] table)")
     if not isinstance(section, Mapping):
         raise err(kind, f"must be a table, got {type(section).__name__}")
 
@@ -96,11 +97,11 @@ def _numbers(v, ndim: int) -> np.ndarray:
     def check(x, depth):
         if depth == ndim:
             if isinstance(x, bool) or not isinstance(x, (int, float)):
-                raise ValueError(f"expected a number, got {x!r}")
+                raise ValueError(f"expected a number, got {show_value(x)}")
             return
         if isinstance(x, (str, bytes)) or not isinstance(x, Sequence):
             raise ValueError(f"expected a {'list' if depth + 1 == ndim else 'list of lists'}, "
-                             f"got {x!r}")
+                             f"got {show_value(x)}")
         for item in x:
             check(item, depth + 1)
 
@@ -164,7 +165,7 @@ def _function_from_config(section, inputs, constants, err) -> FunctionMap:
                   "parameter)")
     for name, text in section.items():
         if not isinstance(text, str):
-            raise err(f"function.{name}", f"must be an expression string, got {text!r}")
+            raise err(f"function.{name}", f"must be an expression string, got {show_value(text)}")
         if not name.isidentifier():
             raise err(f"function.{name}", "is not a valid posture-parameter name")
     consts = dict(constants or {})
@@ -185,7 +186,7 @@ def _learned_from_config(section, inputs, base_dir, err) -> LearnedMap:
     if model is None:
         raise err("learned.model", "missing (path of the .npz model, relative to the profile)")
     if not isinstance(model, str) or not model:
-        raise err("learned.model", f"must be a file path string, got {model!r}")
+        raise err("learned.model", f"must be a file path string, got {show_value(model)}")
     path = model if base_dir is None or os.path.isabs(model) else os.path.join(base_dir, model)
     try:
         pm = LearnedMap.load(path)

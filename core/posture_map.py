@@ -26,6 +26,7 @@ from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 
+from .config_reader import show_value
 from .expression import Expression, compile_expression
 
 __all__ = ["PostureMap", "TableMap", "FunctionMap"]
@@ -75,14 +76,14 @@ class PostureMap(abc.ABC):
 
 def _names(names: Iterable[str], what: str) -> tuple[str, ...]:
     if isinstance(names, str):
-        raise ValueError(f"{what} must be a list of names, not the string {names!r}")
+        raise ValueError(f"{what} must be a list of names, not the string {show_value(names)}")
     out = tuple(names)
     for n in out:
         if not isinstance(n, str) or not n.isidentifier():
-            raise ValueError(f"{what}: {n!r} is not a valid name")
+            raise ValueError(f"{what}: {show_value(n)} is not a valid name")
     if len(set(out)) != len(out):
         dup = next(n for n in out if out.count(n) > 1)
-        raise ValueError(f"{what}: {dup!r} is listed twice")
+        raise ValueError(f"{what}: {show_value(dup)} is listed twice")
     if not out:
         raise ValueError(f"{what}: at least one name is needed")
     return out

@@ -45,6 +45,9 @@ from typing import Iterator
 
 import numpy as np
 
+from toolpuppet.core.errors import ConfigError
+from toolpuppet.core.input_files import read_input_file
+
 from .base import SEED, Driver, Option, SourceError, number_option, parse_speed
 from .oak_host import (FAMILIES, CameraFrame, CameraRig, HostTagChain, Intrinsics, PoseSettings, ToolPoseMapper,
                        import_depthai, RAG_TAG_R, RAG_TAG_T)
@@ -76,15 +79,17 @@ def load_extrinsics(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:
     from .oak_host import quat_to_matrix
     p = Path(path)
     try:
-        d = json.loads(p.read_text(encoding="utf-8"))
+        d = json.loads(read_input_file(p, limit=2**20, what="camera extrinsics file").decode("utf-8"))
         e = d["camera_to_world"]
         t = np.asarray(e["position"], float)
         q = np.asarray(e["quat_xyzw"], float)
         if t.shape != (3,) or q.shape != (4,) or not np.all(np.isfinite(t)) or not abs(np.linalg.norm(q) - 1) < 1e-3:
             raise ValueError("camera_to_world needs position [x, y, z] and a unit quat_xyzw")
-    except FileNotFoundError:
-        raise SourceError(f"camera extrinsics {p} not found; run `toolpuppet calibrate camera` first") from None
-    except (OSError, ValueError, KeyError, TypeError) as e:
+    except ConfigError as e:
+        if not p.exists():
+            raise SourceError(f"camera extrinsics {p} not found; run `toolpuppet calibrate camera` first") from None
+        raise SourceError(f"camera extrinsics {e}") from None
+    except (OSError, ValueError, KeyError, TypeError, RecursionError) as e:
         raise SourceError(f"camera extrinsics {p}: {e}") from None
     return quat_to_matrix(q / np.linalg.norm(q)), t, d
 

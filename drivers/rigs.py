@@ -8,13 +8,16 @@ and `toolpuppet calibrate-can` load rigs through here, so errors name the file, 
 from __future__ import annotations
 
 import os
-import tomllib
 from pathlib import Path
 
+from toolpuppet.core.config_reader import config_text, parse_toml
 from toolpuppet.core.errors import ConfigError
+from toolpuppet.core.input_files import read_input_file
 from toolpuppet.core.rig import Rig, rig_from_dict
 
 RIGS_DIR = Path(__file__).resolve().parent.parent / "calibration" / "rigs"
+MAX_RIG_BYTES = 2**20
+"""The largest rig file read (the shipped ones are < 4 KiB)."""
 DEFAULT_RIG = "drill_rail"
 
 
@@ -37,11 +40,7 @@ def resolve_rig(name: str, directory: Path = RIGS_DIR) -> Path:
 def rig_from_text(text: str, file: str | None = None) -> Rig:
     """Parse and validate a rig description; errors name the file, key and reason."""
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(None, f"not valid TOML ({e})", file=file) from None
-    try:
-        return rig_from_dict(data)
+        return rig_from_dict(parse_toml(text))
     except ConfigError as e:
         if e.file or file is None:
             raise
@@ -52,10 +51,8 @@ def load_rig(name: str | os.PathLike, directory: Path = RIGS_DIR) -> tuple[Rig, 
     """(rig, file path, file text) for a rig name or file."""
     path = resolve_rig(str(name), directory)
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(None, "file not found", file=str(path)) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(None, f"cannot read: {e}", file=str(path)) from None
+        text = config_text(read_input_file(path, limit=MAX_RIG_BYTES, what="rig file"))
+    except ConfigError as e:
+        raise e if e.file else e.with_file(str(path)) from None
     return rig_from_text(text, str(path)), path, text
 
