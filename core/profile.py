@@ -246,6 +246,8 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
 
     sm = rd.table("smoothing", {})
     halflife = sm.number("halflife", 0.12, lo=0.0, hi=5.0)
+    if 0.0 < halflife < 1e-3:   # the spring's rate 2 ln 2 / halflife overflows near 1e-308
+        raise ConfigError(sm.key("halflife"), f"must be 0 (no smoothing) or at least 0.001 s, not {halflife:g}")
     lumbar = sm.number("lumbar_upper_weight", 0.5, lo=0.0, hi=1.0)
     sm.done()
 

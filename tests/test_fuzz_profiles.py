@@ -23,7 +23,7 @@ from hypothesis import strategies as st
 from toolpuppet.app.profiles import CALIBRATION_DIR, load_profile
 from toolpuppet.core.animator import Animator
 from toolpuppet.core.config_reader import parse_toml
-from toolpuppet.core.errors import ConfigError
+from toolpuppet.core.errors import ConfigError, ToolpuppetError
 from toolpuppet.core.learned_map import LearnedMap
 from toolpuppet.core.motions import motion
 
@@ -82,6 +82,8 @@ EDITS = [
     ("sqrt(-1-L)", "bat", 'twist = "2*atan(L)"', 'twist = "sqrt(-1-L)"', "posture.function.twist", "not finite"),
     ("table of +-1e308", "drill", DRILL_BEND, "bend  = [1e308, -1e308, 0.40, 0.10, -0.30]", "posture.table.bend",
      "exceeds"),
+    ("smoothing halflife of 1e-308", "rag", "halflife = 0.2", "halflife = 1e-308", "smoothing.halflife",
+     "at least 0.001 s"),
     ("blend origin far away", "rag", "origin = [0, 0, 1.30]", "origin = [0, 0, 1e200]", "blend.Z.origin", "implausible"),
     ("root offset a string", "drill", None, '[poses.stand]\nroot_offset = "abc"', "poses.stand.root_offset",
      "3 finite numbers"),
@@ -293,3 +295,27 @@ def test_posture_gone_non_finite_at_run_time_is_held_counted_and_said(tmp_path):
         assert a.posture_faults == 10
         assert a.posture_note().startswith("10 frames held the last posture: the posture map gave posture twist = nan at L = 6")
     assert Animator(profile).posture_note() is None
+
+
+def _readers():
+    from toolpuppet.app.calib_files import load_examples
+    from toolpuppet.app.mocap import read_bvh, read_joint_map
+    from toolpuppet.drivers.oak_camera import load_extrinsics
+    from toolpuppet.drivers.rigs import load_rig
+
+    return {"profile": load_profile, "learned model": LearnedMap.load, "rig": load_rig, "BVH take": read_bvh,
+            "joint map": read_joint_map, "posture examples": load_examples, "camera extrinsics": load_extrinsics}
+
+
+@pytest.mark.parametrize("reader", sorted(_readers()))
+@pytest.mark.parametrize("kind, phrase", [("fifo", "is a FIFO"), ("zero", "is a character device"),
+                                          ("dir", "is a directory")])
+def test_every_file_reader_refuses_what_is_not_a_file_at_once(tmp_path, reader, kind, phrase):
+    """A FIFO hung each of these readers, /dev/zero read without end, a folder gave a traceback."""
+    path = {"fifo": tmp_path / "x.toml", "zero": Path("/dev/zero"), "dir": tmp_path}[kind]
+    if kind == "fifo":
+        os.mkfifo(path)
+    with pytest.raises(ToolpuppetError) as info:
+        _readers()[reader](path)
+    text = str(info.value)
+    assert phrase in text and str(path) in text and "\n" not in text, text
