@@ -511,8 +511,8 @@ def build_parser() -> argparse.ArgumentParser:
     ai = av_sub.add_parser("info", help="read an avatar (.vrm, .glb, .gltf or a .toml bone map) and show its skeleton")
     ai.add_argument("file")
     am = av_sub.add_parser("make-test", help="write the project's test avatars (VRM 1.0, VRM 0.x, Mixamo glTF)")
-    am.add_argument("directory")
-    am.add_argument("--triangles", type=int, default=2400, help="about this many triangles each (default 2400)")
+    am.add_argument("directory", type=_output_dir("directory"))
+    am.add_argument("--triangles", type=_number(12, 1_000_000, integer=True), default=2400, help="about this many triangles each (default 2400)")
     for c in (ai, am):
         c.set_defaults(func=_cmd_avatar)
 

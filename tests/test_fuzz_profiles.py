@@ -298,13 +298,15 @@ def test_posture_gone_non_finite_at_run_time_is_held_counted_and_said(tmp_path):
 
 
 def _readers():
+    from toolpuppet.app.avatars.avatar import load_avatar
     from toolpuppet.app.calib_files import load_examples
     from toolpuppet.app.mocap import read_bvh, read_joint_map
     from toolpuppet.drivers.oak_camera import load_extrinsics
     from toolpuppet.drivers.rigs import load_rig
 
     return {"profile": load_profile, "learned model": LearnedMap.load, "rig": load_rig, "BVH take": read_bvh,
-            "joint map": read_joint_map, "posture examples": load_examples, "camera extrinsics": load_extrinsics}
+            "joint map": read_joint_map, "posture examples": load_examples, "camera extrinsics": load_extrinsics,
+            "avatar": load_avatar}
 
 
 @pytest.mark.parametrize("reader", sorted(_readers()))

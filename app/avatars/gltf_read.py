@@ -21,6 +21,10 @@ import numpy as np
 import pygltflib as g
 
 from toolpuppet.core.errors import ConfigError
+from toolpuppet.core.input_files import read_input_file
+
+MAX_AVATAR_BYTES = 512 * 2**20
+"""The largest avatar file read (VRM models with their textures run to ~100 MB)."""
 
 _COMPONENT = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
 _WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
@@ -106,12 +110,7 @@ class GltfFile:
 def read_gltf(path: str | Path) -> GltfFile:
     """Parse `path` (.glb/.vrm binary or .gltf JSON); ConfigError naming the file and byte offset."""
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise ConfigError(None, "file not found", file=str(path)) from None
-    except OSError as e:
-        raise ConfigError(None, f"cannot read ({e.strerror})", file=str(path)) from None
+    data = read_input_file(path, limit=MAX_AVATAR_BYTES, what="glTF or VRM avatar")
 
     def bad(reason: str) -> ConfigError:
         return ConfigError(None, reason, file=str(path))
@@ -148,6 +147,8 @@ def read_gltf(path: str | Path) -> GltfFile:
         raise bad(f"the JSON is not UTF-8 at byte {json_at + e.start}") from None
     except json.JSONDecodeError as e:
         raise bad(f"the JSON is not valid at byte {json_at + e.pos} ({e.msg})") from None
+    except RecursionError:
+        raise bad("the JSON nests too deeply") from None
     if not isinstance(doc_json, dict) or not isinstance(doc_json.get("asset"), dict):
         raise bad("not a glTF document: no 'asset' object")
     version = str(doc_json["asset"].get("version", ""))
