@@ -19,6 +19,8 @@ VRM 1.0's thumb metacarpal/proximal are Unity's proximal/intermediate). OSC floa
 
 from __future__ import annotations
 
+import socket
+
 import numpy as np
 
 from toolpuppet.core.errors import ToolpuppetError
@@ -66,19 +68,38 @@ def unity_bone_name(vrm_bone: str) -> str:
     return vrm_bone[:1].upper() + vrm_bone[1:]
 
 
+def connected_udp_socket(host: str, port: int) -> socket.socket:
+    """A UDP socket connected to host:port, so the kernel binds it to the address of the
+    interface whose route reaches the target (127.0.0.1 for a local receiver), not to 0.0.0.0,
+    where an unconnected sender's first datagram would bind it: reachable on every interface."""
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+    except socket.gaierror as e:
+        raise ToolpuppetError(f"--vmc {host}:{port}: cannot resolve {host!r} ({e.strerror})") from None
+    last = None
+    for family, kind, proto, _name, addr in infos:
+        sock = socket.socket(family, kind, proto)
+        try:
+            sock.connect(addr)
+            return sock
+        except OSError as e:
+            sock.close()
+            last = e
+    raise ToolpuppetError(f"--vmc {host}:{port}: no route to it ({last.strerror if last else 'no address'})")
+
+
 class VmcSender:
-    """Sends frames of a BodyPose over VMC (OSC/UDP) with python-osc; a client only."""
+    """Sends frames of a BodyPose over VMC (OSC/UDP; python-osc builds the bundles); a client only,
+    on a socket bound to the interface that reaches the target (`local_address`)."""
 
     def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT) -> None:
         try:
-            from pythonosc.udp_client import SimpleUDPClient
+            import pythonosc  # noqa: F401  (the bundles are built with it)
         except ImportError:
             raise ToolpuppetError("VMC streaming needs python-osc: pip install 'python-osc>=1.8'") from None
         self.host, self.port = host, port
-        try:
-            self.client = SimpleUDPClient(host, port)
-        except OSError as e:
-            raise ToolpuppetError(f"cannot send VMC to {host}:{port}: {e}") from None
+        self.sock = connected_udp_socket(host, port)
+        self.local_address = self.sock.getsockname()[:2]
         self.sent = 0
         self._cache = None
 
@@ -107,13 +128,12 @@ class VmcSender:
         msg("/VMC/Ext/T", float(t))
         msg("/VMC/Ext/OK", 1)
         try:
-            self.client.send(b.build())
-        except OSError as e:     # nobody listening is not an error for UDP; a bad route is
+            self.sock.send(b.build().dgram)
+        except ConnectionRefusedError:
+            pass                 # nobody listening (an ICMP port unreachable came back): not an error for UDP
+        except OSError as e:     # a bad route is
             raise ToolpuppetError(f"VMC send to {self.host}:{self.port} failed: {e}") from None
         self.sent += 1
 
     def close(self) -> None:
-        try:
-            self.client._sock.close()
-        except Exception:
-            pass
+        self.sock.close()

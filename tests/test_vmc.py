@@ -114,3 +114,22 @@ def test_unity_bone_names_of_vrm_bones():
     assert unity_bone_name("leftThumbMetacarpal") == "LeftThumbProximal"
     assert unity_bone_name("rightThumbProximal") == "RightThumbIntermediate"
     assert unity_bone_name("rightThumbDistal") == "RightThumbDistal"
+
+
+def test_sender_bound_to_the_interface_that_reaches_the_target(receiver):
+    """The sender's socket is bound to loopback for a 127.0.0.1 receiver (an unconnected UDP
+    socket sent from 0.0.0.0, every interface), and a receiver that is not there is no error."""
+    import socket
+    port, _got = receiver
+    sender = VmcSender("127.0.0.1", port)
+    assert sender.local_address[0] == "127.0.0.1" and sender.sock.getsockname()[0] == "127.0.0.1"
+    sender.close()
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    free = probe.getsockname()[1]
+    probe.close()
+    nobody = VmcSender("localhost", free)
+    for _ in range(3):        # the ICMP port-unreachable of the first makes the next send refuse
+        nobody.send_values(["Hips"], np.zeros((1, 3)), np.array([[0.0, 0.0, 0.0, 1.0]]), 0.0)
+    assert nobody.sent == 3 and nobody.local_address[0] == "127.0.0.1"
+    nobody.close()
