@@ -26,12 +26,14 @@ Example file (``calibrate posture --from``)::
 from __future__ import annotations
 
 import copy
+import glob
 import io
 import json
 import os
 import re
 import stat
 import tempfile
+import time
 import tomllib
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -56,15 +58,51 @@ TOOLPUPPET_VERSION = "0.1.0"
 # atomic writing
 
 
+STALE_TMP_S = 3600.0     # a temp file of no known writer older than this is a killed write's
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:      # someone else's process
+        return True
+    return True
+
+
+def remove_stale_temp_files(path: str | os.PathLike) -> list[Path]:
+    """Remove the temp files a killed `atomic_write_bytes(path)` left beside `path`
+    (`.NAME.PID.XXXX.tmp` of a process that is gone; one without a PID after STALE_TMP_S); the
+    paths removed. A write in progress in a live process is left alone."""
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    removed = []
+    for tmp in folder.glob(f".{glob.escape(path.name)}.*.tmp"):
+        middle = tmp.name[len(path.name) + 2:-4].split(".")
+        try:
+            stale = not _pid_alive(int(middle[0])) if len(middle) == 2 else \
+                time.time() - tmp.stat().st_mtime > STALE_TMP_S
+            if stale:
+                tmp.unlink()
+                removed.append(tmp)
+        except (ValueError, OSError):
+            continue
+    return removed
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write `data` to `path` atomically: temp file beside it, fsync, rename over, fsync folder.
 
-    On any failure before the rename the temporary file is removed and `path` is untouched.
+    On any failure before the rename the temporary file is removed and `path` is untouched; the
+    temp files of writes that were killed (SIGKILL, a power cut) are removed first
+    (`remove_stale_temp_files`: the temp file's name carries its writer's PID).
     A new file gets the permissions a plain open() would give; a replaced one keeps its own.
     """
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    remove_stale_temp_files(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=folder)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)

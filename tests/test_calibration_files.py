@@ -132,8 +132,26 @@ def test_a_writer_killed_midway_leaves_the_old_file(drill, tmp_path):
             proc.kill()
     assert drill.read_bytes() == before
     load_profile(drill)                       # still a valid profile
-    write_profile(drill, GRIP)                # and the next write works despite the stray temp
+    write_profile(drill, GRIP)                # and the next write works, and removes the killed one's temp
     assert np.allclose(load_profile(drill).grips["right"].position, [0.001, -0.002, 0.003])
+    assert [p.name for p in drill.parent.iterdir() if p.name.startswith(".drill.toml.")] == []
+
+
+def test_stale_temp_files_removed_but_a_live_writers_kept(tmp_path):
+    target = tmp_path / "drill.toml"
+    target.write_text("x = 1\n")
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    killed = tmp_path / f".drill.toml.{int(dead.stdout)}.abcd1234.tmp"       # its writer is gone
+    live = tmp_path / f".drill.toml.{os.getpid()}.efgh5678.tmp"             # a write in progress
+    old = tmp_path / ".drill.toml.oldformat.tmp"                             # no PID: by age
+    young = tmp_path / ".drill.toml.young123.tmp"
+    other = tmp_path / ".rag.toml.999999.abcd1234.tmp"                       # another file's
+    for p in (killed, live, old, young, other):
+        p.write_text("half")
+    os.utime(old, (time.time() - 2 * calib_files.STALE_TMP_S,) * 2)
+    atomic_write_text(target, "x = 2\n")
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == sorted([target.name, live.name, young.name, other.name]) and target.read_text() == "x = 2\n"
 
 
 def test_atomic_write_keeps_permissions_and_learned_models_are_checked(tmp_path):
