@@ -40,6 +40,7 @@ _RATE_HZ = _number(0, 1000, lo_open=True)
 _SPEED = _number(0, 1000, lo_open=True)
 _FRACTION = _number(0, 1)
 _SEED = _number(0, 2**32 - 1, integer=True)
+_HELD_OUT = _number(0, 0.9)   # a share of a clip's frames kept out of a fit
 _BAUD = _number(50, 12_000_000, integer=True)
 
 
@@ -371,7 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
     na.add_argument("--bvh", required=True, help="the .bvh clip of a real person using the tool")
     na.add_argument("--tool", required=True, help="profile name from calibration/ or a profile file")
     na.add_argument("--joints", metavar="TOML", help="explicit joint map (see `mocap import --joints`)")
-    na.add_argument("--held-out", type=float, metavar="SHARE", help="score only the clip's last SHARE of frames, "
+    na.add_argument("--held-out", type=_HELD_OUT, metavar="SHARE", help="score only the clip's last SHARE of frames, "
                     "those `calibrate posture --from-bvh --held-out SHARE` never fits on (e.g. 0.3)")
     na.add_argument("--report", metavar="DIR", type=_output_dir("--report"), help="also write the table, JSON and plots of actor against avatar here")
     na.set_defaults(func=_cmd_naturalness)
@@ -464,7 +465,7 @@ def build_parser() -> argparse.ArgumentParser:
     cp = ca_sub.add_parser("posture", help="fit the profile's posture map to example (blend → posture) pairs")
     cp.add_argument("--from", dest="examples", help="EXAMPLES.toml with the example pairs")
     cp.add_argument("--from-bvh", nargs="+", metavar="BVH", help="fit the learned map to real actors in these clips")
-    cp.add_argument("--held-out", type=float, default=0.3, help="--from-bvh: share of each clip's last frames "
+    cp.add_argument("--held-out", type=_HELD_OUT, default=0.3, help="--from-bvh: share of each clip's last frames "
                     "never fitted on (default 0.3)")
     cp.add_argument("--outputs", help="--from-bvh: the posture names to fit, comma-separated (default: all measured)")
     cp.add_argument("--nodes", choices=["examples", "keep"], default="examples", help="table nodes: at the examples or kept")

@@ -8,6 +8,7 @@ import io
 import math
 import os
 import sys
+import tempfile
 
 import pytest
 from hypothesis import given, settings
@@ -63,7 +64,8 @@ _TEXTS = (st.sampled_from(["0", "-2", "nan", "inf", "-inf", "1e6", "1e308", "999
 
 def _required(path) -> list[str]:
     """The positionals and required options a subcommand needs to get as far as its options."""
-    extra = {("replay",): ["replay_logs/serial_hammer"], ("setup-imu",): ["/dev/null"]}
+    extra = {("replay",): ["replay_logs/serial_hammer"], ("setup-imu",): ["/dev/null"],
+             ("avatar", "make-test"): [tempfile.gettempdir()], ("naturalness",): ["--bvh", "x.bvh", "--tool", "bat"]}
     args = list(extra.get(path, []))
     if path[:1] == ("calibrate",):
         args += {"grip": ["--source", "sim://drill", "--tool", "drill"],
