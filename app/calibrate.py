@@ -30,7 +30,7 @@ from toolpuppet.drivers.base import SourceError
 from toolpuppet.drivers.ring import RingBuffer
 from toolpuppet.drivers.uri import open_source
 
-from toolpuppet.core.mocap_fit import HELD_OUT_SHARE, fit_posture_from_clips, held_out_frames
+from toolpuppet.core.mocap_fit import HELD_OUT_SHARE, ActorClip, fit_profile_to_actors, held_out_frames
 from toolpuppet.core.posture_measure import ANGLES, MEASURES
 from toolpuppet.core.posture_offsets import VOCABULARY
 
@@ -441,7 +441,7 @@ def calibrate_posture(tool: str, examples: str, output: str | None = None, *, no
 
 def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | None = None, *,
                                outputs: Sequence[str] | None = None, held_out: float = HELD_OUT_SHARE,
-                               out: Out = print) -> int:
+                               rounds: int = 2, out: Out = print) -> int:
     """Fit `tool`'s learned posture map (blend parameters → the posture vocabulary) to real actors.
 
     CLI: ``toolpuppet calibrate posture --tool NAME --from-bvh A.bvh B.bvh … [--outputs a,b]
@@ -449,7 +449,8 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
     `held_out` share of frames is never fitted on (core.mocap_fit) and the split is written in the
     provenance note. Outputs: the vocabulary the animator applies (core.posture_offsets) as the
     actor measures it, plus the profile's two blend parameters (the actor's measure where the name
-    is one, e.g. the bat's `twist`; else the profile's current map, so the halves blend as before).
+    is one, e.g. the bat's `twist`; else the profile's current map, so the halves blend as before),
+    refined `rounds` times against the animated avatar (core.mocap_fit.fit_profile_to_actors).
     The model (.npz, never pickle) and the profile are written atomically; a failed profile write
     leaves the model as it was.
     """
@@ -472,27 +473,31 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
         out(f"cannot fit: --outputs {unknown[0]!r} is not a measured posture name ({', '.join(MEASURES)})")
         return 2
     names = vocab + tuple(h for h in halves if h not in vocab)
-    X, Y = [], []
+    clips = []
     for take in takes:
         x = np.stack([np.asarray(take.blend[i], float) for i in inputs], axis=-1)
         current = profile.posture({i: x[:, k] for k, i in enumerate(inputs)})
         cols = [take.posture[n] if n in MEASURES else np.broadcast_to(current[n], x.shape[:1]) for n in names]
-        X.append(x)
-        Y.append(np.stack(cols, axis=-1))
+        clips.append(ActorClip(take.tool_pos, take.tool_quat, take.t, x, np.stack(cols, axis=-1)))
     try:
-        fit = fit_posture_from_clips(inputs, names, X, Y, share=held_out)
+        pf = fit_profile_to_actors(profile, names, clips, share=held_out, rounds=rounds)
     except (ValueError, np.linalg.LinAlgError) as e:
         out(f"cannot fit: {e}")
         return 1
+    fit = pf.fit
     split = "; ".join(f"{Path(t.file).name} frames {h[0]}-{h[-1]} of {len(t.t)}"
                       for t, h in ((t, held_out_frames(len(t.t), held_out)) for t in takes))
     out(f"Posture fit from mocap: {profile.name} (learned map, {', '.join(inputs)} → {len(names)} outputs) from "
-        f"{fit.frames_fitted} frames of {len(takes)} clip(s), ridge {fit.smoothing:g}")
+        f"{fit.frames_fitted} frames of {len(takes)} clip(s), ridge {fit.smoothing:g}, {rounds} rounds against "
+        f"the animated avatar")
     out(f"  held out by time, never fitted: {split}")
-    out(f"  {'output':15s} {'unit':4s} {'fit rms':>8s} {fit.cv_kind + ' rms':>24s} {'held-out rms':>13s}")
+    out(f"  {'':20s} {'RMS: map against its targets':^31s}  {'avatar against the actor':^24s}")
+    out(f"  {'output':15s} {'unit':4s} {'fit':>8s} {fit.cv_kind:>22s}  {'fitted':>11s} {'held-out':>11s}")
     for n in names:
         s, u = (np.degrees(1.0), "deg") if n in ANGLES else ((1000.0, "mm") if n in MEASURES else (1.0, ""))
-        out(f"  {n:15s} {u:4s} {s * fit.fit_rms[n]:8.2f} {s * fit.cv_rms[n]:24.2f} {s * fit.held_out_rms[n]:13.2f}")
+        av = (f"{s * pf.avatar_fit_rms[n]:11.2f} {s * pf.avatar_held_out_rms[n]:11.2f}" if n in MEASURES
+              else f"{'-':>11s} {'-':>11s}")
+        out(f"  {n:15s} {u:4s} {s * fit.fit_rms[n]:8.2f} {s * fit.cv_rms[n]:22.2f}  {av}")
     dest = Path(output) if output is not None else Path(path)
     doc = read_toml(Path(path))
     model_name = doc["posture"].get("learned", {}).get("model") or f"{profile.name}_posture.npz"
@@ -502,7 +507,7 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
                ("posture", "learned"): {"model": model_name}}
     worst_cv = max(fit.cv_rms.values())
     prov = provenance_entry(
-        f"learned fit from mocap: {fit.frames_fitted} frames, ridge {fit.smoothing:g}",
+        f"learned fit from mocap: {fit.frames_fitted} frames, ridge {fit.smoothing:g}, {rounds} rounds",
         ", ".join(Path(t.file).name for t in takes), samples=fit.frames_fitted,
         note=f"held out by time (never fitted): {split}; {fit.cv_kind} rms up to {worst_cv:.4g} (rad, m)")
     try:

@@ -289,7 +289,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
             if args.examples:
                 raise ToolpuppetError("calibrate posture: give --from EXAMPLES.toml or --from-bvh CLIPS, not both")
             return calibrate.calibrate_posture_from_bvh(args.tool, args.from_bvh, args.output, held_out=args.held_out,
-                                                        outputs=args.outputs.split(",") if args.outputs else None)
+                                                        outputs=args.outputs.split(",") if args.outputs else None,
+                                                        rounds=args.rounds)
         if not args.examples:
             raise ToolpuppetError("calibrate posture: give --from EXAMPLES.toml or --from-bvh CLIPS")
         return calibrate.calibrate_posture(args.tool, args.examples, args.output, nodes=args.nodes,
@@ -468,6 +469,8 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--held-out", type=_HELD_OUT, default=0.3, help="--from-bvh: share of each clip's last frames "
                     "never fitted on (default 0.3)")
     cp.add_argument("--outputs", help="--from-bvh: the posture names to fit, comma-separated (default: all measured)")
+    cp.add_argument("--rounds", type=int, default=2, help="--from-bvh: refinements against the animated avatar "
+                    "(default 2; 0 fits the actor's measures as they are)")
     cp.add_argument("--nodes", choices=["examples", "keep"], default="examples", help="table nodes: at the examples or kept")
     cp.add_argument("--kernel", default="thin_plate", help="learned map kernel (default thin_plate)")
     cp.add_argument("--smoothing", type=_number(0, 1e6), default=0.0, help="learned map ridge term (0 interpolates)")

@@ -6,16 +6,25 @@ map's ridge term λ is chosen on the fitted part alone: leave-one-clip-out where
 clips (each clip predicted by the fit to the others), else the fitted part's own last `share` held
 out by time. The choice minimises the mean over outputs of the RMS error over the output's spread
 (so degrees and millimetres weigh alike).
+
+`fit_profile_to_actors` then makes the map's outputs what the animated avatar shows, whatever the
+animator does with them (an offset on top of the blended base poses, or an absolute value): it
+animates every clip with the fitted map, measures the avatar as the actor is measured, adds the
+miss to each fitted frame's target (y ← y + (actor − avatar), angles wrapped) and refits, `rounds`
+times. Held-out frames are only ever animated and measured, never targets.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .animator import Animator
 from .learned_map import LearnedMap
+from .posture_measure import ANGLES, MEASURES, measure_posture, roles_of
+from .profile import ToolProfile
 
 HELD_OUT_SHARE = 0.3
 SMOOTHING_GRID = (1e-3, 1e-2, 1e-1, 1.0)
@@ -98,3 +107,68 @@ def fit_posture_from_clips(inputs: Sequence[str], outputs: Sequence[str], X: Seq
               np.concatenate([np.asarray(y, float)[h] for y, h in zip(Y, held)]))
     as_dict = lambda a: {o: float(v) for o, v in zip(outputs, a)}  # noqa: E731
     return MocapFit(model, lam, as_dict(fit), as_dict(cv), kind, as_dict(ho), len(x_all))
+
+
+@dataclass(frozen=True)
+class ActorClip:
+    """One clip to fit on: the tool trajectory, the profile's blend inputs (N, d) and the targets
+    (N, k): the actor's measures, and for a name he has no measure of, what the map should give."""
+
+    tool_pos: np.ndarray
+    tool_quat: np.ndarray
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+
+
+@dataclass
+class ProfileFit:
+    """`MocapFit` after the refinement, the profile with the map, and per measured output the
+    animated avatar's RMS against the actor on the fitted and on the held-out frames."""
+
+    fit: MocapFit
+    profile: ToolProfile
+    avatar_fit_rms: dict[str, float]
+    avatar_held_out_rms: dict[str, float]
+    rounds: int
+
+
+def _avatar_measures(profile: ToolProfile, clip: ActorClip, names: Sequence[str]) -> np.ndarray:
+    pose = Animator(profile).animate(clip.tool_pos, clip.tool_quat, clip.t)
+    m = measure_posture(roles_of(pose.skeleton.names, pose.positions))
+    return np.stack([m[n] if n in MEASURES else np.full(len(clip.t), np.nan) for n in names], axis=-1)
+
+
+def _misses(names, actor: np.ndarray, avatar: np.ndarray) -> np.ndarray:
+    d = actor - avatar
+    for k, n in enumerate(names):
+        if n in ANGLES:
+            d[:, k] = (d[:, k] + np.pi) % (2.0 * np.pi) - np.pi
+    return np.where(np.isfinite(d), d, 0.0)
+
+
+def fit_profile_to_actors(profile: ToolProfile, names: Sequence[str], clips: Sequence[ActorClip], *,
+                          share: float = HELD_OUT_SHARE, rounds: int = 2,
+                          smoothing_grid: Sequence[float] = SMOOTHING_GRID) -> ProfileFit:
+    """Fit `profile`'s learned map to the clips and refine it against the animated avatar (module doc)."""
+    inputs, names = tuple(profile.posture.inputs), tuple(names)
+    targets = [c.y.astype(float).copy() for c in clips]
+    fit = fit_posture_from_clips(inputs, names, [c.x for c in clips], targets, share=share,
+                                 smoothing_grid=smoothing_grid)
+    for _ in range(rounds):
+        prof = replace(profile, posture=fit.model)
+        for c, y in zip(clips, targets):
+            rows = fit_frames(len(c.t), share)
+            y[rows] += _misses(names, c.y, _avatar_measures(prof, c, names))[rows]
+        fit = fit_posture_from_clips(inputs, names, [c.x for c in clips], targets, share=share,
+                                     smoothing_grid=(fit.smoothing,))
+    prof = replace(profile, posture=fit.model)
+    errs = {"fit": [], "held": []}
+    for c in clips:
+        miss = _misses(names, c.y, _avatar_measures(prof, c, names))
+        errs["fit"].append(miss[fit_frames(len(c.t), share)])
+        errs["held"].append(miss[held_out_frames(len(c.t), share)])
+    rms = {k: np.sqrt(np.mean(np.concatenate(v) ** 2, axis=0)) for k, v in errs.items()}
+    measured = [k for k, n in enumerate(names) if n in MEASURES]
+    return ProfileFit(fit, prof, {names[k]: float(rms["fit"][k]) for k in measured},
+                      {names[k]: float(rms["held"][k]) for k in measured}, rounds)

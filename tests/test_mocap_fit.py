@@ -1,14 +1,16 @@
 """Learned posture maps fitted to real actors: the held-out split, model selection that never sees
-it, and `toolpuppet calibrate posture --from-bvh` writing a model and a profile that animates."""
+it, the refinement against the animated avatar, and `toolpuppet calibrate posture --from-bvh` writing a model and a profile that animates."""
 
 import numpy as np
 import pytest
 
 from toolpuppet.app.cli import main
+from toolpuppet.app.mocap import import_mocap
+from toolpuppet.app.naturalness import score_take
 from toolpuppet.app.profiles import CALIBRATION_DIR, load_profile
-from toolpuppet.core.animator import Animator
 from toolpuppet.core.learned_map import LearnedMap
-from toolpuppet.core.mocap_fit import fit_frames, fit_posture_from_clips, held_out_frames
+from toolpuppet.core.mocap_fit import (ActorClip, fit_frames, fit_posture_from_clips, fit_profile_to_actors,
+                                       held_out_frames)
 
 HAMMER = CALIBRATION_DIR / "mocap" / "cmu_62_08_hammering_nail.bvh"
 
@@ -58,11 +60,27 @@ def test_calibrate_posture_from_bvh_writes_a_model_and_a_profile_that_animates(t
     assert "cmu_62_08_hammering_nail.bvh frames 29-41 of 42" in prov["note"] and prov["samples"] == 29
     model = LearnedMap.load(tmp_path / "hammer_posture.npz")
     assert set(model.outputs) == {"forward_bend", "side_bend", "knee_l", "knee_r", "bend", "squat"}
-    # the fitted map asks for the actor's bend (≈ 24° over the nail)
-    assert np.degrees(model.predict(model.lo[None])[0, list(model.outputs).index("forward_bend")]) > 15
-    t = np.arange(30) / 30
-    pose = Animator(prof).animate(np.tile([0.5, -0.2, 0.8], (30, 1)), np.tile([0, 0, 0, 1.0], (30, 1)), t)
-    assert np.isfinite(pose.positions).all()
+    # the avatar animated with it bends over the nail as the actor does, on frames it never saw
+    nat = score_take(import_mocap(HAMMER, prof), held_out_frames(42))
+    assert np.degrees(nat.rows["blend+IK"]["forward_bend"]["rms"]) < 3.0
+    assert np.degrees(nat.rows["IK-only"]["forward_bend"]["rms"]) > 20.0
+
+
+def test_refining_against_the_animated_avatar_removes_what_the_base_poses_already_give():
+    # the hammer's base poses already lower the pelvis and bend the trunk; a map fitted to the
+    # actor's own figures adds them again (rounds=0), the refined one does not
+    prof = load_profile("hammer")
+    take = import_mocap(HAMMER, prof)
+    names = ("forward_bend", "pelvis_drop", "bend", "squat")
+    x = np.asarray(take.blend["Z"], float)[:, None]
+    current = prof.posture({"Z": x[:, 0]})
+    y = np.stack([take.posture["forward_bend"], take.posture["pelvis_drop"],
+                  np.broadcast_to(current["bend"], x[:, 0].shape), np.broadcast_to(current["squat"], x[:, 0].shape)], -1)
+    clip = ActorClip(take.tool_pos, take.tool_quat, take.t, x, y)
+    raw = fit_profile_to_actors(prof, names, [clip], rounds=0)
+    refined = fit_profile_to_actors(prof, names, [clip], rounds=2)
+    assert raw.avatar_fit_rms["pelvis_drop"] > 0.01 and refined.avatar_fit_rms["pelvis_drop"] < 0.005
+    assert refined.avatar_held_out_rms["forward_bend"] < 0.5 * raw.avatar_held_out_rms["forward_bend"]
 
 
 def test_calibrate_posture_from_bvh_refuses_a_bad_clip_and_writes_nothing(tmp_path, capsys):
