@@ -204,7 +204,7 @@ def main() -> None:
         print(f"  {tool:7s} {'(built-in)':13s} {base:10,.0f} {1.0:10.2f}")
         for name in trajs:
             pos, quat, t = trajectory(name, tool, args.frames, prof)
-            r = batch_rate(anim, pos, quat, t)
+            r = batch_rate(anim, pos, quat, t, runs=1)
             print(f"  {tool:7s} {name:13s} {r:10,.0f} {r / base:10.2f}")
 
 

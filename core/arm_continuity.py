@@ -7,7 +7,9 @@ one (as live), or in seeded windows (`_walk`). Offline, one more thing is possib
 not: where a jump is forced — the feasible swivel interval the elbow is in closes as the hand moves
 (a wrist limit, typically) — the answer after the jump is continued backwards in time, and where
 that backward path meets the forward one the frames between take it, so the elbow moves into the
-surviving interval before the old one closes instead of flipping (`_splice_forced_jumps`).
+surviving interval before the old one closes instead of flipping (`_splice_forced_jumps`), and
+the swivel sequence is low-passed over time and the arms solved again at it, which takes out the
+frame-to-frame wobble of the per-frame swivel pick (`_smooth_swivel`).
 """
 
 from __future__ import annotations
@@ -27,7 +29,11 @@ class Continuity:
     continue one another; the half-life (s) of the warm seed's ease toward the natural elbow; the
     seeded window length and the single warm solves before one (frames); the look-back (frames)
     over which a forced jump — a swivel change above `flip` (rad) or a change of shoulder branch —
-    is spliced away; the IK tolerances."""
+    is spliced away; the IK tolerances; the SR iterations of the cold pass where no swivel meets a
+    target (without restarts: the walk's warm solves take those frames on from their neighbours);
+    the largest joint change (rad) with which a target no arm meets continues the previous frame's
+    answer (its swivel is no measure there: a straight arm pointing away has none to speak of);
+    the standard deviation (s) of the Gaussian the swivel sequence is smoothed with (0: off)."""
 
     swivel_step: float = math.radians(4.0)
     swivel_return_halflife: float = 0.5
@@ -37,6 +43,9 @@ class Continuity:
     flip: float = math.radians(20.0)
     tol_pos: float = 1e-4
     tol_rot: float = math.radians(0.1)
+    cold_iters: int = 10
+    unreach_step: float = 0.15
+    swivel_smoothing: float = 0.08
 
 
 def _continues(sw, c2, sw_prev, c2_prev, keep, step):
@@ -53,7 +62,8 @@ def continuous_arm_ik(cfg: Continuity, chain: ArmChain, p_local: np.ndarray, r_l
     reachable (N,).
 
     Every frame is first solved cold (batched). Walking forward, a frame keeps its cold answer
-    when that continues the previous frame's. Where it would not, frames are solved warm one
+    when that continues the previous frame's (a target no arm meets: when no joint moves more than
+    `unreach_step`). Where it would not, frames are solved warm one
     at a time from the previous one (as live), until a cold answer continues again; once
     `warm_rent` of them ran in a row, the frames ahead (`warm_window`) are solved in one batch
     seeded with the previous swivel, eased toward the natural elbow (swivel 0) with half-life
@@ -65,11 +75,58 @@ def continuous_arm_ik(cfg: Continuity, chain: ArmChain, p_local: np.ndarray, r_l
     """
     tol = dict(tol_pos=cfg.tol_pos, tol_rot=cfg.tol_rot)
     keep = np.exp(-np.log(2.0) * np.asarray(dt, dtype=float) / cfg.swivel_return_halflife)
-    cold = solve_arm_ik(chain, p_local, r_local, **tol)
+    cold = solve_arm_ik(chain, p_local, r_local, max_iter=cfg.cold_iters, restarts=False, **tol)
     q, swivel, reachable = cold.q.copy(), cold.swivel.copy(), cold.reachable.copy()
     _walk(cfg, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, reachable, tol)
     _splice_forced_jumps(cfg, chain, p_local, r_local, keep, prev_q is None, q, swivel, reachable, tol)
+    if cfg.swivel_smoothing > 0.0:
+        _smooth_swivel(cfg, chain, p_local, r_local, dt, q, swivel, reachable, tol)
     return q, swivel, reachable
+
+
+def _smooth_swivel(cfg, chain, p_local, r_local, dt, q, swivel, reachable, tol) -> None:
+    """The batch's elbow swivel low-passed over time, the arms solved again at it (in place).
+
+    Each frame's swivel is picked for joint-limit margin on a 5 deg grid refined by one parabolic
+    step, or by a bounded descent, so it wobbles by fractions of a degree from frame to frame, and
+    the elbow's jerk (a third difference) magnifies that wobble. Offline the whole sequence is
+    known: within each run of reachable frames on one shoulder branch without a jump above `flip`,
+    the unwrapped swivel is convolved with a Gaussian of `swivel_smoothing` seconds (the run's ends
+    padded with their values), and every frame is solved analytically at its smoothed swivel
+    (`solve_arm_ik(at_swivel=True)`: exact hands); a frame keeps its answer where that swivel puts
+    a joint outside its limits or misses the tolerances."""
+    n = q.shape[0]
+    pos_dt = np.asarray(dt, dtype=float)[np.asarray(dt) > 0.0]
+    if n < 3 or pos_dt.size == 0:
+        return
+    sigma = cfg.swivel_smoothing / float(np.median(pos_dt))      # in frames
+    half = int(math.ceil(3.0 * sigma))
+    if half < 1:
+        return
+    k = np.arange(-half, half + 1)
+    kern = np.exp(-0.5 * (k / sigma) ** 2)
+    kern /= kern.sum()
+    c2 = np.cos(q[:, 1])
+    jump = np.abs((np.diff(swivel) + np.pi) % (2.0 * np.pi) - np.pi) > cfg.flip
+    brk = ~reachable[1:] | ~reachable[:-1] | (c2[1:] * c2[:-1] <= 0.0) | jump
+    starts = np.concatenate([[0], np.flatnonzero(brk) + 1])
+    ends = np.concatenate([starts[1:], [n]])
+    smooth = swivel.copy()
+    for a, b in zip(starts.tolist(), ends.tolist()):
+        if b - a < 3 or not reachable[a]:
+            continue
+        u = np.unwrap(swivel[a:b])
+        smooth[a:b] = np.convolve(np.pad(u, half, mode="edge"), kern, mode="valid")
+    moved = np.flatnonzero(smooth != swivel)
+    if moved.size == 0:
+        return
+    res = solve_arm_ik(chain, p_local[moved], r_local[moved], q_seed=q[moved], swivel_seed=smooth[moved],
+                       at_swivel=True, max_iter=0, restarts=False, **tol)
+    want = (smooth[moved] + np.pi) % (2.0 * np.pi) - np.pi
+    take = (res.reachable & (np.cos(res.q[:, 1]) * c2[moved] > 0.0)
+            & (np.abs((res.swivel - want + np.pi) % (2.0 * np.pi) - np.pi) < 1e-9))
+    idx = moved[take]
+    q[idx], swivel[idx] = res.q[take], res.swivel[take]
 
 
 def _splice_forced_jumps(cfg, chain, p_local, r_local, keep, free_start, q, swivel, reachable, tol) -> None:
@@ -126,6 +183,9 @@ def _walk(cfg, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, r
     cont = np.zeros(n, dtype=bool)
     if n > 1:
         cont[1:] = _continues(cold_sw_a[1:], cold_c2_a[1:], cold_sw_a[:-1], cold_c2_a[:-1], keep[1:], step)
+        cont[1:] |= ~cold.reachable[1:] & (np.abs(np.diff(cold.q, axis=0)).max(axis=1) <= cfg.unreach_step)
+    cold_miss = (~cold.reachable).tolist()
+    near = lambda k, pq: cold_miss[k] and float(np.abs(cold.q[k] - pq).max()) <= cfg.unreach_step  # noqa: E731
     cold_brk = np.flatnonzero(~cont)
     # walk state: the previous frame's swivel, cos q2, and its q (an array row, read when seeding)
     if prev_q is None:
@@ -144,7 +204,7 @@ def _walk(cfg, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, r
                 if i >= n:
                     break
         pref = ps * keep_l[i]
-        if cold_c2[i] * pc2 > 0.0 and abs((cold_sw[i] - pref + pi) % two_pi - pi) < step:
+        if cold_c2[i] * pc2 > 0.0 and abs((cold_sw[i] - pref + pi) % two_pi - pi) < step or near(i, pq):
             ps, pc2, pq = cold_sw[i], cold_c2[i], cold.q[i]
             prev_cold = True
             i += 1
@@ -156,14 +216,16 @@ def _walk(cfg, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, r
         k, run, w0, end = i, 0, -1, i
         while k < n:
             pref = ps * keep_l[k]
-            if k > i and cold_c2[k] * pc2 > 0.0 and abs((cold_sw[k] - pref + pi) % two_pi - pi) < step:
+            if k > i and (cold_c2[k] * pc2 > 0.0 and abs((cold_sw[k] - pref + pi) % two_pi - pi) < step
+                          or near(k, pq)):
                 break
             if k >= end and run >= rent:
                 # a window from here: the previous swivel eased toward 0
                 w0, end = k, min(n, k + cfg.warm_window)
                 seeds = ps * np.cumprod(keep[k:end])
                 warm = solve_arm_ik(chain, p_local[k:end], r_local[k:end],
-                                    q_seed=np.broadcast_to(pq, (end - k, 7)), swivel_seed=seeds, **tol)
+                                    q_seed=np.broadcast_to(pq, (end - k, 7)), swivel_seed=seeds,
+                                    max_iter=cfg.cold_iters, restarts=False, **tol)
                 w_q, w_sw, w_reach = warm.q, warm.swivel, warm.reachable
                 w_c2 = np.cos(w_q[:, 1])
                 w_sw_l, w_c2_l = w_sw.tolist(), w_c2.tolist()

@@ -72,7 +72,8 @@ from .arm_ik_batch import _FINE, _GRID, _LOCAL, _ZERO, _absorb, _coeff_array, _g
 from .arm_ik_bounded import bounded_solve, swivel_of
 from .arm_ik_scalar import _WIDE_OFFSETS, _line, _scalar_try, _straight_arm_s
 from .arm_swivel import (_A, _COLD_PEN2, _DEFAULT_DIR, _PI, _S, _TWO_PI, _arm_frames, _arm_geometry, _basis,
-                         _fk_components, _geom, _pose_error, _soft_reach, natural_elbow_hint, swivel_basis)
+                         _fk_components, _geom, _pose_error, _soft_reach, _wrist_hopeless, natural_elbow_hint,
+                         swivel_basis)
 from .rotations import rotation_log
 
 __all__ = ["ArmIKResult", "ArmSolution", "arm_frames_one", "solve_arm_ik", "solve_arm_ik_one", "natural_elbow_hint",
@@ -89,7 +90,7 @@ _CHUNK = 1200  # largest batch solved at once
 _BOUNDED_ITERS = 3        # SR steps of a warm one-target solve that no swivel meets (~40 us each)
 _BOUNDED_COLD_ITERS = 12  # the same without a seed (a live loop's first frame)
 _FAR_JUMP = 0.3           # rad: a warm answer beyond reach further than this from its seed is not taken
-_BOUNDED_SEEDED_ITERS = 20  # a seeded `solve_arm_ik` of one target (the batch walk's warm solves)
+_BOUNDED_SEEDED_ITERS = 6  # a seeded `solve_arm_ik` of one target (the batch walk's warm solves)
 
 
 @dataclass(frozen=True, eq=False)
@@ -255,6 +256,8 @@ def solve_arm_ik(
     tol_pos: float = 1e-3,
     tol_rot: float = math.radians(1.0),
     max_iter: int = 60,
+    restarts: bool = True,
+    at_swivel: bool = False,
     soft_reach: float = 0.01,
     lambda0: float = 0.02,
     w0: float = 0.02,
@@ -265,7 +268,13 @@ def solve_arm_ik(
     Preferred swivel, first given wins: swivel_seed (N,) (warm: the previous answer's swivel), the
     elbow of q_seed (N, 7) (warm), elbow_hint (N, 3) (a vector the elbow should point toward, e.g.
     an elbow position; only its part perpendicular to the shoulder -> wrist axis matters), else the
-    natural elbow (swivel 0). q_seed also picks the shoulder branch. See the module docstring."""
+    natural elbow (swivel 0). q_seed also picks the shoulder branch. Where no swivel meets a target,
+    at most `max_iter` SR-inverse iterations refine it, then, if `restarts` and the target is still
+    missed though within reach, 16 restarts of the loop from spread-out configurations (the costly
+    part: ~100 ms a target). `at_swivel`: the preferred swivel is taken wherever all joints are
+    inside their limits there, margins or not, and no other swivel is searched (a given swivel
+    sequence solved as it is; elsewhere the answer is the least violating clipped one). See the
+    module docstring."""
     # ---- fast path: one target on floats (numpy's per-call cost would dominate); a seeded one is
     # the live loop's warm solve, bounded in cost like `solve_arm_ik_one`
     if (type(target_pos) is np.ndarray and type(target_rot) is np.ndarray and target_pos.size == 3
@@ -289,8 +298,8 @@ def solve_arm_ik(
     if r_in.shape[0] != n_t:
         raise ValueError("target_pos and target_rot must have the same batch size")
     if n_t > _CHUNK:  # blocks that keep the (9, M, C) search arrays in cache; targets are independent
-        kw = dict(elbow_hint=None, tol_pos=tol_pos, tol_rot=tol_rot, max_iter=max_iter, soft_reach=soft_reach,
-                  lambda0=lambda0, w0=w0, null_gain=null_gain)
+        kw = dict(elbow_hint=None, tol_pos=tol_pos, tol_rot=tol_rot, max_iter=max_iter, restarts=restarts,
+                  at_swivel=at_swivel, soft_reach=soft_reach, lambda0=lambda0, w0=w0, null_gain=null_gain)
         parts = []
         for s in range(0, n_t, _CHUNK):
             sl = slice(s, s + _CHUNK)
@@ -333,6 +342,8 @@ def solve_arm_ik(
     d = np.where(far, dd, _soft_reach(_A, dd, g.dmax, g.band))
     d = np.maximum(d, g.dmin)
     q4, cq4, sq4, c, r = _arm_geometry(_A, g, d)
+    # no swivel bends the wrist that far: the finer grids and the restarts cannot help
+    hopeless = _wrist_hopeless(_A, g, d, c, r, -np.sum(nvec * rt_solve[:, :, 2], axis=1))
     nx, ny, nz = nvec[:, 0], nvec[:, 1], nvec[:, 2]
     basis = _basis(_A, nx, ny, nz)
 
@@ -365,14 +376,14 @@ def solve_arm_ik(
     nvc = (nx, ny, nz)
     K = _coeff_array(g, nvc, basis, c, r, cq4, sq4, rtv, phi_pref)
     # stage 1: the preferred swivel alone (with full margins); stage 2: the 5 deg grid; stage 3: fine grid
-    q_sh, phi, ok, viol = _search(g, K, phi_pref, pen, _ZERO, need_margin=True)
+    q_sh, phi, ok, viol = _search(g, K, phi_pref, pen, _ZERO, need_margin=not at_swivel)
 
     def stages(cand, Kc, q4c):
         """Retry the grid, then the fine grid, then a 0.0025 deg grid about the swivel where the
         upper arm passes closest to the shoulder's gimbal (a feasible interval there can be narrower
         than the fine grid's step), on targets `cand` (coefficients Kc, elbow q4c)."""
         for rings in (_GRID, _FINE, _LOCAL):
-            keep = ~ok[cand] & ~(far[cand] & (rings is not _GRID))
+            keep = ~ok[cand] & ~((far[cand] | hopeless[cand]) & (rings is not _GRID))
             redo = cand[keep]
             if redo.size == 0:
                 break
@@ -389,11 +400,11 @@ def solve_arm_ik(
             q4[idx] = q4c[keep][better]
 
     rest = np.flatnonzero(~ok)
-    if rest.size:
+    if rest.size and not at_swivel:
         stages(rest, K[:, rest], q4[rest])
     # inside the soft band a slightly bent elbow may be infeasible where the exact reach is not
     rest = np.flatnonzero(~ok & ~far & (dd > g.dmax - g.band))
-    if rest.size:
+    if rest.size and not at_swivel:
         q4r, cq4r, sq4r, cr, rr = _arm_geometry(_A, g, np.minimum(dd[rest], g.dmax))
         sub = lambda a: a[rest]  # noqa: E731
         Kr = _coeff_array(g, tuple(map(sub, nvc)), tuple(map(sub, basis)), cr, rr, cq4r, sq4r,
@@ -435,8 +446,8 @@ def solve_arm_ik(
     # Still missed though reachable: the analytic pick sat in a joint-limit corner (rare since the
     # gimbal stage above). Restart the loop from fixed spread-out configurations, as random restarts lift
     # a limit-respecting loop out of such minima (shared/bench/IK_ANCHORS.md), keeping the best.
-    miss = ~((pe < tol_pos) & (re < tol_rot)) & ~far & ~bad_in & ~line
-    if miss.any() and max_iter > 0:
+    miss = ~((pe < tol_pos) & (re < tol_rot)) & ~far & ~bad_in & ~line & ~hopeless
+    if restarts and miss.any() and max_iter > 0:
         idx = np.flatnonzero(miss)
         k = _RESTARTS.shape[0]
         seeds = (g.lo_arr + _RESTARTS * (g.hi_arr - g.lo_arr))[None].repeat(idx.size, 0).reshape(-1, 7)

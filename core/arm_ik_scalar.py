@@ -14,7 +14,7 @@ import math
 
 from .arm_ik_batch import _GRID, _GRID_STEP
 from .arm_swivel import (_B0x, _B0y, _B0z, _COLD_PEN2, _PI, _S, _T0x, _T0y, _T0z, _TWO_PI, _arm_frames, _basis,
-                         _fk_components, _scalar_coeffs, _soft_reach)
+                         _fk_components, _scalar_coeffs, _soft_reach, _wrist_hopeless)
 
 _FD_STEP = math.radians(0.5)  # warm descent: finite-difference step
 _MAX_STEP = math.radians(2.0)  # warm descent: largest swivel change per solve
@@ -78,6 +78,8 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, o
     sq4 = math.sqrt(max(1.0 - cq4 * cq4, 0.0))
     c = (g.U2mF2 + d * d) / (2.0 * d)
     r = math.sqrt(max(g.U * g.U - c * c, 0.0))
+    if _wrist_hopeless(S, g, d, c, r, -(nx * rt[2] + ny * rt[5] + nz * rt[8])) and not far:
+        return None     # no swivel bends the wrist that far (beyond reach: the straight arm below)
     kb = (nx * _T0x + ny * _T0y + nz * _T0z) / max(1.0 + nx * _B0x + ny * _B0y + nz * _B0z, 1e-9)
     ax_, ay_, az_ = _T0x - kb * (_B0x + nx), _T0y - kb * (_B0y + ny), _T0z - kb * (_B0z + nz)
     basis = (ax_, ay_, az_, ny * az_ - nz * ay_, nz * ax_ - nx * az_, nx * ay_ - ny * ax_)

@@ -104,6 +104,16 @@ def _arm_frames(xp, g, q1, q2, q3, q4, q5, q6, q7):
              (hxx, hyx, hzx, hxy, hyy, hzy, hxz, hyz, hzz)), (wx - H * hzx, wy - H * hzy, wz - H * hzz))
 
 
+def _wrist_hopeless(xp, g, d, c, r, nh):
+    """No swivel can bend the wrist far enough: the hand's direction h (wrist -> tip, -R_t z) makes
+    more than the wrist's largest bend with the forearm f(phi) = ((d - c) n - r m(phi)) / fore for
+    every swivel. The bend of R5 R6 R7 has cos = cos q6 cos q7, so it needs f . h >= g.wrist_cmin =
+    cos(max |q6|) cos(max |q7|); max over phi of f . h = ((d - c) nh + r sqrt(1 - nh^2)) / fore,
+    nh = n . h. A cheap test before any swivel search (it misses pronation and shoulder limits)."""
+    best = ((d - c) * nh + r * xp.sqrt(xp.maximum(1.0 - nh * nh, 0.0))) * g.iF
+    return best < g.wrist_cmin - 1e-9
+
+
 def _fk_components(xp, g, q1, q2, q3, q4, q5, q6, q7):
     """Right-arm FK in components: tip position (3) and hand rotation columns (x, y, z) (9)."""
     (_, _, h), tip = _arm_frames(xp, g, q1, q2, q3, q4, q5, q6, q7)
@@ -131,6 +141,7 @@ class _Geom:
         U, F, H = chain.upper_len, chain.fore_len, chain.hand_len
         self.U, self.F, self.H = U, F, H
         self.iU = 1.0 / U
+        self.iF = 1.0 / F
         self.U2F2 = U * U + F * F
         self.U2mF2 = U * U - F * F
         self.i2UF = 1.0 / (2.0 * U * F)
@@ -138,6 +149,8 @@ class _Geom:
         self.hi = tuple(float(v) for v in chain.upper)
         self.lo_arr = np.asarray(chain.lower, float)
         self.hi_arr = np.asarray(chain.upper, float)
+        self.wrist_cmin = (math.cos(max(abs(self.lo[5]), abs(self.hi[5]))) *
+                           math.cos(max(abs(self.lo[6]), abs(self.hi[6]))))
         self.cq4min = math.cos(self.hi[3])
         self.cq4max = math.cos(self.lo[3])
         self.dmax = math.sqrt(self.U2F2 + 2 * U * F * self.cq4max)

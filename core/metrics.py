@@ -540,7 +540,7 @@ SUMMARY_FIELDS: dict[str, tuple[str, str, str]] = {
     "com_margin_mean_mm": ("COM margin, mean", "mm", "{:.1f}"),
     "com_inside_frac": ("COM inside support", "fraction", "{:.3f}"),
     "foot_skate_max_mm": ("foot skate, max", "mm/frame", "{:.2f}"),
-    "jerk_p95": ("joint jerk, p95", "units/s^3", "{:.3g}"),
+    "jerk_p95": ("joint jerk, p95", "m/s^3", "{:.3g}"),  # of the joints' world positions, the worst joint
     "elbow_flips": ("elbow flips", "count", "{:.0f}"),
     "max_joint_step_deg": ("max joint step", "deg", "{:.2f}"),
     "trunk_out_of_range_max_deg": ("trunk out of range, max", "deg", "{:.2f}"),

@@ -206,12 +206,15 @@ def test_one_frame_path_equals_the_batch_path_and_fk():
     """animate() of one frame (Python floats) gives what a batch gives for the same first (cold)
     frame, with every field in the batch's shape and dtype; a warm frame's pose is the FK of its
     own local rotations with the hands on target."""
+    from toolpuppet.core import arm_continuity
     from toolpuppet.core.skeleton import forward_kinematics
     for tool in ("drill", "rag"):
         profile = load_profile(tool)
         t = np.arange(3) / FPS
         pos, quat = motion(profile.motions[0])(t)
-        batch = Animator(profile).animate(pos, quat, t)
+        offline = Animator(profile)     # the batch's swivel smoothing has no live counterpart
+        offline.continuity = arm_continuity.Continuity(**{**offline.continuity.__dict__, "swivel_smoothing": 0.0})
+        batch = offline.animate(pos, quat, t)
         live = Animator(profile)
         one = live.animate(pos[0], quat[0], t[0])
         assert one.positions.shape == (1,) + batch.positions.shape[1:]
@@ -252,3 +255,16 @@ def test_forced_elbow_flip_in_a_long_batch_is_spliced_away():
     anim.continuity = arm_continuity.Continuity(**{**anim.continuity.__dict__, "look_back": 0})
     flipped = anim.animate(pos, quat, t)
     assert np.degrees(np.abs(np.diff(flipped.arm_q["right"], axis=0)).max()) > 45.0
+
+
+@pytest.mark.parametrize("tool", ["drill", "bat", "hammer", "rag", "broom"])
+def test_batch_joint_jerk_at_or_below_the_ik_only_baseline(tool):
+    """#13 item 7, offline: with the swivel sequence smoothed over time (arm_continuity's
+    _smooth_swivel) the batch's joint jerk p95 is at or below the IK-only baseline's on every
+    tool's built-in motion, the hands stay on the grips, no limit is exceeded, no elbow flips."""
+    profile = load_profile(tool)
+    _, ours, base = run_motion(profile)
+    mo, mb = frame_metrics(ours, 1 / FPS), frame_metrics(base, 1 / FPS)
+    assert np.percentile(mo["jerk"], 95) <= np.percentile(mb["jerk"], 95)
+    assert mo["hand_pos_err"].max() <= 1e-3 and np.degrees(mo["hand_ang_err"].max()) <= 1.0
+    assert mo["limit_count"].sum() == 0 and not mo["elbow_flips"].any()
