@@ -61,7 +61,7 @@ class CanEncoderSource(LinkDriver):
     options = {
         **COMMON_OPTIONS,
         "bitrate": Option(number_option(10_000, 1_000_000, integer=True), None, "bit/s (default: the rig file's); not used by virtual"),
-        "sync": Option(parse_nonneg, None, "sync mode: produce SYNC at this rate, Hz (0 = another node produces it)"),
+        "sync": Option(number_option(0, 10_000), None, "sync mode: produce SYNC at this rate, Hz (0 = another node produces it)"),
         "sync_counter": Option(parse_bool, False, "send the SYNC counter byte (1..240)"),
         "nmt": Option(str, "start", "start: send NMT start to the nodes at open and on boot-up; none: never",
                       ("start", "none")),

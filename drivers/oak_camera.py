@@ -67,13 +67,6 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def _positive(text: str) -> float:
-    v = float(text)
-    if not (v > 0 and math.isfinite(v)):
-        raise ValueError("must be a finite number > 0")
-    return v
-
-
 def load_extrinsics(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:
     """(R_world_cam, t_world_cam, the file's table) from a calibrate_camera JSON file."""
     from .oak_host import quat_to_matrix
@@ -122,14 +115,14 @@ class OakSource(Driver):
     options = {
         "family": Option(str, "tag36h11", "AprilTag family", FAMILIES),
         "tag": Option(number_option(0, 586, integer=True), 3, "id of the tool's tag"),
-        "tag_size": Option(_positive, 0.12, "black-square side of the tool's tag, metres"),
-        "fps": Option(_positive, 30.0, "camera frame rate"),
+        "tag_size": Option(number_option(0, 2, lo_open=True), 0.12, "black-square side of the tool's tag, metres"),
+        "fps": Option(number_option(0, 120, lo_open=True), 30.0, "camera frame rate"),
         "size": Option(_size, (640, 400), "mono resolution WxH"),
         "extrinsics": Option(str, "", "camera→world JSON from `toolpuppet calibrate camera`"),
         "decimate": Option(number_option(1, 8, integer=True), 2, "AprilTag quad decimation (1 = full resolution)"),
         "imu": Option(lambda s: s not in ("0", "false", "no"), True, "enable the OAK's IMU (1/0)"),
         "emulate": Option(str, "", "no camera: emulate one watching this motion (e.g. rag_wipe)"),
-        "seconds": Option(_positive, math.inf, "emulate: stop after this much motion time"),
+        "seconds": Option(number_option(0, lo_open=True), math.inf, "emulate: stop after this much motion time"),
         "seed": Option(SEED, 0, "emulate: random seed"),
         "world_tag": Option(lambda s: s not in ("0", "false", "no"), True,
                             "emulate: show the world tag (tag36h11 id 0, 0.16 m, on the wall) that "

@@ -143,6 +143,8 @@ def test_hostile_option_is_exit_2_and_one_line(argv, phrase, capsys, monkeypatch
     ("sim://drill_push?seed=-1", "option seed='-1'"),
     ("oak://?emulate=rag_wipe&tag=600", "option tag='600': must be in [0, 586]"),
     ("can://virtual/x?bitrate=99999999999999999999", "option bitrate="),
+    ("can://virtual/x?sync=1e9", "option sync='1e9': must be in [0, 10000]"),
+    ("oak://?emulate=rag_wipe&fps=1e9", "option fps='1e9': must be in (0, 120]"),
 ])
 def test_hostile_uri_option_is_one_line_naming_it(uri, phrase, capsys):
     rc, out, err = _run(["live", "--console", "--source", uri, "--seconds", "1"], capsys)
