@@ -469,7 +469,7 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--held-out", type=_HELD_OUT, default=0.3, help="--from-bvh: share of each clip's last frames "
                     "never fitted on (default 0.3)")
     cp.add_argument("--outputs", help="--from-bvh: the posture names to fit, comma-separated (default: all measured)")
-    cp.add_argument("--rounds", type=int, default=2, help="--from-bvh: refinements against the animated avatar "
+    cp.add_argument("--rounds", type=_number(0, 20, integer=True), default=2, help="--from-bvh: refinements against the animated avatar "
                     "(default 2; 0 fits the actor's measures as they are)")
     cp.add_argument("--nodes", choices=["examples", "keep"], default="examples", help="table nodes: at the examples or kept")
     cp.add_argument("--kernel", default="thin_plate", help="learned map kernel (default thin_plate)")
