@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import warnings
 from typing import Callable, Sequence
@@ -267,7 +268,7 @@ def _cmd_emulate(args: argparse.Namespace) -> int:
 
     if args.record:
         result = record_emulated_session(args.record, args.motion, args.seconds, fps=args.fps, seed=args.seed,
-                                         record_frames=args.record_frames)
+                                         record_frames=args.record_frames, frames_s=args.frames_for or math.inf)
         print(f"recorded {args.record}")
     else:
         result = run_oak_emulator(args.motion, args.seconds, fps=args.fps, seed=args.seed)
@@ -449,6 +450,8 @@ def build_parser() -> argparse.ArgumentParser:
     eo.add_argument("--seed", type=_SEED, default=0)
     eo.add_argument("--record", metavar="DIR", type=_output_dir("--record"), help="record the emulated session (detections) to DIR")
     eo.add_argument("--record-frames", action="store_true", help="with --record: keep the mono and depth frames too")
+    eo.add_argument("--frames-for", type=_number(0, 3600, lo_open=True), metavar="S",
+                    help="with --record-frames: keep the frames of the first S seconds only (the detections of all)")
     eo.set_defaults(func=_cmd_emulate)
 
     ca = sub.add_parser("calibrate", help="calibrate grips, IMU mounting, posture maps, CAN zero or camera extrinsics")

@@ -8,6 +8,7 @@ emulated session (replay_logs/camera_rag).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -41,10 +42,12 @@ class EmulatorResult:
 
 def run_oak_emulator(motion: str = "rag_wipe", seconds: float = 2.0, *, fps: float = 30.0, seed: int = 0,
                      config: EmulatorConfig | None = None, settings: PoseSettings | None = None,
-                     recorder=None, record_frames: bool = False, on_sample=None) -> EmulatorResult:
+                     recorder=None, record_frames: bool = False, frames_s: float = math.inf,
+                     on_sample=None) -> EmulatorResult:
     """Render `seconds` of `motion`, run the frames through the depthai host nodes and the pose
     chain, and compare with the truth. `recorder` (a drivers.session.Recorder) records the
-    detections (and the frames with `record_frames`) as the live driver would."""
+    detections (and the frames of the first `frames_s` seconds with `record_frames`) as the live
+    driver would."""
     from toolpuppet.core.pnp import rotation_angle
 
     cfg = config or EmulatorConfig(motion=motion, fps=fps, seed=seed)
@@ -68,7 +71,7 @@ def run_oak_emulator(motion: str = "rag_wipe", seconds: float = 2.0, *, fps: flo
             s = mapper.sample(obs, f"oak://?emulate={cfg.motion}")
             busy += time.perf_counter() - t0
             if writer is not None:
-                writer.write(obs, frame if record_frames else None, s)
+                writer.write(obs, frame if record_frames and truth.t < frames_s else None, s)
             samples.append(s)
             truths.append(truth)
             if on_sample is not None:
@@ -88,16 +91,19 @@ def run_oak_emulator(motion: str = "rag_wipe", seconds: float = 2.0, *, fps: flo
 
 
 
-def record_emulated_session(directory, motion: str = "rag_wipe", seconds: float = 1.2, *, fps: float = 5.0,
-                            seed: int = 0, record_frames: bool = True) -> EmulatorResult:
+def record_emulated_session(directory, motion: str = "rag_wipe", seconds: float = 10.5, *, fps: float = 30.0,
+                            seed: int = 0, record_frames: bool = True, frames_s: float = 0.2) -> EmulatorResult:
     """Record an emulated OAK session (as `toolpuppet live --record --record-frames` would) into
-    `directory`; replay_logs/camera_rag was made with the defaults."""
+    `directory`, the frames of the first `frames_s` seconds only (they are ~0.5 MB each);
+    replay_logs/camera_rag was made with the defaults."""
     from toolpuppet.drivers.session import Recorder
     cfg = EmulatorConfig(motion=motion, fps=fps, seed=seed)
     rec = Recorder(directory, source_uri=f"oak://?emulate={motion}", tool=resolve_motion(motion).tool,
-                   extra={"emulator": {"motion": motion, "fps": fps, "seed": seed, "seconds": seconds}})
+                   extra={"emulator": {"motion": motion, "fps": fps, "seed": seed, "seconds": seconds,
+                                       "frames_s": frames_s if math.isfinite(frames_s) else None}})
     try:
-        return run_oak_emulator(motion, seconds, config=cfg, recorder=rec, record_frames=record_frames)
+        return run_oak_emulator(motion, seconds, config=cfg, recorder=rec, record_frames=record_frames,
+                                frames_s=frames_s)
     finally:
         rec.close()
 

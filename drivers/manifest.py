@@ -10,6 +10,7 @@ the file, bounds its size and names it in the message).
 
 from __future__ import annotations
 
+import math
 from typing import Any, Callable
 
 from toolpuppet.core.config_reader import TableReader
@@ -57,7 +58,9 @@ def _pose(r: TableReader, name: str) -> None:
         if not (isinstance(rows, list) and len(rows) == 3):
             raise ConfigError(p.key("matrix"), f"must be 3 rows of 3 numbers, not {rows!r}")
         for i, row in enumerate(rows):
-            TableReader({f"matrix[{i}]": row}, p.path).vector(f"matrix[{i}]", 3)
+            if not (isinstance(row, list) and len(row) == 3 and all(
+                    isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in row)):
+                raise ConfigError(f"{p.key('matrix')}[{i}]", f"must be a list of 3 finite numbers, not {row!r}")
 
 
 def _serial(r: TableReader) -> None:

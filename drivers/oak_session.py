@@ -240,15 +240,22 @@ class OakReplaySource(Driver):
             raise SourceError(f"{self.directory}: recorded without --record-frames; use rerun=detections")
 
     def _observations(self, stop) -> Iterator[FrameObservation]:
+        """Detections as recorded, or the frames through the host nodes again; where the frames
+        were kept for a part of the session only (`emulate oak --frames-for`), the recorded
+        detections after the last frame follow."""
         sess = self.session
         if self.rerun == "detections":
             yield from iter_detections(sess, self._stream_truncated)
             return
+        last = None
         with HostTagChain(family=sess.family) as chain:
             for frame, host_ns in iter_frames(sess, self._stream_truncated):
                 if stop.is_set():
                     return
+                last = host_ns
                 yield chain.process(frame, host_ns)
+        if last is not None:
+            yield from (obs for obs in iter_detections(sess, self._stream_truncated) if obs.host_time_ns > last)
 
     def _run(self, stop: threading.Event) -> None:
         mapper = ToolPoseMapper(self.session.rig, self.session.settings)

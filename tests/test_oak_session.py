@@ -16,7 +16,7 @@ from toolpuppet.core.pnp import rotation_angle  # noqa: E402
 from toolpuppet.core.rotations import matrix_to_quat  # noqa: E402
 from toolpuppet.drivers import RingBuffer, SourceError, open_source  # noqa: E402
 from toolpuppet.drivers.oak_camera import load_extrinsics  # noqa: E402
-from toolpuppet.drivers.oak_session import open_oak_session, replay_oak  # noqa: E402
+from toolpuppet.drivers.oak_session import iter_frames, open_oak_session, recorded_samples, replay_oak  # noqa: E402
 from toolpuppet.drivers.session import Recorder, SessionError, replay_samples  # noqa: E402
 
 SHIPPED = Path(__file__).resolve().parent.parent / "replay_logs" / "camera_rag"
@@ -25,7 +25,9 @@ SHIPPED = Path(__file__).resolve().parent.parent / "replay_logs" / "camera_rag"
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     d = tmp_path_factory.mktemp("oak") / "take"
-    drv = open_source("oak://?emulate=rag_wipe&seconds=0.4&fps=10&record_frames=1")
+    # the emulator runs on the wall clock and skips the ticks it misses: 1.5 s of them, so a loaded
+    # machine still records a few frames (0.4 s gave 1 under load, and the tests need 2)
+    drv = open_source("oak://?emulate=rag_wipe&seconds=1.5&fps=10&record_frames=1")
     rec = Recorder(d, source_uri=drv.name, tool="rag")
     drv.record_to(rec)
     ring = RingBuffer()
@@ -122,9 +124,14 @@ def test_shipped_session_replays():
         pytest.skip("replay_logs/camera_rag not generated")
     size = sum(p.stat().st_size for p in SHIPPED.iterdir())
     assert size < 6_000_000
-    recorded = replay_samples(SHIPPED)
+    # >= 10 s of detections at the camera's 30 fps; the frames of its first 0.2 s, rerun through the
+    # depthai nodes, then the recorded detections: the same samples the live run produced
+    recorded = recorded_samples(open_oak_session(SHIPPED))
+    t = np.array([s.host_time_ns for s in recorded]) * 1e-9
+    assert t[-1] - t[0] >= 10.0 and abs(1.0 / np.median(np.diff(t)) - 30.0) < 0.5
+    assert len(list(iter_frames(open_oak_session(SHIPPED)))) == 6
     again = replay_oak(SHIPPED, "frames")
-    assert len(again) == len(recorded) > 0
+    assert len(again) == len(recorded) == len(replay_samples(SHIPPED)) and all(s.valid for s in again)
     assert all(a.same_as(b) for a, b in zip(recorded, again))
 
 

@@ -42,7 +42,7 @@ def shipped(request):
 
 def test_shipped_session_meets_the_quality_bars(shipped):
     pose = shipped.pose
-    assert len(pose) >= 2 and shipped.rate > 0      # (camera_rag: 6 frames, rerun through the host nodes)
+    assert len(pose) >= 2 and shipped.rate > 0      # (camera_rag: 6 frames through the host nodes, then detections)
     m = frame_metrics(pose, 1.0 / shipped.rate)
     assert np.all(np.isfinite(pose.positions)) and np.all(np.isfinite(pose.world_matrices))
     assert np.nanmax(m["hand_pos_err"]) <= 1e-3                  # hands on the grip: 1 mm
