@@ -132,6 +132,11 @@ def describe(take: MocapTake) -> list[str]:
              f"  tool {take.profile.name}: grips off the real hands median "
              + ", ".join(f"{s} {1000 * np.median(take.grip_residual[:, i]):.0f} mm"
                          for i, s in enumerate(take.profile.hands))]
+    if len(take.profile.hands) == 2:
+        gap = np.linalg.norm(a.hands["left"] - a.hands["right"], axis=-1)
+        grips = np.linalg.norm(take.profile.grips["left"].position - take.profile.grips["right"].position)
+        lines.append(f"  real hands {1000 * np.min(gap):.0f}–{1000 * np.max(gap):.0f} mm apart "
+                     f"(median {1000 * np.median(gap):.0f}); the profile's grips {1000 * grips:.0f} mm")
     for k, v in take.posture.items():
         s, u = (np.degrees(1.0), "°") if k in ANGLES else (1000.0, " mm")
         lines.append(f"  {k:15s} {s * np.nanmin(v):8.1f} … {s * np.nanmax(v):8.1f}{u}")

@@ -8,7 +8,7 @@ import pytest
 
 from toolpuppet.app.cli import main
 from toolpuppet.app.export_bvh import bvh_text
-from toolpuppet.app.mocap import import_mocap, read_bvh, read_joint_map, write_take
+from toolpuppet.app.mocap import describe, import_mocap, read_bvh, read_joint_map, write_take
 from toolpuppet.app.profiles import CALIBRATION_DIR, load_profile
 from toolpuppet.core.animator import Animator
 from toolpuppet.core.bvh import BvhError, bvh_fk, parse_bvh
@@ -165,6 +165,9 @@ def test_two_hands_further_apart_than_the_grips_are_met_by_least_squares():
 
 def test_import_and_write_a_take(tmp_path):
     take = import_mocap(GOLF, "bat")
+    summary = "\n".join(describe(take))
+    assert "unit CMU unit" in summary and "up +Y" in summary
+    assert "real hands 105–217 mm apart (median 151); the profile's grips 80 mm" in summary
     assert set(take.blend) == {"L"} and take.tool_pos.shape == (77, 3)
     # the golfer's pelvis and shoulders turn through the swing: the shoulders further (the twist)
     assert np.degrees(np.ptp(take.posture["pelvis_yaw"])) > 100
