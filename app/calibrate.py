@@ -30,7 +30,7 @@ from toolpuppet.drivers.base import SourceError
 from toolpuppet.drivers.ring import RingBuffer
 from toolpuppet.drivers.uri import open_source
 
-from toolpuppet.core.mocap_fit import HELD_OUT_SHARE, ActorClip, fit_profile_to_actors, held_out_frames
+from toolpuppet.core.mocap_fit import MEASURED, HELD_OUT_SHARE, ActorClip, fit_profile_to_actors, held_out_frames
 from toolpuppet.core.posture_measure import ANGLES, MEASURES
 from toolpuppet.core.posture_offsets import VOCABULARY
 
@@ -439,6 +439,25 @@ def calibrate_posture(tool: str, examples: str, output: str | None = None, *, no
     return 0
 
 
+def _unit(name: str) -> tuple[float, str]:
+    """How a posture name prints: degrees, millimetres, percent, or as it is (a blend parameter)."""
+    if name in ANGLES:
+        return float(np.degrees(1.0)), "deg"
+    if name in MEASURES:
+        return 1000.0, "mm"
+    return (100.0, "%") if name == "head_follow" else (1.0, "")
+
+
+def _filled(v: np.ndarray) -> np.ndarray:
+    """A measure with its undefined frames (head_follow toward a target straight ahead) filled by
+    linear interpolation over time (held at the ends)."""
+    ok = np.isfinite(v)
+    if ok.all():
+        return v
+    k = np.arange(len(v))
+    return np.interp(k, k[ok], v[ok])
+
+
 def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | None = None, *,
                                outputs: Sequence[str] | None = None, held_out: float = HELD_OUT_SHARE,
                                rounds: int = 2, out: Out = print) -> int:
@@ -467,17 +486,23 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
         return 2
     inputs = tuple(profile.posture.inputs)
     halves = (profile.upper.param, profile.lower.param)
-    vocab = tuple(outputs) if outputs else tuple(v for v in VOCABULARY if v != "head_follow")
-    unknown = [v for v in vocab if v not in MEASURES]
+    measured = [v for v in VOCABULARY if all(v in t.posture and np.isfinite(t.posture[v]).any() for t in takes)]
+    vocab = tuple(outputs) if outputs else tuple(measured)
+    unknown = [v for v in vocab if v not in MEASURED]
     if unknown:
-        out(f"cannot fit: --outputs {unknown[0]!r} is not a measured posture name ({', '.join(MEASURES)})")
+        out(f"cannot fit: --outputs {unknown[0]!r} is not a measured posture name ({', '.join(MEASURED)})")
+        return 2
+    missing = [v for v in vocab if v not in measured]
+    if missing:
+        out(f"cannot fit: {missing[0]!r} is not measured on every clip (a clip without a head joint has no "
+            f"head_follow)")
         return 2
     names = vocab + tuple(h for h in halves if h not in vocab)
     clips = []
     for take in takes:
         x = np.stack([np.asarray(take.blend[i], float) for i in inputs], axis=-1)
         current = profile.posture({i: x[:, k] for k, i in enumerate(inputs)})
-        cols = [take.posture[n] if n in MEASURES else np.broadcast_to(current[n], x.shape[:1]) for n in names]
+        cols = [_filled(take.posture[n]) if n in MEASURED else np.broadcast_to(current[n], x.shape[:1]) for n in names]
         clips.append(ActorClip(take.tool_pos, take.tool_quat, take.t, x, np.stack(cols, axis=-1)))
     try:
         pf = fit_profile_to_actors(profile, names, clips, share=held_out, rounds=rounds)
@@ -494,8 +519,8 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
     out(f"  {'':20s} {'RMS: map against its targets':^31s}  {'avatar against the actor':^24s}")
     out(f"  {'output':15s} {'unit':4s} {'fit':>8s} {fit.cv_kind:>22s}  {'fitted':>11s} {'held-out':>11s}")
     for n in names:
-        s, u = (np.degrees(1.0), "deg") if n in ANGLES else ((1000.0, "mm") if n in MEASURES else (1.0, ""))
-        av = (f"{s * pf.avatar_fit_rms[n]:11.2f} {s * pf.avatar_held_out_rms[n]:11.2f}" if n in MEASURES
+        s, u = _unit(n)
+        av = (f"{s * pf.avatar_fit_rms[n]:11.2f} {s * pf.avatar_held_out_rms[n]:11.2f}" if n in MEASURED
               else f"{'-':>11s} {'-':>11s}")
         out(f"  {n:15s} {u:4s} {s * fit.fit_rms[n]:8.2f} {s * fit.cv_rms[n]:22.2f}  {av}")
     dest = Path(output) if output is not None else Path(path)

@@ -87,7 +87,8 @@ def import_mocap(path: str | os.PathLike, tool: str | Path | ToolProfile, *, joi
     actor = place_actor(clip, profile, joint_map)
     pos, quat, resid = fit_tool_trajectory(profile, actor.hands, actor.hand_rot)
     avatar = Animator(profile).animate(pos, quat, actor.t)
-    return MocapTake(Path(path).stem, str(path), profile, actor, actor.posture(), pos, quat, resid,
+    # the head follows the tool's contact point, as the profile's head_follow means it
+    return MocapTake(Path(path).stem, str(path), profile, actor, actor.posture(avatar.contact), pos, quat, resid,
                      dict(avatar.blend), avatar)
 
 
@@ -138,8 +139,9 @@ def describe(take: MocapTake) -> list[str]:
         lines.append(f"  real hands {1000 * np.min(gap):.0f}–{1000 * np.max(gap):.0f} mm apart "
                      f"(median {1000 * np.median(gap):.0f}); the profile's grips {1000 * grips:.0f} mm")
     for k, v in take.posture.items():
-        s, u = (np.degrees(1.0), "°") if k in ANGLES else (1000.0, " mm")
-        lines.append(f"  {k:15s} {s * np.nanmin(v):8.1f} … {s * np.nanmax(v):8.1f}{u}")
+        s, u = (np.degrees(1.0), "°") if k in ANGLES else ((100.0, " %") if k == "head_follow" else (1000.0, " mm"))
+        if np.isfinite(v).any():
+            lines.append(f"  {k:15s} {s * np.nanmin(v):8.1f} … {s * np.nanmax(v):8.1f}{u}")
     for k, v in take.blend.items():
         lines.append(f"  blend {k:9s} {np.min(v):8.3f} … {np.max(v):8.3f}")
     return lines

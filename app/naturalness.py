@@ -19,8 +19,8 @@ import numpy as np
 
 from toolpuppet.core.animator import SIDE_PREFIX, BodyPose
 from toolpuppet.core.baseline import IKOnlyAnimator
-from toolpuppet.core.naturalness import compare_posture, format_naturalness, hand_figures
-from toolpuppet.core.posture_measure import ANGLES, MEASURES, measure_posture, roles_of
+from toolpuppet.core.naturalness import avatar_posture, compare_posture, format_naturalness, hand_figures
+from toolpuppet.core.posture_measure import ANGLES, MEASURES
 
 from .calib_files import atomic_write_text
 from .mocap import MocapTake, import_mocap
@@ -54,7 +54,7 @@ def score_take(take: MocapTake, frames: np.ndarray | None = None) -> Naturalness
     frames = np.arange(len(take.t)) if frames is None else np.asarray(frames)
     base = IKOnlyAnimator(take.profile).animate(take.tool_pos, take.tool_quat, take.t)
     poses = {"blend+IK": take.avatar, "IK-only": base}
-    posture = {r: measure_posture(roles_of(p.skeleton.names, p.positions)) for r, p in poses.items()}
+    posture = {r: avatar_posture(p) for r, p in poses.items()}
     rows = {r: compare_posture(take.posture, posture[r], frames) for r in RUNS}
     hands = {r: hand_figures(take.actor.hands, avatar_hands(p), p.reachable, frames) for r, p in poses.items()}
     return Naturalness(take, poses, posture, rows, hands, frames)

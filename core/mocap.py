@@ -21,7 +21,8 @@ Pipeline (`place_actor`, then `fit_tool_trajectory`):
 5. Real hands: the grip point sits our hand length beyond the wrist toward the hand's descendants
    (fingers; the forearm's line if the file has none); the hand frame is the file hand's world
    rotation carried from its rest pose, where our frame's −z points along the hand (the minimal
-   rotation from hanging down), so x is the thumb side as in our rest pose.
+   rotation from hanging down), so x is the thumb side as in our rest pose. The head's facing
+   direction is its frame's x axis carried the same way (the rest pose faces +X).
 6. Tool: weighted Kabsch over every gripping hand's grip point and its three axis tips (`AXIS_TIP`
    m out): min Σ w‖R a + p − b‖², the tool-frame points a of the profile's grips against the real
    ones b. One hand: its pose exactly; two hands: least squares.
@@ -132,10 +133,14 @@ class PlacedActor:
     heading: float                         # rad, the actor's heading in the file (turned to +X)
     leg_length: float                      # the actor's, in file units
     neutral: dict[str, float]              # his upright rest pose's trunk measures (posture_measure)
+    head_forward: np.ndarray | None        # (N, 3) the head's facing direction (None: no head joint)
 
-    def posture(self) -> dict[str, np.ndarray]:
-        """The posture vocabulary per frame (core.posture_measure), his rest pose upright."""
-        return measure_posture(self.joints, neutral=self.neutral)
+    def posture(self, target: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """The posture vocabulary per frame (core.posture_measure), his rest pose upright; with a
+        `target` (N, 3), e.g. the tool's contact point, and a head joint, `head_follow` too."""
+        follow = target is not None and self.head_forward is not None
+        return measure_posture(self.joints, neutral=self.neutral, head_forward=self.head_forward if follow else None,
+                               head=self.joints.get("head"), target=target)
 
 
 def leg_length(clip: BvhClip, roles: Mapping[str, int]) -> float:
@@ -229,7 +234,9 @@ def place_actor(clip: BvhClip, profile: ToolProfile, explicit: Mapping[str, str]
     up_name = ("+" if up.max() > 0 else "-") + AXIS_NAMES[int(np.argmax(np.abs(up)))]
     t = np.arange(n) * clip.frame_time
     neutral = neutral_of({r: a @ rest_p[i] for r, i in roles.items()})
-    return PlacedActor(joints, hands, hand_rot, t, scale, unit, up_name, heading, legs, neutral)
+    # the head faces +X in the rest pose (so in our rest frame): its frame's x axis, carried along
+    head_forward = (m @ wr[:, roles["head"]] @ m.T @ turn)[:, :, 0] if "head" in roles else None
+    return PlacedActor(joints, hands, hand_rot, t, scale, unit, up_name, heading, legs, neutral, head_forward)
 
 
 def _descendant_points(clip: BvhClip, joint: int, pts: np.ndarray, end_pts: np.ndarray) -> np.ndarray | None:

@@ -23,10 +23,12 @@ import numpy as np
 
 from .animator import Animator
 from .learned_map import LearnedMap
-from .posture_measure import ANGLES, MEASURES, measure_posture, roles_of
+from .naturalness import FOLLOW, avatar_posture
+from .posture_measure import ANGLES, MEASURES
 from .profile import ToolProfile
 
 HELD_OUT_SHARE = 0.3
+MEASURED = (*MEASURES, FOLLOW)        # what an actor and an avatar are both measured in
 SMOOTHING_GRID = (1e-3, 1e-2, 1e-1, 1.0)
 
 
@@ -134,9 +136,8 @@ class ProfileFit:
 
 
 def _avatar_measures(profile: ToolProfile, clip: ActorClip, names: Sequence[str]) -> np.ndarray:
-    pose = Animator(profile).animate(clip.tool_pos, clip.tool_quat, clip.t)
-    m = measure_posture(roles_of(pose.skeleton.names, pose.positions))
-    return np.stack([m[n] if n in MEASURES else np.full(len(clip.t), np.nan) for n in names], axis=-1)
+    m = avatar_posture(Animator(profile).animate(clip.tool_pos, clip.tool_quat, clip.t))
+    return np.stack([m[n] if n in MEASURED else np.full(len(clip.t), np.nan) for n in names], axis=-1)
 
 
 def _misses(names, actor: np.ndarray, avatar: np.ndarray) -> np.ndarray:
@@ -168,7 +169,7 @@ def fit_profile_to_actors(profile: ToolProfile, names: Sequence[str], clips: Seq
         miss = _misses(names, c.y, _avatar_measures(prof, c, names))
         errs["fit"].append(miss[fit_frames(len(c.t), share)])
         errs["held"].append(miss[held_out_frames(len(c.t), share)])
-    rms = {k: np.sqrt(np.mean(np.concatenate(v) ** 2, axis=0)) for k, v in errs.items()}
-    measured = [k for k, n in enumerate(names) if n in MEASURES]
+    rms = {k: np.sqrt(np.mean(np.concatenate(v) ** 2, axis=0)) for k, v in errs.items()}   # misses: 0 where undefined
+    measured = [k for k, n in enumerate(names) if n in MEASURED]
     return ProfileFit(fit, prof, {names[k]: float(rms["fit"][k]) for k in measured},
                       {names[k]: float(rms["held"][k]) for k in measured}, rounds)

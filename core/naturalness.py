@@ -4,7 +4,7 @@ frame, in the posture vocabulary (core.posture_measure) and at the hands.
 Per measure: each side's range, the RMS of the difference (angles wrapped to ±180° first), the
 correlation over time (Pearson; NaN where either side is constant) and the share of frames where
 the avatar's sign agrees with the actor's (over frames where the actor is clearly off zero:
-`SIGN_MIN_ANGLE`, `SIGN_MIN_LENGTH`). Hands: the median distance of the avatar's hand points from
+`SIGN_MIN_ANGLE`, `SIGN_MIN_LENGTH`); `head_follow` (a share) where both sides have it. Hands: the median distance of the avatar's hand points from
 the real ones, and the share of frames on which every hand's IK reached its target.
 """
 
@@ -14,7 +14,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from .posture_measure import ANGLES, MEASURES
+from .posture_measure import ANGLES, MEASURES, measure_posture, roles_of
 
 SIGN_MIN_ANGLE = np.radians(5.0)
 SIGN_MIN_LENGTH = 0.02
@@ -30,8 +30,27 @@ def _corr(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(a, b)[0, 1])
 
 
+FOLLOW = "head_follow"
+
+
+def avatar_posture(pose) -> dict[str, np.ndarray]:
+    """The vocabulary measured on an animated `BodyPose` as on an actor, `head_follow` toward the
+    tool's contact point included (the head joint's x axis is its facing)."""
+    names = pose.skeleton.names
+    head = names.index("head")
+    return measure_posture(roles_of(names, pose.positions), head_forward=pose.world_matrices[:, head, :, 0],
+                           head=pose.positions[:, head], target=pose.contact)
+
+
 def compare_measure(name: str, actor: np.ndarray, avatar: np.ndarray) -> dict[str, float]:
-    """range (lo, hi) of each, rms, corr and sign agreement of one measure (radians or metres)."""
+    """range (lo, hi) of each, rms, corr and sign agreement of one measure (radians, metres or a
+    share), over the frames where both are defined (`head_follow` is not where the target lies
+    straight ahead)."""
+    ok = np.isfinite(actor) & np.isfinite(avatar)
+    if not ok.any():
+        nan = float("nan")
+        return {"actor_lo": nan, "actor_hi": nan, "lo": nan, "hi": nan, "rms": nan, "corr": nan, "sign": nan}
+    actor, avatar = actor[ok], avatar[ok]
     d = avatar - actor
     if name in ANGLES:
         d = _wrap(d)
@@ -48,8 +67,10 @@ def compare_measure(name: str, actor: np.ndarray, avatar: np.ndarray) -> dict[st
 
 def compare_posture(actor: Mapping[str, np.ndarray], avatar: Mapping[str, np.ndarray],
                     frames: np.ndarray | None = None, names: Sequence[str] = MEASURES) -> dict[str, dict[str, float]]:
-    """`compare_measure` of every measure on `frames` (an index or mask; all by default)."""
+    """`compare_measure` of every measure (and `head_follow` where both sides have it) on `frames`
+    (an index or mask; all by default)."""
     sel = slice(None) if frames is None else frames
+    names = tuple(names) + ((FOLLOW,) if FOLLOW in actor and FOLLOW in avatar and FOLLOW not in names else ())
     return {k: compare_measure(k, np.asarray(actor[k])[sel], np.asarray(avatar[k])[sel]) for k in names}
 
 
@@ -71,10 +92,12 @@ def format_naturalness(rows: Mapping[str, Mapping[str, Mapping[str, float]]],
     names = list(next(iter(rows.values())))
 
     def scale(name):
+        if name == FOLLOW:
+            return 100.0, "%"
         return (np.degrees(1.0), "deg") if name in ANGLES else (1000.0, "mm")
 
     def rng(lo, hi, s):
-        return f"{s * lo:.0f}..{s * hi:.0f}"
+        return "-" if not np.isfinite(lo) else f"{s * lo:.0f}..{s * hi:.0f}"
 
     head = [f"{'measure':15s} {'unit':4s} {'actor':>11s}"] + [f"{r + ' range':>13s} {'rms':>6s} {'corr':>5s}"
                                                                for r in runs]
@@ -87,7 +110,8 @@ def format_naturalness(rows: Mapping[str, Mapping[str, Mapping[str, float]]],
         for r in runs:
             m = rows[r][k]
             corr = "-" if not np.isfinite(m["corr"]) else f"{m['corr']:.2f}"
-            cells.append(f"{rng(m['lo'], m['hi'], s):>13s} {s * m['rms']:6.1f} {corr:>5s}")
+            rms = "-" if not np.isfinite(m["rms"]) else f"{s * m['rms']:.1f}"
+            cells.append(f"{rng(m['lo'], m['hi'], s):>13s} {rms:>6s} {corr:>5s}")
         lines.append("  ".join(cells))
     w = len(f"{'measure':15s} {'unit':4s} {'actor':>11s}")
     for label, key, s, fmt in (("hands median", "hand_median", 1000.0, "{:.0f} mm"),

@@ -145,6 +145,8 @@ def test_importing_our_own_export_recovers_joints_hands_and_the_tool(tool):
         hand = names.index(side[0] + "_hand")
         np.testing.assert_allclose(actor.hands[side], (pose.positions[:, hand] - mid) @ turn.T + mid, atol=1e-6)
         np.testing.assert_allclose(actor.hand_rot[side], turn @ pose.world_matrices[:, hand], atol=1e-6)
+    np.testing.assert_allclose(actor.head_forward, (turn @ pose.world_matrices[:, names.index("head")])[:, :, 0],
+                               atol=1e-6)
     p, q, resid = fit_tool_trajectory(prof, actor.hands, actor.hand_rot)
     np.testing.assert_allclose(p, (pos - mid) @ turn.T + mid, atol=1e-6)
     np.testing.assert_allclose(quat_to_matrix(q), turn @ quat_to_matrix(quat), atol=1e-6)

@@ -164,6 +164,11 @@ def test_the_score_tells_a_good_imitation_from_a_bad_one():
     assert compare_measure("twist", twist, -twist)["sign"] == 0
     # a heading a full turn off is the same heading
     assert compare_measure("pelvis_yaw", twist, twist + 2 * np.pi)["rms"] == pytest.approx(0, abs=1e-12)
+    # head_follow is undefined where the target is straight ahead: those frames are left out
+    follow = np.where(np.arange(90) % 3 == 0, np.nan, 0.5)
+    f = compare_measure("head_follow", follow, np.full(90, 0.25))
+    assert f["rms"] == pytest.approx(0.25) and f["actor_lo"] == 0.5
+    assert np.isnan(compare_measure("head_follow", np.full(5, np.nan), np.zeros(5))["rms"])
     hands = {"right": rng.normal(0, 1, (90, 3))}
     h = hand_figures(hands, {"right": hands["right"] + [0.01, 0, 0]}, {"right": np.arange(90) % 10 != 0})
     assert h["hand_median"] == pytest.approx(0.01) and h["reachable"] == pytest.approx(0.9)
