@@ -98,7 +98,7 @@ def _cmd_quality(args: argparse.Namespace) -> int:
     if args.motion and args.motion not in MOTIONS:
         raise ToolpuppetError(f"unknown motion {args.motion!r}; built-in motions are {', '.join(MOTIONS)}")
     for tool in tools:
-        profile = load_profile(tool)
+        profile = load_profile(tool, avatar=getattr(args, "avatar", None))
         name = args.motion or _first_motion(profile)
         seconds = args.seconds if args.seconds is not None else MOTIONS[name].period
         if seconds * args.fps < 2:
@@ -106,8 +106,15 @@ def _cmd_quality(args: argparse.Namespace) -> int:
         if seconds * args.fps > QUALITY_MAX_FRAMES:
             raise ToolpuppetError(f"--seconds {seconds:g} at --fps {args.fps:g} is {seconds * args.fps:.0f} frames; "
                                   f"quality animates at most {QUALITY_MAX_FRAMES}")
-        rows = compare(profile, name, args.seconds, args.fps)
-        print(f"\n{profile.name}: motion {name}, {seconds:g} s at {args.fps:g} Hz")
+        model = profile.extras.get("avatar")
+        if model is not None:
+            from .avatars.avatar_quality import compare_on_avatar
+
+            rows = compare_on_avatar(profile, name, args.seconds, args.fps)
+        else:
+            rows = compare(profile, name, args.seconds, args.fps)
+        on = f" on {model.path.name} (its own hand bones)" if model is not None else ""
+        print(f"\n{profile.name}: motion {name}, {seconds:g} s at {args.fps:g} Hz{on}")
         print(format_table(rows))
     return 0
 
@@ -186,6 +193,11 @@ def _add_view_flags(p: argparse.ArgumentParser, seconds: bool = True) -> None:
     p.add_argument("--predict-ms", type=_number(0, 30), default=0.0, help="predict ahead, at most 30 ms (default 0)")
 
 
+def _add_avatar_flag(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--avatar", metavar="FILE", help="solve on this avatar's skeleton: a VRM 1.0 / VRM 0.x (.vrm), glTF "
+                   "(.glb/.gltf, bones by Mixamo/Unity/our names) or a .toml bone map (model = …, [bones])")
+
+
 def _add_output_flags(p: argparse.ArgumentParser) -> None:
     """Recording and VMC: the same in the window, headless and with --console."""
     p.add_argument("--record", metavar="DIR", type=_output_dir("--record"), help="record the raw input to a session directory "
@@ -201,7 +213,8 @@ def _view(args: argparse.Namespace, playlist, cycle_s=None) -> int:
     opts = ViewOptions(ghost=not args.no_ghost, skeleton=args.skeleton)
     return run_viewer(playlist, headless=args.headless, frames=args.frames, seconds=args.seconds, size=args.size,
                       screenshot=args.screenshot, cycle_s=cycle_s, options=opts, samples=args.msaa,
-                      loop_kwargs={"delay_ms": args.delay_ms, "predict_ms": args.predict_ms}, hud=not args.no_hud,
+                      loop_kwargs={"delay_ms": args.delay_ms, "predict_ms": args.predict_ms, "avatar": args.avatar},
+                      hud=not args.no_hud,
                       outputs=Outputs(record=args.record, vmc=args.vmc))
 
 
@@ -233,7 +246,7 @@ def _cmd_live(args: argparse.Namespace) -> int:
         return _view(args, [(args.source, args.tool)])
     from .live import run_live   # --console, or no display to open the window on: the text-only loop
 
-    return run_live(args.source, args.tool, args.seconds, args.record, vmc=args.vmc)
+    return run_live(args.source, args.tool, args.seconds, args.record, vmc=args.vmc, avatar=args.avatar)
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
@@ -241,7 +254,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
     return run_replay(args.session, tool=args.tool, speed=args.speed, fast=args.fast, headless=args.headless,
                       t_from=getattr(args, "from"), t_to=args.to, exports=args.export, vmc=args.vmc,
-                      report=args.report, video=args.video, rate=args.rate, bvh_units=args.bvh_units)
+                      report=args.report, video=args.video, rate=args.rate, bvh_units=args.bvh_units,
+                      avatar=args.avatar)
 
 
 def _cmd_emulate(args: argparse.Namespace) -> int:
@@ -357,6 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--motion", help="built-in motion (default: the profile's own)")
     q.add_argument("--seconds", type=_SECONDS, help="length (default: one period of the motion)")
     q.add_argument("--fps", type=_RATE_HZ, default=60.0, help="frame rate (default 60)")
+    _add_avatar_flag(q)
     q.set_defaults(func=_cmd_quality)
 
     mc = sub.add_parser("mocap", help="motion capture: import a BVH actor as posture and a tool trajectory")
@@ -387,6 +402,7 @@ def build_parser() -> argparse.ArgumentParser:
     lv.add_argument("--console", action="store_true",
                     help="no window: print the source status each second (also without a display)")
     _add_view_flags(lv, seconds=False)
+    _add_avatar_flag(lv)
     lv.set_defaults(func=_cmd_live)
 
     rp = sub.add_parser("replay", help="replay a recorded session: exports, report, VMC, video")
@@ -406,6 +422,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--video", metavar="OUT.mp4", type=_output_file("--video"), help="render headless to a video (needs ffmpeg)")
     rp.add_argument("--tool", help="tool profile (default: the session's)")
     rp.add_argument("--rate", type=_RATE_HZ, help="frame rate, Hz (default: the session's sample rate)")
+    _add_avatar_flag(rp)
     rp.set_defaults(func=_cmd_replay)
 
     em = sub.add_parser("emulate", help="emulate a device with its real wire protocol (no hardware)")
@@ -528,6 +545,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--cycle", type=_SECONDS, help="seconds per tool when cycling (default: a motion period, at least 8)")
     _add_output_flags(d)
     _add_view_flags(d)
+    _add_avatar_flag(d)
     d.set_defaults(func=_cmd_demo)
     return parser
 

@@ -74,7 +74,8 @@ class Takes:
 
 
 def run_live(source_uri: str, tool: str, seconds: float | None = None, record_dir: str | None = None, *,
-             delay_ms: float = 20.0, fps: float = 60.0, out=print, vmc: str | None = None) -> int:
+             delay_ms: float = 20.0, fps: float = 60.0, out=print, vmc: str | None = None,
+             avatar: str | None = None) -> int:
     """Run `source_uri` for `tool` (a profile name or file) until Ctrl-C, `seconds`, or a file ends.
 
     Each frame the pose `delay_ms` in the past is interpolated from the ring buffer (smooth at any
@@ -83,7 +84,7 @@ def run_live(source_uri: str, tool: str, seconds: float | None = None, record_di
     the avatar ran on), 2 the source or the profile could not be opened.
     """
     try:
-        profile = load_profile(tool)
+        profile = load_profile(tool, avatar=avatar)
     except Exception as e:  # ConfigError and file errors carry their message
         out(f"cannot load tool profile {tool!r}: {e}")
         return 2

@@ -183,11 +183,11 @@ class LiveLoop:
 
     def __init__(self, source, tool: str, *, ghost: bool = True, delay_ms: float = 10.0,
                  predict_ms: float = 0.0, filter_params=None, loss_timeout_s: float = 0.25,
-                 trail_s: float = 1.5, history: int = 240, clock=time.monotonic_ns) -> None:
+                 trail_s: float = 1.5, history: int = 240, clock=time.monotonic_ns, avatar=None) -> None:
         from .profiles import load_profile
         self.clock = clock
         self.tool = tool
-        self.profile = load_profile(tool)
+        self.profile = load_profile(tool, avatar=avatar)
         self.driver = open_source(source, profile=self.profile, io="process") if isinstance(source, str) else source
         scheme = getattr(self.driver, "scheme", "") or str(source).split(":", 1)[0]
         pos_p, rot_p = filter_params or SOURCE_FILTERS.get(scheme, DEFAULT_FILTER)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 from toolpuppet.core.config_reader import parse_toml
@@ -43,8 +44,13 @@ def resolve_profile(tool: str, directory: Path = CALIBRATION_DIR) -> Path:
     return candidate
 
 
-def load_profile(tool: str | Path, directory: Path = CALIBRATION_DIR) -> ToolProfile:
-    """Load and validate a profile; every error names the file, the key and the reason."""
+def load_profile(tool: str | Path, directory: Path = CALIBRATION_DIR, *, avatar: str | Path | None = None
+                 ) -> ToolProfile:
+    """Load and validate a profile; every error names the file, the key and the reason.
+
+    With `avatar` (a .vrm/.glb/.gltf or bone-map .toml file), or the profile's own `avatar = "…"`
+    key (relative to the profile's folder), the profile is re-placed on that avatar's skeleton
+    (core/workspace.py) and the loaded `Avatar` is `profile.extras["avatar"]`."""
     path = resolve_profile(str(tool), directory)
     data = read_toml(path, "tool profile")
     poses_path = path.parent / BASE_POSES
@@ -52,8 +58,41 @@ def load_profile(tool: str | Path, directory: Path = CALIBRATION_DIR) -> ToolPro
         poses_path = directory / BASE_POSES
     poses_doc = read_toml(poses_path)
     try:
-        return profile_from_dict(data, base_poses=poses_doc.get("poses", {}), base_dir=path.parent)
+        profile = profile_from_dict(data, base_poses=poses_doc.get("poses", {}), base_dir=path.parent)
     except ConfigError as e:
         if e.file:
             raise
         raise e.with_file(str(path)) from None
+    if avatar is None and "avatar_file" in profile.extras:
+        try:
+            return on_avatar(profile, path.parent / profile.extras["avatar_file"])
+        except ConfigError as e:
+            raise ConfigError("avatar", str(e), file=str(path)) from None
+    return profile if avatar is None else on_avatar(profile, avatar)
+
+
+def on_avatar(profile: ToolProfile, avatar) -> ToolProfile:
+    """`profile` on an avatar: a file path (read once per path and modification time) or an `Avatar`."""
+    from toolpuppet.core.workspace import profile_on_skeleton
+
+    from .avatars.avatar import Avatar
+
+    model = avatar if isinstance(avatar, Avatar) else _cached_avatar(Path(avatar))
+    placed = profile_on_skeleton(profile, model.skeleton)
+    return replace(placed, extras={**placed.extras, "avatar": model})
+
+
+_AVATARS: dict[tuple[str, int], object] = {}
+
+
+def _cached_avatar(path: Path):
+    from .avatars.avatar import load_avatar
+
+    try:
+        key = (str(path.resolve()), path.stat().st_mtime_ns)
+    except OSError:
+        return load_avatar(path)                 # raises the one-line "file not found"
+    if key not in _AVATARS:
+        _AVATARS.clear()
+        _AVATARS[key] = load_avatar(path)
+    return _AVATARS[key]

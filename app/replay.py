@@ -255,8 +255,9 @@ def animate(animator, tool_pos, tool_quat, t, valid, progress: Progress | None =
 
 def replay_session(directory: str | os.PathLike, tool: str | None = None, *, t_from: float | None = None,
                    t_to: float | None = None, rate: float | None = None, progress: bool | None = None,
-                   stream=None) -> Replay:
-    """Decode, resample and animate a session with blend+IK (the core Animator)."""
+                   stream=None, avatar: str | None = None) -> Replay:
+    """Decode, resample and animate a session with blend+IK (the core Animator), on `avatar`'s
+    skeleton when given (a .vrm/.glb/.gltf/.toml file)."""
     from toolpuppet.core.animator import Animator
 
     from .profiles import load_profile, resolve_profile
@@ -266,7 +267,7 @@ def replay_session(directory: str | os.PathLike, tool: str | None = None, *, t_f
     name = tool or frames.manifest.get("tool")
     if not name:
         raise ToolpuppetError(f"{directory}: the session names no tool; give one with --tool")
-    profile = load_profile(name)
+    profile = load_profile(name, avatar=avatar)
     snap = (frames.manifest.get("calibration") or {}).get("profile_toml")
     if tool is None and snap:
         try:
@@ -408,7 +409,7 @@ def run_replay(session: str, *, tool: str | None = None, speed: float = 1.0, fas
                headless: bool = False, t_from: float | None = None, t_to: float | None = None,
                exports: list[str] | None = None, vmc: str | None = None, report: str | None = None,
                video: str | None = None, rate: float | None = None, bvh_units: str = "m",
-               progress: bool | None = None, out=print) -> int:
+               progress: bool | None = None, out=print, avatar: str | None = None) -> int:
     """The `toolpuppet replay` command; returns the exit code (errors raise ToolpuppetError)."""
     exports = list(exports or [])
     for p in exports:
@@ -425,7 +426,7 @@ def run_replay(session: str, *, tool: str | None = None, speed: float = 1.0, fas
         for line in check_report_tools():
             out(line)
     t0 = time.perf_counter()
-    rep = replay_session(session, tool, t_from=t_from, t_to=t_to, rate=rate, progress=progress)
+    rep = replay_session(session, tool, t_from=t_from, t_to=t_to, rate=rate, progress=progress, avatar=avatar)
     f = rep.frames
     for note in rep.notes:
         out(f"note: {note}")

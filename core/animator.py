@@ -200,7 +200,9 @@ class Animator:
         else the tool level at the work target."""
         if self.profile.motions:
             pos, quat = motion(self.profile.motions[0])(np.zeros(1))
-            return (pos[0] * self.profile.workspace_scale).tolist(), quat[0].tolist()
+            if self.profile.workspace is not None:
+                pos = self.profile.workspace.tool_positions(pos, quat)
+            return pos[0].tolist(), quat[0].tolist()
         return np.asarray(self.profile.work_target, dtype=float).tolist(), [0.0, 0.0, 0.0, 1.0]
 
     def _ancestors(self, j: int) -> list[int]:
@@ -247,8 +249,8 @@ class Animator:
         overhead would dominate; a batch runs on (N,) arrays. Both make the same steps.
         """
         tool_pos = np.asarray(tool_pos, dtype=float)
-        if self.profile.workspace_scale != 1.0:           # another body's workspace (profile_on_skeleton)
-            tool_pos = tool_pos * self.profile.workspace_scale
+        if self.profile.workspace is not None:            # another body's workspace (core/workspace.py)
+            tool_pos = self.profile.workspace.tool_positions(tool_pos, tool_quat)
         if tool_pos.size == 3:
             grip = None if gripping is None else {s: bool(np.asarray(g).reshape(-1)[-1]) for s, g in gripping.items()}
             return self._animate_one(tool_pos.reshape(-1).tolist(), np.asarray(tool_quat, dtype=float).reshape(-1).tolist(),

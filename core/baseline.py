@@ -47,8 +47,10 @@ class IKOnlyAnimator:
 
     def animate(self, tool_pos, tool_quat, t, *, valid=None, gripping=None) -> BodyPose:
         prof, skel = self.profile, self.skel
-        tool_pos = np.atleast_2d(np.asarray(tool_pos, dtype=float)) * prof.workspace_scale
+        tool_pos = np.atleast_2d(np.asarray(tool_pos, dtype=float))
         tool_quat = np.atleast_2d(np.asarray(tool_quat, dtype=float))
+        if prof.workspace is not None:
+            tool_pos = prof.workspace.tool_positions(tool_pos, tool_quat)
         n = tool_pos.shape[0]
         targets = {s: hand_pose(tool_pos, tool_quat, prof.grips[s]) for s in prof.hands}
         t_pos = np.stack([targets[s][0] for s in prof.hands], 1)

@@ -9,9 +9,9 @@ tool's contact point P or the tool origin — in one of two ways:
 * ``target_distance``: the horizontal distance |(P − T)_xy| from the point to the work target T
   (the bat's L).
 
-`scale` s measures for another body (an avatar, core/profile.py `profile_on_skeleton`): the value
-is the one the profile's own body would see in the workspace scaled by s about the feet,
-((point − feet midpoint)/s − origin) · axis and |(P − T)_xy|/s, so posture maps tuned for the
+`scale` S = (s_x, s_y, s_z) measures for another body (an avatar, core/workspace.py): the value is
+the one the profile's own body would see in the workspace scaled by S about the feet,
+(S⁻¹(point − feet midpoint) − origin) · axis and |(P − T)_xy|/s_x, so posture maps tuned for the
 profile's body keep their meaning.
 """
 
@@ -31,14 +31,14 @@ class BlendParam:
     measure: str
     axis: np.ndarray
     origin: np.ndarray
-    scale: float = 1.0
+    scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
     def __post_init__(self) -> None:
-        # ((p − f)/s − o) · a = (p − f − s o) · (a / s): the scale folds into the constants
-        s = float(self.scale)
+        # (S⁻¹(p − f) − o) · a = (p − f − S o) · (S⁻¹ a) for a diagonal S: it folds into the constants
+        s = np.asarray(self.scale, dtype=float)
         object.__setattr__(self, "_axis_origin", (tuple((np.asarray(self.axis, dtype=float) / s).tolist()),
                                                   tuple((np.asarray(self.origin, dtype=float) * s).tolist())))
-        object.__setattr__(self, "_inv_scale", 1.0 / s)
+        object.__setattr__(self, "_inv_scale", 1.0 / float(s[0]))
 
 
 def blend_parameter_components(xp, defs: tuple[BlendParam, ...], points: dict[str, tuple],

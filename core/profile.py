@@ -7,7 +7,7 @@ module parses already-loaded tables; reading files is the app's job.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping
 
@@ -78,7 +78,7 @@ class ToolProfile:
     motions: tuple[str, ...]
     extras: dict = field(default_factory=dict)
     posture_weights: dict | None = None   # per-joint shares of the vocabulary (core.posture_offsets)
-    workspace_scale: float = 1.0    # tool positions are scaled by this about the origin (another body)
+    workspace: object = None        # core.workspace.Workspace: the work re-placed for another body
 
     @property
     def hands(self) -> tuple[str, ...]:
@@ -272,6 +272,8 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
             imu["heading_deg"] = im.number("heading_deg", lo=-360.0, hi=360.0)
         im.done()
         extras["imu"] = imu
+    if rd.has("avatar"):        # the avatar file this tool is played on (read by the app: app/profiles.py)
+        extras["avatar_file"] = rd.string("avatar")
     if rd.has("provenance"):
         extras["provenance"] = _provenance(rd)
 
@@ -292,32 +294,3 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
                        tuple(blend), constants, posture, upper, lower, poses, halflife, lumbar, motions, extras,
                        posture_weights)
 
-
-def shoulder_height(skel: Skeleton) -> float:
-    """Rest height of the shoulders' midpoint above the floor (m)."""
-    z, j = 0.0, skel.index("l_shoulder")
-    while j >= 0:
-        z += float(skel.offsets[j, 2])
-        j = int(skel.parents[j])
-    return z
-
-
-def profile_on_skeleton(profile: ToolProfile, skel: Skeleton) -> ToolProfile:
-    """The profile for another body (an avatar's fitted skeleton), the same tool in its hands.
-
-    The work is placed for that body: with k its shoulder height over the profile's body's, the
-    stance, the base poses' pelvis travel, the work target and the tracked tool's positions
-    (`workspace_scale`) are scaled by k about the feet, and the blend parameters measure in units
-    of k (core/blend_params.py), so the posture maps keep their meaning. The tool itself (its
-    length, contact point and grips, in its own frame) is unchanged — a child and an adult hold
-    the same drill — and the ankles stand at the new body's ankle height. The blend, the planted
-    legs and the arm IK then solve on its bones."""
-    k = shoulder_height(skel) / shoulder_height(profile.skeleton)
-    ankles = profile.ankles.copy()
-    ankles[:, :2] *= k
-    ankles[:, 2] = skel.ankle_height
-    poses = {name: replace(c, root_offset=c.root_offset * k) for name, c in profile.poses.items()}
-    blend = tuple(replace(b, scale=b.scale * k) for b in profile.blend)
-    return replace(profile, skeleton=skel, ankles=ankles, poses=poses, blend=blend,
-                   work_target=np.asarray(profile.work_target, dtype=float) * k,
-                   workspace_scale=profile.workspace_scale * k)

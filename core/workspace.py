@@ -1,0 +1,82 @@
+"""Another body's workspace: a tool profile re-placed for an avatar's skeleton, holding the same tool.
+
+A profile is authored for its own body B (stance, base poses, work target, posture maps in metres,
+built-in tool motions). For a body B′ of other proportions the work moves with the body while the
+tool keeps its size (a child and an adult hold the same drill):
+
+* k_v = shoulder height(B′) / shoulder height(B) scales heights; k_h = arm reach(B′) / arm
+  reach(B) (upper arm + forearm + hand) scales horizontal distances: S = diag(k_h, k_h, k_v);
+* the tracked tool is moved so that its leading grip g (tool frame: the right hand's, or the only
+  hand's) lands where S puts it: p′ = S (p + R g) − R g (the tool's origin p, its rotation R), so
+  that hand reaches as far, relative to the arm, as the profile's body's did whatever the tool's
+  own size, and the other hand follows the tool. (About the grips' midpoint instead, a 1.2 m
+  child's leading hand moves out by half the tool's hand spacing and the drill's right wrist meets
+  its deviation limit: 1.3 mm off at 8 of 720 frames. About the leading grip, bodies of our
+  proportions from 1.1 to 1.9 m keep every shipped tool's hands on the grips; at 2.0 m the drill
+  is 1.3 mm off at 8 frames.)
+* the work target T′ = S T, and the blend parameters measure in S's units (core/blend_params.py),
+  so the posture maps keep their meaning;
+* the stance and the base poses' pelvis travel scale by k_v, the ankles stand at B′'s ankle height.
+
+The blend, the planted legs and the arm IK then solve on B′'s own bones. For B′ = B, S = I.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .profile import ToolProfile
+from .rotations import quat_rotate
+from .skeleton import Skeleton
+
+
+@dataclass(frozen=True, eq=False)
+class Workspace:
+    """S (3,) the axis scales, g (3,) the tool-frame point that S places (the leading grip)."""
+
+    scale: np.ndarray
+    pivot: np.ndarray
+
+    def tool_positions(self, pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
+        """p′ = S (p + R g) − R g for tool positions (…, 3) and quaternions (…, 4) x y z w."""
+        pos = np.asarray(pos, dtype=float)
+        q = np.asarray(quat, dtype=float)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+        rg = quat_rotate(q, np.broadcast_to(self.pivot, pos.shape))
+        return self.scale * (pos + rg) - rg
+
+
+def shoulder_height(skel: Skeleton) -> float:
+    """Rest height of the left shoulder joint above the floor (m)."""
+    z, j = 0.0, skel.index("l_shoulder")
+    while j >= 0:
+        z += float(skel.offsets[j, 2])
+        j = int(skel.parents[j])
+    return z
+
+
+def arm_reach(skel: Skeleton) -> float:
+    """Upper arm + forearm + hand (shoulder to grip point) of the left arm (m)."""
+    return skel.length("l_elbow") + skel.length("l_wrist") + skel.length("l_hand")
+
+
+def profile_on_skeleton(profile: ToolProfile, skel: Skeleton) -> ToolProfile:
+    """`profile` (for its own body) re-placed for body `skel` (see the module docstring)."""
+    if profile.workspace is not None:
+        raise ValueError(f"profile {profile.name!r} is already placed for another body")
+    own = profile.skeleton
+    kv = shoulder_height(skel) / shoulder_height(own)
+    kh = arm_reach(skel) / arm_reach(own)
+    s = np.array([kh, kh, kv])
+    pivot = profile.grips["right" if "right" in profile.grips else "left"].position
+    ankles = profile.ankles.copy()
+    ankles[:, :2] *= kv
+    ankles[:, 2] = skel.ankle_height
+    poses = {name: replace(c, root_offset=c.root_offset * kv) for name, c in profile.poses.items()}
+    blend = tuple(replace(b, scale=tuple(np.asarray(b.scale) * s)) for b in profile.blend)
+    return replace(profile, skeleton=skel, ankles=ankles, poses=poses, blend=blend,
+                   work_target=np.asarray(profile.work_target, dtype=float) * s,
+                   workspace=Workspace(s, pivot))
