@@ -90,9 +90,11 @@ def connected_udp_socket(host: str, port: int) -> socket.socket:
 
 class VmcSender:
     """Sends frames of a BodyPose over VMC (OSC/UDP; python-osc builds the bundles); a client only,
-    on a socket bound to the interface that reaches the target (`local_address`)."""
+    on a socket bound to the interface that reaches the target (`local_address`). With `avatar` (a
+    loaded app/avatars Avatar the pose is solved on) it sends that avatar's own humanoid bones
+    (avatar_motion), so a receiver that loaded the same model shows its hands on the tool."""
 
-    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT) -> None:
+    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *, avatar=None) -> None:
         try:
             import pythonosc  # noqa: F401  (the bundles are built with it)
         except ImportError:
@@ -101,12 +103,17 @@ class VmcSender:
         self.sock = connected_udp_socket(host, port)
         self.local_address = self.sock.getsockname()[:2]
         self.sent = 0
+        self.avatar = avatar
         self._cache = None
 
     def send_frame(self, pose, i: int, t: float) -> None:
         """Frame `i` of `pose` (a BodyPose or a HumanoidMotion) as one bundle (Root, every bone, T, OK)."""
         if self._cache is None or self._cache[0] is not pose:
-            self._cache = (pose, *vmc_bones(pose))
+            if self.avatar is not None and not isinstance(pose, HumanoidMotion):
+                from .avatar_motion import avatar_motion
+                self._cache = (pose, *vmc_bones(avatar_motion(self.avatar, pose)))
+            else:
+                self._cache = (pose, *vmc_bones(pose))
         _, names, pos, q = self._cache
         self.send_values(names, pos[i], q[i], t)
 

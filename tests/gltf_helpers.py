@@ -25,7 +25,8 @@ def read(doc, i):
 
 
 def gltf_world(doc, n_keys):
-    """World 4x4 of every node at every key, from the node rest TRS and the animation channels."""
+    """World 4x4 of every node at every key, from the node rest TRS and the animation channels
+    (rotation and translation channels; scale stays the node's)."""
     n = len(doc.nodes)
     trans = np.array([nd.translation or [0, 0, 0] for nd in doc.nodes], float)[None].repeat(n_keys, 0)
     rot = np.array([nd.rotation or [0, 0, 0, 1] for nd in doc.nodes], float)[None].repeat(n_keys, 0)
@@ -34,7 +35,8 @@ def gltf_world(doc, n_keys):
         vals = read(doc, anim.samplers[c.sampler].output).astype(float)
         (trans if c.target.path == "translation" else rot)[:, c.target.node] = vals
     local = np.zeros((n_keys, n, 4, 4))
-    local[..., :3, :3] = quat_to_matrix(rot / np.linalg.norm(rot, axis=-1, keepdims=True))
+    scale = np.array([nd.scale or [1, 1, 1] for nd in doc.nodes], float)
+    local[..., :3, :3] = quat_to_matrix(rot / np.linalg.norm(rot, axis=-1, keepdims=True)) * scale[:, None, :]
     local[..., :3, 3] = trans
     local[..., 3, 3] = 1
     parent = {c: i for i, nd in enumerate(doc.nodes) for c in (nd.children or [])}

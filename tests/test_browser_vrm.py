@@ -109,3 +109,65 @@ def test_three_vrm_plays_the_hands_onto_the_grips(served, tool):
                 np.testing.assert_allclose(wrist, G @ pose.position(prefix + "wrist")[k], atol=GRIP_TOL)
             for bone, joint in (("hips", "pelvis"), ("head", "head"), ("leftFoot", "l_ankle")):
                 np.testing.assert_allclose(row["bones"][bone], G @ pose.position(joint)[k], atol=GRIP_TOL)
+
+
+@pytest.fixture(scope="module")
+def test_avatars(tmp_path_factory):
+    pytest.importorskip("toolpuppet.app.avatars.make_test", reason="the avatar loader (app/avatars) is not here")
+    from toolpuppet.app.avatars.make_test import write_test_avatars
+    return write_test_avatars(tmp_path_factory.mktemp("avatars"))
+
+
+@pytest.fixture(scope="module", params=["vrm1", "vrm0"])
+def avatar_played(request, served, test_avatars):
+    """A project test avatar (VRM 1.0 facing +Z; VRM 0.x facing −Z with an A-pose bind): the drill
+    solved on its own skeleton, exported as .vrma and as its own model with the animation added,
+    played by three-vrm; yields the kind, avatar, pose, times, keys and, per way of playing, each
+    key's grip points (our world) carried by the hand bones three-vrm placed."""
+    pytest.importorskip("toolpuppet.app.avatars.avatar", reason="the avatar loader (app/avatars) is not here")
+    from toolpuppet.app.avatar_motion import avatar_motion
+    from toolpuppet.app.avatars.avatar import load_avatar
+    from toolpuppet.app.export_avatar_glb import write_avatar_glb
+    from toolpuppet.core.profile import profile_on_skeleton
+    from toolpuppet.core.skeleton import JOINT_NAMES
+
+    kind, root = request.param, served[0]
+    av = load_avatar(test_avatars[kind])
+    prof = profile_on_skeleton(load_profile("drill"), av.skeleton)
+    t = np.arange(60) / 30.0
+    pos, q = motion(prof.motions[0])(t)
+    pose = Animator(prof).animate(pos, q, t)
+    write_avatar_glb(root / f"{kind}.glb", av, pose, t, prof.tool)
+    write_vrma(root / f"{kind}.vrma", avatar_motion(av, pose), t)
+    keys = [0, 23, 41, 59]
+    res = run_page(served, f"{kind}.glb", f"{kind}.vrma", t[keys], [])
+    assert res["metaVersion"] == ("0" if kind == "vrm0" else "1")
+    a, o = np.asarray(av.axes), np.asarray(av.origin)
+    grips = {}
+    for played in ("vrma", "own"):
+        for k, row in zip(keys, res[played]):
+            for side in pose.hand_targets:
+                prefix, bone = SIDE[side]
+                grip_bind = a @ av.fit.bind_pos[JOINT_NAMES.index(prefix + "hand")] + o
+                u = np.linalg.solve(av.bind_world[av.bones[bone]], np.r_[grip_bind, 1.0])   # in the hand bone's frame
+                m = np.array(row["matrices"][bone]).reshape(4, 4).T
+                grips[played, side, k] = a.T @ ((m @ u)[:3] - o)
+    return kind, av, pose, t, keys, grips
+
+
+def test_three_vrm_plays_a_loaded_avatar_as_its_own_tree_does(avatar_played):
+    """The export is exact: three-vrm's hand bones (the .vrma on the normalised humanoid, the
+    model's own clip on its raw nodes) carry the grip points where the avatar's own tree does."""
+    kind, av, pose, t, keys, grips = avatar_played
+    own = av.hand_poses(pose)
+    for (played, side, k), grip in grips.items():
+        err = np.linalg.norm(grip - own[side][1][k])
+        assert err <= 0.001, f"{kind} {played}: {side} grip {err * 1e3:.2f} mm from the avatar's own FK at t={t[k]:.3f}s"
+
+
+def test_three_vrm_puts_a_loaded_avatars_hands_on_the_grips(avatar_played):
+    """What the issue asks of a real client: the hands on the tool's grips (<= 5 mm)."""
+    kind, av, pose, t, keys, grips = avatar_played
+    for (played, side, k), grip in grips.items():
+        err = np.linalg.norm(grip - pose.hand_targets[side][0][k])
+        assert err <= GRIP_TOL, f"{kind} {played}: {side} grip {err * 1e3:.2f} mm off the tool at t={t[k]:.3f}s"

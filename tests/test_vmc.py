@@ -133,3 +133,36 @@ def test_sender_bound_to_the_interface_that_reaches_the_target(receiver):
         nobody.send_values(["Hips"], np.zeros((1, 3)), np.array([[0.0, 0.0, 0.0, 1.0]]), 0.0)
     assert nobody.sent == 3 and nobody.local_address[0] == "127.0.0.1"
     nobody.close()
+
+
+@pytest.mark.parametrize("kind", ["vrm1", "vrm0", "mixamo"])
+def test_vmc_on_a_loaded_avatar_puts_its_bones_where_its_own_tree_does(tmp_path, kind):
+    """A receiver that loaded the same model and applies the bundle's local poses (Unity's frame,
+    normalised humanoid) finds every humanoid bone where the avatar's own node tree put it."""
+    from toolpuppet.app.avatar_motion import avatar_motion, node_world, scene_to_vrm
+    pytest.importorskip("toolpuppet.app.avatars.avatar", reason="the avatar loader (app/avatars) is not here")
+    from toolpuppet.app.avatars.avatar import load_avatar
+    from toolpuppet.app.avatars.make_test import write_test_avatars
+    from toolpuppet.app.retarget import UNITY_FROM_VRM
+    from toolpuppet.core.profile import profile_on_skeleton
+    from toolpuppet.core.rotations import quat_to_matrix
+
+    av = load_avatar(write_test_avatars(tmp_path, kinds=(kind,))[kind])
+    prof = profile_on_skeleton(load_profile("hammer"), av.skeleton)
+    t = np.arange(20) / 30.0
+    pos, q = motion(prof.motions[0])(t)
+    pose = Animator(prof).animate(pos, q, t)
+    m = avatar_motion(av, pose)
+    names, p_loc, q_loc = vmc_bones(m)
+    assert names[0] == "Hips" and {"LeftHand", "RightHand", "LeftFoot", "Head"} <= set(names)
+    r_loc = quat_to_matrix(q_loc)
+    p_w, r_w = np.zeros_like(p_loc), np.zeros_like(r_loc)
+    for b, par in enumerate(m.parents):
+        if par < 0:
+            p_w[:, b], r_w[:, b] = p_loc[:, b], r_loc[:, b]
+        else:
+            p_w[:, b] = p_w[:, par] + np.einsum("nij,nj->ni", r_w[:, par], p_loc[:, b])
+            r_w[:, b] = r_w[:, par] @ r_loc[:, b]
+    _, node_pos = node_world(av, pose.world_matrices, pose.positions[:, 0])
+    ref = node_pos[:, [av.bones[b] for b in m.bones]] @ (UNITY_FROM_VRM @ scene_to_vrm(av)).T
+    np.testing.assert_allclose(p_w, ref, atol=1e-6)

@@ -110,6 +110,70 @@ def own_avatar(skel) -> SkinnedAvatar:
     return SkinnedAvatar(mesh, joint_world, "toolpuppet")
 
 
+def avatar_skinned(avatar) -> SkinnedAvatar:
+    """A loaded avatar's meshes (app/avatars `Avatar.meshes`) as one SkinnedMesh: every skin's
+    joints in one list (their inverse bind matrices kept), an unskinned mesh bound rigidly to its
+    node (inverse bind identity), base-colour textures decoded once; `joint_world` runs the pose
+    through the avatar's own tree (avatar_motion.node_world) and into our world (Aᵀ (x − o))."""
+    from io import BytesIO
+
+    from PIL import Image
+
+    from ..avatar_motion import node_world, world_from_scene
+
+    slots: list[int] = []                 # node of each joint slot
+    ibms: list[np.ndarray] = []
+    skin_base: dict[int, int] = {}
+    for k, sk in enumerate(avatar.skins):
+        skin_base[k] = len(slots)
+        slots += [int(n) for n in sk.joints]
+        ibms += list(np.asarray(sk.inverse_bind, float))
+    pos, nrm, uv, jnt, wgt, idx, parts, textures, tex_of = [], [], [], [], [], [], [], [], {}
+    n_v = n_i = 0
+    for m in avatar.meshes:
+        v = len(m.positions)
+        if m.skin is not None:
+            j = np.asarray(m.joints, np.int64) + skin_base[m.skin]
+            w = np.asarray(m.weights, float)
+        else:
+            j = np.zeros((v, 4), np.int64) + len(slots)
+            slots.append(int(m.node))
+            ibms.append(np.eye(4))
+            w = np.tile([1.0, 0.0, 0.0, 0.0], (v, 1))
+        pos.append(m.positions), jnt.append(j), wgt.append(w)
+        nrm.append(m.normals if m.normals is not None else np.tile([0.0, 1.0, 0.0], (v, 1)))
+        uv.append(m.uvs if m.uvs is not None else np.zeros((v, 2)))
+        idx.append(np.asarray(m.indices, np.int64) + n_v)
+        t = -1
+        if m.texture is not None and m.uvs is not None:
+            key = id(m.texture)
+            if key not in tex_of:
+                with Image.open(BytesIO(m.texture)) as im:
+                    textures.append(np.asarray(im.convert("RGBA")))
+                tex_of[key] = len(textures) - 1
+            t = tex_of[key]
+        factor = np.asarray(m.base_color_factor, float)
+        parts.append(MeshPart(n_i, len(m.indices), tuple(float(x) for x in factor), t,
+                              tuple(float(x) for x in 0.62 * factor[:3] + 0.05)))
+        n_v += v
+        n_i += len(m.indices)
+    mesh = SkinnedMesh(np.concatenate(pos).astype(float), np.concatenate(nrm).astype(float),
+                       np.concatenate(uv).astype(float), np.concatenate(jnt), np.concatenate(wgt),
+                       np.concatenate(idx), tuple(parts), np.array(ibms), tuple(textures))
+    slots_a = np.array(slots)
+    to_world = world_from_scene(avatar)
+    scale = avatar.rig.world_s[slots_a]
+
+    def joint_world(pose, i: int) -> np.ndarray:
+        rot, p = node_world(avatar, pose.world_matrices, pose.positions[:, 0], slice(i, i + 1 if i != -1 else None))
+        m = np.broadcast_to(np.eye(4), (len(slots_a), 4, 4)).copy()
+        m[:, :3, :3] = rot[0, slots_a] * scale[:, None, None]
+        m[:, :3, 3] = p[0, slots_a]
+        return to_world @ m
+
+    return SkinnedAvatar(mesh, joint_world, avatar.name)
+
+
 @dataclass
 class SkinnedDrawer:
     """The GPU side of one SkinnedAvatar: buffers, textures, the joint texture, one draw per part."""
