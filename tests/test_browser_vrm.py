@@ -118,9 +118,9 @@ def test_avatars(tmp_path_factory):
     return write_test_avatars(tmp_path_factory.mktemp("avatars"))
 
 
-@pytest.fixture(scope="module", params=["vrm1", "vrm0"])
+@pytest.fixture(scope="module", params=[("vrm1", "hammer"), ("vrm0", "drill")], ids=lambda p: "-".join(p))
 def avatar_played(request, served, test_avatars):
-    """A project test avatar (VRM 1.0 facing +Z; VRM 0.x facing −Z with an A-pose bind): the drill
+    """A project test avatar (VRM 1.0 facing +Z; VRM 0.x facing −Z with an A-pose bind): a tool
     solved on its own skeleton, exported as .vrma and as its own model with the animation added,
     played by three-vrm; yields the kind, avatar, pose, times, keys and, per way of playing, each
     key's grip points (our world) carried by the hand bones three-vrm placed."""
@@ -131,9 +131,9 @@ def avatar_played(request, served, test_avatars):
     from toolpuppet.core.profile import profile_on_skeleton
     from toolpuppet.core.skeleton import JOINT_NAMES
 
-    kind, root = request.param, served[0]
+    (kind, tool), root = request.param, served[0]
     av = load_avatar(test_avatars[kind])
-    prof = profile_on_skeleton(load_profile("drill"), av.skeleton)
+    prof = profile_on_skeleton(load_profile(tool), av.skeleton)
     t = np.arange(60) / 30.0
     pos, q = motion(prof.motions[0])(t)
     pose = Animator(prof).animate(pos, q, t)
