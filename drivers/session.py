@@ -38,6 +38,7 @@ from typing import Iterator
 import numpy as np
 
 from toolpuppet.core.errors import ConfigError, ToolpuppetError
+from toolpuppet.core.input_files import read_input_file
 
 from .base import Driver, Option, SourceError, SourceStatus, parse_speed
 from .manifest import FORMAT, VERSION, validate_manifest
@@ -324,7 +325,8 @@ MAX_MANIFEST = 16 << 20        # bytes; a manifest is a few KiB (a rig's text, a
 
 
 def _regular_file(path: Path, what: str) -> None:
-    """Refuse `path` unless it is a regular file: a FIFO would block the open, a device never end."""
+    """Refuse `path` unless it is a regular file: a FIFO would block the open, a device never end
+    (a stream is read record by record, so not through core.input_files.read_input_file)."""
     st = os.stat(path)
     if not stat.S_ISREG(st.st_mode):
         raise SessionError(f"{path}: not a regular file (a pipe, device or directory) as a session's {what}")
@@ -336,16 +338,12 @@ def read_manifest(directory: str | os.PathLike) -> dict:
     named by its path as drivers.manifest.validate_manifest reports it)."""
     d = Path(directory)
     path = d / "manifest.json"
+    if not os.path.lexists(path):
+        raise SessionError(f"{d} is not a recorded session (no manifest.json)")
     try:
-        _regular_file(path, "manifest")
-        with open(path, "rb") as f:
-            data = f.read(MAX_MANIFEST + 1)       # bounded: the size a stat reports may be 0 (/proc)
-    except FileNotFoundError:
-        raise SessionError(f"{d} is not a recorded session (no manifest.json)") from None
-    except OSError as e:
-        raise SessionError(f"{path}: cannot read: {e.strerror or e}") from None
-    if len(data) > MAX_MANIFEST:
-        raise SessionError(f"{path}: manifest larger than {MAX_MANIFEST >> 20} MiB refused")
+        data = read_input_file(path, limit=MAX_MANIFEST, what="session manifest")
+    except ConfigError as e:
+        raise SessionError(str(e)) from None
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as e:

@@ -70,18 +70,19 @@ def test_deep_nesting_and_size_refused_before_parsing(tmp_path, capsys):
     with open(d / "manifest.json", "wb") as f:       # sparse: 1 GiB on disk costs nothing
         f.truncate(1 << 30)
     t0 = time.monotonic()
-    with pytest.raises(SessionError, match="larger than 16 MiB"):
+    with pytest.raises(SessionError, match="is 1024.0 MiB; a session manifest is at most 16.0 MiB"):
         read_manifest(d)
     assert time.monotonic() - t0 < 2 and MAX_MANIFEST == 16 << 20
 
 
-@pytest.mark.parametrize("which", ["manifest.json", "serial.tprec"])
-def test_fifo_in_a_session_refused_without_blocking(tmp_path, capsys, which):
+@pytest.mark.parametrize("which, why", [("manifest.json", "is a FIFO (named pipe), not a session manifest"),
+                                        ("serial.tprec", "not a regular file")])
+def test_fifo_in_a_session_refused_without_blocking(tmp_path, capsys, which, why):
     d = session_copy(tmp_path, "serial_hammer")
     os.remove(d / which)
     os.mkfifo(d / which)
     err = replay_refused(d, capsys)
-    assert f"{d / which}: not a regular file" in err
+    assert f"{d / which}: {why}" in err
 
 
 def test_shipped_sessions_pass_the_validation():
