@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .bvh import BvhClip, BvhError, bvh_fk
-from .posture_measure import measure_posture, neutral_of
+from .posture_measure import line_heading, measure_posture, neutral_of
 from .profile import ToolProfile
 from .rotations import matrix_to_quat, quat_to_matrix
 
@@ -159,11 +159,6 @@ def detect_unit(leg_units: float, clip: BvhClip, roles: Mapping[str, int]) -> tu
                    f"{', '.join(u for u, _ in UNITS)}", file=clip.file, joint=clip.names[roles["l_hip"]])
 
 
-def _heading(l_hip: np.ndarray, r_hip: np.ndarray) -> np.ndarray:
-    d = l_hip - r_hip
-    return np.arctan2(-d[..., 0], d[..., 1])
-
-
 def _rz(a: float) -> np.ndarray:
     c, s = np.cos(a), np.sin(a)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -200,7 +195,7 @@ def place_actor(clip: BvhClip, profile: ToolProfile, explicit: Mapping[str, str]
     pts = np.einsum("ij,nkj->nki", a, wp) * scale
     end_pts = np.einsum("ij,nkj->nki", a, ends) * scale
     k0 = max(1, min(n, int(round(STANCE_FRAMES * n))))
-    h = _heading(pts[:k0, roles["l_hip"]], pts[:k0, roles["r_hip"]])
+    h = line_heading(pts[:k0, roles["l_hip"]], pts[:k0, roles["r_hip"]])
     heading = float(np.arctan2(np.sin(h).mean(), np.cos(h).mean()))
     turn = _rz(-heading)
     pts = pts @ turn.T

@@ -24,7 +24,7 @@ import numpy as np
 from .animator import Animator
 from .learned_map import LearnedMap
 from .naturalness import FOLLOW, avatar_posture
-from .posture_measure import ANGLES, MEASURES
+from .posture_measure import ANGLES, MEASURES, wrap_angle
 from .profile import ToolProfile
 
 HELD_OUT_SHARE = 0.3
@@ -144,7 +144,7 @@ def _misses(names, actor: np.ndarray, avatar: np.ndarray) -> np.ndarray:
     d = actor - avatar
     for k, n in enumerate(names):
         if n in ANGLES:
-            d[:, k] = (d[:, k] + np.pi) % (2.0 * np.pi) - np.pi
+            d[:, k] = wrap_angle(d[:, k])
     return np.where(np.isfinite(d), d, 0.0)
 
 

@@ -14,14 +14,10 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from .posture_measure import ANGLES, MEASURES, measure_posture, roles_of
+from .posture_measure import ANGLES, MEASURES, measure_posture, roles_of, wrap_angle
 
 SIGN_MIN_ANGLE = np.radians(5.0)
 SIGN_MIN_LENGTH = 0.02
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def _corr(a: np.ndarray, b: np.ndarray) -> float:
@@ -53,7 +49,7 @@ def compare_measure(name: str, actor: np.ndarray, avatar: np.ndarray) -> dict[st
     actor, avatar = actor[ok], avatar[ok]
     d = avatar - actor
     if name in ANGLES:
-        d = _wrap(d)
+        d = wrap_angle(d)
         # ranges of headings unwrapped over many frames: shown by the turn nearest zero on average
         actor = actor - 2.0 * np.pi * np.round(np.mean(actor) / (2.0 * np.pi))
         avatar = avatar - 2.0 * np.pi * np.round(np.mean(avatar) / (2.0 * np.pi))

@@ -43,11 +43,12 @@ NEUTRAL = ("chest_yaw", "twist", "forward_bend", "side_bend")   # the measures a
 FOLLOW_MIN_BEARING = np.radians(10.0)
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Angles wrapped to [−π, π)."""
     return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def _line_heading(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+def line_heading(left: np.ndarray, right: np.ndarray) -> np.ndarray:
     """Heading (rad about Z) of the forward normal of the horizontal line right → left."""
     d = left - right
     return np.arctan2(-d[..., 0], d[..., 1])
@@ -55,7 +56,7 @@ def _line_heading(left: np.ndarray, right: np.ndarray) -> np.ndarray:
 
 def _unwrap_frames(a: np.ndarray) -> np.ndarray:
     """Wrap to (−π, π], then unwrap along the frames (axis 0) so the series stays continuous."""
-    a = _wrap(a)
+    a = wrap_angle(a)
     return np.unwrap(a, axis=0) if a.ndim >= 1 and a.shape[0] > 1 else a
 
 
@@ -78,8 +79,8 @@ def measure_posture(joints: Mapping[str, np.ndarray], *, forward: float | np.nda
     j = {r: np.asarray(joints[r], dtype=float) for r in ROLES}
     forward = np.asarray(forward, dtype=float)
     hip_mid = 0.5 * (j["l_hip"] + j["r_hip"])
-    pelvis_h = _line_heading(j["l_hip"], j["r_hip"])
-    chest_h = _line_heading(j["l_shoulder"], j["r_shoulder"])
+    pelvis_h = line_heading(j["l_hip"], j["r_hip"])
+    chest_h = line_heading(j["l_shoulder"], j["r_shoulder"])
     pelvis_yaw = _unwrap_frames(pelvis_h - forward)
     chest_yaw = _unwrap_frames(chest_h - forward)
     # twist from the wrapped difference, so the two unwraps cannot leave it a full turn off
@@ -122,8 +123,8 @@ def head_follow(head_forward: np.ndarray, head: np.ndarray, target: np.ndarray, 
     """0..1: the head's heading turned from the chest's toward the target's bearing, as a share of
     that bearing (NaN where the bearing is under `FOLLOW_MIN_BEARING`)."""
     to = target - head
-    bearing = _wrap(np.arctan2(to[..., 1], to[..., 0]) - chest_heading)
-    turned = _wrap(np.arctan2(head_forward[..., 1], head_forward[..., 0]) - chest_heading)
+    bearing = wrap_angle(np.arctan2(to[..., 1], to[..., 0]) - chest_heading)
+    turned = wrap_angle(np.arctan2(head_forward[..., 1], head_forward[..., 0]) - chest_heading)
     with np.errstate(invalid="ignore", divide="ignore"):
         share = np.clip(turned / bearing, 0.0, 1.0)
     return np.where(np.abs(bearing) >= FOLLOW_MIN_BEARING, share, np.nan)
