@@ -24,7 +24,7 @@ import numpy as np
 
 from .arm import ArmChain, arm_chain
 from .arm_continuity import Continuity, continuous_arm_ik
-from .arm_ik import arm_frames_one, solve_arm_ik_one
+from .arm_ik import arm_at_swivel_one, arm_frames_one, solve_arm_ik_one
 from .blend import ClipBlend, TrunkBlend, blend_ratio, critically_damped, spring_step, upper_body_weights
 from .blend_params import blend_parameter_components
 from .legs import LegSolver
@@ -145,7 +145,8 @@ class Animator:
 
     def __init__(self, profile: ToolProfile, *, ik_weight_halflife: float = 0.08,
                  tol_pos: float = 1e-4, tol_rot: float = np.radians(0.1),
-                 swivel_step: float = np.radians(4.0), swivel_return_halflife: float = 0.5) -> None:
+                 swivel_step: float = np.radians(4.0), swivel_return_halflife: float = 0.5,
+                 swivel_smoothing_halflife: float = 0.12) -> None:
         self.profile = profile
         self.skel = skel = profile.skeleton
         self.chains = arm_chains(skel)
@@ -165,6 +166,7 @@ class Animator:
         self.ik_weight_halflife = ik_weight_halflife
         self.tol_pos, self.tol_rot = tol_pos, tol_rot
         self.swivel_return_halflife = swivel_return_halflife
+        self.swivel_smoothing_halflife = swivel_smoothing_halflife
         self.continuity = Continuity(swivel_step=swivel_step, swivel_return_halflife=swivel_return_halflife,
                                      tol_pos=tol_pos, tol_rot=tol_rot)
         self._arm_idx = {s: skel.indices([p + "shoulder", p + "elbow", p + "wrist"]) for s, p in SIDE_PREFIX.items()}
@@ -217,6 +219,7 @@ class Animator:
         self._smooth_state: tuple[np.ndarray, np.ndarray] | None = None
         self._q_prev: dict[str, np.ndarray] = {}
         self._swivel_prev: dict[str, float] = {}
+        self._swivel_f: dict[str, tuple[float, float]] = {}   # live swivel spring: (swivel, rate)
         self._weights: dict[str, float] = {s: 1.0 for s in self.profile.hands}
         self._last_tool: tuple[np.ndarray, np.ndarray] | None = None
         self._last_t: float | None = None
@@ -321,7 +324,9 @@ class Animator:
         """`animate` of one frame on Python floats; arrays are made only for the returned pose.
 
         The arms are solved warm from the previous frame's answer (its swivel eased toward the
-        natural elbow), cold on the first frame."""
+        natural elbow), cold on the first frame; the elbow then follows the solved swivel through
+        a critically damped spring (`swivel_smoothing_halflife` s), the live counterpart of the
+        batch's swivel smoothing (the arm solved exactly at the spring's swivel where it can be)."""
         prof, sides, nj = self.profile, self._sides, len(self._parents)
         if valid:
             n2 = quat[0] * quat[0] + quat[1] * quat[1] + quat[2] * quat[2] + quat[3] * quat[3]
@@ -358,6 +363,8 @@ class Animator:
             prev = self._q_prev.get(side)
             seed = () if prev is None else (prev, self._swivel_prev[side] * keep)
             sol = solve_arm_ik_one(self.chains[side], p_local, r_local, *seed, tol_pos=self.tol_pos, tol_rot=self.tol_rot)
+            if prev is not None:
+                sol = self._smooth_swivel_one(side, p_local, r_local, sol, dt)
             q, frames = sol.q, sol.frames
             self._q_prev[side], self._swivel_prev[side] = q, sol.swivel
             w = self._ik_weight_one(side, gripping, dt)
@@ -439,6 +446,27 @@ class Animator:
             return None
         return (f"{self.posture_faults} frames held the last posture: the posture map gave "
                 f"{self.posture_fault} (check the profile's [posture] for that range)")
+
+    def _smooth_swivel_one(self, side: str, p_local, r_local, sol, dt: float):
+        """The live counterpart of the batch's swivel smoothing: the elbow follows the solved swivel
+        through a critically damped spring of half-life `swivel_smoothing_halflife` and the arm is
+        taken at the spring's swivel where that meets the target on the same shoulder branch
+        (exact hands; `arm_at_swivel_one`), else at the solved one (the spring restarts there)."""
+        st = self._swivel_f.get(side)
+        if not sol.reachable or st is None or self.swivel_smoothing_halflife <= 0.0:
+            self._swivel_f[side] = (sol.swivel, 0.0)
+            return sol
+        x, v = st
+        goal = x + (sol.swivel - x + math.pi) % (2.0 * math.pi) - math.pi
+        xs, vs = [x], [v]
+        spring_step(xs, vs, (goal,), dt, 2.0 * math.log(2.0) / self.swivel_smoothing_halflife)
+        alt = arm_at_swivel_one(self.chains[side], p_local, r_local, sol.q, (xs[0] + math.pi) % (2.0 * math.pi) - math.pi,
+                                tol_pos=self.tol_pos, tol_rot=self.tol_rot)
+        if alt is None or math.cos(alt.q[1]) * math.cos(sol.q[1]) <= 0.0:
+            self._swivel_f[side] = (sol.swivel, 0.0)
+            return sol
+        self._swivel_f[side] = (xs[0], vs[0])
+        return alt
 
     def _blend_parameters(self, xp, tool_pos, tool_rot):
         """S102–S104 on components: each hand's (position, rotation, wrist), the contact point and

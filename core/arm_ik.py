@@ -76,7 +76,7 @@ from .arm_swivel import (_A, _COLD_PEN2, _DEFAULT_DIR, _PI, _S, _TWO_PI, _arm_fr
                          swivel_basis)
 from .rotations import rotation_log
 
-__all__ = ["ArmIKResult", "ArmSolution", "arm_frames_one", "solve_arm_ik", "solve_arm_ik_one", "natural_elbow_hint",
+__all__ = ["ArmIKResult", "ArmSolution", "arm_at_swivel_one", "arm_frames_one", "solve_arm_ik", "solve_arm_ik_one", "natural_elbow_hint",
            "swivel_basis"]
 
 _TRUE1 = np.ones(1, dtype=bool)
@@ -471,7 +471,8 @@ def solve_arm_ik(
     return ArmIKResult(q, phi, pe, re, reachable, within, iters)
 
 
-def _solve_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach, bounded=_BOUNDED_ITERS):
+def _solve_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach, bounded=_BOUNDED_ITERS,
+               exact=False):
     """`solve_arm_ik` of one target on floats (p (3), rt row-major (9) lists, modified; q_seed a
     sequence of 7 or None, swivel_seed a float or None): (q (7), swivel, pos_err, rot_err, frames of
     `_arm_frames`), or None where the float path defers to the batched one (non-finite input; no
@@ -481,7 +482,8 @@ def _solve_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach, 
     core.arm_ik_bounded), also beyond reach where the swivel's answer would move a joint more than
     `_FAR_JUMP` from q_seed; where they stall short of a target whose wrist is within reach, the
     nearest feasible swivel on the rest of the circle, if any (an elbow jump, as a cold solve would
-    make; beyond reach the arm keeps pointing at the target instead)."""
+    make; beyond reach the arm keeps pointing at the target instead). `exact` (with a swivel seed):
+    the arm at that swivel where it is feasible and meets the target, else None."""
     if not math.isfinite(sum(p) + sum(rt)):
         return None
     g = _geom(chain, soft_reach)
@@ -498,8 +500,9 @@ def _solve_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach, 
         pref_branch = 1 if c2 >= 0.0 else 2
         if phi is None:  # the seed's elbow direction
             phi = (math.sin(q1s) * c2, -math.sin(q2s), -math.cos(q1s) * c2)
-    out = _scalar_try(g, p, rt, phi, pref_branch, tol_pos, tol_rot, q_seed is not None or swivel_seed is not None)
-    if not bounded or (out is not None and out[2] < tol_pos and out[3] < tol_rot):
+    out = _scalar_try(g, p, rt, phi, pref_branch, tol_pos, tol_rot, q_seed is not None or swivel_seed is not None,
+                      exact=exact)
+    if exact or not bounded or (out is not None and out[2] < tol_pos and out[3] < tol_rot):
         return out
     w = (p[0] + g.H * rt[2], p[1] + g.H * rt[5], p[2] + g.H * rt[8])
     in_reach = w[0] * w[0] + w[1] * w[1] + w[2] * w[2] <= g.dmax * g.dmax
@@ -564,6 +567,19 @@ def solve_arm_ik_one(chain: ArmChain, target_pos, target_rot, q_seed=None, swive
                               or _non_finite(chain, q_seed, soft_reach))
     return ArmSolution(q, phi, pe, re, pe < tol_pos and re < tol_rot,
                        _unmirror(frames) if chain.side == "left" else frames)
+
+
+def arm_at_swivel_one(chain: ArmChain, target_pos, target_rot, q_seed, swivel: float, *, tol_pos: float = 1e-3,
+                      tol_rot: float = math.radians(1.0), soft_reach: float = 0.01) -> ArmSolution | None:
+    """The arm meeting one target (as `solve_arm_ik_one`'s arguments) with its elbow at exactly
+    `swivel`, on q_seed's shoulder branch, or None where that swivel puts a joint outside its
+    limits or misses the tolerances (the live loop's smoothed swivel, core.animator)."""
+    out = _solve_one(chain, list(target_pos), list(target_rot), q_seed, swivel, tol_pos, tol_rot, soft_reach,
+                     exact=True)
+    if out is None or not (out[2] < tol_pos and out[3] < tol_rot):
+        return None
+    q, phi, pe, re, frames = out
+    return ArmSolution(q, phi, pe, re, True, _unmirror(frames) if chain.side == "left" else frames)
 
 
 def _non_finite(chain, q_seed, soft_reach):

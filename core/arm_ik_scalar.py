@@ -40,7 +40,7 @@ def _pose_error_s(g, q, p, rt):
             frames)
 
 
-def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, offsets=None):
+def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, offsets=None, exact=False):
     """Fast path for one target on floats.
 
     Cold: the preferred swivel is taken when it is feasible with every joint at least m0 from its
@@ -50,7 +50,8 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, o
     J(phi) = wrap(phi - phi_pref)^2 + w_margin * sum_j b_j(phi) on the same shoulder branch: the
     elbow moves off the joint limits gradually, staying inside the feasible interval it is in.
     `offsets` (warm): the swivel offsets tried, nearest first, where the preferred one is
-    infeasible (default: within 12 deg; `_WIDE_OFFSETS` the rest of the circle).
+    infeasible (default: within 12 deg; `_WIDE_OFFSETS` the rest of the circle). `exact` (warm):
+    the preferred swivel's solution wherever it is feasible, margins or not, else None.
     Returns (q, phi, pos_err, rot_err, frames of `_arm_frames`), or None to fall back to the
     batched path."""
     S = _S
@@ -262,8 +263,10 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, o
             phi += _TWO_PI
         return q, phi, pe, re, frames
     first = attempt(phi)
-    if first is not None and first[2] == 0.0:
+    if first is not None and (first[2] == 0.0 or exact):
         q = first[0]
+    elif exact:
+        return None
     else:
         if first is None:  # nearest feasible swivel, bisected toward the preferred one
             prev_off = {1.0: 0.0, -1.0: 0.0}

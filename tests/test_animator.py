@@ -268,3 +268,29 @@ def test_batch_joint_jerk_at_or_below_the_ik_only_baseline(tool):
     assert np.percentile(mo["jerk"], 95) <= np.percentile(mb["jerk"], 95)
     assert mo["hand_pos_err"].max() <= 1e-3 and np.degrees(mo["hand_ang_err"].max()) <= 1.0
     assert mo["limit_count"].sum() == 0 and not mo["elbow_flips"].any()
+
+
+@pytest.mark.parametrize("tool", ["drill", "bat", "hammer", "rag", "broom"])
+def test_live_joint_jerk_at_or_below_the_ik_only_baseline(tool):
+    """#13 item 7, live: one frame per call, the elbow following its solved swivel through the
+    swivel spring (Animator._smooth_swivel_one), joint jerk p95 at or below the IK-only baseline's
+    on every tool's built-in motion, hands on the grips, no limit exceeded, no elbow flip."""
+    from toolpuppet.core.animator import BodyPose
+    from toolpuppet.core.baseline import IKOnlyAnimator
+    profile = load_profile(tool)
+    mo = motion(profile.motions[0])
+    t = np.arange(int(round(mo.period * FPS))) / FPS
+    pos, quat = mo(t)
+    anim = Animator(profile)
+    frames = [anim.animate(pos[i], quat[i], t[i]) for i in range(len(t))]
+    cat = lambda f: {k: np.concatenate([getattr(x, f)[k] for x in frames]) for k in getattr(frames[0], f)}  # noqa: E731
+    live = BodyPose(profile.skeleton, np.concatenate([f.positions for f in frames]),
+                    np.concatenate([f.world_matrices for f in frames]), np.concatenate([f.local_matrices for f in frames]),
+                    pos, quat, np.concatenate([f.contact for f in frames]), np.ones(len(t), bool),
+                    arm_q=cat("arm_q"), hand_pos_err=cat("hand_pos_err"), hand_rot_err=cat("hand_rot_err"),
+                    reachable=cat("reachable"))
+    ml = frame_metrics(live, 1 / FPS)
+    mb = frame_metrics(IKOnlyAnimator(profile).animate(pos, quat, t), 1 / FPS)
+    assert np.percentile(ml["jerk"], 95) <= np.percentile(mb["jerk"], 95)
+    assert ml["hand_pos_err"].max() <= 1e-3 and np.degrees(ml["hand_ang_err"].max()) <= 1.0
+    assert ml["limit_count"].sum() == 0 and not ml["elbow_flips"].any()
