@@ -128,12 +128,12 @@ def avatar_played(request, served, test_avatars):
     from toolpuppet.app.avatar_motion import avatar_motion
     from toolpuppet.app.avatars.avatar import load_avatar
     from toolpuppet.app.export_avatar_glb import write_avatar_glb
-    from toolpuppet.core.profile import profile_on_skeleton
+    from toolpuppet.app.profiles import on_avatar
     from toolpuppet.core.skeleton import JOINT_NAMES
 
     (kind, tool), root = request.param, served[0]
     av = load_avatar(test_avatars[kind])
-    prof = profile_on_skeleton(load_profile(tool), av.skeleton)
+    prof = on_avatar(load_profile(tool), av)
     t = np.arange(60) / 30.0
     pos, q = motion(prof.motions[0])(t)
     pose = Animator(prof).animate(pos, q, t)

@@ -27,7 +27,7 @@ pytest.importorskip("toolpuppet.app.avatars.avatar", reason="the avatar loader (
 from toolpuppet.app.avatars.avatar import load_avatar  # noqa: E402
 from toolpuppet.app.avatars.make_test import write_test_avatars  # noqa: E402
 from toolpuppet.app.export_avatar_glb import write_avatar_glb  # noqa: E402
-from toolpuppet.core.profile import profile_on_skeleton  # noqa: E402
+from toolpuppet.app.profiles import on_avatar  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +38,7 @@ def avatars(tmp_path_factory):
 @pytest.fixture(scope="module", params=["vrm1", "vrm0", "mixamo"])
 def solved(request, avatars, tmp_path_factory):
     av = load_avatar(avatars[request.param])
-    prof = profile_on_skeleton(load_profile("drill"), av.skeleton)
+    prof = on_avatar(load_profile("drill"), av)
     t = np.arange(45) / 30.0
     pos, q = motion(prof.motions[0])(t)
     pose = Animator(prof).animate(pos, q, t)

@@ -144,11 +144,11 @@ def test_vmc_on_a_loaded_avatar_puts_its_bones_where_its_own_tree_does(tmp_path,
     from toolpuppet.app.avatars.avatar import load_avatar
     from toolpuppet.app.avatars.make_test import write_test_avatars
     from toolpuppet.app.retarget import UNITY_FROM_VRM
-    from toolpuppet.core.profile import profile_on_skeleton
+    from toolpuppet.app.profiles import on_avatar
     from toolpuppet.core.rotations import quat_to_matrix
 
     av = load_avatar(write_test_avatars(tmp_path, kinds=(kind,))[kind])
-    prof = profile_on_skeleton(load_profile("hammer"), av.skeleton)
+    prof = on_avatar(load_profile("hammer"), av)
     t = np.arange(20) / 30.0
     pos, q = motion(prof.motions[0])(t)
     pose = Animator(prof).animate(pos, q, t)
