@@ -123,7 +123,7 @@ def _cmd_mocap_import(args: argparse.Namespace) -> int:
     from .mocap import describe, import_mocap, read_joint_map, write_take
 
     joints = read_joint_map(args.joints) if args.joints else None
-    take = import_mocap(args.file, args.tool, joint_map=joints)
+    take = import_mocap(args.file, args.tool, joint_map=joints, mirror=args.mirror)
     print("\n".join(describe(take)))
     if args.out:
         for path in write_take(take, args.out):
@@ -145,7 +145,7 @@ def _cmd_naturalness(args: argparse.Namespace) -> int:
             frames = held_out_frames(read_bvh(args.bvh).n_frames, args.held_out)
         except ValueError as e:
             raise ToolpuppetError(f"--held-out: {e}") from None
-    nat = naturalness(args.bvh, args.tool, joint_map=joints, frames=frames)
+    nat = naturalness(args.bvh, args.tool, joint_map=joints, frames=frames, mirror=args.mirror)
     print(heading_line(nat))
     print(nat.table())
     if args.report:
@@ -381,6 +381,8 @@ def build_parser() -> argparse.ArgumentParser:
     mi.add_argument("--tool", required=True, help="profile name from calibration/ or a profile file")
     mi.add_argument("--joints", metavar="TOML", help="explicit joint map: [joints] role = \"joint name\" "
                     "(default: CMU, Mixamo and Unity-humanoid names)")
+    mi.add_argument("--mirror", action="store_true", help="swap the actor's left and right "
+                    "(a left-handed actor for a right-handed profile)")
     mi.add_argument("--out", metavar="DIR", type=_output_dir("--out"), help="write NAME.npz and NAME_tool.csv (a csv:// source) here")
     mi.set_defaults(func=_cmd_mocap_import)
 
@@ -389,6 +391,8 @@ def build_parser() -> argparse.ArgumentParser:
     na.add_argument("--bvh", required=True, help="the .bvh clip of a real person using the tool")
     na.add_argument("--tool", required=True, help="profile name from calibration/ or a profile file")
     na.add_argument("--joints", metavar="TOML", help="explicit joint map (see `mocap import --joints`)")
+    na.add_argument("--mirror", action="store_true", help="swap the actor's left and right "
+                    "(a left-handed actor for a right-handed profile)")
     na.add_argument("--held-out", type=_HELD_OUT, metavar="SHARE", help="score only the clip's last SHARE of frames, "
                     "those `calibrate posture --from-bvh --held-out SHARE` never fits on (e.g. 0.3)")
     na.add_argument("--report", metavar="DIR", type=_output_dir("--report"), help="also write the table, JSON and plots of actor against avatar here")

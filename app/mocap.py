@@ -21,7 +21,7 @@ from toolpuppet.core.animator import Animator, BodyPose
 from toolpuppet.core.bvh import BvhClip, BvhError, parse_bvh
 from toolpuppet.core.errors import ConfigError
 from toolpuppet.core.input_files import read_input_file
-from toolpuppet.core.mocap import PlacedActor, fit_tool_trajectory, place_actor
+from toolpuppet.core.mocap import PlacedActor, fit_tool_trajectory, mirror_actor, place_actor
 from toolpuppet.core.posture_measure import ANGLES
 from toolpuppet.core.profile import ToolProfile
 
@@ -79,12 +79,15 @@ def read_joint_map(path: str | os.PathLike) -> dict[str, str]:
     return out
 
 
-def import_mocap(path: str | os.PathLike, tool: str | Path | ToolProfile, *, joint_map: dict[str, str] | None = None
-                 ) -> MocapTake:
-    """Import a BVH clip for a tool profile (module doc)."""
+def import_mocap(path: str | os.PathLike, tool: str | Path | ToolProfile, *, joint_map: dict[str, str] | None = None,
+                 mirror: bool = False) -> MocapTake:
+    """Import a BVH clip for a tool profile (module doc); `mirror`: swap the actor's left and right
+    (a left-handed actor for a right-handed profile, core.mocap.mirror_actor)."""
     profile = tool if isinstance(tool, ToolProfile) else load_profile(tool)
     clip = read_bvh(path)
     actor = place_actor(clip, profile, joint_map)
+    if mirror:
+        actor = mirror_actor(actor, profile)
     pos, quat, resid = fit_tool_trajectory(profile, actor.hands, actor.hand_rot)
     avatar = Animator(profile).animate(pos, quat, actor.t)
     # the head follows the tool's contact point, as the profile's head_follow means it
@@ -106,7 +109,8 @@ def take_arrays(take: MocapTake) -> dict[str, np.ndarray]:
 
 
 def write_take(take: MocapTake, out_dir: str | os.PathLike) -> list[Path]:
-    """Write `NAME.npz` and `NAME_tool.csv` into `out_dir` (created if missing), both built first."""
+    """Write `NAME.npz` and `NAME_tool.csv` into `out_dir` (created if missing), both built first;
+    if the second cannot be written the first is put back as it was."""
     folder = Path(out_dir)
     buf = io.BytesIO()
     np.savez(buf, **take_arrays(take))
@@ -118,8 +122,16 @@ def write_take(take: MocapTake, out_dir: str | os.PathLike) -> list[Path]:
     except OSError as e:
         raise ConfigError(None, f"cannot create the output folder ({e.strerror})", file=str(folder)) from None
     paths = [folder / f"{take.name}.npz", folder / f"{take.name}_tool.csv"]
+    before = paths[0].read_bytes() if paths[0].exists() else None
     atomic_write_bytes(paths[0], buf.getvalue())
-    atomic_write_text(paths[1], "\n".join(lines) + "\n")
+    try:
+        atomic_write_text(paths[1], "\n".join(lines) + "\n")
+    except BaseException:        # the pair or nothing: put the first file back as it was
+        if before is None:
+            paths[0].unlink(missing_ok=True)
+        else:
+            atomic_write_bytes(paths[0], before)
+        raise
     return paths
 
 
@@ -129,7 +141,7 @@ def describe(take: MocapTake) -> list[str]:
     lines = [f"{take.file}: {n} frames, {take.t[-1] + (take.t[1] - take.t[0] if n > 1 else 0):.2f} s; "
              f"up {a.up_axis}, unit {a.unit}, leg {a.leg_length:.2f} units → scale {a.scale:.4f} m/unit "
              f"(stature {take.profile.skeleton.stature:.2f} m by leg length); faced {np.degrees(a.heading):.0f}° "
-             f"in the file, turned to +X",
+             f"in the file, turned to +X" + (", mirrored left ↔ right" if a.mirrored else ""),
              f"  tool {take.profile.name}: grips off the real hands median "
              + ", ".join(f"{s} {1000 * np.median(take.grip_residual[:, i]):.0f} mm"
                          for i, s in enumerate(take.profile.hands))]

@@ -61,9 +61,9 @@ def score_take(take: MocapTake, frames: np.ndarray | None = None) -> Naturalness
 
 
 def naturalness(path: str | os.PathLike, tool: str, *, joint_map: dict[str, str] | None = None,
-                frames: np.ndarray | None = None) -> Naturalness:
-    """Import `path` for `tool` and score it (`score_take`)."""
-    return score_take(import_mocap(path, tool, joint_map=joint_map), frames)
+                frames: np.ndarray | None = None, mirror: bool = False) -> Naturalness:
+    """Import `path` for `tool` (mirrored left ↔ right with `mirror`) and score it (`score_take`)."""
+    return score_take(import_mocap(path, tool, joint_map=joint_map, mirror=mirror), frames)
 
 
 def heading_line(nat: Naturalness) -> str:

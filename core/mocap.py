@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -134,6 +134,7 @@ class PlacedActor:
     leg_length: float                      # the actor's, in file units
     neutral: dict[str, float]              # his upright rest pose's trunk measures (posture_measure)
     head_forward: np.ndarray | None        # (N, 3) the head's facing direction (None: no head joint)
+    mirrored: bool = False                 # left and right swapped (`mirror_actor`)
 
     def posture(self, target: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """The posture vocabulary per frame (core.posture_measure), his rest pose upright; with a
@@ -232,6 +233,27 @@ def place_actor(clip: BvhClip, profile: ToolProfile, explicit: Mapping[str, str]
     # the head faces +X in the rest pose (so in our rest frame): its frame's x axis, carried along
     head_forward = (m @ wr[:, roles["head"]] @ m.T @ turn)[:, :, 0] if "head" in roles else None
     return PlacedActor(joints, hands, hand_rot, t, scale, unit, up_name, heading, legs, neutral, head_forward)
+
+
+_MIRROR = np.diag([1.0, -1.0, 1.0])
+_MIRROR_SIGNS = {"chest_yaw": -1.0, "twist": -1.0, "side_bend": -1.0, "forward_bend": 1.0}
+
+
+def mirror_actor(actor: PlacedActor, profile: ToolProfile) -> PlacedActor:
+    """The actor mirrored left ↔ right about the vertical plane through the profile's feet midpoint
+    along +X: a left-handed actor made right-handed for a right-handed profile. Positions
+    p' = M (p − c) + c with M = diag(1, −1, 1); frames R' = M R M (both hands' rest frames are the
+    identity, so a mirrored left hand is a right hand's frame); the l_/r_ roles and hands swap."""
+    c = np.array([0.0, profile.ankles[:, 1].mean(), 0.0])
+    flip = lambda p: (p - c) @ _MIRROR + c  # noqa: E731
+    other = {"l_": "r_", "r_": "l_"}
+    joints = {(other[r[:2]] + r[2:] if r[:2] in other else r): flip(p) for r, p in actor.joints.items()}
+    sides = {"left": "right", "right": "left"}
+    return replace(actor, joints=joints, hands={sides[s]: flip(p) for s, p in actor.hands.items()},
+                   hand_rot={sides[s]: _MIRROR @ r @ _MIRROR for s, r in actor.hand_rot.items()},
+                   neutral={k: _MIRROR_SIGNS.get(k, 1.0) * v for k, v in actor.neutral.items()},
+                   head_forward=None if actor.head_forward is None else actor.head_forward @ _MIRROR,
+                   mirrored=not actor.mirrored)
 
 
 def _descendant_points(clip: BvhClip, joint: int, pts: np.ndarray, end_pts: np.ndarray) -> np.ndarray | None:

@@ -13,7 +13,7 @@ from toolpuppet.app.profiles import CALIBRATION_DIR, load_profile
 from toolpuppet.core.animator import Animator
 from toolpuppet.core.bvh import BvhError, bvh_fk, parse_bvh
 from toolpuppet.core.errors import ConfigError
-from toolpuppet.core.mocap import find_roles, fit_tool_trajectory, place_actor
+from toolpuppet.core.mocap import find_roles, fit_tool_trajectory, mirror_actor, place_actor
 from toolpuppet.core.motions import motion
 from toolpuppet.core.rotations import quat_to_matrix
 from toolpuppet.drivers.csv_source import read_trajectory
@@ -182,3 +182,37 @@ def test_import_and_write_a_take(tmp_path):
     np.testing.assert_allclose(traj.pos, take.tool_pos, atol=1e-5)
     np.testing.assert_allclose(traj.t, take.t, atol=1e-6)
     assert traj.valid.all()
+
+
+def test_a_mirrored_actor_is_the_mirror_image_with_sides_swapped():
+    prof = load_profile("bat")
+    actor = place_actor(read_bvh(GOLF), prof)
+    m = mirror_actor(actor, prof)
+    cy = prof.ankles[:, 1].mean()
+    np.testing.assert_allclose(m.joints["r_wrist"], actor.joints["l_wrist"] * [1, -1, 1] + [0, 2 * cy, 0])
+    np.testing.assert_allclose(m.hands["right"][:, 1], 2 * cy - actor.hands["left"][:, 1])
+    assert all(np.linalg.det(r).min() > 0.999 for r in m.hand_rot.values())
+    a, b = actor.posture(), m.posture()
+    for k in ("pelvis_yaw", "chest_yaw", "twist", "side_bend", "pelvis_shift_y"):
+        np.testing.assert_allclose(b[k], -a[k], atol=1e-9, err_msg=k)
+    for k in ("forward_bend", "pelvis_shift_x", "pelvis_drop"):
+        np.testing.assert_allclose(b[k], a[k], atol=1e-9, err_msg=k)
+    np.testing.assert_allclose(b["knee_l"], a["knee_r"], atol=1e-9)
+    assert m.mirrored and not mirror_actor(m, prof).mirrored
+    # the rag wiped by the right hand of a mirrored left-handed wiper: the grip sits on that hand
+    rag = load_profile("rag")
+    washer = mirror_actor(place_actor(read_bvh(MOCAP / "cmu_143_27_washing_window.bvh"), rag), rag)
+    _, _, resid = fit_tool_trajectory(rag, washer.hands, washer.hand_rot)
+    assert resid.max() < 1e-9
+
+
+def test_a_take_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
+    import toolpuppet.app.mocap as mocap_app
+    take = import_mocap(MOCAP / "cmu_62_08_hammering_nail.bvh", "hammer")
+
+    def full(path, text):
+        raise OSError(28, "No space left on device")
+    monkeypatch.setattr(mocap_app, "atomic_write_text", full)
+    with pytest.raises(OSError):
+        write_take(take, tmp_path)
+    assert list(tmp_path.iterdir()) == []
