@@ -309,24 +309,31 @@ def export(rep: Replay, path: str | os.PathLike, *, bvh_units: str = "m") -> str
     if path.parent and not path.parent.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
     pose = rep.pose
+    avatar = rep.profile.extras.get("avatar")       # a loaded avatar (--avatar): its own rig
+    on = f", on {avatar.name}'s rig" if avatar is not None else ""
     if ext == ".bvh":
         from .export_bvh import write_bvh
-        write_bvh(path, pose, rep.rate, units=bvh_units)
-        what = f"BVH, {len(pose)} frames at {rep.rate:g} Hz, Y up, facing +Z, {bvh_units}"
+        write_bvh(path, pose if avatar is None else _avatar_motion(avatar, pose), rep.rate, units=bvh_units)
+        what = f"BVH, {len(pose)} frames at {rep.rate:g} Hz, Y up, facing +Z, {bvh_units}{on}"
     elif ext == ".glb":
         try:
+            from .export_avatar_glb import write_avatar_glb
             from .export_gltf import write_glb
         except ImportError:
             raise ToolpuppetError("glTF export needs pygltflib: pip install 'pygltflib>=1.16'") from None
-        write_glb(path, pose, rep.t, rep.profile.tool)
-        what = f"glTF binary and VRM 1.0, skinned avatar + tool, {len(pose)} keys"
+        if avatar is None:
+            write_glb(path, pose, rep.t, rep.profile.tool)
+            what = f"glTF binary and VRM 1.0, skinned avatar + tool, {len(pose)} keys"
+        else:
+            write_avatar_glb(path, avatar, pose, rep.t, rep.profile.tool)
+            what = f"glTF binary, {avatar.name}'s own model animated + tool, {len(pose)} keys"
     elif ext == ".vrma":
         try:
             from .export_vrma import write_vrma
         except ImportError:
             raise ToolpuppetError("VRM Animation export needs pygltflib: pip install 'pygltflib>=1.16'") from None
-        write_vrma(path, pose, rep.t)
-        what = f"VRM Animation, humanoid bones + hips, {len(pose)} keys"
+        write_vrma(path, pose if avatar is None else _avatar_motion(avatar, pose), rep.t)
+        what = f"VRM Animation, humanoid bones + hips, {len(pose)} keys{on}"
     elif ext == ".csv":
         from .export_table import write_csv
         write_csv(path, pose, rep.t)
@@ -338,13 +345,18 @@ def export(rep: Replay, path: str | os.PathLike, *, bvh_units: str = "m") -> str
     return f"wrote {path} ({what})"
 
 
+def _avatar_motion(avatar, pose):
+    from .avatar_motion import avatar_motion
+    return avatar_motion(avatar, pose)
+
+
 def stream_vmc(rep: Replay, target: str, *, speed: float = 1.0, out=print, sender=None) -> int:
     """Send every frame over VMC, paced at `speed` × real time (inf: as fast as possible)."""
     from .vmc import VmcSender, parse_hostport
 
     host, port = parse_hostport(target)
     own = sender is None
-    sender = sender or VmcSender(host, port)
+    sender = sender or VmcSender(host, port, avatar=rep.profile.extras.get("avatar"))
     out(f"streaming VMC to {host}:{port} at {'max' if math.isinf(speed) else f'{speed:g}x'} speed")
     start = time.monotonic()
     try:

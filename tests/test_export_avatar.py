@@ -112,3 +112,20 @@ def test_vrma_and_bvh_put_the_bones_where_the_avatars_tree_does(solved):
         root.loadPose(k)
         got = np.array([joints[n].PositionWorld for n in m.names])
         np.testing.assert_allclose(got, ref[k], atol=1e-3)
+
+
+def test_replay_exports_on_the_avatar_given(avatars, tmp_path):
+    """`toolpuppet replay … --avatar FILE --export …`: each export on that avatar's rig."""
+    from toolpuppet.app.replay import export, replay_session
+
+    rep = replay_session(ROOT / "replay_logs" / "serial_hammer", None, progress=False, avatar=str(avatars["vrm0"]),
+                         t_to=2.0)
+    av = rep.profile.extras["avatar"]
+    lines = [export(rep, tmp_path / name) for name in ("a.glb", "a.vrma", "a.bvh")]
+    assert all(av.name in line for line in lines), lines
+    doc = g.GLTF2.load_binary(str(tmp_path / "a.glb"))
+    assert "VRM" in doc.extensionsUsed and doc.animations[0].name == "session"
+    vrma = g.GLTF2.load_binary(str(tmp_path / "a.vrma"))
+    assert set(vrma.extensions["VRMC_vrm_animation"]["humanoid"]["humanBones"]) == set(av.bones)
+    text = (tmp_path / "a.bvh").read_text()
+    assert f"ROOT {av.node_names[av.bones['hips']]}\n" in text

@@ -145,3 +145,29 @@ def test_texture_uv_is_glTF_oriented(renderer):
     finally:
         fbo.release()
         drawer.release()
+
+
+def test_a_profile_on_a_loaded_avatar_is_drawn_with_its_mesh(renderer, tmp_path):
+    pytest.importorskip("toolpuppet.app.avatars.avatar", reason="the avatar loader (app/avatars) is not here")
+    from toolpuppet.app.avatars.make_test import write_test_avatars
+    from toolpuppet.app.profiles import on_avatar
+
+    prof = on_avatar(load_profile("hammer"), write_test_avatars(tmp_path, kinds=("vrm1",))["vrm1"])
+    t = np.arange(0.0, 0.3, 1 / 60)
+    pos, q = MOTIONS[prof.motions[0]](t)
+    pose = Animator(prof).animate(pos, q, t)
+    renderer.set_profile(prof)
+    renderer.camera.reset()
+    try:
+        assert renderer.skinned is not None and renderer.skinned.avatar.source is prof.extras["avatar"]
+        drawer = renderer.skinned
+        renderer.set_profile(on_avatar(load_profile("drill"), prof.extras["avatar"]))
+        assert renderer.skinned is drawer                           # the same avatar: built once
+        renderer.set_profile(prof)
+        ids = renderer.render_image(SceneFrame(pose), id_mode=True)
+        body = (ids[..., 0] > 128) & (ids[..., 1] < 128) & (ids[..., 2] < 128)
+        assert body.sum() > 0.02 * W * H and not ((ids[..., 1] > 128) & (ids[..., 0] < 128)).any()
+        renderer.set_profile(load_profile("hammer"))
+        assert renderer.skinned is None                              # the mannequin again
+    finally:
+        renderer.set_avatar(None)

@@ -124,6 +124,8 @@ class Viewer:
         self.loop.start()
         self.loop.wait_first_sample(2.0)
         self.renderer.set_profile(self.loop.profile)
+        if self.vmc is not None:
+            self.vmc.avatar = self.loop.profile.extras.get("avatar")
         if self.options.ghost_beside:
             self.renderer.fit_view(ghost_beside=True)
         self._since = time.monotonic()

@@ -198,9 +198,17 @@ class SceneRenderer:
         return self._size
 
     def set_profile(self, profile) -> None:
+        """Draw `profile`'s tool and body: a loaded avatar's own skinned mesh where the profile is
+        on one (`extras["avatar"]`, app/profiles.on_avatar), else the mannequin."""
         if profile is self._profile:
             return
         self._profile = profile
+        avatar = profile.extras.get("avatar")
+        if avatar is None:
+            self.set_avatar(None)
+        elif self.skinned is None or self.skinned.avatar.source is not avatar:    # built once per avatar
+            from .skinned import avatar_skinned
+            self.set_avatar(avatar_skinned(avatar))
         self.instances = FrameInstances(profile)
         mesh = tool_mesh(profile.tool.kind)
         if self.tool_vao is not None:

@@ -64,11 +64,13 @@ class SkinnedMesh:
 
 @dataclass(frozen=True, eq=False)
 class SkinnedAvatar:
-    """A mesh and `joint_world(pose, i)` → (K, 4, 4): its skin joints' world transforms at frame i."""
+    """A mesh and `joint_world(pose, i)` → (K, 4, 4): its skin joints' world transforms at frame i;
+    `source` the loaded avatar it was made from, if any."""
 
     mesh: SkinnedMesh
     joint_world: Callable[[object, int], np.ndarray]
     name: str = "avatar"
+    source: object = None
 
     def skin_matrices(self, pose, i: int) -> np.ndarray:
         """J_k B_k (K, 4, 4): what the vertex shader blends."""
@@ -171,7 +173,7 @@ def avatar_skinned(avatar) -> SkinnedAvatar:
         m[:, :3, 3] = p[0, slots_a]
         return to_world @ m
 
-    return SkinnedAvatar(mesh, joint_world, avatar.name)
+    return SkinnedAvatar(mesh, joint_world, avatar.name, avatar)
 
 
 @dataclass
