@@ -27,8 +27,9 @@ from toolpuppet.core.animator import Animator  # noqa: E402
 from toolpuppet.core.motions import motion  # noqa: E402
 
 
-def animate_figures(tool: str, frames: int = 3600, single: int = 600, fps: float = 60.0, batches: int = 5) -> dict:
-    profile = load_profile(tool)
+def animate_figures(tool: str, frames: int = 3600, single: int = 600, fps: float = 60.0, batches: int = 5,
+                    avatar=None) -> dict:
+    profile = load_profile(tool, avatar=avatar)
     t = np.arange(frames) / fps
     pos, quat = motion(profile.motions[0])(t)
     anim = Animator(profile)

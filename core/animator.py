@@ -252,14 +252,16 @@ class Animator:
         overhead would dominate; a batch runs on (N,) arrays. Both make the same steps.
         """
         tool_pos = np.asarray(tool_pos, dtype=float)
-        if self.profile.workspace is not None:            # another body's workspace (core/workspace.py)
-            tool_pos = self.profile.workspace.tool_positions(tool_pos, tool_quat)
+        ws = self.profile.workspace                        # another body's workspace (core/workspace.py)
         if tool_pos.size == 3:
             grip = None if gripping is None else {s: bool(np.asarray(g).reshape(-1)[-1]) for s, g in gripping.items()}
-            return self._animate_one(tool_pos.reshape(-1).tolist(), np.asarray(tool_quat, dtype=float).reshape(-1).tolist(),
+            p1, q1 = tool_pos.reshape(-1).tolist(), np.asarray(tool_quat, dtype=float).reshape(-1).tolist()
+            return self._animate_one(p1 if ws is None else ws.tool_position_floats(p1, q1), q1,
                                      float(np.asarray(t, dtype=float).reshape(-1)[0]),
                                      True if valid is None else bool(np.asarray(valid).reshape(-1)[0]), grip)
         prof, skel, sides = self.profile, self.skel, self._sides
+        if ws is not None:
+            tool_pos = ws.tool_positions(tool_pos, tool_quat)
         tool_pos = np.atleast_2d(tool_pos)
         tool_quat = np.atleast_2d(np.asarray(tool_quat, dtype=float))
         t = np.atleast_1d(np.asarray(t, dtype=float))

@@ -23,6 +23,7 @@ The blend, the planted legs and the arm IK then solve on B′'s own bones. For B
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -39,6 +40,10 @@ class Workspace:
     scale: np.ndarray
     pivot: np.ndarray
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_scale", tuple(float(v) for v in self.scale))
+        object.__setattr__(self, "_pivot", tuple(float(v) for v in self.pivot))
+
     def tool_positions(self, pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
         """p′ = S (p + R g) − R g for tool positions (…, 3) and quaternions (…, 4) x y z w."""
         pos = np.asarray(pos, dtype=float)
@@ -47,6 +52,22 @@ class Workspace:
             q = q / np.linalg.norm(q, axis=-1, keepdims=True)
         rg = quat_rotate(q, np.broadcast_to(self.pivot, pos.shape))
         return self.scale * (pos + rg) - rg
+
+    def tool_position_floats(self, p: list, q: list) -> list:
+        """`tool_positions` for one frame on Python floats (the live path: no numpy call overhead)."""
+        x, y, z, w = q
+        n = math.sqrt(x * x + y * y + z * z + w * w)
+        if not n > 1e-12 or not math.isfinite(n):
+            return [math.nan, math.nan, math.nan]          # an unusable quaternion: the sample is invalid
+        x, y, z, w = x / n, y / n, z / n, w / n
+        gx, gy, gz = self._pivot
+        # R g = g + 2w (u × g) + 2 u × (u × g), u = (x, y, z)
+        tx, ty, tz = 2 * (y * gz - z * gy), 2 * (z * gx - x * gz), 2 * (x * gy - y * gx)
+        rx = gx + w * tx + (y * tz - z * ty)
+        ry = gy + w * ty + (z * tx - x * tz)
+        rz = gz + w * tz + (x * ty - y * tx)
+        sx, sy, sz = self._scale
+        return [sx * (p[0] + rx) - rx, sy * (p[1] + ry) - ry, sz * (p[2] + rz) - rz]
 
 
 def shoulder_height(skel: Skeleton) -> float:

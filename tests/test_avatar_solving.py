@@ -99,6 +99,18 @@ def test_workspace_places_the_leading_grip():
     p2 = ws.tool_positions(p, q)
     rg = quat_rotate(q, np.broadcast_to(ws.pivot, p.shape))
     np.testing.assert_allclose(p2 + rg, ws.scale * (p + rg), atol=1e-12)
+    for k in range(5):                           # the live path's float twin gives the same
+        np.testing.assert_allclose(ws.tool_position_floats(p[k].tolist(), (3 * q[k]).tolist()), p2[k], atol=1e-12)
+    assert np.isnan(ws.tool_position_floats([0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0])).all()
+
+
+def test_live_frame_matches_the_batch_on_an_avatar(avatar_files):
+    profile = load_profile("drill", avatar=avatar_files["vrm1"])
+    pos, quat = motion(profile.motions[0])(np.array([0.5]))
+    one = Animator(profile).animate(pos[0], quat[0], 0.5)
+    batch = Animator(profile).animate(pos, quat, np.array([0.5]))
+    np.testing.assert_allclose(one.tool_pos, batch.tool_pos, atol=1e-12)
+    np.testing.assert_allclose(one.positions, batch.positions, atol=1e-6)
 
 
 def test_shortest_arc_from_down():

@@ -129,4 +129,5 @@ def check_required(bones: dict[str, int], file, key: str) -> None:
     """Every required humanoid bone is mapped, else an error naming the first missing one."""
     for b in REQUIRED_BONES:
         if b not in bones:
-            raise file.error(key, f"required humanoid bone {b!r} is missing (mapped: {', '.join(sorted(bones)) or 'none'})")
+            raise file.error(key, f"required humanoid bone {b!r} is missing ({len(bones)} bones are mapped; "
+                                  f"required: {', '.join(REQUIRED_BONES)})")
