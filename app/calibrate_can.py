@@ -7,8 +7,10 @@ run: the driver reads `samples` complete joint vectors, checks that the rig did 
 spread of each encoder within `max_spread_counts`), and writes each encoder's median count as its
 `zero` into the rig file (calibration/rigs/<rig>.toml, or `output`). The file keeps its comments
 and layout: only the `zero = …` line of each [[joint]] changes (one is added after `node = …`
-where missing). The new text is validated as a rig before it replaces the old file atomically
-(temporary file in the same directory, fsync, rename).
+where missing), and a `[provenance.can_zero]` table (method, when, source, samples, spread,
+toolpuppet version: app.calib_files.provenance_entry) replaces the previous one at the end. The
+new text is validated as a rig before it replaces the old file atomically (temporary file in the
+same directory, fsync, rename).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from toolpuppet.app.calib_files import atomic_write_text
+from toolpuppet.app.calib_files import atomic_write_text, provenance_entry, render_value
 from toolpuppet.core.errors import ConfigError
 from toolpuppet.drivers.base import SourceError
 from toolpuppet.drivers.rigs import load_rig, rig_from_text
@@ -62,6 +64,23 @@ def set_zeros_in_text(text: str, zeros) -> str:
                 lines[at - 1] += "\n"
             lines.insert(at, f"zero = {int(z)}\n")
     return "".join(lines)
+
+
+_PROVENANCE = re.compile(r"^\s*\[\s*provenance\.can_zero\s*\]\s*(#.*)?$")
+
+
+def set_provenance_in_text(text: str, entry: dict) -> str:
+    """The rig file `text` with its `[provenance.can_zero]` table (if any) replaced by `entry`,
+    written at the end of the file."""
+    lines = text.splitlines(keepends=True)
+    out, skip = [], False
+    for line in lines:
+        if _TABLE.match(line):
+            skip = bool(_PROVENANCE.match(line))
+        if not skip:
+            out.append(line)
+    body = "".join(out).rstrip("\n") + "\n\n[provenance.can_zero]\n"
+    return body + "".join(f"{k} = {render_value(v)}\n" for k, v in entry.items())
 
 
 def _with_rig(source: str, rig_file: str) -> str:
@@ -124,8 +143,10 @@ def can_zero(source: str, rig: str = "drill_rail", *, output: str | None = None,
             "home pose and run again")
         return 1
     zeros = np.mod(ref + np.median(d, axis=0).round().astype(np.int64), rng)
+    prov = provenance_entry("median of still joint vectors", drv.name, samples=samples,
+                            note=f"largest spread {int(spread.max())} counts (limit {max_spread_counts})")
     try:
-        new_text = set_zeros_in_text(text, zeros)
+        new_text = set_provenance_in_text(set_zeros_in_text(text, zeros), prov)
         new_rig = rig_from_text(new_text, str(target))
     except ConfigError as e:
         out(f"cannot update {target}: {e}")

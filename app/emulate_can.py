@@ -5,6 +5,12 @@
     ...  emu.stop_node(3); emu.revive_node(3); emu.send_emcy(2, 0x5000); emu.error_frame(bus_off=True)
     emu.close()
 
+Faults a lab bus shows, for the tests and bench/bench_can.py: `reply_delay_ms=(median, max)`
+(replies leave a random, heavy-tailed delay after the SYNC or timer that latched them, in bus
+order, as an adapter's or a host's latency delays them), `send_emcy` / `emcy_reset` (EMCY then its
+0000h reset), `preop_node` (back in pre-operational without a boot-up frame), `garbage(b"\xff")`
+(bytes on the SLCAN line), `stop_node` (a node falls silent: no heartbeat, no PDO).
+
     CanRigEmulator("drill_rail", "drill", transport="slcan", link="/tmp/ttySLCAN").start()
         → can://slcan//tmp/ttySLCAN?...   (a pseudo-terminal speaking the SLCAN/Lawicel ASCII protocol,
           so another process can attach with no CAN hardware; unplug()/replug() make it vanish)
@@ -44,12 +50,13 @@ import numpy as np
 
 from toolpuppet.app.pty_link import point_link, remove_link
 from toolpuppet.core.motions import motion
-from toolpuppet.core.rig import Rig, joints_to_counts, rig_ik
+from toolpuppet.core.rig import Rig, counts_to_joints, joints_to_counts, rig_fk, rig_ik
 
 TRANSPORTS = ("virtual", "slcan", "socketcan")
 SLCAN_BITRATES = {"S0": 10_000, "S1": 20_000, "S2": 50_000, "S3": 100_000, "S4": 125_000, "S5": 250_000,
                   "S6": 500_000, "S7": 750_000, "S8": 1_000_000, "S9": 83_300}
 BOOTUP, STOPPED, OPERATIONAL, PREOP = 0x00, 0x04, 0x05, 0x7F
+CATCH_UP_TICKS = 8
 
 
 def find_motion(name: str):
@@ -113,7 +120,11 @@ class _BusPort:
             return None
         if m is None or m.is_error_frame or m.is_extended_id or m.is_remote_frame:
             return None
+        # when it was on the bus (the sender's stamp, kept by the virtual bus), on the monotonic clock
+        self.last_arrival = min(time.monotonic(), time.monotonic() - (time.time() - float(m.timestamp)))
         return int(m.arbitration_id), bytes(m.data)
+
+    last_arrival: float | None = None
 
     def close(self) -> None:
         self.bus.shutdown()
@@ -141,6 +152,8 @@ class _SlcanPort:
         self.commands: deque[str] = deque(maxlen=64)
         self.sent = 0
         self.overflows = 0
+        self._since: float | None = None
+        self.last_arrival: float | None = None   # monotonic: when the last frame returned was read
         self.plug()
 
     @property
@@ -202,6 +215,7 @@ class _SlcanPort:
         while True:
             frame = self._take_line()
             if frame is not None:
+                self.last_arrival = self._since
                 return frame
             fd = self.master
             left = end - time.monotonic()
@@ -216,6 +230,7 @@ class _SlcanPort:
                 return None
             if not r:
                 return None
+            self._since = time.monotonic()       # the bytes are here now: the frames' arrival
             try:
                 chunk = os.read(fd, 4096)
             except (BlockingIOError, InterruptedError):
@@ -300,7 +315,8 @@ class CanRigEmulator:
                  channel: str = "toolpuppet-rig", link: str | None = None, bitrate: int | None = None,
                  mode: str | None = None, rate: float | None = None, heartbeat_ms: float | None = None,
                  speed: float = 1.0, ik_rate: float = 100.0, start_operational: bool = False,
-                 record: str | None = None, history: int = 20000) -> None:
+                 record: str | None = None, history: int = 20000,
+                 reply_delay_ms: tuple[float, float] | None = None, seed: int = 0) -> None:
         from toolpuppet.drivers.rigs import load_rig
         if isinstance(rig, Rig):
             self.rig, self.rig_arg = rig, rig.name
@@ -334,6 +350,12 @@ class CanRigEmulator:
         self._lock = threading.Lock()
         self._t0 = 0.0
         self._inject: deque = deque()
+        if reply_delay_ms is not None and not 0 < reply_delay_ms[0] <= reply_delay_ms[1]:
+            raise ValueError("reply_delay_ms must be (median, max) with 0 < median <= max")
+        self.reply_delay_ms = reply_delay_ms
+        self._rng = np.random.default_rng(seed)
+        self._due: deque = deque()          # delayed replies: (monotonic due, cob, data)
+        self.reply_delays: deque = deque(maxlen=history)   # seconds from latch to send, per reply burst
 
     # --- motion → counts ------------------------------------------------------------------------
     def joints_at(self, t: float) -> np.ndarray:
@@ -397,6 +419,32 @@ class CanRigEmulator:
     def __exit__(self, *exc):
         self.close()
 
+    def truth_at(self, host_ns) -> tuple[np.ndarray, np.ndarray]:
+        """The rig's true tool pose (positions (N,3), quaternions (N,4)) at host monotonic times
+        (ns): the forward kinematics of the emulated joint values then (the same clock in every
+        process of this machine)."""
+        t = (np.atleast_1d(np.asarray(host_ns, dtype=np.int64)) * 1e-9 - self._t0) * self.speed
+        return rig_fk(self.rig, np.stack([self.joints_at(float(u)) for u in t]))
+
+    def conformance(self, samples) -> dict:
+        """How well `samples` (valid ToolSamples from a driver reading this rig) match the truth:
+        position error against the true pose at each sample's host time (m), and timing error, the
+        sample's host time minus when the encoders latched its positions (s; matched by the pose
+        the counts give), over the samples matched to a latch."""
+        samples = [s for s in samples if s.valid]
+        if not samples:
+            return {"n": 0, "position_err": np.zeros(0), "timing_err": np.zeros(0), "unmatched": 0}
+        hist = list(self.history)
+        pos_h, _ = rig_fk(self.rig, counts_to_joints(self.rig, np.array([h[4] for h in hist])))
+        latch = {tuple(np.round(p * 1e7).astype(np.int64)): h[5] for p, h in zip(pos_h, hist)}
+        host = np.array([s.host_time_ns for s in samples], np.int64)
+        pos = np.array([s.position for s in samples])
+        true_p, _ = self.truth_at(host)
+        keys = [tuple(np.round(p * 1e7).astype(np.int64)) for p in pos]
+        timing = np.array([(h - latch[k]) * 1e-9 for h, k in zip(host, keys) if k in latch])
+        return {"n": len(samples), "position_err": np.linalg.norm(pos - true_p, axis=1), "timing_err": timing,
+                "unmatched": len(samples) - len(timing)}
+
     # --- faults ---------------------------------------------------------------------------------
     def stop_node(self, node: int) -> None:
         """The encoder loses power: no heartbeat, no PDO (the driver must notice)."""
@@ -411,6 +459,22 @@ class CanRigEmulator:
 
     def send_emcy(self, node: int, code: int = 0x5000, register: int = 0x01, data: bytes = b"") -> None:
         self.inject(0x080 + node, struct.pack("<HB5s", code, register, data.ljust(5, b"\0")))
+
+    def emcy_reset(self, node: int) -> None:
+        """The node's EMCY error is over: EMCY with code 0000h (error reset / no error)."""
+        self.send_emcy(node, 0x0000, 0x00)
+
+    def preop_node(self, node: int) -> None:
+        """The node drops back to pre-operational without a boot-up frame (its heartbeat says 7Fh);
+        it sends no PDO until an NMT start."""
+        with self._lock:
+            self.nodes[node].state = PREOP
+
+    def garbage(self, data: bytes = b"\xff") -> None:
+        """Raw bytes on the SLCAN line (noise, a half-written frame such as b't1X2\\r')."""
+        if not isinstance(self._port, _SlcanPort):
+            raise RuntimeError("garbage() needs the slcan transport")
+        self._port._write(bytes(data))
 
     def inject(self, cob: int, data: bytes, *, extended: bool = False) -> None:
         """Put a raw frame on the bus (wrong DLC, unknown ids …) from the emulator thread."""
@@ -447,9 +511,24 @@ class CanRigEmulator:
                                                           channel=self.channel))
         return ok
 
-    def _snapshot(self, counter: int | None) -> None:
-        stamp = time.time()          # the encoders latch their position now
-        t = self.motion_time()
+    def _reply_delay(self) -> float:
+        """Seconds from latch to send: log-normal around the median, its 3σ at the max, clipped."""
+        med, top = self.reply_delay_ms
+        sigma = math.log(top / med) / 3.0 if top > med else 0.0
+        return min(top, med * math.exp(sigma * float(self._rng.standard_normal()))) * 1e-3
+
+    def _flush_due(self) -> None:
+        now = time.monotonic()
+        while self._due and self._due[0][0] <= now:
+            _, cob, data = self._due.popleft()
+            self._send(cob, data, "tpdo")
+
+    def _snapshot(self, counter: int | None, at: float | None = None) -> None:
+        """The encoders latch their positions now, or at monotonic time `at` (an event timer's tick
+        this thread reached late), and send them (after the reply delay, if any)."""
+        stamp = time.time()
+        latch_ns = time.monotonic_ns() if at is None else int(at * 1e9)
+        t = self.motion_time() if at is None else (at - self._t0) * self.speed
         q = self.joints_at(t)
         counts = joints_to_counts(self.rig, q)
         sent = []
@@ -458,8 +537,17 @@ class CanRigEmulator:
                     if self.nodes[j.node].powered and self.nodes[j.node].state == OPERATIONAL]
         if not live:
             return
-        self.history.append((self.snapshots, counter, t, q, counts))
+        self.history.append((self.snapshots, counter, t, q, counts, latch_ns))
         self.snapshots += 1
+        if self.reply_delay_ms is not None:
+            # in bus order after what is still queued; a classic frame takes ~0.25 ms at 500 kbit/s
+            d = self._reply_delay()
+            self.reply_delays.append(d)
+            due = max(latch_ns * 1e-9 + d, self._due[-1][0] if self._due else 0.0)
+            for k, (i, node) in enumerate(live):
+                self._due.append((due + 2.5e-4 * k, self.pdo_base + node, struct.pack("<I", int(counts[i]))))
+            self._flush_due()
+            return
         for i, node in live:
             if self._send(self.pdo_base + node, struct.pack("<I", int(counts[i])), "tpdo", timestamp=stamp):
                 sent.append(node)
@@ -504,12 +592,18 @@ class CanRigEmulator:
                     self._send(cob, data, "error" if err else ("emcy" if 0x81 <= cob <= 0xFF else "raw"),
                                extended=ext, error=err)
                 self._heartbeats(now)
+                self._flush_due()
                 if self.mode == "event":
-                    while now >= next_pdo:
-                        self._snapshot(None)
+                    # an encoder's timer: it latched on its grid, and what this thread was late for
+                    # goes out late, a few ticks per pass so heartbeats keep their period
+                    for _ in range(CATCH_UP_TICKS):
+                        if now < next_pdo:
+                            break
+                        self._snapshot(None, at=self._t0 + next_pdo)
                         next_pdo += period
                 wake = min([n.next_hb for n in self.nodes.values() if n.powered] + [now + 0.01]
-                           + ([next_pdo] if self.mode == "event" else []))
+                           + ([next_pdo] if self.mode == "event" else [])
+                           + ([self._due[0][0] - self._t0] if self._due else []))
                 frame = self._port.recv(max(0.0, wake - (time.monotonic() - self._t0)))
                 if frame is None:
                     continue
@@ -521,8 +615,8 @@ class CanRigEmulator:
                                                               channel=self.channel))
                 if cob == 0x080:
                     self.frames_received["sync"] += 1
-                    if self.mode == "sync":
-                        self._snapshot(data[0] if len(data) == 1 else None)
+                    if self.mode == "sync":       # the encoders latch as the SYNC reaches them
+                        self._snapshot(data[0] if len(data) == 1 else None, at=self._port.last_arrival)
                 elif cob == 0x000:
                     self.frames_received["nmt"] += 1
                     self._nmt(data)

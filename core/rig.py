@@ -351,6 +351,8 @@ def rig_from_dict(data: Mapping) -> Rig:
                 raise ConfigError(f"joint[{i}].{attr}", f"{v!r} is used by joint[{seen[(attr, v)]}] too")
             seen[(attr, v)] = i
     bus = _bus(rd.table("can", {}))
+    if not isinstance(rd.raw("provenance", {}), dict):       # who wrote the zeros, when (calibrate can-zero)
+        raise ConfigError("provenance", "must be a table ([provenance.can_zero])")
     seeds = [j[1] for j in joints]
     joints = tuple(j[0] for j in joints)
     rd.done()

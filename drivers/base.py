@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable, ClassVar
 
@@ -26,6 +27,10 @@ from toolpuppet.core.errors import ToolpuppetError
 
 from .ring import RingBuffer
 from .sample import ToolSample
+
+
+RATE_WINDOW_NS = 1_000_000_000   # the sample rate is measured over the newest second of valid samples
+RATE_MIN_SPAN_S = 0.1
 
 
 class SourceError(ToolpuppetError):
@@ -125,9 +130,7 @@ class Driver:
         self._reconnects = 0
         self._last_error = ""
         self._last_host_ns = 0
-        self._rate_t0 = 0
-        self._rate_n = 0
-        self._rate = 0.0
+        self._rate_times: deque[int] = deque()    # host times of the valid samples of the last second
         self._opened = False
         self.recorder = None           # a session.StreamWriter for raw bytes (see record_to)
         self._sample_rec = None        # a session.StreamWriter for decoded samples
@@ -258,13 +261,11 @@ class Driver:
         self._samples += 1
         h = sample.host_time_ns
         self._last_host_ns = h
-        if self._rate_n == 0:
-            self._rate_t0 = h
-        self._rate_n += 1
-        span = h - self._rate_t0
-        if span >= 1_000_000_000:
-            self._rate = (self._rate_n - 1) / (span * 1e-9)
-            self._rate_t0, self._rate_n = h, 1
+        if sample.valid:
+            times = self._rate_times
+            times.append(h)
+            while h - times[0] > RATE_WINDOW_NS:
+                times.popleft()
         if self._sample_rec is not None:
             self._sample_rec.sample(sample)
         if self.on_sample is not None:
@@ -287,7 +288,7 @@ class Driver:
             self._reconnects += 1
         self._state = state
         if state != "connected":
-            self._rate_n = 0
+            self._rate_times.clear()
 
     # --- status -------------------------------------------------------------------------------
     def extra_status(self) -> dict:
@@ -297,7 +298,13 @@ class Driver:
     def status(self) -> SourceStatus:
         now = time.monotonic_ns()
         age = math.inf if self._samples == 0 else (now - self._last_host_ns) * 1e-9
-        rate = self._rate
+        times = self._rate_times
+        try:                                  # (the driver thread may clear it meanwhile)
+            n, span = len(times), (times[-1] - times[0]) * 1e-9
+        except IndexError:
+            n, span = 0, 0.0
+        # valid samples over the last second of them: right from ~0.1 s after a (re)connect
+        rate = (n - 1) / span if span >= RATE_MIN_SPAN_S else 0.0
         if self._samples and age > 2.0:
             rate = 0.0
         ring_drops = self._ring.dropped if self._ring is not None else 0

@@ -102,16 +102,20 @@ class LatchClock:
     adapter, host). The estimate follows the lower envelope of the receive times:
 
         P     = (t_last − t_first) / (n − 1)           mean interval since the last reset (unbiased)
-        pred  = est + k·P,   k = max(1, round((t − est) / P))   (k > 1 when a reading was lost)
-        est   = min(t, pred + LEAK·P)
+        est   = min(t, est_prev + P + LEAK·P)
 
     so a late reading is stamped where the node's clock says it latched, and the small upward leak
-    lets the estimate follow the fastest arrivals (clock drift, a changed period). A silence of
-    more than RESET periods starts over (the node restarted, or its timer changed).
+    lets the estimate follow the fastest arrivals (clock drift, a changed period). One reading is
+    counted per period: a delay can exceed a period, so one gap says nothing sure about a lost
+    reading. A lost one leaves the estimate whole periods early, which shows as every one of the
+    last WINDOW readings arriving more than half a period after its estimate: the estimate then
+    moves on by those whole periods. A silence of more than RESET periods starts over (the node
+    restarted, or its timer changed).
     """
 
-    LEAK = 0.02
+    LEAK = 0.005
     RESET = 8.0
+    WINDOW = 8
 
     def __init__(self, nominal_period_s: float) -> None:
         self.nominal_ns = max(1.0, nominal_period_s * 1e9)
@@ -120,6 +124,7 @@ class LatchClock:
     def reset(self) -> None:
         self.n = 0
         self.first = self.last = self.est = 0
+        self.lag: deque[float] = deque(maxlen=self.WINDOW)     # receive − estimate, ns (≥ 0)
 
     @property
     def period_ns(self) -> float:
@@ -136,8 +141,13 @@ class LatchClock:
         p = self.period_ns
         self.n += 1
         self.last = t_ns
-        k = max(1, round((t_ns - self.est) / p))
-        self.est = int(min(t_ns, self.est + k * p + self.LEAK * p))
+        self.est = int(min(t_ns, self.est + p + self.LEAK * p))
+        self.lag.append(t_ns - self.est)
+        least = min(self.lag)
+        if len(self.lag) == self.WINDOW and least > 0.5 * p:
+            k = round(least / p)
+            self.est = int(min(t_ns, self.est + k * p))
+            self.lag = deque((x - k * p for x in self.lag), maxlen=self.WINDOW)
         return self.est
 
 
@@ -172,7 +182,7 @@ class CanDecoder:
         self.clock = {n: LatchClock(1.0 / max(1e-3, float(getattr(rig.bus, "pdo_hz", 100.0) or 100.0)))
                       for n in self.nodes}
         self.counters = {k: 0 for k in ("frames", "tpdo", "heartbeat", "emcy", "sync", "nmt", "sdo", "rpdo", "other",
-                                        "groups", "incomplete", "startup_incomplete", "replaced", "out_of_window", "before_sync",
+                                        "groups", "incomplete", "startup_incomplete", "incomplete_while_down", "replaced", "out_of_window", "before_sync",
                                         "lost_nodes", "recoveries", "stale_runs", "unanswerable_syncs", "emcy_resets", *FAULT_KEYS)}
         self.unknown_seen: deque[int] = deque(maxlen=16)
         self.emcy_log: deque[str] = deque(maxlen=16)
@@ -180,6 +190,7 @@ class CanDecoder:
         self.events: deque[str] = deque(maxlen=16)      # recoveries: shown as events, never as errors
         self.notices: list[str] = []
         self.pending_starts: list[int] = []
+        self._recent_incomplete: deque[float] = deque(maxlen=256)   # frame times of recent drops
         self.on_group = None
         self.on_vector = None       # (seq, counts) of every complete vector, before the limit check
         self.seq = -1
@@ -248,6 +259,8 @@ class CanDecoder:
             if now - last > limit:
                 st.lost = True
                 st.lost_events += 1
+                heard = [t for t in (st.last_pdo, st.last_heartbeat) if math.isfinite(t)]
+                self._reclassify_incomplete(max(heard) if heard else -math.inf)
                 self.counters["lost_nodes"] += 1
                 what = "never heard" if not math.isfinite(st.last_heartbeat) else "heartbeat lost"
                 self._problem(f"node {n} ({self.rig.joints[self._order[n]].name}): {what} "
@@ -388,9 +401,27 @@ class CanDecoder:
         return out
 
     def _incomplete(self, host_ns: int) -> list[ToolSample]:
-        """A SYNC that got no complete answer: no pose (start-up ones are counted apart)."""
-        self.counters["incomplete" if self.first_valid_seq is not None else "startup_incomplete"] += 1
+        """A SYNC that got no complete answer: no pose. A drop only while every node is up: at
+        start-up, and while a node is lost or not operational (a fault the status names), they are
+        counted apart, as event mode counts no drop for the same fault."""
+        if self.first_valid_seq is None:
+            key = "startup_incomplete"
+        elif any(st.lost or st.state not in (None, co.OPERATIONAL) for st in self.node.values()):
+            key = "incomplete_while_down"
+        else:
+            key = "incomplete"
+            self._recent_incomplete.append(self._now)
+        self.counters[key] += 1
         return self._invalid(host_ns)
+
+    def _reclassify_incomplete(self, since: float) -> None:
+        """A node just found lost was already silent since `since`: the SYNCs it left unanswered
+        before the heartbeat watch noticed are part of that fault, not drops."""
+        moved = sum(1 for t in self._recent_incomplete if t > since)
+        if moved:
+            self.counters["incomplete"] -= moved
+            self.counters["incomplete_while_down"] += moved
+            self._recent_incomplete = deque((t for t in self._recent_incomplete if t <= since), maxlen=256)
 
     def _sync_round(self, node: int, counts: int, ts: float, host_ns: int) -> list[ToolSample]:
         """Sync mode. Frames keep their bus order, and on the bus every node answers SYNC k before

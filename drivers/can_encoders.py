@@ -23,6 +23,7 @@ replays it.
 from __future__ import annotations
 
 import math
+import re
 import threading
 import time
 from pathlib import Path
@@ -88,7 +89,8 @@ class CanEncoderSource(LinkDriver):
         self.bus_kwargs = dict(bus_kwargs or {})
         self._logger = None
         self.counts = {"sync_sent": 0, "nmt_sent": 0, "send_errors": 0, "bus_restarts": 0, "opens": 0,
-                       "open_failures": 0, "vanished": 0, "sync_late": 0}
+                       "open_failures": 0, "vanished": 0, "sync_late": 0, "line_faults": 0}
+        self._line_faults_seen = 0
         self._counter = 0
 
     @classmethod
@@ -133,9 +135,18 @@ class CanEncoderSource(LinkDriver):
         if lg is not None:
             lg.stop()
 
+    @property
+    def log_channel(self) -> str:
+        """The interface name in can.log for frames sent and received alike: the channel where it
+        is an interface name (can0, vcan0), else e.g. slcan0 (a serial path is no candump name)."""
+        if re.fullmatch(r"[A-Za-z][\w.-]{0,14}", self.channel or ""):
+            return self.channel
+        return f"{self.interface}0"
+
     def _log(self, msg) -> None:
         lg = self._logger
         if lg is not None:
+            msg.channel = self.log_channel
             try:
                 lg.on_message_received(msg)
             except (OSError, ValueError) as e:
@@ -166,6 +177,7 @@ class CanEncoderSource(LinkDriver):
             self.counts["open_failures"] += 1
             raise SourceError(interface_error_message(self.interface, self.channel, e)) from None
         self._attach(bus)
+        self._line_faults_seen = 0
         self.counts["opens"] += 1
         self.decoder.reset_groups()
         self._event(f"connected {self.interface}/{self.channel} bitrate={self.bitrate}")
@@ -193,8 +205,11 @@ class CanEncoderSource(LinkDriver):
         bus = self.bus
         if bus is None:
             return False
+        # stamped as it is handed over: an adapter's send returns once the frame left (SLCAN: the
+        # serial write drained), when the encoders have long latched on the SYNC
+        host_ns = time.monotonic_ns()
         msg = can.Message(arbitration_id=cob, is_extended_id=False, data=data, is_rx=False,
-                          channel=self.channel, timestamp=time.time())
+                          channel=self.log_channel, timestamp=time.time())
         try:
             bus.send(msg, timeout=0.05)
         except Exception as e:   # CanOperationError, OSError, SerialException …
@@ -206,7 +221,7 @@ class CanEncoderSource(LinkDriver):
         elif cob == co.NMT_ID:
             self.counts["nmt_sent"] += 1
         self._log(msg)
-        for s in self.decoder.feed(msg, time.monotonic_ns()):
+        for s in self.decoder.feed(msg, host_ns):
             self._emit(s)
         return True
 
@@ -261,6 +276,11 @@ class CanEncoderSource(LinkDriver):
             if self.nmt == "start":
                 for n in nodes:
                     self._send(*co.nmt_frame(co.NMT_START, n))
+        line_faults = getattr(bus, "faults", 0)
+        if line_faults != self._line_faults_seen:     # SLCAN garbage skipped on the line (can_slcan)
+            self.counts["line_faults"] += max(0, line_faults - self._line_faults_seen)
+            self._line_faults_seen = line_faults
+            dec._problem(bus.last_bad_line)
         for text in dec.take_notices():
             self._event(text)
         if self._logger is not None and time.monotonic() - self._last_flush > 0.25:
@@ -287,7 +307,7 @@ class CanEncoderSource(LinkDriver):
 
     # --- status ---------------------------------------------------------------------------------
     def status(self):
-        self._errors = self.decoder.faults + self._io_errors
+        self._errors = self.decoder.faults + self._io_errors + self.counts["line_faults"]
         self._device_drops = self.decoder.device_drops
         if self.decoder.problems and self.decoder.problems[-1] != getattr(self, "_shown_problem", None):
             self._shown_problem = self.decoder.problems[-1]

@@ -26,7 +26,7 @@ from .base import Driver, Option, SourceError, parse_speed
 from .can_decoder import CanDecoder
 from .can_uri import COMMON_OPTIONS, load_rig_option, rig_with_nodes, split_target
 from .rigs import DEFAULT_RIG, rig_from_text
-from .sample import ToolSample
+from .sample import ToolSample, invalid_sample
 
 LOG_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".csv", ".log.gz", ".asc.gz")
 
@@ -324,6 +324,32 @@ class CanLogSource(Driver):
             self.frames += 1
             for s in dec.feed(msg, host):
                 self._emit(s)
+        if t_first is not None:
+            self._dead_time_to_end(t_first, start, stop)
+
+    def _dead_time_to_end(self, t_first: float, start: int, stop: threading.Event) -> None:
+        """The recording went on after the last frame (a node or the whole bus fell silent): the
+        heartbeat watch runs to the session's end, and a pose invalid then stays invalid to the end
+        (one invalid sample there), so an export keeps the silent span as invalid rows, as live
+        showed it."""
+        try:
+            end = float((self.manifest or {}).get("end_unix"))
+        except (TypeError, ValueError):
+            return
+        rel = end - t_first
+        if not (0 < rel < 86400):
+            return
+        scale = 1.0 if math.isinf(self.speed) else self.speed
+        if not math.isinf(self.speed):
+            wait = (start + rel / self.speed * 1e9 - time.monotonic_ns()) * 1e-9
+            if wait > 0 and stop.wait(wait):
+                return
+        host = self.origin_ns + int(round(rel * 1e9 / scale))
+        dec = self.decoder
+        for s in dec.tick(end, host):
+            self._emit(s)
+        if not dec.valid and self._samples and host > self._last_host_ns:
+            self._emit(invalid_sample(max(dec.seq, 0), host, self.name))
 
     origin_ns = 0
 

@@ -60,6 +60,7 @@ class ResyncSlcanBus(slcanBus):
         self._lines: deque[str] = deque()
         self.garbage_bytes = 0
         self.bad_lines = 0
+        self.faults = 0                  # lines skipped or cleaned: one per noisy line
         self.last_bad_line = ""
         self.queue_empty_at: float | None = None     # nothing was waiting at this time.time()
         self._raw_since: float | None = None         # the bound for the bytes in _raw
@@ -78,11 +79,13 @@ class ResyncSlcanBus(slcanBus):
             del raw[:end + 1]
             clean = line.translate(None, _DROP)
             if len(clean) != len(line):
+                self.faults += 1
                 self.garbage_bytes += len(line) - len(clean)
                 self.last_bad_line = f"{len(line) - len(clean)} garbage byte(s) in {line[:40]!r}"
             text = clean.decode("ascii")
             why = check_line(text)
             if why:
+                self.faults += len(clean) == len(line)
                 self.bad_lines += 1
                 self.last_bad_line = f"bad SLCAN line {text[:40]!r}: {why}; skipped"
                 continue
@@ -110,6 +113,7 @@ class ResyncSlcanBus(slcanBus):
                 self._raw += chunk
                 self._split()
                 if len(self._raw) > 4096:          # no line end in 4 KiB: noise, not frames
+                    self.faults += 1
                     self.garbage_bytes += len(self._raw)
                     self.last_bad_line = f"{len(self._raw)} bytes without a line end; dropped"
                     self._raw.clear()
@@ -121,6 +125,7 @@ class ResyncSlcanBus(slcanBus):
         try:
             msg, filtered = super()._recv_internal(timeout)
         except (ValueError, IndexError) as e:      # a line the checks let through (CAN FD forms)
+            self.faults += 1
             self.bad_lines += 1
             self.last_bad_line = f"bad SLCAN line: {e}; skipped"
             return None, False

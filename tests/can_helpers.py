@@ -26,7 +26,7 @@ def capture_groups(drv):
 def pose_errors(emu, samples, groups):
     """(position error m, angle error deg) of each valid sample against FK of the emulated joints."""
     by_counts = {}
-    for idx, counter, t, q, counts in list(emu.history):
+    for idx, counter, t, q, counts, *_ in list(emu.history):
         by_counts.setdefault(tuple(int(c) for c in counts), q)
     pe, ae = [], []
     for s in samples:

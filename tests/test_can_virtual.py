@@ -142,7 +142,7 @@ def test_event_mode_4_encoders_1khz_no_frame_lost(no_leftover_threads):
     d = st.detail
     assert emu.frames_sent["tpdo"] >= 4 * 1000 * 1.5
     assert d["tpdo"] == emu.frames_sent["tpdo"], (d["tpdo"], emu.frames_sent)          # every frame counted
-    assert d["groups"] == emu.snapshots and st.samples == emu.snapshots                  # every vector a pose
+    assert d["groups"] == emu.snapshots and st.samples == emu.snapshots, str({k: v for k, v in d.items() if k not in ("nodes", "rig_toml")})
     assert d["replaced"] == 0 and d["out_of_window"] == 0 and ring.dropped == 0
 
 

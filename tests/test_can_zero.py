@@ -45,6 +45,13 @@ def test_can_zero_records_home_counts(tmp_path):
         assert [j.zero for j in rig.joints] == [j.zero for j in truth.joints]
         assert "home pose recorded" in lines[-1]
         assert not list(tmp_path.glob(".*tmp"))                       # no temporary left behind
+        # provenance, as every calibration write has it; a second run replaces it, not adds one
+        import tomllib
+        prov = tomllib.loads(wrong.read_text())["provenance"]["can_zero"]
+        assert prov["source"].startswith("can://virtual/") and prov["samples"] == 10 and prov["when"]
+        assert can_zero(uri, str(wrong), samples=12, out=lines.append) == 0, lines
+        text = wrong.read_text()
+        assert text.count("[provenance.can_zero]") == 1 and tomllib.loads(text)["provenance"]["can_zero"]["samples"] == 12
         # the zeroed file now reads the home pose
         drv = open_source(f"{uri}&rig={wrong}")
         ring = RingBuffer(256)
