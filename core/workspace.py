@@ -11,12 +11,13 @@ tool keeps its size (a child and an adult hold the same drill):
   that hand reaches as far, relative to the arm, as the profile's body's did whatever the tool's
   own size, and the other hand follows the tool. (About the grips' midpoint instead, a 1.2 m
   child's leading hand moves out by half the tool's hand spacing and the drill's right wrist meets
-  its deviation limit: 1.3 mm off at 8 of 720 frames. About the leading grip, bodies of our
-  proportions from 1.1 to 1.9 m keep every shipped tool's hands on the grips; at 2.0 m the drill
-  is 1.3 mm off at 8 frames.)
+  its deviation limit, over 1 mm off. About the leading grip, bodies of our proportions from 1.1
+  to 1.9 m keep every shipped tool's hands on the grips within 0.25 mm; at 2.0 m the drill is
+  1.8 mm off at 13 of 720 frames.)
 * the work target T′ = S T, and the blend parameters measure in S's units (core/blend_params.py),
   so the posture maps keep their meaning;
-* the stance and the base poses' pelvis travel scale by k_v, the ankles stand at B′'s ankle height.
+* the stance (feet apart, stagger) and the base poses' pelvis travel scale by the leg-length ratio
+  k_l = leg(B′) / leg(B), and the ankles stand at B′'s ankle height.
 
 The blend, the planted legs and the arm IK then solve on B′'s own bones. For B′ = B, S = I.
 """
@@ -93,10 +94,11 @@ def profile_on_skeleton(profile: ToolProfile, skel: Skeleton) -> ToolProfile:
     kh = arm_reach(skel) / arm_reach(own)
     s = np.array([kh, kh, kv])
     pivot = profile.grips["right" if "right" in profile.grips else "left"].position
+    kl = skel.leg_length / own.leg_length
     ankles = profile.ankles.copy()
-    ankles[:, :2] *= kv
+    ankles[:, :2] *= kl
     ankles[:, 2] = skel.ankle_height
-    poses = {name: replace(c, root_offset=c.root_offset * kv) for name, c in profile.poses.items()}
+    poses = {name: replace(c, root_offset=c.root_offset * kl) for name, c in profile.poses.items()}
     blend = tuple(replace(b, scale=tuple(np.asarray(b.scale) * s)) for b in profile.blend)
     return replace(profile, skeleton=skel, ankles=ankles, poses=poses, blend=blend,
                    work_target=np.asarray(profile.work_target, dtype=float) * s,

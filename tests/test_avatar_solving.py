@@ -85,7 +85,7 @@ def test_a_child_and_a_tall_adult_hold_the_same_drill(stature):
     q = profile_on_skeleton(p, build_skeleton(stature))
     for side in p.grips:                      # the same tool: grips unchanged in the tool frame
         np.testing.assert_array_equal(q.grips[side].position, p.grips[side].position)
-    np.testing.assert_allclose(q.ankles[:, 1], p.ankles[:, 1] * stature / 1.75, rtol=1e-9)
+    np.testing.assert_allclose(q.ankles[:, 1], p.ankles[:, 1] * stature / 1.75, rtol=1e-9)   # by leg length
     pose = _animate(q)
     assert max(e.max() for e in pose.hand_pos_err.values()) <= 1e-3
 
