@@ -303,7 +303,9 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         if args.from_bvh:
             if args.examples:
                 raise ToolpuppetError("calibrate posture: give --from EXAMPLES.toml or --from-bvh CLIPS, not both")
-            return calibrate.calibrate_posture_from_bvh(args.tool, args.from_bvh, args.output, held_out=args.held_out,
+            from .calibrate_mocap import calibrate_posture_from_bvh
+
+            return calibrate_posture_from_bvh(args.tool, args.from_bvh, args.output, held_out=args.held_out,
                                                         outputs=args.outputs.split(",") if args.outputs else None,
                                                         rounds=args.rounds)
         if not args.examples:

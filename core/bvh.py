@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ToolpuppetError
+from .rotations import axis_rotation
 
 _ROT = {"Xrotation": 0, "Yrotation": 1, "Zrotation": 2}
 _POS = {"Xposition": 0, "Yposition": 1, "Zposition": 2}
@@ -207,20 +208,6 @@ def _channel_name(channels, names, col: int) -> str:
     return f"column {col}"
 
 
-def _axis_matrices(axis: int, deg: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotations by `deg` about the x, y or z axis."""
-    a = np.radians(deg)
-    c, s = np.cos(a), np.sin(a)
-    m = np.zeros(a.shape + (3, 3))
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    m[..., axis, axis] = 1.0
-    m[..., i, i] = c
-    m[..., j, j] = c
-    m[..., i, j] = -s
-    m[..., j, i] = s
-    return m
-
-
 def bvh_local(clip: BvhClip) -> tuple[np.ndarray, np.ndarray]:
     """Per frame, every joint's local rotation (N, J, 3, 3) and translation (N, J, 3): the OFFSET
     plus any position channels."""
@@ -232,7 +219,7 @@ def bvh_local(clip: BvhClip) -> tuple[np.ndarray, np.ndarray]:
         for ch in chans:
             v = clip.motion[:, col]
             if ch in _ROT:
-                rot[:, k] = rot[:, k] @ _axis_matrices(_ROT[ch], v)
+                rot[:, k] = rot[:, k] @ axis_rotation(np.eye(3)[_ROT[ch]], np.radians(v))
             else:
                 trans[:, k, _POS[ch]] += v
             col += 1

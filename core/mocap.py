@@ -39,7 +39,7 @@ import numpy as np
 from .bvh import BvhClip, BvhError, bvh_fk
 from .posture_measure import line_heading, measure_posture, neutral_of
 from .profile import ToolProfile
-from .rotations import matrix_to_quat, quat_to_matrix
+from .rotations import axis_rotation, matrix_to_quat, quat_to_matrix
 
 # Roles a placed actor has: the posture measurement's plus the arms and the feet's ends.
 ACTOR_ROLES = ("pelvis", "l_hip", "r_hip", "l_knee", "r_knee", "l_ankle", "r_ankle", "l_toe", "r_toe", "neck",
@@ -160,11 +160,6 @@ def detect_unit(leg_units: float, clip: BvhClip, roles: Mapping[str, int]) -> tu
                    f"{', '.join(u for u, _ in UNITS)}", file=clip.file, joint=clip.names[roles["l_hip"]])
 
 
-def _rz(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def _down_to(u: np.ndarray) -> np.ndarray:
     """The minimal rotation (3, 3) taking −ẑ to the unit vector u (Rodrigues)."""
     a = np.array([0.0, 0.0, -1.0])
@@ -198,7 +193,7 @@ def place_actor(clip: BvhClip, profile: ToolProfile, explicit: Mapping[str, str]
     k0 = max(1, min(n, int(round(STANCE_FRAMES * n))))
     h = line_heading(pts[:k0, roles["l_hip"]], pts[:k0, roles["r_hip"]])
     heading = float(np.arctan2(np.sin(h).mean(), np.cos(h).mean()))
-    turn = _rz(-heading)
+    turn = axis_rotation(np.array([0.0, 0.0, 1.0]), -heading)
     pts = pts @ turn.T
     end_pts = end_pts @ turn.T
     # The floor from the ankles (toe tips and their End Sites are coarse: the golf clip's dip 8 cm
