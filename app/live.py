@@ -52,7 +52,11 @@ class Takes:
             if not (Path(d) / "manifest.json").exists():
                 break
         rec = Recorder(d, source_uri=source_uri, tool=tool, calibration=calibration_snapshot(tool))
-        driver.record_to(rec)
+        try:
+            driver.record_to(rec)
+        except BaseException:
+            rec.close()
+            raise
         self._rec, self._driver, self.dir, self._failed = rec, driver, d, None
         return d
 
@@ -97,10 +101,12 @@ def run_live(source_uri: str, tool: str, seconds: float | None = None, record_di
     if record_dir:
         try:
             rec = Recorder(record_dir, source_uri=source_uri, tool=tool, calibration=calibration_snapshot(tool))
+            drv.record_to(rec)          # opens the stream file: a full disk fails here too
         except (SessionError, OSError) as e:
+            if rec is not None:
+                rec.close()
             out(f"cannot record into {record_dir}: {e}")
             return 2
-        drv.record_to(rec)
     try:
         from toolpuppet.core.animator import Animator
         animator = Animator(profile)

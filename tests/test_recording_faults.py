@@ -6,6 +6,7 @@ import os
 import resource
 import subprocess
 import sys
+import threading
 import time
 import warnings
 
@@ -140,3 +141,17 @@ def test_viewer_ends_the_take_and_says_so_in_the_hud(tmp_path):
     assert v.take_failure == "recording stopped (disk full)" and v.notice == said
     assert lines == [f"recording into {take}", said]                   # no second take started by itself
     assert len(replay_samples(take)) > 10
+
+
+def test_a_full_disk_at_the_start_is_one_line_and_exit_2(tmp_path, monkeypatch):
+    from toolpuppet.app.live import run_live
+    from toolpuppet.drivers import session
+
+    def no_space(*_a, **_k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(session.StreamWriter, "__init__", no_space)     # the stream file cannot be made
+    text = []
+    assert run_live("sim://bat_swing", "bat", seconds=1.0, record_dir=str(tmp_path / "take"), out=text.append) == 2
+    assert text == [f"cannot record into {tmp_path / 'take'}: [Errno 28] No space left on device"]
+    assert not [t for t in threading.enumerate() if t.name == "toolpuppet-recorder"]
