@@ -14,7 +14,8 @@ import pytest
 
 from polling import wait_for
 from toolpuppet.drivers.ring import RingBuffer
-from toolpuppet.drivers.session import Recorder, SessionTruncatedWarning, read_manifest, replay_samples
+from toolpuppet.drivers.session import (SAMPLE, Recorder, SessionTruncatedWarning, read_manifest, read_records,
+                                        replay_samples)
 from toolpuppet.drivers.uri import open_source
 
 
@@ -64,7 +65,9 @@ def test_disk_full_stops_the_recording_and_keeps_what_was_written(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error", SessionTruncatedWarning)      # cut back to a whole record
         samples = replay_samples(d)
-    assert len(samples) > 10 and [s.seq for s in samples] == list(range(len(samples)))
+    # as many samples as whole records before the cut (how many depends on the writer's batches)
+    assert len(samples) == sum(r.type == SAMPLE for r in read_records(d / "sim.tprec"))
+    assert [s.seq for s in samples] == list(range(len(samples)))
 
 
 def test_a_full_disk_at_close_keeps_the_first_manifest_and_no_temp_file(tmp_path, monkeypatch):
@@ -140,7 +143,10 @@ def test_viewer_ends_the_take_and_says_so_in_the_hud(tmp_path):
     said = f"recording stopped (disk full): {take} keeps what was written before it (it replays)"
     assert v.take_failure == "recording stopped (disk full)" and v.notice == said
     assert lines == [f"recording into {take}", said]                   # no second take started by itself
-    assert len(replay_samples(take)) > 10
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SessionTruncatedWarning)
+        samples = replay_samples(take)
+    assert len(samples) == sum(r.type == SAMPLE for r in read_records(take / "sim.tprec"))
 
 
 def test_a_full_disk_at_the_start_is_one_line_and_exit_2(tmp_path, monkeypatch):
