@@ -65,7 +65,7 @@ def _pivot_rock():
     from toolpuppet.core.profile import rpy_quat
     from toolpuppet.core.rotations import matrix_to_quat, quat_conj, quat_mul
     hold = quat_mul(matrix_to_quat(GUIDED_HAND_MATRIX), quat_conj(rpy_quat(PIVOT_GRIP_RPY_DEG)))  # R_hand R_gripᵀ
-    return pivot_rocking_motion(PIVOT_GRIP, PIVOT_AT, base_quat=hold, hold_quat=hold, rock_s=12.0, move_s=0.6,
+    return pivot_rocking_motion(PIVOT_GRIP, PIVOT_AT, base_quat=hold, hold_quat=hold, rock_s=20.0, move_s=0.6,
                                 hold_s=8.0, name="pivot_rock", tool="rag")
 
 

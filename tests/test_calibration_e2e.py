@@ -252,13 +252,19 @@ def test_grip_can_encoder_rig_calibrate_save_live(tmp_path, monkeypatch):
 
 # --- the OAK camera emulator -------------------------------------------------------------------
 
-def _oak_live_samples(uri, profile, seconds=1.5):
+def _oak_live_samples(uri, profile, n=6, timeout_s=30.0):
+    """At least `n` valid samples of the emulated camera (it renders on the wall clock and skips
+    what it misses, so a fixed time gave 3 of 4 on a loaded machine), or what came in `timeout_s`."""
     drv = open_source(uri, profile=profile)
     ring = RingBuffer(1024)
+    got = []
     with drv:
         drv.start(ring)
-        time.sleep(seconds)
-    return [s for s in ring.read_new() if s.valid]
+        end = time.monotonic() + timeout_s
+        while len(got) < n and time.monotonic() < end:
+            got += [s for s in ring.read_new() if s.valid]
+            time.sleep(0.05)
+    return got
 
 
 def test_grip_oak_emulator_calibrate_save_live(tmp_path):
@@ -269,10 +275,10 @@ def test_grip_oak_emulator_calibrate_save_live(tmp_path):
 
     prof = copy_profile(tmp_path, "rag")
     text, out = lines()
-    # The emulator renders on the wall clock and skips the frames it misses: 11 s of its 12 s of
-    # rocking, so a loaded machine (~3.5 frames/s at load 12 on 2 cores, 28 frames in 8 s) still
-    # gets the 30 the pivot fit needs.
-    rc = calibrate_grip(str(prof), "oak://?emulate=pivot_rock", hand="right", seconds=11.0, still_s=1.5,
+    # The emulator renders on the wall clock and skips the frames it misses: 18 s of its 20 s of
+    # rocking, so a loaded machine (2-3.5 frames/s at load 12-16 on 2 cores: 28 frames in 8 s, 25
+    # in 11 s) still gets the 30 the pivot fit needs.
+    rc = calibrate_grip(str(prof), "oak://?emulate=pivot_rock", hand="right", seconds=18.0, still_s=1.5,
                         timeout_s=15, out=out)
     assert rc == 0, "\n".join(text)
     p = load_profile(prof)
@@ -330,7 +336,7 @@ def test_camera_extrinsics_oak_emulator_cli_then_live(tmp_path, capsys):
     assert np.degrees(rotation_angle(R, cfg.R_world_cam())) <= 0.5
 
     def live_error(path):
-        got = _oak_live_samples(f"oak://?emulate=rag_wipe&extrinsics={path}", load_profile("rag"), 1.2)
+        got = _oak_live_samples(f"oak://?emulate=rag_wipe&extrinsics={path}", load_profile("rag"))
         assert len(got) >= 4
         pos, _ = MOTIONS["rag_wipe"](np.array([s.device_time for s in got]))
         return np.median(np.linalg.norm(np.array([s.position for s in got]) - pos, axis=-1))
