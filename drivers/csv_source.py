@@ -218,7 +218,8 @@ def read_trajectory(path: str, *, units: str | None = None, time_unit="s", quat=
     """
     where = f"csv://{path}"
     try:
-        if stat.S_ISFIFO(os.stat(path).st_mode) or stat.S_ISCHR(os.stat(path).st_mode):
+        mode = os.stat(path).st_mode
+        if stat.S_ISFIFO(mode) or stat.S_ISCHR(mode):      # a FIFO would block the open, /dev/zero never end
             raise SourceError(f"{where}: a pipe or device, not a file; csv:// reads a recorded file")
         f = open(path, "rb")
     except OSError as e:
