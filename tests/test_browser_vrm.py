@@ -118,7 +118,7 @@ def test_avatars(tmp_path_factory):
     return write_test_avatars(tmp_path_factory.mktemp("avatars"))
 
 
-@pytest.fixture(scope="module", params=[("vrm1", "hammer"), ("vrm0", "drill")], ids=lambda p: "-".join(p))
+@pytest.fixture(scope="module", params=[("vrm1", "drill"), ("vrm0", "drill"), ("vrm1", "hammer")], ids=lambda p: "-".join(p))
 def avatar_played(request, served, test_avatars):
     """A project test avatar (VRM 1.0 facing +Z; VRM 0.x facing −Z with an A-pose bind): a tool
     solved on its own skeleton, exported as .vrma and as its own model with the animation added,
