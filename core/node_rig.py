@@ -42,10 +42,11 @@ class NodeRig:
     axes: np.ndarray
     origin: np.ndarray
     rest_rot: np.ndarray
-    # derived in __post_init__: levels (nodes, their parents) root first; bind world rotations,
+    # derived in __post_init__: levels (nodes, their parents) root first; ancestor tables; bind world rotations,
     # positions and scales; each node's anchor (nearest driven node at or above it, −1 none),
     # B_aᵀ B_n, and K_n
     order: tuple = field(init=False, repr=False)
+    jumps: tuple = field(init=False, repr=False)
     bind_world_r: np.ndarray = field(init=False, repr=False)
     bind_world_p: np.ndarray = field(init=False, repr=False)
     world_s: np.ndarray = field(init=False, repr=False)
@@ -69,7 +70,18 @@ class NodeRig:
         for d in range(int(depth.max()) + 1):
             idx = np.flatnonzero(depth == d)
             order.append((idx, self.parents[idx]))
-        rot_w, pos_w, sc_w = _world(self.parents, order, self.bind_t[None], self.bind_r[None], self.bind_s)
+        sc_w = self.bind_s.astype(float).copy()
+        for idx, par in order[1:]:
+            sc_w[idx] *= sc_w[par]
+        # ancestor tables for pointer-jumping FK (as core/skeleton.py): index n stands for the scene
+        anc = np.append(np.where(self.parents < 0, n, self.parents), n)
+        jumps = []
+        while (anc[:n] != n).any():
+            jumps.append(anc[:n].copy())
+            anc = anc[anc]
+        object.__setattr__(self, "jumps", tuple(jumps))
+        object.__setattr__(self, "world_s", sc_w)
+        rot_w, pos_w = node_world(self, self.bind_r[None], self.bind_t[None, self.root])
         anchor = np.full(n, -1)
         for idx, _ in order:
             for k in idx:
@@ -80,7 +92,7 @@ class NodeRig:
         k_corr = np.zeros((n, 3, 3))
         drv = self.driver >= 0
         k_corr[drv] = np.swapaxes(self.rest_rot[self.driver[drv]], -1, -2) @ self.axes.T @ rot_w[0, drv]
-        extra = {"order": tuple(order), "bind_world_r": rot_w[0], "bind_world_p": pos_w[0], "world_s": sc_w,
+        extra = {"order": tuple(order), "bind_world_r": rot_w[0], "bind_world_p": pos_w[0],
                  "anchor": anchor, "rel": rel, "k_corr": k_corr}
         for key, value in extra.items():
             object.__setattr__(self, key, value)
@@ -88,26 +100,6 @@ class NodeRig:
     @property
     def n_nodes(self) -> int:
         return len(self.parents)
-
-
-def _world(parents, order, local_t, local_r, local_s):
-    """World rotations (F, N, 3, 3), positions (F, N, 3) and scales (N,) from local TRS, level by level."""
-    f, n = local_r.shape[0], local_r.shape[1]
-    rot = np.empty((f, n, 3, 3))
-    pos = np.empty((f, n, 3))
-    sc = np.empty(n)
-    local_t = np.broadcast_to(local_t, (f, n, 3))
-    for idx, par in order:
-        roots = par < 0
-        if roots.any():
-            r = idx[roots]
-            rot[:, r], pos[:, r], sc[r] = local_r[:, r], local_t[:, r], local_s[r]
-        if (~roots).any():
-            c, p = idx[~roots], par[~roots]
-            rot[:, c] = rot[:, p] @ local_r[:, c]
-            pos[:, c] = pos[:, p] + sc[p][None, :, None] * np.einsum("fnij,fnj->fni", rot[:, p], local_t[:, c])
-            sc[c] = sc[p] * local_s[c]
-    return rot, pos, sc
 
 
 def retarget(rig: NodeRig, joint_rot: np.ndarray, pelvis_pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -140,12 +132,21 @@ def retarget(rig: NodeRig, joint_rot: np.ndarray, pelvis_pos: np.ndarray) -> tup
 
 def node_world(rig: NodeRig, local_rot: np.ndarray, root_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Forward kinematics through the avatar's own tree: world rotations (F, N, 3, 3) and positions
-    (F, N, 3), scene frame, from local rotations (F, N, 3, 3) and the root's translation (F, 3)."""
-    f = local_rot.shape[0]
-    t = np.broadcast_to(rig.bind_t, (f, rig.n_nodes, 3)).copy()
-    t[:, rig.root] = root_t
-    rot, pos, _ = _world(rig.parents, rig.order, t, local_rot, rig.bind_s)
-    return rot, pos
+    (F, N, 3), scene frame, from local rotations (F, N, 3, 3) and the root's translation (F, 3).
+
+    The transforms [σ R | t] are composed by pointer jumping (each round composes every node with
+    its current ancestor, then doubles the step: ⌈log₂(depth + 1)⌉ batched 4×4 products), the
+    world rotation is the linear part over the world scale."""
+    f, n = local_rot.shape[0], rig.n_nodes
+    m = np.zeros((f, n + 1, 4, 4))
+    m[:, :n, :3, :3] = local_rot * rig.bind_s[:, None, None]
+    m[:, :n, :3, 3] = rig.bind_t
+    m[:, rig.root, :3, 3] = root_t
+    m[:, :, 3, 3] = 1.0
+    m[:, n, :3, :3] = np.eye(3)                                  # index n: the scene, an identity ancestor
+    for anc in rig.jumps:
+        m[:, :n] = m[:, anc] @ m[:, :n]
+    return m[:, :n, :3, :3] / rig.world_s[:, None, None], m[:, :n, :3, 3]
 
 
 def to_world(rig: NodeRig, node: int, rot_s: np.ndarray, pos_s: np.ndarray, point_bind: np.ndarray

@@ -227,3 +227,10 @@ def test_optional_bones_missing_still_land_exactly(tmp_path):
     a = load_avatar(_write(tmp_path, "sparse.vrm", doc))
     assert a.fit.driver["spine1"] == "spine3" and "neck" not in a.fit.present
     test_mapped_bones_land_on_our_joints_in_any_pose({"sparse": a})
+
+
+def test_non_uniform_scale_on_the_rig(tmp_path):
+    doc = avatar_document("mixamo")
+    doc.nodes[0].scale = [0.01, 0.02, 0.01]                # the Armature above the hips
+    msg = _error(_write(tmp_path, "a.glb", doc))
+    assert "nodes[0] (Armature)" in msg and "scale" in msg

@@ -153,10 +153,7 @@ def load_avatar(path: str | Path) -> Avatar:
     axes = FACING[facing or ("-z" if fmt == "vrm0" else "+z")]
 
     parents, t, r, s = _node_tree(f)
-    for bone, node in bones.items():
-        sc = s[node]
-        if np.ptp(sc) > 1e-4 * max(abs(sc).max(), 1e-9):
-            raise f.error(f"nodes[{node}] ({names[node]})", f"bone {bone}: non-uniform scale {sc.tolist()} is not supported")
+    _check_uniform_scales(f, names, parents, s, bones["hips"])
     skins, meshes = _skins_and_meshes(f, len(nodes))
     skinned = [m for m in meshes if m.skin is not None]
     if not skinned:
@@ -236,6 +233,26 @@ def _node_tree(f: GltfFile):
             r[i] = quat_normalize(np.array(node.rotation or (0.0, 0.0, 0.0, 1.0), dtype=float))
             s[i] = node.scale or (1.0, 1.0, 1.0)
     return parents, t, r, s
+
+
+def _check_uniform_scales(f: GltfFile, names, parents, s, hips: int) -> None:
+    """The rig (the hips, their ancestors and every node below them) must scale uniformly per node:
+    the retarget composes rotations and one scale factor (core/node_rig.py)."""
+    rig = {hips}
+    j = parents[hips]
+    while j >= 0:
+        rig.add(j)
+        j = parents[j]
+    for i in range(len(parents)):
+        k = i
+        while k >= 0 and k != hips:
+            k = parents[k]
+        if k == hips:
+            rig.add(i)
+    for i in sorted(rig):
+        if np.ptp(s[i]) > 1e-4 * max(abs(s[i]).max(), 1e-9) or s[i].min() <= 0:
+            raise f.error(f"nodes[{i}] ({names[i]})", f"scale {s[i].tolist()}: a bone or its parent must scale "
+                                                      "the same positive amount along every axis")
 
 
 def _world_matrices(parents, t, r, s) -> np.ndarray:
