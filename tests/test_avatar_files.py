@@ -234,3 +234,17 @@ def test_non_uniform_scale_on_the_rig(tmp_path):
     doc.nodes[0].scale = [0.01, 0.02, 0.01]                # the Armature above the hips
     msg = _error(_write(tmp_path, "a.glb", doc))
     assert "nodes[0] (Armature)" in msg and "scale" in msg
+
+
+def test_unity_humanoid_names(tmp_path):
+    """Unity's HumanBodyBones names map too, its thumbs (Proximal, Intermediate, Distal) onto VRM 1.0's."""
+    doc = avatar_document("vrm1")
+    bones = doc.extensions["VRMC_vrm"]["humanoid"]["humanBones"]
+    unity = {f"{s}ThumbMetacarpal": f"{s.title()}ThumbProximal" for s in ("left", "right")}
+    unity.update({f"{s}ThumbProximal": f"{s.title()}ThumbIntermediate" for s in ("left", "right")})
+    for bone, v in bones.items():
+        doc.nodes[v["node"]].name = unity.get(bone, bone[0].upper() + bone[1:])
+    doc.extensions, doc.extensionsUsed = {}, []
+    a = load_avatar(_write(tmp_path, "unity.glb", doc))
+    assert a.format == "gltf"
+    assert a.bones == {b: v["node"] for b, v in bones.items()}

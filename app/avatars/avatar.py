@@ -379,7 +379,10 @@ def _mesh_extent(skinned, skins, world) -> tuple[float, float]:
 
 
 def _title(doc: dict, fmt: str) -> str | None:
-    ext = doc.get("extensions", {})
-    meta = (ext.get("VRMC_vrm", {}) if fmt == "vrm1" else ext.get("VRM", {})).get("meta", {}) if fmt != "gltf" else {}
-    name = meta.get("name") if fmt == "vrm1" else meta.get("title")
+    """The model's name from the VRM meta (1.0: meta.name, 0.x: meta.title)."""
+    if fmt == "gltf":
+        return None
+    ext = doc.get("extensions", {}).get("VRMC_vrm" if fmt == "vrm1" else "VRM", {})
+    meta = ext.get("meta", {}) if isinstance(ext, dict) else {}
+    name = meta.get("name" if fmt == "vrm1" else "title") if isinstance(meta, dict) else None
     return name if isinstance(name, str) and name else None

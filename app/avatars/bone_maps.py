@@ -40,9 +40,12 @@ for _s, _side in (("Left", "left"), ("Right", "right")):
         _parts = _FINGER_PARTS.get(_f, ("Proximal", "Intermediate", "Distal"))
         for _k, _p in enumerate(_parts, start=1):
             _MIXAMO[f"{_s}Hand{_f}{_k}"] = f"{_side}{'Little' if _f == 'Pinky' else _f}{_p}"
+# Unity's HumanBodyBones: VRM 1.0's names capitalised, but the thumbs named as VRM 0.x's.
+_UNITY = {b.lower(): b for b in HUMAN_BONES if "Thumb" not in b}
+_UNITY.update({f"{s}thumb{u.lower()}": f"{s}Thumb{v}" for s in ("left", "right") for u, v in _VRM0_THUMB.items()})
 _TABLES = {
     "mixamo": {k.lower(): v for k, v in _MIXAMO.items()},
-    "unity": {b.lower(): b for b in HUMAN_BONES},
+    "unity": _UNITY,
     "toolpuppet": dict(JOINT_BONES),
 }
 
