@@ -374,7 +374,7 @@ def calibrate_posture(tool: str, examples: str, output: str | None = None, *, no
     X = ex.X[:, [ex.inputs.index(n) for n in inputs]]
     outputs = ex.outputs
     for half in (profile.upper.param, profile.lower.param):
-        if kind != "function" and half not in outputs:
+        if kind != "function" and half is not None and half not in outputs:
             return refuse("outputs", f"must include {half!r} (the profile blends by it)")
     if kind == "function":
         missing = [o for o in outputs if o not in posture["function"]]

@@ -154,7 +154,8 @@ class Animator:
         # the vocabulary's names the map drives, except a half's blend parameter (the rag's
         # side_bend blends its base poses, as before the vocabulary)
         self.offsets = PostureOffsets(skel, set(profile.posture.outputs) - {profile.upper.param, profile.lower.param},
-                                      profile.posture_weights)
+                                      profile.posture_weights,
+                                      (1.0, 1.0, 1.0) if profile.workspace is None else profile.workspace.scale)
         # a profile that turns the pelvis shares the turn between the hips' and ankles' ranges
         self.legs = LegSolver(skel, knee_follows_foot=0.5 if "pelvis_yaw" in self.offsets.names else 0.0)
         self.trunk = TrunkBlend(ClipBlend(profile.poses[profile.upper.pose_min], profile.poses[profile.upper.pose_max]),
@@ -492,7 +493,8 @@ class Animator:
         are the identity) and the world rotations {joint: (9)} and positions {joint: (3)} of every
         ancestor of a shoulder."""
         u, lo = self.profile.upper, self.profile.lower
-        ru, rl = blend_ratio(posture[u.param], u.p_min, u.p_max), blend_ratio(posture[lo.param], lo.p_min, lo.p_max)
+        ru = 0.0 if u.param is None else blend_ratio(posture[u.param], u.p_min, u.p_max)
+        rl = 0.0 if lo.param is None else blend_ratio(posture[lo.param], lo.p_min, lo.p_max)
         root_off, loc = self.trunk.local_matrices(xp, ru, rl, t)
         rp = self._rest_pelvis_t
         root = (rp[0] + root_off[0], rp[1] + root_off[1], rp[2] + root_off[2])

@@ -87,8 +87,12 @@ def weights_from_config(cfg: Mapping | None, key: str = "posture_weights") -> di
 class PostureOffsets:
     """The vocabulary names a posture map drives, applied to a skeleton's blended trunk."""
 
-    def __init__(self, skel: Skeleton, names, weights: Mapping[str, Mapping[str, float]] | None = None) -> None:
+    def __init__(self, skel: Skeleton, names, weights: Mapping[str, Mapping[str, float]] | None = None,
+                 length_scale=(1.0, 1.0, 1.0)) -> None:
+        """`length_scale` S = (s_x, s_y, s_z): the map's lengths (shift forward and sideways, drop)
+        are for the profile's own body, and `skel` is S times it (core.workspace's scale)."""
         self.names = frozenset(n for n in names if n in VOCABULARY)
+        self.k = tuple(float(v) for v in length_scale)
         w = {k: dict(v) for k, v in (weights or DEFAULT_WEIGHTS).items()}
         self.spine = tuple(int(skel.index(j)) for j in SPINE)
         self.neck = int(skel.index("neck"))
@@ -146,8 +150,9 @@ class PostureOffsets:
             # place the hip midpoint, not the pelvis joint: R h − h is what the rotation moved it by
             hx, hy, hz = self._hip_mid
             mx, my, mz = c_matvec(pelvis_r, self._hip_mid)
-            root = (root[0] + get("pelvis_shift_x", 0.0) - (mx - hx), root[1] + get("pelvis_shift_y", 0.0) - (my - hy),
-                    root[2] - get("pelvis_drop", 0.0) - (mz - hz))
+            kx, ky, kz = self.k
+            root = (root[0] + kx * get("pelvis_shift_x", 0.0) - (mx - hx), root[1] + ky * get("pelvis_shift_y", 0.0) - (my - hy),
+                    root[2] - kz * get("pelvis_drop", 0.0) - (mz - hz))
         return root, pelvis_r
 
     def _spine(self, xp, base, twist, bend, side):

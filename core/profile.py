@@ -14,7 +14,7 @@ from typing import Mapping
 import numpy as np
 
 from .blend import Clip, clip_from_config
-from .blend_params import BlendParam, POINTS
+from .blend_params import MEASURES, POINTS, BlendParam
 from .config_reader import TableReader
 from .errors import ConfigError
 from .grip import Grip
@@ -39,9 +39,11 @@ ANGLE_LIMIT_DEG = 720.0
 
 @dataclass(frozen=True)
 class HalfSpec:
-    """How one half of the body is blended: posture parameter, its range, the two base clips."""
+    """How one half of the body is blended: posture parameter, its range, the two base clips. A
+    profile without the half's table holds it in the `stand` pose (param None): one that moves the
+    trunk by the posture vocabulary alone (core.posture_offsets)."""
 
-    param: str
+    param: str | None
     p_min: float
     p_max: float
     pose_min: str
@@ -93,6 +95,8 @@ def rpy_quat(rpy_deg: np.ndarray) -> np.ndarray:
 
 
 def _half(rd: TableReader, name: str) -> HalfSpec:
+    if not rd.has(name):
+        return HalfSpec(None, 0.0, 1.0, "stand", "stand")
     t = rd.table(name)
     lo, hi = t.vector("range", 2)
     if not hi > lo:
@@ -210,16 +214,21 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
     for pname in list(b.data):
         bt = b.table(pname)
         point = bt.string("point", choices=POINTS)
-        measure = bt.string("measure", "axis", choices=("axis", "target_distance"))
+        measure = bt.string("measure", "axis", choices=MEASURES)
         axis = bt.vector("axis", 3, [0, 0, 1])
         scale = np.max(np.abs(axis))   # normalised in two steps: |[1e308]*3| overflows
         if measure == "axis" and scale < 1e-9:
             raise ConfigError(bt.key("axis"), "must be a non-zero vector")
         axis = axis / scale if scale > 0 else axis
+        if measure == "swing_arc" and (abs(axis[2]) < 1e-9 or np.linalg.norm(axis[:2]) > 1e-9):
+            raise ConfigError(bt.key("axis"), "a swing_arc's axis is the swing's vertical axis: [0, 0, 1] or [0, 0, -1]")
         origin = bt.vector("origin", 3, [0, 0, 0], limit=WORLD_LIMIT_M, unit="m")
         bt.done()
         blend.append(BlendParam(pname, point, measure, axis / max(np.linalg.norm(axis), 1e-12), origin))
     b.done()
+    for bp in blend:
+        if bp.measure == "swing_arc" and np.hypot(*(work_target[:2] - bp.origin[:2])) < 0.05:
+            raise ConfigError(f"blend.{bp.name}.origin", "the swing's axis must not pass through the work target")
     if not blend:
         raise ConfigError("blend", "defines no blend parameter")
 
@@ -241,7 +250,7 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
     posture_weights = weights_from_config(rd.raw("posture_weights", {}))
     upper, lower = _half(rd, "upper"), _half(rd, "lower")
     for key, half in (("upper.param", upper), ("lower.param", lower)):
-        if half.param not in posture.outputs:
+        if half.param is not None and half.param not in posture.outputs:
             raise ConfigError(key, f"{half.param!r} is not an output of the posture map ({', '.join(posture.outputs)})")
 
     sm = rd.table("smoothing", {})

@@ -15,9 +15,9 @@ POSES = read_toml(CALIBRATION_DIR / "base_poses.toml")["poses"]
 
 
 def vocabulary_profile(function: dict, **extra):
-    """The bat profile with neutral base poses and a function map giving `function` (name → an
-    expression over L) besides its blend parameters."""
-    data = read_toml(CALIBRATION_DIR / "bat.toml")
+    """The patent's bat profile with neutral base poses and a function map giving `function` (name
+    → an expression over L) besides its blend parameters."""
+    data = read_toml(CALIBRATION_DIR / "bat_patent.toml")
     data["posture"]["function"] = {"twist": "0*L", "offset": "0*L", **function}
     data["upper"] = {"param": "twist", "range": [-1, 1], "poses": ["stand", "stand"]}
     data["lower"] = {"param": "offset", "range": [-1, 1], "poses": ["stand", "stand"]}

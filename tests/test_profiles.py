@@ -16,19 +16,19 @@ def test_shipped_profiles_load_with_their_mapping_kinds():
     assert set(profile_names()) >= {"drill", "hammer", "bat", "rag", "broom"}
     kinds = {n: type(load_profile(n).posture) for n in profile_names()}
     assert kinds["drill"] is TableMap
-    assert kinds["bat"] is FunctionMap and kinds["rag"] is FunctionMap
+    assert kinds["bat_patent"] is FunctionMap and kinds["rag_patent"] is FunctionMap and kinds["bat"] is TableMap
     assert LearnedMap in kinds.values()
     assert load_profile("bat").hands == ("left", "right")
     assert load_profile("hammer").hands == ("right",)
 
 
-def test_patent_formulas_in_the_shipped_profiles():
-    bat = load_profile("bat")
+def test_patent_formulas_in_the_reference_profiles():
+    bat = load_profile("bat_patent")
     L = np.array([0.0, 0.3, 1.2])
     out = bat.posture({"L": L})
     np.testing.assert_array_equal(out["twist"], 2 * np.arctan(L))
     np.testing.assert_array_equal(out["offset"], (1 / 10) * (L / bat.constants["L0"]))
-    rag = load_profile("rag")
+    rag = load_profile("rag_patent")
     X, Z = np.array([-0.2, 0.1]), np.array([0.3, -0.4])
     c = rag.constants
     out = rag.posture({"X": X, "Z": Z})
@@ -85,7 +85,7 @@ def test_missing_key_and_bad_toml(tmp_path):
 
 
 def test_bad_function_expression_is_refused_with_its_key(tmp_path):
-    path = _edit(tmp_path, 'twist = "2*atan(L)"', 'twist = "__import__(\'os\')"', name="bat")
+    path = _edit(tmp_path, 'twist = "2*atan(L)"', 'twist = "__import__(\'os\')"', name="bat_patent")
     with pytest.raises(ConfigError) as e:
         load_profile(str(path))
     assert e.value.key.startswith("posture.function.twist")
