@@ -66,7 +66,7 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
         out(f"cannot load: {e}")
         return 2
     inputs = tuple(profile.posture.inputs)
-    halves = (profile.upper.param, profile.lower.param)
+    halves = tuple(h for h in (profile.upper.param, profile.lower.param) if h is not None)
     measured = [v for v in VOCABULARY if all(v in t.posture and np.isfinite(t.posture[v]).any() for t in takes)]
     vocab = tuple(outputs) if outputs else tuple(measured)
     unknown = [v for v in vocab if v not in MEASURED]

@@ -69,7 +69,7 @@ DRILL_BEND = "bend  = [0.80, 0.62, 0.40, 0.10, -0.30]"
 # (name, base profile, old text, new text, key, a phrase of the reason)
 EDITS = [
     ("big integer", "drill", "length = 0.30", "length = 99999999999999999999", "tool.length", "outside"),
-    ("390-digit integer in an expression", "bat", 'twist = "2*atan(L)"', 'twist = "L + ' + "9" * 390 + '"',
+    ("390-digit integer in an expression", "bat_patent", 'twist = "2*atan(L)"', 'twist = "L + ' + "9" * 390 + '"',
      "posture.function.twist", "too large"),
     ("poses = 5", "drill", "schema = 1", "schema = 1\nposes = 5", "poses", "must be a table"),
     ("motions = []", "drill", 'motions = ["drill_push"]', "motions = []", "motions", "at least one"),
@@ -77,9 +77,9 @@ EDITS = [
      "unknown motion 'no_such_motion'"),
     ("absurd grip", "drill", "position = [0.0, 0.0, 0.0]", "position = [1e300, 0.0, 0.0]", "grip.right.position",
      "implausible"),
-    ("L0 = 0", "bat", "L0 = 0.9", "L0 = 0", "posture.function.offset", "not finite"),
-    ("1/(L-L)", "bat", 'twist = "2*atan(L)"', 'twist = "1/(L-L)"', "posture.function.twist", "not finite"),
-    ("sqrt(-1-L)", "bat", 'twist = "2*atan(L)"', 'twist = "sqrt(-1-L)"', "posture.function.twist", "not finite"),
+    ("L0 = 0", "bat_patent", "L0 = 0.9", "L0 = 0", "posture.function.offset", "not finite"),
+    ("1/(L-L)", "bat_patent", 'twist = "2*atan(L)"', 'twist = "1/(L-L)"', "posture.function.twist", "not finite"),
+    ("sqrt(-1-L)", "bat_patent", 'twist = "2*atan(L)"', 'twist = "sqrt(-1-L)"', "posture.function.twist", "not finite"),
     ("table of +-1e308", "drill", DRILL_BEND, "bend  = [1e308, -1e308, 0.40, 0.10, -0.30]", "posture.table.bend",
      "exceeds"),
     ("smoothing halflife of 1e-308", "rag", "halflife = 0.2", "halflife = 1e-308", "smoothing.halflife",
@@ -276,7 +276,7 @@ def test_posture_gone_non_finite_at_run_time_is_held_counted_and_said(tmp_path):
     (a wrong unit, a bad sample) it is NaN: the trunk holds its last posture, nothing warns, and the
     animator says how many frames and what the map gave, for the status line and the replay."""
     path = _profile_dir(tmp_path) / "bat.toml"
-    path.write_text(_with("bat", 'twist = "2*atan(L)"', 'twist = "sqrt(4 - L)"'))
+    path.write_text(_with("bat_patent", 'twist = "2*atan(L)"', 'twist = "sqrt(4 - L)"'))
     profile = load_profile(str(path))
     t = np.linspace(0, 3, 50)
     pos, quat = motion("bat_swing")(t)

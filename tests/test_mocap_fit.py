@@ -66,6 +66,17 @@ def test_calibrate_posture_from_bvh_writes_a_model_and_a_profile_that_animates(t
     assert np.degrees(nat.rows["IK-only"]["forward_bend"]["rms"]) > 20.0
 
 
+def test_a_profile_moved_by_the_vocabulary_alone_is_fitted_without_halves(tmp_path, capsys):
+    """The bat has no [upper]/[lower] blend: its map is the vocabulary only, over its signed arc L."""
+    dest = tmp_path / "bat.toml"
+    golf = HAMMER.parent / "cmu_64_01_golf_swing.bvh"
+    assert main(["calibrate", "posture", "--tool", "bat", "--from-bvh", str(golf), "--rounds", "0",
+                 "--outputs", "pelvis_yaw,chest_yaw", "--output", str(dest)]) == 0
+    model = LearnedMap.load(tmp_path / "bat_posture.npz")
+    assert model.inputs == ("L",) and set(model.outputs) == {"pelvis_yaw", "chest_yaw"}
+    assert load_profile(dest).upper.param is None
+
+
 def test_refining_against_the_animated_avatar_removes_what_the_base_poses_already_give():
     # the hammer's base poses already lower the pelvis and bend the trunk; a map fitted to the
     # actor's own figures adds them again (rounds=0), the refined one does not

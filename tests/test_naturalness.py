@@ -20,7 +20,7 @@ from toolpuppet.core.naturalness import compare_measure, hand_figures
 MOCAP = CALIBRATION_DIR / "mocap"
 CLIPS = {
     "golf": ("cmu_64_01_golf_swing.bvh", "bat"),
-    "axe": ("cmu_79_01_chopping_wood.bvh", "bat"),
+    "axe": ("cmu_79_01_chopping_wood.bvh", "bat_patent"),    # an overhead chop: the patent's "bat or axe" L
     "hammering": ("cmu_62_08_hammering_nail.bvh", "hammer"),
     "washing": ("cmu_143_27_washing_window.bvh", "rag"),
     "broom": ("cmu_143_28_sweeping_push_broom.bvh", "broom"),
@@ -38,17 +38,14 @@ CHECKS = ("twist_sign", *RMS_LIMITS, "hand_median", "reachable")
 
 # (clip, check) → the figure measured, blend+IK vs IK-only (deg, mm, share)
 NOT_YET = {
-    ("golf", "twist_sign"): "0 % vs 91 %",
-    ("golf", "twist"): "RMS 39.8 vs 93.0 deg",
-    ("golf", "pelvis_yaw"): "RMS 93.9 vs 100.5 deg",
-    ("golf", "chest_yaw"): "RMS 133.5 vs 81.0 deg",
-    ("golf", "forward_bend"): "RMS 9.8 vs 21.5 deg",
-    ("golf", "side_bend"): "RMS 8.2 vs 14.5 deg",
-    ("golf", "pelvis_shift_x"): "RMS 91 vs 70 mm",
-    ("golf", "pelvis_shift_y"): "RMS 250 vs 250 mm",
-    ("golf", "pelvis_drop"): "RMS 20 vs 24 mm",
-    ("golf", "knee_r"): "RMS 21.5 vs 18.2 deg",
-    ("golf", "hand_median"): "92 vs 62 mm",
+    ("golf", "twist_sign"): "65 % vs 91 %",
+    ("golf", "twist"): "RMS 29.8 vs 93.0 deg",
+    ("golf", "pelvis_yaw"): "RMS 79.4 vs 100.5 deg",
+    ("golf", "chest_yaw"): "RMS 108.8 vs 81.0 deg",
+    ("golf", "pelvis_shift_x"): "RMS 70 vs 70 mm",
+    ("golf", "pelvis_shift_y"): "RMS 185 vs 250 mm",
+    ("golf", "knee_r"): "RMS 14.1 vs 18.2 deg",
+    ("golf", "hand_median"): "62 vs 62 mm",
     ("golf", "reachable"): "0 % vs 52 %",
     ("axe", "forward_bend"): "RMS 27.6 vs 47.9 deg",
     ("axe", "pelvis_shift_x"): "RMS 62 vs 58 mm",
