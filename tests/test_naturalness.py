@@ -38,13 +38,13 @@ CHECKS = ("twist_sign", *RMS_LIMITS, "hand_median", "reachable")
 
 # (clip, check) → the figure measured, blend+IK vs IK-only (deg, mm, share)
 NOT_YET = {
-    ("golf", "twist_sign"): "65 % vs 91 %",
-    ("golf", "twist"): "RMS 29.8 vs 93.0 deg",
-    ("golf", "pelvis_yaw"): "RMS 79.4 vs 100.5 deg",
-    ("golf", "chest_yaw"): "RMS 108.8 vs 81.0 deg",
+    ("golf", "twist_sign"): "74 % vs 91 %",
+    ("golf", "twist"): "RMS 29.3 vs 93.0 deg",
+    ("golf", "pelvis_yaw"): "RMS 88.0 vs 100.5 deg",
+    ("golf", "chest_yaw"): "RMS 117.3 vs 81.0 deg",
     ("golf", "pelvis_shift_x"): "RMS 70 vs 70 mm",
-    ("golf", "pelvis_shift_y"): "RMS 185 vs 250 mm",
-    ("golf", "knee_r"): "RMS 14.1 vs 18.2 deg",
+    ("golf", "pelvis_shift_y"): "RMS 189 vs 250 mm",
+    ("golf", "knee_r"): "RMS 13.5 vs 18.2 deg",
     ("golf", "hand_median"): "62 vs 62 mm",
     ("golf", "reachable"): "0 % vs 52 %",
     ("axe", "forward_bend"): "RMS 27.6 vs 47.9 deg",
