@@ -69,10 +69,12 @@ class _QuietHandler(http.server.SimpleHTTPRequestHandler):
         pass
 
 
-def run_page(served, model: str, anim: str | None, times, nodes) -> dict:
+def run_page(served, model: str, anim: str | None, times, nodes, bones: dict | None = None) -> dict:
+    """The page's result for `model` (and `anim`); `bones` (VRM name → node index) for a plain glTF."""
     _, base, chromium, node, modules = served
     url = (f"{base}/check_vrm.html?model=/{model}&times={','.join(f'{t:.6f}' for t in times)}"
-           f"&nodes={','.join(nodes)}" + (f"&anim=/{anim}" if anim else ""))
+           f"&nodes={','.join(nodes)}" + (f"&anim=/{anim}" if anim else "")
+           + (f"&bones={','.join(f'{b}={n}' for b, n in bones.items())}" if bones else ""))
     r = subprocess.run([node, str(PAGE / "drive.cjs"), chromium, url, "90000"], capture_output=True, text=True,
                        timeout=180, env=dict(os.environ, NODE_PATH=str(modules)))
     assert r.returncode == 0, r.stderr[-2000:]
@@ -118,11 +120,13 @@ def test_avatars(tmp_path_factory):
     return write_test_avatars(tmp_path_factory.mktemp("avatars"))
 
 
-@pytest.fixture(scope="module", params=[("vrm1", "drill"), ("vrm0", "drill"), ("vrm1", "hammer")], ids=lambda p: "-".join(p))
+@pytest.fixture(scope="module", params=[("vrm1", "drill"), ("vrm0", "drill"), ("vrm1", "hammer"), ("mixamo", "drill")],
+                ids=lambda p: "-".join(p))
 def avatar_played(request, served, test_avatars):
-    """A project test avatar (VRM 1.0 facing +Z; VRM 0.x facing −Z with an A-pose bind): a tool
-    solved on its own skeleton, exported as .vrma and as its own model with the animation added,
-    played by three-vrm; yields the kind, avatar, pose, times, keys and, per way of playing, each
+    """A project test avatar (VRM 1.0 facing +Z; VRM 0.x facing −Z with an A-pose bind; a Mixamo
+    glTF, which three.js plays without three-vrm and with no .vrma): a tool solved on its own
+    skeleton, exported as .vrma and as its own model with the animation added, played by three-vrm;
+    yields the kind, avatar, pose, times, keys and, per way of playing, each
     key's grip points (our world) carried by the hand bones three-vrm placed."""
     pytest.importorskip("toolpuppet.app.avatars.avatar", reason="the avatar loader (app/avatars) is not here")
     from toolpuppet.app.avatar_motion import avatar_motion
@@ -138,13 +142,16 @@ def avatar_played(request, served, test_avatars):
     pos, q = motion(prof.motions[0])(t)
     pose = Animator(prof).animate(pos, q, t)
     write_avatar_glb(root / f"{kind}.glb", av, pose, t, prof.tool)
-    write_vrma(root / f"{kind}.vrma", avatar_motion(av, pose), t)
+    vrm = av.format != "gltf"
+    if vrm:
+        write_vrma(root / f"{kind}.vrma", avatar_motion(av, pose), t)
     keys = [0, 23, 41, 59]
-    res = run_page(served, f"{kind}.glb", f"{kind}.vrma", t[keys], [])
-    assert res["metaVersion"] == ("0" if kind == "vrm0" else "1")
+    res = run_page(served, f"{kind}.glb", f"{kind}.vrma" if vrm else None, t[keys], [],
+                   None if vrm else {b: av.bones[b] for b in ("hips", "leftHand", "rightHand")})
+    assert res["metaVersion"] == {"vrm0": "0", "vrm1": "1", "gltf": None}[av.format]
     a, o = np.asarray(av.axes), np.asarray(av.origin)
     grips = {}
-    for played in ("vrma", "own"):
+    for played in ("vrma", "own") if vrm else ("own",):
         for k, row in zip(keys, res[played]):
             for side in pose.hand_targets:
                 prefix, bone = SIDE[side]
