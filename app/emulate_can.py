@@ -436,12 +436,18 @@ class CanRigEmulator:
             return {"n": 0, "position_err": np.zeros(0), "timing_err": np.zeros(0), "unmatched": 0}
         hist = list(self.history)
         pos_h, _ = rig_fk(self.rig, counts_to_joints(self.rig, np.array([h[4] for h in hist])))
-        latch = {tuple(np.round(p * 1e7).astype(np.int64)): h[5] for p, h in zip(pos_h, hist)}
+        latches: dict = {}             # pose → latch times (a still rig repeats its counts)
+        for p, h in zip(pos_h, hist):
+            latches.setdefault(tuple(np.round(p * 1e7).astype(np.int64)), []).append(h[5])
         host = np.array([s.host_time_ns for s in samples], np.int64)
         pos = np.array([s.position for s in samples])
         true_p, _ = self.truth_at(host)
-        keys = [tuple(np.round(p * 1e7).astype(np.int64)) for p in pos]
-        timing = np.array([(h - latch[k]) * 1e-9 for h, k in zip(host, keys) if k in latch])
+        timing = []
+        for h, p in zip(host, pos):
+            cands = latches.get(tuple(np.round(p * 1e7).astype(np.int64)))
+            if cands:
+                timing.append((h - min(cands, key=lambda t: abs(h - t))) * 1e-9)   # the nearest such latch
+        timing = np.array(timing)
         return {"n": len(samples), "position_err": np.linalg.norm(pos - true_p, axis=1), "timing_err": timing,
                 "unmatched": len(samples) - len(timing)}
 

@@ -34,6 +34,7 @@ from . import canopen as co
 from .base import BAUD, LinkDriver, Option, SourceError, number_option, parse_bool
 from .can_decoder import CanDecoder
 from .can_log import CanLogSource
+from .can_log_crc import crc_log_writer
 from .can_uri import COMMON_OPTIONS, load_rig_option, parse_nonneg, parse_positive, rig_with_nodes, split_target
 
 __all__ = ["CanEncoderSource", "interface_error_message"]
@@ -120,14 +121,14 @@ class CanEncoderSource(LinkDriver):
 
     # --- recording ------------------------------------------------------------------------------
     def record_to(self, recorder) -> None:
-        """Record every frame (received and sent) to `can.log` (candump format) in the session."""
-        import can
+        """Record every frame (received and sent) to `can.log` (candump format) in the session,
+        with `can.log.crc` beside it (a CRC per line: drivers.can_log_crc)."""
         self.recorder = recorder.open_stream(
             "can", "can-frames", uri=self.name, interface=self.interface, channel=self.channel,
-            bitrate=self.bitrate, log="can.log", log_format="candump", rig=self.rig.name, rig_toml=self.rig_text,
+            bitrate=self.bitrate, log="can.log", log_format="candump", log_crc="can.log.crc", rig=self.rig.name, rig_toml=self.rig_text,
             nodes=list(self.rig.nodes), mode=self.mode, sync_hz=self.sync_hz,
             window_ms=self.decoder.window * 1e3, heartbeat_ms=self.decoder.heartbeat_s * 1e3, pdo=self.decoder.pdo)
-        self._logger = can.Logger(str(Path(recorder.dir) / "can.log"))
+        self._logger = crc_log_writer(Path(recorder.dir) / "can.log")     # + can.log.crc (per-line CRC32)
 
     def stop_recording(self) -> None:
         lg, self._logger = self._logger, None

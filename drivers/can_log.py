@@ -17,6 +17,7 @@ import os
 import re
 import threading
 import time
+import warnings
 from collections import deque
 from pathlib import Path
 
@@ -24,9 +25,17 @@ from toolpuppet.core.rig import Rig
 
 from .base import Driver, Option, SourceError, parse_speed
 from .can_decoder import CanDecoder
+from .can_log_crc import LineCrc
 from .can_uri import COMMON_OPTIONS, load_rig_option, rig_with_nodes, split_target
 from .rigs import DEFAULT_RIG, rig_from_text
 from .sample import ToolSample, invalid_sample
+
+DAMAGE_WARNINGS = 5          # damaged lines warned about one by one; then one line says there is more
+
+
+class CanLogDamageWarning(UserWarning):
+    """A recorded can.log changed after recording (its CRC sidecar disagrees), naming the line."""
+
 
 LOG_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".csv", ".log.gz", ".asc.gz")
 
@@ -225,6 +234,7 @@ class CanLogSource(Driver):
                 raise SourceError(f"{self.path}: manifest log file name {st.get('log')!r} refused "
                                   f"(must be a plain name ending {', '.join(LOG_SUFFIXES)})")
             self.log_path = self.path / st["log"]
+            self.expect_crc = bool(st.get("log_crc"))
             if rig is None:
                 rig = rig_from_text(str(st.get("rig_toml", "")), f"{self.path}/manifest.json rig_toml") \
                     if st.get("rig_toml") else load_rig_option(str(st.get("rig", DEFAULT_RIG)))[0]
@@ -273,8 +283,43 @@ class CanLogSource(Driver):
         self._error(f"{self.log_path}: {text}")
 
     def _text_lines(self):
-        with open(self.log_path, encoding="utf-8", errors="replace", newline=None) as f:
-            yield from enumerate(f, 1)
+        """(line number, text) of the log; with a CRC sidecar (drivers.can_log_crc, what the
+        recorder writes) a changed line is named, warned about and skipped."""
+        crc = LineCrc(self.log_path)
+        if crc.problem:
+            self._damaged(crc.problem)
+        elif self.expect_crc and not crc.active:
+            self._damaged(f"{crc.path}: missing (the session recorded one); lines not checked")
+        n = 0
+        with open(self.log_path, "rb") as f:
+            for n, raw in enumerate(f, 1):
+                why = crc.check(n, raw)
+                text = raw.decode("utf-8", "replace").replace("\r\n", "\n")
+                if why:
+                    self.bad_lines += 1
+                    self.bad_line_log.append(f"line {n}: {why}: {text.strip()[:80]!r}")
+                    self._damaged(f"{self.log_path}: line {n}: {why}: {text.strip()[:80]!r}; skipped")
+                    continue
+                yield n, text
+        if crc.active and len(crc.crcs) > n:
+            self._damaged(f"{self.log_path}: {n} lines, its checksums cover {len(crc.crcs)}: lines were removed "
+                          "or the file was cut short")
+        elif crc.unchecked:
+            self._damaged(f"{self.log_path}: the last {crc.unchecked} lines have no checksum (the recording was "
+                          "cut); replayed unchecked")
+
+    def _damaged(self, text: str) -> None:
+        """Damage found in the log: an error in the status and, for the first few, a warning."""
+        self._error(text)
+        self.damage += 1
+        if self.damage <= DAMAGE_WARNINGS:
+            warnings.warn(CanLogDamageWarning(text), stacklevel=2)
+        elif self.damage == DAMAGE_WARNINGS + 1:
+            warnings.warn(CanLogDamageWarning(f"{self.log_path}: more damage; the status counts all of it"),
+                          stacklevel=2)
+
+    damage = 0
+    expect_crc = False          # the session's manifest says its log has a checksum file
 
     def messages(self):
         name = str(self.log_path).lower()
