@@ -248,3 +248,22 @@ def test_unity_humanoid_names(tmp_path):
     a = load_avatar(_write(tmp_path, "unity.glb", doc))
     assert a.format == "gltf"
     assert a.bones == {b: v["node"] for b, v in bones.items()}
+
+
+@pytest.mark.parametrize("fmt", ["datauri", "binfile"])
+def test_gltf_json_with_its_buffer_apart(tmp_path, fmt):
+    """A .gltf (JSON) whose buffer is a data URI or a .bin file next to it reads like the .glb."""
+    import pygltflib as g
+
+    doc = avatar_document("mixamo")
+    if fmt == "datauri":
+        doc.convert_buffers(g.BufferFormat.DATAURI)
+    else:
+        (tmp_path / "m data.bin").write_bytes(doc.binary_blob())
+        doc.buffers[0].uri = "m%20data.bin"
+    path = tmp_path / "m.gltf"
+    doc.save_json(str(path))
+    a = load_avatar(path)
+    b = load_avatar(_write(tmp_path, "m.glb", avatar_document("mixamo")))
+    np.testing.assert_allclose(a.skeleton.offsets, b.skeleton.offsets, atol=1e-12)
+    assert a.meshes[0].texture == b.meshes[0].texture
