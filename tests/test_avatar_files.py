@@ -267,3 +267,9 @@ def test_gltf_json_with_its_buffer_apart(tmp_path, fmt):
     b = load_avatar(_write(tmp_path, "m.glb", avatar_document("mixamo")))
     np.testing.assert_allclose(a.skeleton.offsets, b.skeleton.offsets, atol=1e-12)
     assert a.meshes[0].texture == b.meshes[0].texture
+
+
+def test_compressed_mesh_is_refused(tmp_path):
+    doc = avatar_document("vrm1")
+    doc.extensionsRequired = ["KHR_draco_mesh_compression"]
+    assert "KHR_draco_mesh_compression (Draco-compressed meshes) is not read" in _error(_write(tmp_path, "d.vrm", doc))

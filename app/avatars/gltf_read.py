@@ -29,6 +29,9 @@ MAX_AVATAR_BYTES = 512 * 2**20
 _COMPONENT = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
 _WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 _NORMALIZE = {np.int8: 127.0, np.uint8: 255.0, np.int16: 32767.0, np.uint16: 65535.0}
+# Required extensions that change how geometry is stored: without them the arrays would read wrong.
+UNREAD_EXTENSIONS = {"KHR_draco_mesh_compression": "Draco-compressed meshes",
+                     "EXT_meshopt_compression": "meshopt-compressed buffers"}
 
 
 @dataclass(frozen=True)
@@ -154,6 +157,11 @@ def read_gltf(path: str | Path) -> GltfFile:
     version = str(doc_json["asset"].get("version", ""))
     if not version.startswith("2."):
         raise bad(f"asset.version is {version!r}; only glTF 2.0 is read")
+    required = doc_json.get("extensionsRequired") or []
+    unread = [e for e in required if e in UNREAD_EXTENSIONS]
+    if unread:
+        raise bad(f"extensionsRequired: {unread[0]} ({UNREAD_EXTENSIONS[unread[0]]}) is not read; "
+                  "export the model without it")
     try:
         doc = g.GLTF2.from_json(json.dumps(doc_json))
     except Exception as e:                        # pygltflib's schema errors come in many types
