@@ -57,6 +57,8 @@ def load_profile(tool: str | Path, directory: Path = CALIBRATION_DIR, *, avatar:
     if not poses_path.exists():
         poses_path = directory / BASE_POSES
     poses_doc = read_toml(poses_path)
+    if not isinstance(poses_doc.get("poses", {}), dict):
+        raise ConfigError("poses", "must be a table of [poses.<name>] tables", file=str(poses_path))
     try:
         profile = profile_from_dict(data, base_poses=poses_doc.get("poses", {}), base_dir=path.parent)
     except ConfigError as e:

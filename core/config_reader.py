@@ -175,5 +175,5 @@ def number_from_text(text: str, *, lo: float | None = None, hi: float | None = N
             want = f"≤ {hi:.12g}"
         else:
             want = f"in {'(' if lo_open else '['}{lo:.12g}, {hi:.12g}]"
-        raise ValueError(f"must be {want}, not {text}")
+        raise ValueError(f"must be {want}, not {text if len(text) <= 40 else show_value(text)}")
     return v

@@ -294,7 +294,6 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
             if pose_name not in pose_tables:
                 raise ConfigError(key, f"base pose {pose_name!r} is not defined (known: {', '.join(sorted(pose_tables))})")
             if pose_name not in poses:
-                TableReader(pose_tables[pose_name], f"poses.{pose_name}")   # a table, or one line saying so
                 poses[pose_name] = clip_from_config(skel, pose_name, pose_tables[pose_name])
     rd.done()
     check_posture_map(posture, _plausible_inputs(blend, skel, tool, ankles, work_target))
