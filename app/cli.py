@@ -293,6 +293,10 @@ def _cmd_emulate(args: argparse.Namespace) -> int:
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from . import calibrate
 
+    if args.what in ("grip", "imu-mount", "posture") and args.output is None:
+        from .profiles import resolve_profile   # written over: say now, not after the calibration
+
+        check_output_file(resolve_profile(args.tool), "--tool (written over without --output)")
     if args.what == "grip":
         return calibrate.calibrate_grip(args.tool, args.source, args.hand, args.grip, args.output,
                                         seconds=args.seconds, force=args.force)

@@ -126,6 +126,8 @@ def _run(argv, capsys):
     (["demo", "--headless", "--vmc", "localhost:70000"], "argument --vmc: port 70000 is outside"),
     (["emulate", "serial", "--baud", "99999999999999999999"], "argument --baud: must be in [50, 12000000]"),
     (["setup-imu", "/dev/null", "--baud", "99999999999999999999"], "argument --baud: must be in [50, 12000000]"),
+    (["calibrate", "grip", "--tool", "/proc/drill.toml", "--source", "sim://pivot_rock"],
+     "--tool (written over without --output) /proc/drill.toml: cannot write there"),
     (["demo", "--size", "100000x100000"], "argument --size: size '100000x100000' is not WIDTHxHEIGHT"),
 ])
 def test_hostile_option_is_exit_2_and_one_line(argv, phrase, capsys, monkeypatch):
