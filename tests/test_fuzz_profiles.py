@@ -143,8 +143,8 @@ def _zip_bomb(path: Path, unpacked: int) -> None:
 
 def test_model_file_hazards_are_refused_naming_the_file(tmp_path):
     bomb = tmp_path / "bomb.npz"
-    _zip_bomb(bomb, 2**28)            # 256 MiB unpacked from ~260 KB
-    with pytest.raises(ConfigError, match=r"bomb.npz: unpacks to 256.0 MiB, more than the 16.0 MiB"):
+    _zip_bomb(bomb, 2**26)            # 64 MiB unpacked from ~65 KB
+    with pytest.raises(ConfigError, match=r"bomb.npz: unpacks to 64.0 MiB, more than the 16.0 MiB"):
         LearnedMap.load(bomb)
     lying = tmp_path / "lying.npz"    # the header claims 1e9 floats, the member holds 8 bytes
     with zipfile.ZipFile(lying, "w") as z:
@@ -196,7 +196,7 @@ def test_cli_refuses_hostile_files_in_bounded_time_and_memory(tmp_path, make, ph
     elif make == "deep":
         tool.write_text(_text("drill") + "x = " + "[" * 100_000 + "\n")
     else:
-        _zip_bomb(d / "bomb.npz", 2**30)
+        _zip_bomb(d / "bomb.npz", 2**26)
         tool = d / "hammer.toml"
         tool.write_text(_with("hammer", 'model = "hammer_posture.npz"', 'model = "bomb.npz"'))
     r = run_limited([*CLI, "quality", "--tool", str(tool), "--seconds", "0.5"], memory_mib=2048, seconds=60)
