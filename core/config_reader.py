@@ -16,7 +16,7 @@ import numpy as np
 from .errors import ConfigError
 
 _MISSING = object()
-_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+(\[[0-9]+\])*")   # a TOML bare key, or a list item of one: x[2]
 
 MAX_NESTING = 64
 """Deepest nesting of arrays and inline tables accepted in a TOML file (a profile needs < 6).
