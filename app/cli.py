@@ -423,7 +423,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--headless", action="store_true", help="no window")
     rp.add_argument("--from", type=_TIME_POINT, metavar="S", help="start, seconds from the session's start")
     rp.add_argument("--to", type=_TIME_POINT, metavar="S", help="end, seconds from the session's start")
-    rp.add_argument("--export", action="append", metavar="PATH", type=_output_file("--export"), help="write .bvh, .glb, .csv or .npz (repeatable)")
+    rp.add_argument("--export", action="append", metavar="PATH", type=_output_file("--export"), help="write .bvh, .glb, .vrma, .csv or .npz (repeatable; on the --avatar's rig when given)")
     rp.add_argument("--bvh-units", choices=["m", "cm"], default="m",
                     help="BVH units: m for Blender's default import (default), cm for MotionBuilder")
     rp.add_argument("--vmc", metavar="HOST:PORT", nargs="?", const="127.0.0.1:39539", type=_vmc_target,

@@ -171,3 +171,24 @@ def test_a_profile_on_a_loaded_avatar_is_drawn_with_its_mesh(renderer, tmp_path)
         assert renderer.skinned is None                              # the mannequin again
     finally:
         renderer.set_avatar(None)
+
+
+def test_a_loaded_avatar_without_normals_or_with_a_broken_texture(tmp_path):
+    """glTF leaves normals to the client: computed, facing out; a texture that is not an image is
+    one line naming the file and the mesh node, not a traceback."""
+    pytest.importorskip("toolpuppet.app.avatars.avatar", reason="the avatar loader (app/avatars) is not here")
+    from dataclasses import replace
+
+    from toolpuppet.app.avatars.avatar import load_avatar
+    from toolpuppet.app.avatars.make_test import write_test_avatars
+    from toolpuppet.app.viewer.skinned import avatar_skinned
+    from toolpuppet.core.errors import ConfigError
+
+    av = load_avatar(write_test_avatars(tmp_path, kinds=("vrm1",))["vrm1"])
+    given = avatar_skinned(av).mesh.normals
+    bare = avatar_skinned(replace(av, meshes=tuple(replace(m, normals=None) for m in av.meshes))).mesh.normals
+    np.testing.assert_allclose(np.linalg.norm(bare, axis=1), 1.0, atol=1e-9)
+    assert np.median(np.sum(bare * given, axis=1)) > 0.9             # the same way out as the file's own
+    broken = replace(av, meshes=tuple(replace(m, texture=b"not a png") for m in av.meshes))
+    with pytest.raises(ConfigError, match=r"test_vrm1\.vrm.*nodes\[\d+\]\.mesh.*cannot be decoded"):
+        avatar_skinned(broken)

@@ -19,6 +19,8 @@ from typing import Callable
 import moderngl
 import numpy as np
 
+from toolpuppet.core.errors import ConfigError
+
 from . import shaders
 
 SRGB8_ALPHA8 = 0x8C43          # GL internal format: the sampler decodes sRGB texels to linear
@@ -143,17 +145,20 @@ def avatar_skinned(avatar) -> SkinnedAvatar:
             ibms.append(np.eye(4))
             w = np.tile([1.0, 0.0, 0.0, 0.0], (v, 1))
         pos.append(m.positions), jnt.append(j), wgt.append(w)
-        nrm.append(m.normals if m.normals is not None else np.tile([0.0, 1.0, 0.0], (v, 1)))
+        nrm.append(m.normals if m.normals is not None else _vertex_normals(m.positions, m.indices))
         uv.append(m.uvs if m.uvs is not None else np.zeros((v, 2)))
         idx.append(np.asarray(m.indices, np.int64) + n_v)
         t = -1
         if m.texture is not None and m.uvs is not None:
-            key = id(m.texture)
-            if key not in tex_of:
-                with Image.open(BytesIO(m.texture)) as im:
-                    textures.append(np.asarray(im.convert("RGBA")))
-                tex_of[key] = len(textures) - 1
-            t = tex_of[key]
+            if m.texture not in tex_of:              # one decode per distinct image
+                try:
+                    with Image.open(BytesIO(m.texture)) as im:
+                        textures.append(np.asarray(im.convert("RGBA")))
+                except (OSError, ValueError) as e:
+                    raise ConfigError(f"nodes[{m.node}].mesh", f"its base-colour texture ({m.texture_mime or 'no MIME type'}) "
+                                      f"cannot be decoded: {e}", file=str(avatar.path)) from None
+                tex_of[m.texture] = len(textures) - 1
+            t = tex_of[m.texture]
         factor = np.asarray(m.base_color_factor, float)
         parts.append(MeshPart(n_i, len(m.indices), tuple(float(x) for x in factor), t,
                               tuple(float(x) for x in 0.62 * factor[:3] + 0.05)))
@@ -174,6 +179,18 @@ def avatar_skinned(avatar) -> SkinnedAvatar:
         return to_world @ m
 
     return SkinnedAvatar(mesh, joint_world, avatar.name, avatar)
+
+
+def _vertex_normals(positions: np.ndarray, indices: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals of a mesh that gives none (glTF asks the client for them)."""
+    p = np.asarray(positions, float)
+    tri = np.asarray(indices, np.int64).reshape(-1, 3)
+    face = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
+    n = np.zeros_like(p)
+    for k in range(3):
+        np.add.at(n, tri[:, k], face)
+    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.where(ln > 0, n / np.where(ln > 0, ln, 1.0), [0.0, 1.0, 0.0])
 
 
 @dataclass
