@@ -16,8 +16,9 @@ tool keeps its size (a child and an adult hold the same drill):
   1.8 mm off at 13 of 720 frames.)
 * the work target T′ = S T, and the blend parameters measure in S's units (core/blend_params.py),
   so the posture maps keep their meaning;
-* the stance (feet apart, stagger) and the base poses' pelvis travel scale by the leg-length ratio
-  k_l = leg(B′) / leg(B), and the ankles stand at B′'s ankle height.
+* the stance (feet apart, stagger), the base poses' pelvis travel and the posture map's pelvis
+  offsets in metres (`pelvis_shift_x`, `pelvis_shift_y`, `pelvis_drop`, core/posture_offsets.py)
+  scale by the leg-length ratio k_l = leg(B′) / leg(B), and the ankles stand at B′'s ankle height.
 
 The blend, the planted legs and the arm IK then solve on B′'s own bones. For B′ = B, S = I.
 """
@@ -29,6 +30,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .posture_map import PostureMap
 from .profile import ToolProfile
 from .rotations import quat_rotate
 from .skeleton import Skeleton
@@ -71,6 +73,31 @@ class Workspace:
         return [sx * (p[0] + rx) - rx, sy * (p[1] + ry) - ry, sz * (p[2] + rz) - rz]
 
 
+METRE_OUTPUTS = ("pelvis_shift_x", "pelvis_shift_y", "pelvis_drop")
+"""Posture outputs that are lengths (the rest are angles, ratios or blend parameters)."""
+
+
+class ScaledPosture(PostureMap):
+    """A posture map whose length outputs (`METRE_OUTPUTS`) are scaled by k for another body."""
+
+    def __init__(self, inner: PostureMap, k: float) -> None:
+        self.inner, self.k = inner, float(k)
+        self.inputs, self.outputs = inner.inputs, inner.outputs
+        self._scaled = tuple(n for n in inner.outputs if n in METRE_OUTPUTS)
+
+    def _evaluate(self, x):
+        out = self.inner._evaluate(x)
+        for n in self._scaled:
+            out[n] = out[n] * self.k
+        return out
+
+    def _evaluate_floats(self, x):
+        out = self.inner._evaluate_floats(x)
+        for n in self._scaled:
+            out[n] = out[n] * self.k
+        return out
+
+
 def shoulder_height(skel: Skeleton) -> float:
     """Rest height of the left shoulder joint above the floor (m)."""
     z, j = 0.0, skel.index("l_shoulder")
@@ -100,6 +127,9 @@ def profile_on_skeleton(profile: ToolProfile, skel: Skeleton) -> ToolProfile:
     ankles[:, 2] = skel.ankle_height
     poses = {name: replace(c, root_offset=c.root_offset * kl) for name, c in profile.poses.items()}
     blend = tuple(replace(b, scale=tuple(np.asarray(b.scale) * s)) for b in profile.blend)
-    return replace(profile, skeleton=skel, ankles=ankles, poses=poses, blend=blend,
+    posture = profile.posture
+    if any(n in METRE_OUTPUTS for n in posture.outputs):
+        posture = ScaledPosture(posture, kl)
+    return replace(profile, skeleton=skel, ankles=ankles, poses=poses, blend=blend, posture=posture,
                    work_target=np.asarray(profile.work_target, dtype=float) * s,
                    workspace=Workspace(s, pivot))

@@ -183,3 +183,15 @@ def test_replay_on_an_avatar(avatar_files):
     assert rep.pose.skeleton is avatar.skeleton
     pos_err = avatar_frame_metrics(avatar, rep.pose, 0.01)["hand_pos_err"]
     assert np.percentile(pos_err[rep.pose.valid], 95) < 1e-3
+
+
+def test_posture_lengths_scale_with_the_legs():
+    """A map driving the pelvis in metres (the posture vocabulary) moves a short-legged body less."""
+    from toolpuppet.core.posture_map import FunctionMap
+    from toolpuppet.core.workspace import ScaledPosture
+
+    inner = FunctionMap(["Z"], {"pelvis_drop": "0.1 * Z", "forward_bend": "Z"})
+    m = ScaledPosture(inner, 0.5)
+    assert m({"Z": np.array([2.0])})["pelvis_drop"][0] == pytest.approx(0.1)
+    assert m({"Z": np.array([2.0])})["forward_bend"][0] == pytest.approx(2.0)
+    assert m.call_floats({"Z": 2.0})["pelvis_drop"] == pytest.approx(0.1)
