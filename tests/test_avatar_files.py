@@ -273,3 +273,19 @@ def test_compressed_mesh_is_refused(tmp_path):
     doc = avatar_document("vrm1")
     doc.extensionsRequired = ["KHR_draco_mesh_compression"]
     assert "KHR_draco_mesh_compression (Draco-compressed meshes) is not read" in _error(_write(tmp_path, "d.vrm", doc))
+
+
+def test_facing_read_off_a_plain_gltf_and_checked_for_vrm(tmp_path):
+    """A Mixamo-named glTF turned to face −Z reads as facing −Z (same skeleton); a VRM 1.0 whose
+    model faces −Z (against its spec) is refused naming the bone."""
+    doc = avatar_document("mixamo")
+    doc.nodes[0].rotation = [0.0, 1.0, 0.0, 0.0]          # the Armature turned a half turn about Y
+    a = load_avatar(_write(tmp_path, "back.glb", doc))
+    b = load_avatar(_write(tmp_path, "front.glb", avatar_document("mixamo")))
+    np.testing.assert_allclose(a.axes, np.diag([-1.0, 1.0, -1.0]) @ b.axes)
+    np.testing.assert_allclose(a.skeleton.offsets, b.skeleton.offsets, atol=1e-9)
+    doc = avatar_document("vrm1")
+    for n in doc.nodes:
+        if n.translation and n.name != "body":
+            n.translation = [-n.translation[0], n.translation[1], -n.translation[2]]
+    assert "leftUpperArm is on the model's right" in _error(_write(tmp_path, "turned.vrm", doc))

@@ -14,7 +14,8 @@ The data model (what the viewer and the exporters build on):
 * `format` (`vrm1`, `vrm0`, `gltf`) and its axis convention `axes` A (3, 3) with `origin` o: a
   point p of our world (Z up, X forward, Y left) is A p + o in the scene. VRM 1.0 and glTF face
   +Z with the model's left on +X; VRM 0.x faces −Z with its left on −X, so A turns a further half
-  turn about Y and rotations flip accordingly (R_scene = A R Aᵀ);
+  turn about Y and rotations flip accordingly (R_scene = A R Aᵀ); a plain glTF's facing is read
+  off its bind pose (the left upper arm on the model's left);
 * `skeleton` — our skeleton fitted to the bind pose (core/bind_pose.py) — and `rig`, the node
   tree as core/node_rig.py drives it;
 * `node_locals(pose)` maps our solved pose to the avatar's per-node local rotations (F, N, 4) and
@@ -150,8 +151,6 @@ def load_avatar(path: str | Path) -> Avatar:
         conv, bones = bone_maps.bones_by_name(names)
         key = f"nodes (bones matched by {conv or 'no'} names)"
     bone_maps.check_required(bones, f, key)
-    axes = FACING[facing or ("-z" if fmt == "vrm0" else "+z")]
-
     parents, t, r, s = _node_tree(f)
     _check_uniform_scales(f, names, parents, s, bones["hips"])
     skins, meshes = _skins_and_meshes(f, len(nodes))
@@ -159,6 +158,7 @@ def load_avatar(path: str | Path) -> Avatar:
     if not skinned:
         raise f.error("skins", "the model has no skinned mesh (a humanoid needs a skin binding its mesh to the bones)")
     world = _world_matrices(parents, t, r, s)
+    axes = FACING[facing or _facing(f, fmt, world, bones)]
     floor, top = _mesh_extent(skinned, skins, world)
     joint_nodes = {j: bones[b] for j, b in bone_maps.JOINT_BONES.items() if b in bones}
     feet = 0.5 * (world[joint_nodes["l_ankle"], :3, 3] + world[joint_nodes["r_ankle"], :3, 3])
@@ -233,6 +233,18 @@ def _node_tree(f: GltfFile):
             r[i] = quat_normalize(np.array(node.rotation or (0.0, 0.0, 0.0, 1.0), dtype=float))
             s[i] = node.scale or (1.0, 1.0, 1.0)
     return parents, t, r, s
+
+
+def _facing(f: GltfFile, fmt: str, world: np.ndarray, bones: dict) -> str:
+    """The format's facing, checked against the bind pose: the model's left upper arm must be on
+    its left (+X facing +Z, −X facing −Z). A plain glTF has no convention, so it is read off."""
+    across = world[bones["leftUpperArm"], 0, 3] - world[bones["rightUpperArm"], 0, 3]
+    found = "+z" if across > 0 else "-z"
+    expected = {"vrm1": "+z", "vrm0": "-z"}.get(fmt, found)
+    if found != expected:
+        raise f.error(None, f"leftUpperArm is on the model's right for a {fmt} file (facing {expected}); "
+                            f"give facing = \"{found}\" in a bone-map .toml (see README) if the file is right")
+    return found
 
 
 def _check_uniform_scales(f: GltfFile, names, parents, s, hips: int) -> None:
