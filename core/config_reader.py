@@ -135,6 +135,16 @@ class TableReader:
                                               f"±{limit:g}{' ' + unit if unit else ''}")
         return a
 
+    def direction(self, name: str, default: Any = _MISSING) -> np.ndarray:
+        """A non-zero 3-vector of finite numbers, returned as a unit vector (scaled by its largest
+        component first, so [1e308, 1e308, 1e308] normalises instead of overflowing to inf)."""
+        v = self.vector(name, 3, default)
+        scale = float(np.max(np.abs(v)))
+        if scale < 1e-9:
+            raise ConfigError(self.key(name), "must be a non-zero vector")
+        v = v / scale
+        return v / np.linalg.norm(v)
+
     def string_list(self, name: str, default: Any = _MISSING) -> list[str]:
         v = self.raw(name, default)
         if not isinstance(v, list) or not all(isinstance(x, str) for x in v):

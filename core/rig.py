@@ -248,11 +248,7 @@ def within_limits(rig: Rig, q, margin: float = 0.0) -> np.ndarray:
 
 # --- validation of a parsed rig file ------------------------------------------------------------------
 def _unit(rd: TableReader, name: str, default=None) -> np.ndarray:
-    v = rd.vector(name, 3) if default is None else rd.vector(name, 3, default)
-    n = float(np.linalg.norm(v))
-    if n < 1e-9:
-        raise ConfigError(rd.key(name), "must not be the zero vector")
-    return v / n
+    return rd.direction(name) if default is None else rd.direction(name, default)
 
 
 def _int(rd: TableReader, name: str, default=None, lo=None, hi=None) -> int:
