@@ -321,3 +321,41 @@ def test_every_file_reader_refuses_what_is_not_a_file_at_once(tmp_path, reader, 
         _readers()[reader](path)
     text = str(info.value)
     assert phrase in text and str(path) in text and "\n" not in text, text
+
+
+def _rig_paths(doc, prefix=()):
+    """Every key path of a rig document, into its [[joint]] tables too."""
+    for k, v in doc.items():
+        yield prefix + (k,)
+        if isinstance(v, dict):
+            yield from _rig_paths(v, prefix + (k,))
+        elif isinstance(v, list):
+            for i, item in enumerate(v):
+                if isinstance(item, dict):
+                    yield from _rig_paths(item, prefix + (k, i))
+
+
+@settings(max_examples=150, deadline=None)
+@given(name=st.sampled_from(["drill_rail", "measuring_arm6"]), data=st.data(), value=st.none() | _HOSTILE_VALUES)
+def test_any_value_anywhere_in_a_rig_loads_or_is_refused_naming_its_key(name, data, value):
+    from toolpuppet.drivers.rigs import RIGS_DIR, rig_from_text
+
+    doc = tomllib.loads((RIGS_DIR / f"{name}.toml").read_text())
+    _set(doc, data.draw(st.sampled_from(sorted(_rig_paths(doc), key=str))), value)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        try:
+            rig_from_text(tomli_w.dumps(doc), "rig.toml")
+        except ConfigError as e:
+            assert str(e).startswith("rig.toml: ") and "\n" not in str(e) and len(str(e)) < 600, str(e)
+
+
+def test_direction_of_huge_components_normalises_without_overflow():
+    from toolpuppet.core.config_reader import TableReader
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        np.testing.assert_allclose(TableReader({"axis": [1e308, 1e308, -1e308]}).direction("axis"),
+                                   np.array([1, 1, -1]) / np.sqrt(3))
+    with pytest.raises(ConfigError, match="axis: must be a non-zero vector"):
+        TableReader({"axis": [0, 1e-12, 0]}).direction("axis")
