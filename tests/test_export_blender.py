@@ -21,6 +21,12 @@ SCRIPT = Path(__file__).resolve().parent / "blender" / "import_glb.py"
 BLENDER_FROM_WORLD = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
 
+def _skip_without_numpy(stdout: str) -> None:
+    skip = next((x for x in stdout.splitlines() if x.startswith("SKIP ")), None)
+    if skip:
+        pytest.skip(skip[5:])
+
+
 def test_blender_imports_armature_mesh_tool_and_animation(tmp_path):
     blender = os.environ.get("TOOLPUPPET_BLENDER") or shutil.which("blender")
     if not blender:
@@ -35,6 +41,7 @@ def test_blender_imports_armature_mesh_tool_and_animation(tmp_path):
     frames = [k * 24 // 30 for k in keys]
     r = subprocess.run([blender, "-b", "--factory-startup", "--python", str(SCRIPT), "--", str(path),
                         *map(str, frames)], capture_output=True, text=True, timeout=300)
+    _skip_without_numpy(r.stdout)
     line = next((x for x in r.stdout.splitlines() if x.startswith("RESULT ")), None)
     assert line, (r.stdout + r.stderr)[-3000:]
     res = json.loads(line[len("RESULT "):])
@@ -80,6 +87,7 @@ def test_blender_imports_an_avatars_glb(tmp_path, kind):
     frames = [k * 24 // 30 for k in keys]
     r = subprocess.run([blender, "-b", "--factory-startup", "--python", str(SCRIPT), "--", str(path),
                         *map(str, frames)], capture_output=True, text=True, timeout=300)
+    _skip_without_numpy(r.stdout)
     line = next((x for x in r.stdout.splitlines() if x.startswith("RESULT ")), None)
     assert line, (r.stdout + r.stderr)[-3000:]
     res = json.loads(line[len("RESULT "):])

@@ -7,8 +7,12 @@ import json
 import sys
 
 import bpy
-import numpy
 
+try:
+    import numpy
+except ImportError:                 # Blender's glTF importer needs it; say so instead of failing
+    print("SKIP Blender's Python has no numpy (Debian: apt-get install python3-numpy)")
+    sys.exit(0)
 # Debian's Blender 3.4 importer still spells numpy.bool, which numpy 1.24 (Debian's) removed.
 if not hasattr(numpy, "bool"):
     numpy.bool = bool
