@@ -31,6 +31,7 @@ from .legs import LegSolver
 from .motions import motion
 from .posture_offsets import PostureOffsets
 from .profile import ToolProfile
+from .stepping import Stepper
 from .rotations import (ArrayOps, FloatOps, axis_rotation, c_axes_rotations, c_matmul, c_matvec, c_quat_to_matrix,
                         c_tmatmul, c_tmatvec, matrix_to_quat)
 from .skeleton import Skeleton, rest_local_rotations
@@ -158,6 +159,10 @@ class Animator:
                                       (1.0, 1.0, 1.0) if profile.workspace is None else profile.workspace.scale)
         # a profile that turns the pelvis shares the turn between the hips' and ankles' ranges
         self.legs = LegSolver(skel, knee_follows_foot=0.5 if "pelvis_yaw" in self.offsets.names else 0.0)
+        self._hip_off = tuple(tuple(o) for o in skel.offsets[self.legs.hip].tolist())
+        self.stepper = None if profile.stepping is None else Stepper(
+            profile.stepping, profile.ankles.tolist(), (skel.offsets[0] + skel.offsets[self.legs.hip].mean(axis=0)).tolist(),
+            self.legs.reach, skel.foot_length)
         self.trunk = TrunkBlend(ClipBlend(profile.poses[profile.upper.pose_min], profile.poses[profile.upper.pose_max]),
                                 ClipBlend(profile.poses[profile.lower.pose_min], profile.poses[profile.lower.pose_max]),
                                 upper_body_weights(skel, {"spine1": profile.lumbar_upper_weight}))
@@ -224,6 +229,7 @@ class Animator:
         self._weights: dict[str, float] = {s: 1.0 for s in self.profile.hands}
         self._last_tool: tuple[np.ndarray, np.ndarray] | None = None
         self._last_t: float | None = None
+        self._feet = None if self.stepper is None else self.stepper.start()
 
     def _hold_invalid(self, pos, quat, valid):
         """Forward-fill invalid samples with the last valid pose (the avatar holds; before any valid
@@ -290,7 +296,7 @@ class Animator:
         smooth, x, v = critically_damped(stacked, dt, prof.smoothing_halflife, x0, v0)
         self._smooth_state = (x, v)
         posture = {k: smooth[:, i] for i, k in enumerate(names)}
-        root, loc, wr, wp = self._trunk(ArrayOps, posture, t, contact_c)
+        root, loc, wr, wp = self._trunk(ArrayOps, posture, t, contact_c, dt, hands_c)
 
         arm_q, reach, ikw = {}, {}, {}
         for side, (hp, hr, _) in zip(sides, hands_c):
@@ -357,7 +363,7 @@ class Animator:
             xs, vs = (a.tolist() if isinstance(a, np.ndarray) else list(a) for a in self._smooth_state)
             spring_step(xs, vs, goal, dt, 2.0 * math.log(2.0) / prof.smoothing_halflife)
         self._smooth_state = (xs, vs)
-        root, loc, wr, wp = self._trunk(FloatOps, dict(zip(names, xs)), t, contact_c)
+        root, loc, wr, wp = self._trunk(FloatOps, dict(zip(names, xs)), t, contact_c, dt, hands_c)
 
         keep = math.exp(-math.log(2.0) * dt / self.swivel_return_halflife)
         qs, oks, ws, errs = [], [], [], []
@@ -485,9 +491,10 @@ class Animator:
         blend = blend_parameter_components(xp, self.profile.blend, points, self._feet_mid_t, self._target_t)
         return hands_c, contact_c, blend
 
-    def _trunk(self, xp, posture: dict, t, contact):
+    def _trunk(self, xp, posture: dict, t, contact, dt, hands=()):
         """S105 on components: each half blended between its extremes, joined at the lumbar spine,
-        the vocabulary's offsets applied (core.posture_offsets), the feet planted; then FK of the
+        the vocabulary's offsets applied (core.posture_offsets), the feet planted or stepping
+        (core.stepping, frame by frame over the time steps `dt`); then FK of the
         shoulders' ancestors and the head turned toward the `contact` point where the profile asks.
         Returns the (lowered) pelvis position, the local rotations set so far {joint: (9)} (others
         are the identity) and the world rotations {joint: (9)} and positions {joint: (3)} of every
@@ -504,7 +511,10 @@ class Animator:
             knees = self.offsets.knees(posture)
         else:
             pelvis_r = loc.get(0, _IDENT)
-        root, legs = self.legs.plant_components(xp, root, pelvis_r, self._ankles, self._foot_rot, knees)
+        ankles = self._ankles
+        if self.stepper is not None:
+            root, ankles = self._step(xp, root, pelvis_r, dt, hands)
+        root, legs = self.legs.plant_components(xp, root, pelvis_r, ankles, self._foot_rot, knees)
         wr, wp = {0: pelvis_r}, {0: root}
         for joints, (rots, worlds, places) in zip(self._leg_idx, legs):
             for j, r, w, p in zip(joints, rots, worlds, places):
@@ -514,6 +524,25 @@ class Animator:
             chest = self.offsets.spine[-1]
             self.offsets.head_turn(xp, posture, wr[chest], wp[chest], contact, loc)
         return root, loc, wr, wp
+
+    def _step(self, xp, root, pelvis_r, dt, hands):
+        """The feet for the hips where the posture puts them (core.stepping), and the pelvis moved
+        by the step's weight shift: one frame on floats, a batch frame by frame (the steps are a
+        causal state machine; its state carries on to the next call)."""
+        hips = [(root[0] + o[0], root[1] + o[1], root[2] + o[2]) for o in (c_matvec(pelvis_r, h) for h in self._hip_off)]
+        k = 1.0 / len(hands)
+        mid = (k * sum(h[0][0] for h in hands), k * sum(h[0][1] for h in hands))
+        if xp is FloatOps:
+            a, b, (sx, sy), _ = self.stepper.advance(self._feet, hips, dt, mid)
+            return (root[0] + sx, root[1] + sy, root[2]), (a, b)
+        n = dt.shape[0]
+        cols = [np.broadcast_to(np.asarray(c, dtype=float), (n,)).tolist() for h in (*hips, mid) for c in h]
+        out = np.empty((n, 8))
+        for i, (h, d) in enumerate(zip(zip(*cols), dt.tolist())):
+            a, b, shift, _ = self.stepper.advance(self._feet, (h[:3], h[3:6]), d, h[6:])
+            out[i] = (*a, *b, *shift)
+        ankles = (tuple(out[:, 0:3].T), tuple(out[:, 3:6].T))
+        return (root[0] + out[:, 6], root[1] + out[:, 7], root[2]), ankles
 
     def _arm_target(self, side: str, hp, hr, wr: dict, wp: dict):
         """A hand's target (position (3), rotation (9)) in its shoulder's frame: the clavicle's

@@ -22,6 +22,7 @@ from .motions import MOTIONS, motion
 from .posture_config import check_posture_map, posture_map_from_config
 from .posture_map import PostureMap
 from .posture_offsets import weights_from_config
+from .stepping import SteppingParams
 from .rotations import matrix_to_quat, axis_rotation
 from .skeleton import DEFAULT_STATURE, Skeleton, build_skeleton
 
@@ -80,6 +81,7 @@ class ToolProfile:
     motions: tuple[str, ...]
     extras: dict = field(default_factory=dict)
     posture_weights: dict | None = None   # per-joint shares of the vocabulary (core.posture_offsets)
+    stepping: SteppingParams | None = None   # feet that step (core.stepping); None: always planted
     workspace: object = None        # core.workspace.Workspace: the work re-placed for another body
 
     @property
@@ -248,6 +250,14 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
             raise ConfigError("posture.inputs", f"{inp!r} is not a blend parameter (defined: {', '.join(sorted(names))})")
 
     posture_weights = weights_from_config(rd.raw("posture_weights", {}))
+    stepping = None
+    if rd.has("stepping"):
+        sp = rd.table("stepping")
+        d = SteppingParams()
+        stepping = SteppingParams(sp.number("duration", d.duration, lo=0.15, hi=3.0), sp.number("lift", d.lift, lo=0.01, hi=0.3),
+                                  sp.number("slack", d.slack, lo=0.0, hi=0.3), sp.number("margin", d.margin, lo=0.0, hi=0.1),
+                                  sp.number("max_stride", d.max_stride, lo=0.05, hi=1.2))
+        sp.done()
     upper, lower = _half(rd, "upper"), _half(rd, "lower")
     for key, half in (("upper.param", upper), ("lower.param", lower)):
         if half.param is not None and half.param not in posture.outputs:
@@ -300,5 +310,5 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
 
     return ToolProfile(name, description, skel, tool, grips, work_target, ankles, foot_yaw,
                        tuple(blend), constants, posture, upper, lower, poses, halflife, lumbar, motions, extras,
-                       posture_weights)
+                       posture_weights, stepping)
 
