@@ -359,3 +359,32 @@ def test_direction_of_huge_components_normalises_without_overflow():
                                    np.array([1, 1, -1]) / np.sqrt(3))
     with pytest.raises(ConfigError, match="axis: must be a non-zero vector"):
         TableReader({"axis": [0, 1e-12, 0]}).direction("axis")
+
+
+def test_live_status_line_says_when_postures_are_held(tmp_path):
+    """What the HUD and `live --console` show: the status line carries the held-posture note."""
+    import threading
+    import time
+
+    from toolpuppet.app.live_loop import LiveLoop
+    from toolpuppet.drivers.base import Driver
+    from toolpuppet.drivers.sample import ToolSample
+
+    class FarSource(Driver):
+        scheme = "far"
+
+        def _run(self, stop: threading.Event) -> None:
+            k = 0
+            while not stop.is_set():   # the bat 7 m in front of the target: L > 4
+                self._emit(ToolSample(np.array([7.0, 0.0, 1.0]), np.array([0.0, 0.0, 0.0, 1.0]), True, k, k / 100,
+                                      time.monotonic_ns(), self.name))
+                k += 1
+                stop.wait(0.01)
+
+    path = _profile_dir(tmp_path) / "bat.toml"
+    path.write_text(_with("bat_patent", 'twist = "2*atan(L)"', 'twist = "sqrt(4 - L)"'))
+    loop = LiveLoop(FarSource("far://"), str(path), ghost=False)
+    with loop:
+        assert loop.wait_first_sample(2.0)
+        frames = [loop.step() for _ in range(3)]
+    assert "frames held the last posture: the posture map gave posture twist = nan at L = " in frames[-1].status_line
