@@ -69,7 +69,7 @@ import numpy as np
 
 from .arm import ArmChain, arm_fk, arm_jacobian, manipulability, sr_inverse
 from .arm_ik_batch import _FINE, _GRID, _LOCAL, _ZERO, _absorb, _coeff_array, _gimbal_offset, _search
-from .arm_ik_bounded import bounded_solve, swivel_of
+from .arm_ik_bounded import bounded_solve
 from .arm_ik_scalar import _WIDE_OFFSETS, _line, _scalar_try, _straight_arm_s
 from .arm_swivel import (_A, _COLD_PEN2, _DEFAULT_DIR, _PI, _S, _TWO_PI, _arm_frames, _arm_geometry, _basis,
                          _fk_components, _geom, _pose_error, _soft_reach, _wrist_hopeless, natural_elbow_hint,
@@ -87,6 +87,8 @@ _ZERO1 = np.zeros(1, dtype=int)
 _ZERO1.setflags(write=False)
 
 _CHUNK = 1200  # largest batch solved at once
+_FINE_VIOL = 0.2  # rad: least grid violation beyond which the fine grid is not searched ...
+_GIMBAL_UY = math.cos(math.radians(15.0))  # ... unless the upper arm comes within 15 deg of the gimbal
 _BOUNDED_ITERS = 3        # SR steps of a warm one-target solve that no swivel meets (~40 us each)
 _BOUNDED_COLD_ITERS = 12  # the same without a seed (a live loop's first frame)
 _FAR_JUMP = 0.3           # rad: a warm answer beyond reach further than this from its seed is not taken
@@ -381,9 +383,16 @@ def solve_arm_ik(
     def stages(cand, Kc, q4c):
         """Retry the grid, then the fine grid, then a 0.0025 deg grid about the swivel where the
         upper arm passes closest to the shoulder's gimbal (a feasible interval there can be narrower
-        than the fine grid's step), on targets `cand` (coefficients Kc, elbow q4c)."""
+        than the fine grid's step), on targets `cand` (coefficients Kc, elbow q4c). The fine grid
+        skips targets the 5 deg grid leaves more than `_FINE_VIOL` outside the limits (summed over
+        the joints) whose upper arm stays over 15 deg from the gimbal at every swivel: there the
+        joint angles turn at most a few times as fast as the swivel, so no feasible interval hides
+        between grid points 5 deg apart."""
         for rings in (_GRID, _FINE, _LOCAL):
             keep = ~ok[cand] & ~((far[cand] | hopeless[cand]) & (rings is not _GRID))
+            if rings is _FINE:   # far outside the limits at every grid swivel, away from the gimbal
+                uy = Kc[1]       # u_y = C + A cos o + B sin o; q2 = +-90 deg where |u_y| = 1
+                keep &= (viol[cand] < _FINE_VIOL) | (np.abs(uy[:, 0]) + np.hypot(uy[:, 1], uy[:, 2]) > _GIMBAL_UY)
             redo = cand[keep]
             if redo.size == 0:
                 break
@@ -511,7 +520,7 @@ def _solve_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach, 
             return out
         # beyond reach the turned target's answer does not continue the seed's: steps instead
     if q_seed is not None:
-        q, pe, re, stalled = bounded_solve(g, p, rt, [float(v) for v in q_seed], bounded)
+        q, pe, re, stalled, phi, frames = bounded_solve(g, p, rt, [float(v) for v in q_seed], bounded)
         if stalled and not (pe < tol_pos and re < tol_rot) and in_reach:
             # stuck in a limit corner short of a target in reach: a feasible swivel elsewhere on the
             # circle, if there is one
@@ -521,8 +530,8 @@ def _solve_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach, 
     else:
         dd = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
         seed = _straight_arm_s(g, p, rt) if not in_reach and _line(g, p, dd) else None
-        q, pe, re, _ = bounded_solve(g, p, rt, seed, max(bounded, _BOUNDED_COLD_ITERS))
-    return q, swivel_of(g, q), pe, re, _arm_frames(_S, g, *q)[0]
+        q, pe, re, _, phi, frames = bounded_solve(g, p, rt, seed, max(bounded, _BOUNDED_COLD_ITERS))
+    return q, phi, pe, re, frames
 
 
 class ArmSolution(NamedTuple):

@@ -107,7 +107,7 @@ def _priority_step(jv, jw, ep, er):
 
 def fk_axes(g, q):
     """Right-arm FK on floats: (joint axes z_i in the shoulder frame (7 x 3), elbow, wrist, tip,
-    hand frame columns (x, y, z))."""
+    the hand frame's columns (x, y, z), and the upper arm's and forearm's frame columns)."""
     U, Fo, H = g.U, g.F, g.H
     X, Y, Z = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
     axes = []
@@ -129,10 +129,12 @@ def fk_axes(g, q):
                     (c * Y[0] - s * X[0], c * Y[1] - s * X[1], c * Y[2] - s * X[2]))
         if i == 2:
             elbow = (-U * Z[0], -U * Z[1], -U * Z[2])
+            upper = (X, Y, Z)
         elif i == 3:
             wrist = (elbow[0] - Fo * Z[0], elbow[1] - Fo * Z[1], elbow[2] - Fo * Z[2])
+            fore = (X, Y, Z)
     tip = (wrist[0] - H * Z[0], wrist[1] - H * Z[1], wrist[2] - H * Z[2])
-    return axes, elbow, wrist, tip, (X, Y, Z)
+    return axes, elbow, wrist, tip, (X, Y, Z), (upper, fore)
 
 
 def _rot_error(rt, cols):
@@ -167,9 +169,10 @@ def _rot_error(rt, cols):
 def bounded_solve(g, p, rt, q0, iters):
     """At most `iters` task-priority SR-inverse steps (module docstring) toward the tip target p (3),
     rt (row-major 9) of the right arm from q0 (7 floats inside the limits, or None: a bent-arm
-    rest). Returns (q (7), pos_err, rot_err) of the best iterate, q inside the limits, and whether
+    rest). Returns (q (7), pos_err, rot_err) of the best iterate, q inside the limits; whether
     the steps stalled: the last one cut the error (position, else orientation) by less than a fifth,
-    a limit corner or the best the limits allow rather than convergence still under way."""
+    a limit corner or the best the limits allow rather than convergence still under way; the best
+    iterate's swivel and its upper arm's, forearm's and hand's frames (row-major 9-tuples)."""
     lo, hi = g.lo, g.hi
     q = list(_COLD_SEED if q0 is None else q0)
     q = [lo[j] if v < lo[j] else (hi[j] if v > hi[j] else v) for j, v in enumerate(q)]
@@ -177,13 +180,13 @@ def bounded_solve(g, p, rt, q0, iters):
     prev = None
     stalled = False
     for it in range(iters + 1):
-        axes, elbow, wrist, tip, cols = fk_axes(g, q)
+        axes, elbow, wrist, tip, cols, segs = fk_axes(g, q)
         ex, ey, ez = p[0] - tip[0], p[1] - tip[1], p[2] - tip[2]
         pe = math.sqrt(ex * ex + ey * ey + ez * ez)
         er, re = _rot_error(rt, cols)
         score = (pe, re) if pe > 1e-4 else (0.0, re)   # position first; within 0.1 mm, orientation
         if best is None or score < best[0]:
-            best = (score, tuple(q), pe, re)
+            best = (score, tuple(q), pe, re, wrist, segs + (cols,))
         if prev is not None:
             stalled = (score[0] > 0.8 * prev[0]) if prev[0] > 0.0 else (score[1] > 0.8 * prev[1])
         prev = score
@@ -201,28 +204,43 @@ def bounded_solve(g, p, rt, q0, iters):
             o = (0.0, 0.0, 0.0) if i < 3 else (elbow if i == 3 else wrist)
             lx, ly, lz = tip[0] - o[0], tip[1] - o[1], tip[2] - o[2]
             jv.append((zy * lz - zz * ly, zz * lx - zx * lz, zx * ly - zy * lx))
-        dq = _priority_step(jv, axes, (ex, ey, ez), er)
-        out = [i for i in range(7) if (q[i] <= lo[i] and dq[i] < 0.0) or (q[i] >= hi[i] and dq[i] > 0.0)]
-        if out:   # frozen at their limits: the step without them
-            zero = (0.0, 0.0, 0.0)
-            dq = _priority_step([zero if i in out else v for i, v in enumerate(jv)],
-                                [zero if i in out else v for i, v in enumerate(axes)], (ex, ey, ez), er)
+        # joints at a limit the position error pushes further out are frozen before the step (their
+        # columns zeroed), and any other the step would push out, after it (the step recomputed)
+        frozen = [i for i in range(7) if (q[i] <= lo[i] or q[i] >= hi[i]) and
+                  (jv[i][0] * ex + jv[i][1] * ey + jv[i][2] * ez) * (1.0 if q[i] >= hi[i] else -1.0) > 0.0]
+        zero = (0.0, 0.0, 0.0)
+        for _ in range(2):
+            if frozen:
+                dq = _priority_step([zero if i in frozen else v for i, v in enumerate(jv)],
+                                    [zero if i in frozen else v for i, v in enumerate(axes)], (ex, ey, ez), er)
+            else:
+                dq = _priority_step(jv, axes, (ex, ey, ez), er)
+            out = [i for i in range(7) if i not in frozen and
+                   ((q[i] <= lo[i] and dq[i] < 0.0) or (q[i] >= hi[i] and dq[i] > 0.0))]
+            if not out:
+                break
+            frozen += out
         big = max(abs(v) for v in dq)
         k = _MAX_DQ / big if big > _MAX_DQ else 1.0   # a bounded joint step (the direction kept)
         for i in range(7):
             v = q[i] + k * dq[i]
             q[i] = lo[i] if v < lo[i] else (hi[i] if v > hi[i] else v)
-    _, qb, pe, re = best
-    return qb, pe, re, stalled
+    _, qb, pe, re, wrist, segs = best
+    frames = tuple((x[0], y[0], z[0], x[1], y[1], z[1], x[2], y[2], z[2]) for x, y, z in segs)
+    return qb, pe, re, stalled, _swivel(qb, wrist), frames
 
 
 def swivel_of(g, q):
     """The swivel angle of the right arm at q: the elbow direction in the swivel basis of the wrist
     direction (core.arm_ik's docstring)."""
+    return _swivel(q, fk_axes(g, q)[2])
+
+
+def _swivel(q, wrist):
+    """`swivel_of` with the arm's wrist position known."""
     q1, q2 = q[0], q[1]
     c2 = math.cos(q2)
     ux, uy, uz = math.sin(q1) * c2, -math.sin(q2), -math.cos(q1) * c2
-    _, _, wrist, _, _ = fk_axes(g, q)
     d = math.sqrt(wrist[0] ** 2 + wrist[1] ** 2 + wrist[2] ** 2)
     nx, ny, nz = (wrist[0] / d, wrist[1] / d, wrist[2] / d) if d > 1e-12 else (0.0, 0.0, -1.0)
     ax, ay, az, bx, by, bz = _basis(_S, nx, ny, nz)

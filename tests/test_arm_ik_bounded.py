@@ -21,7 +21,7 @@ G = _geom(RIGHT, 0.01)
 
 
 def _jacobian(q):
-    axes, elbow, wrist, tip, _ = fk_axes(G, q)
+    axes, elbow, wrist, tip, _, _ = fk_axes(G, q)
     cols = []
     for i, z in enumerate(axes):
         o = np.zeros(3) if i < 3 else np.array(elbow if i == 3 else wrist)
@@ -33,10 +33,12 @@ def test_float_fk_and_jacobian_match_core_arm_and_finite_differences():
     rng = np.random.default_rng(0)
     for q in rng.uniform(RIGHT.lower, RIGHT.upper, (20, 7)):
         fk = arm_fk(RIGHT, q)
-        axes, elbow, wrist, tip, cols = fk_axes(G, q.tolist())
+        axes, elbow, wrist, tip, cols, (upper, fore) = fk_axes(G, q.tolist())
         np.testing.assert_allclose(np.array(axes), fk.joint_axes[0], atol=1e-12)
         np.testing.assert_allclose([elbow, wrist, tip], fk.points[0, 1:], atol=1e-12)
         np.testing.assert_allclose(np.array(cols).T, fk.tip_rot[0], atol=1e-12)
+        np.testing.assert_allclose(np.array(upper).T, fk.frames[0, 2], atol=1e-12)
+        np.testing.assert_allclose(np.array(fore).T, fk.frames[0, 3], atol=1e-12)
         j = _jacobian(q.tolist())
         np.testing.assert_allclose(j, arm_jacobian(RIGHT, q)[0], atol=1e-12)
         h = 1e-6
@@ -56,7 +58,7 @@ def test_bounded_steps_converge_on_reachable_targets():
         q = rng.uniform(RIGHT.lower, RIGHT.upper)
         fk = arm_fk(RIGHT, q)
         q0 = np.clip(q + rng.normal(0, 0.1, 7), RIGHT.lower, RIGHT.upper)
-        qb, pe, re, _ = bounded_solve(G, fk.points[0, 3].tolist(), fk.tip_rot[0].ravel().tolist(), q0.tolist(), 30)
+        qb, pe, re, *_ = bounded_solve(G, fk.points[0, 3].tolist(), fk.tip_rot[0].ravel().tolist(), q0.tolist(), 30)
         assert np.all(np.array(qb) >= RIGHT.lower) and np.all(np.array(qb) <= RIGHT.upper)
         worst = max(worst, pe)
     assert worst < 1e-3
@@ -75,7 +77,7 @@ def test_position_first_when_the_orientation_is_beyond_the_wrist():
     assert hard.size >= 20
     met = 0
     for i in hard:
-        qb, pe, re, _ = bounded_solve(G, p[i].tolist(), r[i].ravel().tolist(), ref.q[i].tolist(), 40)
+        qb, pe, re, *_ = bounded_solve(G, p[i].tolist(), r[i].ravel().tolist(), ref.q[i].tolist(), 40)
         assert pe <= ref.pos_err[i] + 1e-12 and re > math.radians(1.0)
         met += pe < 1e-3
     assert met >= 0.7 * hard.size
