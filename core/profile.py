@@ -149,8 +149,8 @@ def _plausible_inputs(blend, skel: Skeleton, tool: ToolShape, ankles, target) ->
     Every tracked point lies in a box about the feet: within the arms' reach (0.6 stature, the
     body bending and stepping included) plus the tool's length of the feet's midpoint across, and
     from the floor to stature + reach up. `axis` parameters range over the box's projection on
-    their axis, `target_distance` from 0 to the farthest corner; 65 values each (17 with two or
-    more inputs), 0 among them when in range.
+    their axis, `target_distance` from 0 to the farthest corner, `swing_arc` over ±π times its
+    radius; 65 values each (17 with two or more inputs), 0 among them when in range.
     """
     reach = 0.6 * skel.stature + tool.length
     feet = np.array([*np.mean(ankles[:, :2], axis=0), 0.0])
@@ -162,6 +162,9 @@ def _plausible_inputs(blend, skel: Skeleton, tool: ToolShape, ankles, target) ->
         if b.measure == "axis":
             v = (corners - feet - b.origin) @ b.axis
             a, c = float(v.min()), float(v.max())
+        elif b.measure == "swing_arc":   # |(T - C)_xy| times an angle in (-pi, pi]
+            r = float(np.hypot(*(np.asarray(target)[:2] - feet[:2] - b.origin[:2])))
+            a, c = -np.pi * r, np.pi * r
         else:
             a, c = 0.0, float(np.max(np.hypot(*(corners[:, :2] - np.asarray(target)[:2]).T)))
         values = np.linspace(a, c, n)

@@ -100,6 +100,15 @@ def test_hostile_profile_value_is_one_line_naming_the_key(tmp_path, name, base, 
     _refused(path, key, reason)
 
 
+def test_swing_arc_is_checked_on_its_wind_up_side_too(tmp_path):
+    """A swing's signed arc is negative before contact: sqrt(L) is NaN there, refused at load."""
+    path = _profile_dir(tmp_path) / "bat.toml"
+    text = _with("bat_patent", 'measure = "target_distance"', 'measure = "swing_arc"\naxis = [0, 0, 1]')
+    path.write_text(text.replace('twist = "2*atan(L)"', 'twist = "sqrt(L)"'))
+    e = _refused(path, "posture.function.twist", "not finite")
+    assert "at L = -" in e.reason
+
+
 def test_blend_axis_of_1e308_is_the_direction_it_names(tmp_path):
     """[1e308]*3 overflowed the norm to inf and normalised to a zero axis past the non-zero check."""
     path = _profile_dir(tmp_path) / "drill.toml"
