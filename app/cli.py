@@ -45,11 +45,11 @@ _HELD_OUT = _number(0, 0.9)   # a share of a clip's frames kept out of a fit
 _BAUD = _number(50, 12_000_000, integer=True)
 
 
-def _output_file(option: str):
+def _output_file(option: str, *, makes_folders: bool = False):
     """An argparse type: a file path that can be written (checked before any work is done)."""
     def parse(text: str) -> str:
         try:
-            check_output_file(text, option)
+            check_output_file(text, option, makes_folders=makes_folders)
         except ToolpuppetError as e:
             raise argparse.ArgumentTypeError(str(e).removeprefix(f"{option} {text}: ")) from None
         return text
@@ -423,7 +423,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--headless", action="store_true", help="no window")
     rp.add_argument("--from", type=_TIME_POINT, metavar="S", help="start, seconds from the session's start")
     rp.add_argument("--to", type=_TIME_POINT, metavar="S", help="end, seconds from the session's start")
-    rp.add_argument("--export", action="append", metavar="PATH", type=_output_file("--export"), help="write .bvh, .glb, .vrma, .csv or .npz (repeatable; on the --avatar's rig when given)")
+    rp.add_argument("--export", action="append", metavar="PATH", type=_output_file("--export", makes_folders=True), help="write .bvh, .glb, .vrma, .csv or .npz (repeatable; on the --avatar's rig when given)")
     rp.add_argument("--bvh-units", choices=["m", "cm"], default="m",
                     help="BVH units: m for Blender's default import (default), cm for MotionBuilder")
     rp.add_argument("--vmc", metavar="HOST:PORT", nargs="?", const="127.0.0.1:39539", type=_vmc_target,

@@ -27,16 +27,24 @@ def _probe_folder(folder: Path) -> str | None:
     return None
 
 
-def check_output_file(path: str | os.PathLike, option: str) -> None:
-    """Raise ToolpuppetError naming `option` unless a file can be written at `path`."""
+def _existing_ancestor(p: Path) -> Path:
+    """The nearest folder above `p` that exists (where mkdir -p would start)."""
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def check_output_file(path: str | os.PathLike, option: str, *, makes_folders: bool = False) -> None:
+    """Raise ToolpuppetError naming `option` unless a file can be written at `path` (its missing
+    folders made first when the writer `makes_folders`)."""
     p = Path(path)
-    why = None
     if p.exists() and not p.is_file():
         why = "is a directory" if p.is_dir() else "exists and is not a regular file"
     elif p.exists() and not os.access(p, os.W_OK):
         why = "is not writable"
     else:
-        why = _probe_folder(p.parent if str(p.parent) else Path("."))
+        folder = p.parent if str(p.parent) else Path(".")
+        why = _probe_folder(_existing_ancestor(folder) if makes_folders else folder)
     if why:
         raise ToolpuppetError(f"{option} {path}: cannot write there: {why}")
 
@@ -48,9 +56,6 @@ def check_output_dir(path: str | os.PathLike, option: str) -> None:
         why = None if p.is_dir() else "exists and is not a folder"
         why = why or _probe_folder(p)
     else:
-        parent = p.parent
-        while not parent.exists() and parent != parent.parent:   # mkdir -p makes the missing ones
-            parent = parent.parent
-        why = _probe_folder(parent)
+        why = _probe_folder(_existing_ancestor(p.parent))
     if why:
         raise ToolpuppetError(f"{option} {path}: cannot write there: {why}")

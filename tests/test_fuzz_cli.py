@@ -194,3 +194,11 @@ def test_former_hangs_and_memory_blowups_end_fast_in_a_bounded_process(argv):
     r = run_limited([*CLI, *argv], memory_mib=2048, seconds=60, cwd=root)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
     assert r.wall_s < 30
+
+
+def test_export_into_a_folder_yet_to_be_made_is_allowed(tmp_path):
+    """replay makes an export's missing folders: the check before the replay accepts them."""
+    args = build_parser().parse_args(["replay", "replay_logs/serial_hammer", "--export",
+                                      str(tmp_path / "new" / "deeper" / "take.bvh")])
+    assert args.export == [str(tmp_path / "new" / "deeper" / "take.bvh")]
+    assert main(["replay", "x", "--export", "/proc/new/take.bvh"]) == 2   # /proc takes no folder
