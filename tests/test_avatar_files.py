@@ -289,3 +289,10 @@ def test_facing_read_off_a_plain_gltf_and_checked_for_vrm(tmp_path):
         if n.translation and n.name != "body":
             n.translation = [-n.translation[0], n.translation[1], -n.translation[2]]
     assert "leftUpperArm is on the model's right" in _error(_write(tmp_path, "turned.vrm", doc))
+
+
+def test_bone_map_missing_a_required_bone_names_the_map(tmp_path):
+    (tmp_path / "m.glb").write_bytes(avatar_bytes("mixamo"))
+    (tmp_path / "rig.toml").write_text('model = "m.glb"\n[bones]\nhips = "mixamorig:Hips"\n')
+    msg = _error(tmp_path / "rig.toml")
+    assert msg.startswith(f"{tmp_path / 'rig.toml'}: bones: required humanoid bone 'spine' is missing")

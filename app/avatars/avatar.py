@@ -150,7 +150,7 @@ def load_avatar(path: str | Path) -> Avatar:
         fmt, key = "gltf", "nodes"
         conv, bones = bone_maps.bones_by_name(names)
         key = f"nodes (bones matched by {conv or 'no'} names)"
-    bone_maps.check_required(bones, f, key)
+    bone_maps.check_required(bones, str(map_path), key)
     parents, t, r, s = _node_tree(f)
     _check_uniform_scales(f, names, parents, s, bones["hips"])
     skins, meshes = _skins_and_meshes(f, len(nodes))

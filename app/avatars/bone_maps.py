@@ -128,9 +128,10 @@ def _node(node, n_nodes: int, file, key: str) -> int:
     return node
 
 
-def check_required(bones: dict[str, int], file, key: str) -> None:
-    """Every required humanoid bone is mapped, else an error naming the first missing one."""
+def check_required(bones: dict[str, int], file: str, key: str) -> None:
+    """Every required humanoid bone is mapped, else an error naming `file` (where the map is) and
+    the first missing bone."""
     for b in REQUIRED_BONES:
         if b not in bones:
-            raise file.error(key, f"required humanoid bone {b!r} is missing ({len(bones)} bones are mapped; "
-                                  f"required: {', '.join(REQUIRED_BONES)})")
+            raise ConfigError(key, f"required humanoid bone {b!r} is missing ({len(bones)} bones are mapped; "
+                                   f"required: {', '.join(REQUIRED_BONES)})", file=file)
