@@ -32,7 +32,7 @@ from typing import Mapping
 
 import numpy as np
 
-from .skeleton import JOINT_NAMES, LIMB_JOINTS, Skeleton, _LAYOUT, skeleton_from_offsets
+from .skeleton import JOINT_NAMES, JOINT_PARENTS, LIMB_JOINTS, Skeleton, skeleton_from_offsets
 
 REQUIRED_JOINTS = ("pelvis", "spine1", "head", "l_shoulder", "l_elbow", "l_wrist", "r_shoulder", "r_elbow",
                    "r_wrist", "l_hip", "l_knee", "l_ankle", "r_hip", "r_knee", "r_ankle")
@@ -42,7 +42,7 @@ _ON_CHILD = {"neck": "head", "l_clavicle": "l_shoulder", "r_clavicle": "r_should
 _BONE_END = {"l_shoulder": "l_elbow", "l_elbow": "l_wrist", "l_wrist": "l_hand", "l_hand": "l_hand",
              "r_shoulder": "r_elbow", "r_elbow": "r_wrist", "r_wrist": "r_hand", "r_hand": "r_hand",
              "l_hip": "l_knee", "l_knee": "l_ankle", "r_hip": "r_knee", "r_knee": "r_ankle"}
-_PARENT = {n: p for n, p, _ in _LAYOUT}
+_PARENT = JOINT_PARENTS
 # Our default proportions (skeleton.py): the toe joint 0.085 H ahead of the ankle in a 0.152 H
 # foot, the palm point 0.050 H past the wrist on a 0.146 H forearm, a foot 0.055 / 0.152 as wide as long.
 TOE_AHEAD, PALM_PER_FOREARM, FOOT_WIDTH_PER_LENGTH = 0.085 / 0.152, 0.050 / 0.146, 0.055 / 0.152

@@ -124,6 +124,7 @@ def build_skeleton(stature: float = DEFAULT_STATURE) -> Skeleton:
 
 
 JOINT_NAMES: tuple[str, ...] = tuple(n for n, _, _ in _LAYOUT)
+JOINT_PARENTS: dict[str, str | None] = {n: p for n, p, _ in _LAYOUT}
 LIMB_JOINTS = ("l_elbow", "l_wrist", "l_hand", "r_elbow", "r_wrist", "r_hand", "l_knee", "l_ankle", "r_knee", "r_ankle")
 """Joints whose offset must lie along the parent's −Z: the arm chain and the leg solver hang there."""
 

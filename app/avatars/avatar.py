@@ -41,12 +41,11 @@ from toolpuppet.core.node_rig import NodeRig, node_world, retarget, to_world
 from toolpuppet.core.rotations import matrix_to_quat, quat_normalize, quat_to_matrix
 from toolpuppet.core.skeleton import JOINT_NAMES, Skeleton
 
+from ..retarget import GLTF_FROM_WORLD
 from . import bone_maps
 from .gltf_read import GltfFile, read_gltf
 
-GLTF_AXES = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])    # = retarget.GLTF_FROM_WORLD
-FACING = {"+z": GLTF_AXES, "-z": np.diag([-1.0, 1.0, -1.0]) @ GLTF_AXES}
-FORMATS = ("vrm1", "vrm0", "gltf")
+FACING = {"+z": GLTF_FROM_WORLD, "-z": np.diag([-1.0, 1.0, -1.0]) @ GLTF_FROM_WORLD}
 
 
 @dataclass(frozen=True, eq=False)
