@@ -296,3 +296,10 @@ def test_bone_map_missing_a_required_bone_names_the_map(tmp_path):
     (tmp_path / "rig.toml").write_text('model = "m.glb"\n[bones]\nhips = "mixamorig:Hips"\n')
     msg = _error(tmp_path / "rig.toml")
     assert msg.startswith(f"{tmp_path / 'rig.toml'}: bones: required humanoid bone 'spine' is missing")
+
+
+def test_a_model_in_centimetres_is_refused(tmp_path):
+    doc = avatar_document("mixamo")
+    doc.nodes[0].scale = [1.0, 1.0, 1.0]        # the Armature's 0.01 dropped: bones in centimetres
+    msg = _error(_write(tmp_path, "cm.glb", doc))
+    assert "m tall" in msg and "centimetres" in msg

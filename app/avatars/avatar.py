@@ -45,6 +45,7 @@ from ..retarget import GLTF_FROM_WORLD
 from . import bone_maps
 from .gltf_read import GltfFile, read_gltf
 
+STATURE_RANGE = (0.3, 3.0)
 FACING = {"+z": GLTF_FROM_WORLD, "-z": np.diag([-1.0, 1.0, -1.0]) @ GLTF_FROM_WORLD}
 
 
@@ -169,6 +170,10 @@ def load_avatar(path: str | Path) -> Avatar:
             wrist = bind[p + "wrist"]
             bind[p + "hand"] = wrist + 0.9 * (axes.T @ (world[knuckle, :3, 3] - origin) - wrist)
     stature = float(top - floor)
+    if not STATURE_RANGE[0] <= stature <= STATURE_RANGE[1]:
+        raise f.error(None, f"the model is {stature:.3g} m tall (its mesh's top above its lowest point); glTF is in "
+                            f"metres, a humanoid {STATURE_RANGE[0]}–{STATURE_RANGE[1]} m (a model in centimetres needs "
+                            "a 0.01 scale on its root)")
     try:
         fit = fit_skeleton(bind, stature)
     except ValueError as e:
