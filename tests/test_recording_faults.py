@@ -76,8 +76,9 @@ def test_a_full_disk_at_close_keeps_the_first_manifest_and_no_temp_file(tmp_path
     drv = open_source("sim://bat_swing?rate=500")
     drv.record_to(rec)
     drv.start(RingBuffer(4096))
-    time.sleep(0.3)
+    assert wait_for(lambda: drv.status().samples > 60, 10.0)
     drv.close()
+    emitted = drv.status().samples
 
     def no_space(*_a, **_k):
         raise OSError(errno.ENOSPC, "No space left on device")
@@ -87,7 +88,7 @@ def test_a_full_disk_at_close_keeps_the_first_manifest_and_no_temp_file(tmp_path
     monkeypatch.undo()
     assert rec.failure == "recording stopped (disk full)"
     assert sorted(p.name for p in d.iterdir()) == ["manifest.json", "sim.tprec"]
-    assert read_manifest(d)["closed"] is False and len(replay_samples(d)) > 50
+    assert read_manifest(d)["closed"] is False and len(replay_samples(d)) == emitted     # all written at close
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="RLIMIT_FSIZE as the full disk")

@@ -122,9 +122,9 @@ def test_wrong_baud_gives_no_samples_but_auto_finds_it(no_leftover_threads):
         drv = open_source(f"serial://{path}?protocol=witmotion&baud=9600")
         ring = RingBuffer(256)
         drv.start(ring)
-        time.sleep(0.4)
+        assert wait_for(lambda: drv.status().detail["skipped_bytes"] > 500, 5.0)
         # Line noise can, rarely, pass the 8-bit checksum by chance; 20 real samples were sent.
-        assert ring.written <= 2 and drv.status().detail["skipped_bytes"] > 500
+        assert ring.written <= 2
         drv.close()
         drv = open_source(f"serial://{path}?protocol=witmotion")     # baud=auto by default
         drv.start(ring)
