@@ -192,3 +192,28 @@ def test_a_loaded_avatar_without_normals_or_with_a_broken_texture(tmp_path):
     broken = replace(av, meshes=tuple(replace(m, texture=b"not a png") for m in av.meshes))
     with pytest.raises(ConfigError, match=r"test_vrm1\.vrm.*nodes\[\d+\]\.mesh.*cannot be decoded"):
         avatar_skinned(broken)
+
+
+def test_material_alpha_sides_and_mtoon_shade_are_read(tmp_path):
+    """A VRM's material: MASK with its cutoff, two-sided, MToon's shadeColorFactor (VRM 1.0) or
+    _ShadeColor (VRM 0.x, sRGB) reach the parts the viewer draws."""
+    pytest.importorskip("toolpuppet.app.avatars.avatar", reason="the avatar loader (app/avatars) is not here")
+    from toolpuppet.app.avatars.avatar import load_avatar
+    from toolpuppet.app.avatars.make_test import avatar_document
+    from toolpuppet.app.viewer.skinned import MASK, avatar_skinned
+
+    for kind in ("vrm1", "vrm0"):
+        doc = avatar_document(kind)
+        mat = doc.materials[0]
+        mat.alphaMode, mat.alphaCutoff, mat.doubleSided = "MASK", 0.3, True
+        if kind == "vrm1":
+            mat.extensions = {"VRMC_materials_mtoon": {"specVersion": "1.0", "shadeColorFactor": [0.2, 0.1, 0.4]}}
+            doc.extensionsUsed.append("VRMC_materials_mtoon")
+        else:
+            doc.extensions["VRM"]["materialProperties"][0]["vectorProperties"] = {"_ShadeColor": [0.5, 0.5, 0.5, 1.0]}
+        path = tmp_path / f"{kind}.vrm"
+        path.write_bytes(b"".join(doc.save_to_bytes()))
+        (part,) = set(avatar_skinned(load_avatar(path)).mesh.parts)
+        assert part.alpha_mode == MASK and part.cutoff == pytest.approx(0.3) and part.double_sided
+        want = (0.2, 0.1, 0.4) if kind == "vrm1" else (0.21404,) * 3       # sRGB 0.5 in linear
+        np.testing.assert_allclose(part.shade, want, atol=1e-4)

@@ -317,8 +317,9 @@ void main() {
 """
 
 # MToon approximated: the base colour (factor × sRGB texture, decoded by the sampler) lit by a
-# two-tone ramp between it and its shade colour (MToon's shadeColorFactor; shading shift and
-# toony width as its defaults suggest), the sky/ground ambient of LIT_FS, and a soft rim. Alpha
+# two-tone ramp between it and its shade colour (MToon's shade colour factor times the base colour,
+# as when the shade-multiply texture is the base one, VRoid's default; shading shift and toony
+# width as its defaults suggest), the sky/ground ambient of LIT_FS, and a soft rim. Alpha
 # mode MASK discards below the cutoff; BLEND parts are drawn last, blended.
 TOON_FS = """
 #version 330

@@ -125,6 +125,7 @@ def avatar_skinned(avatar) -> SkinnedAvatar:
 
     from ..avatar_motion import node_world, world_from_scene
 
+    looks = material_looks(avatar)
     slots: list[int] = []                 # node of each joint slot
     ibms: list[np.ndarray] = []
     skin_base: dict[int, int] = {}
@@ -160,8 +161,10 @@ def avatar_skinned(avatar) -> SkinnedAvatar:
                 tex_of[m.texture] = len(textures) - 1
             t = tex_of[m.texture]
         factor = np.asarray(m.base_color_factor, float)
-        parts.append(MeshPart(n_i, len(m.indices), tuple(float(x) for x in factor), t,
-                              tuple(float(x) for x in 0.62 * factor[:3] + 0.05)))
+        look = looks.get(id(m), {})
+        shade = look.get("shade", 0.62 * factor[:3] + 0.05)
+        parts.append(MeshPart(n_i, len(m.indices), tuple(float(x) for x in factor), t, tuple(float(x) for x in shade),
+                              look.get("alpha_mode", OPAQUE), look.get("cutoff", 0.5), look.get("double_sided", False)))
         n_v += v
         n_i += len(m.indices)
     mesh = SkinnedMesh(np.concatenate(pos).astype(float), np.concatenate(nrm).astype(float),
@@ -179,6 +182,47 @@ def avatar_skinned(avatar) -> SkinnedAvatar:
         return to_world @ m
 
     return SkinnedAvatar(mesh, joint_world, avatar.name, avatar)
+
+
+def material_looks(avatar) -> dict[int, dict]:
+    """Per loaded mesh primitive (keyed by id), what its glTF material says beyond the base colour:
+    alpha mode and cutoff, two-sidedness, and MToon's shade colour — VRM 1.0's
+    `VRMC_materials_mtoon.shadeColorFactor` (linear) or VRM 0.x's `materialProperties` `_ShadeColor`
+    (sRGB). The file's JSON is read again; primitives pair with Avatar.meshes in the loader's order
+    (nodes in order, each mesh's triangle primitives in order)."""
+    from ..avatars.gltf_read import read_gltf
+
+    doc = read_gltf(avatar.path).json
+    mats = doc.get("materials", [])
+    vrm0 = {p.get("name"): p for p in doc.get("extensions", {}).get("VRM", {}).get("materialProperties", [])
+            if isinstance(p, dict)}
+    order = []
+    for node in doc.get("nodes", []):
+        mesh = node.get("mesh")
+        if isinstance(mesh, int) and 0 <= mesh < len(doc.get("meshes", [])):
+            order += [p.get("material") for p in doc["meshes"][mesh].get("primitives", []) if p.get("mode", 4) == 4]
+    looks = {}
+    for m, k in zip(avatar.meshes, order):
+        if not isinstance(k, int) or not 0 <= k < len(mats):
+            continue
+        mat = mats[k]
+        look = {"alpha_mode": mat.get("alphaMode", OPAQUE), "cutoff": float(mat.get("alphaCutoff", 0.5)),
+                "double_sided": bool(mat.get("doubleSided", False))}
+        mtoon = mat.get("extensions", {}).get("VRMC_materials_mtoon", {})
+        shade = mtoon.get("shadeColorFactor")
+        if shade is None and mat.get("name") in vrm0:
+            c = vrm0[mat["name"]].get("vectorProperties", {}).get("_ShadeColor")
+            shade = None if c is None else [srgb_to_linear(x) for x in c[:3]]
+        if isinstance(shade, list) and len(shade) >= 3:
+            look["shade"] = np.array(shade[:3], float)
+        looks[id(m)] = look
+    return looks
+
+
+def srgb_to_linear(c: float) -> float:
+    """The sRGB transfer function inverted (IEC 61966-2-1)."""
+    c = float(c)
+    return c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4
 
 
 def _vertex_normals(positions: np.ndarray, indices: np.ndarray) -> np.ndarray:
