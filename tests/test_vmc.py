@@ -166,3 +166,21 @@ def test_vmc_on_a_loaded_avatar_puts_its_bones_where_its_own_tree_does(tmp_path,
     _, node_pos = node_world(av, pose.world_matrices, pose.positions[:, 0])
     ref = node_pos[:, [av.bones[b] for b in m.bones]] @ (UNITY_FROM_VRM @ scene_to_vrm(av)).T
     np.testing.assert_allclose(p_w, ref, atol=1e-6)
+
+
+def test_replay_with_an_avatar_streams_its_bones(receiver, tmp_path):
+    """`replay --avatar FILE --vmc`: the bundles carry that avatar's humanoid (its finger bones
+    too), its hips at the avatar's own hips height."""
+    pytest.importorskip("toolpuppet.app.avatars.avatar", reason="the avatar loader (app/avatars) is not here")
+    from toolpuppet.app.avatars.make_test import write_test_avatars
+    from toolpuppet.app.replay import run_replay
+
+    path = write_test_avatars(tmp_path, kinds=("vrm0",))["vrm0"]
+    port, got = receiver
+    lines = []
+    assert run_replay(str(LOGS / "serial_hammer"), headless=True, t_to=0.2, vmc=f"127.0.0.1:{port}", fast=True,
+                      out=lines.append, avatar=str(path)) == 0
+    assert wait_for(lambda: sum(a == "/VMC/Ext/OK" for a, _ in got) == 21)
+    bones = {args[0]: args[1:] for a, args in got if a == "/VMC/Ext/Bone/Pos"}
+    assert {"Hips", "LeftHand", "LeftIndexProximal", "LeftThumbProximal"} <= set(bones)
+    assert 0.4 < bones["Hips"][1] < 0.8                             # the 1.3 m child's hips, metres up
