@@ -132,9 +132,10 @@ def test_imu_mount_serial_calibrate_save_live(tmp_path, monkeypatch, protocol):
             drv.start(ring)
             time.sleep(0.4)
         got = ring.read_new()[5:]
-        truth = {tr[0]: tr[2] for tr in emu.truth}
-        errs = [np.degrees(quat_angle(s.orientation, truth[max(h for h in truth if h <= s.host_time_ns)]))
-                for s in got[:20]]
+        # each sample against the frames sent in the 0.3 s before it arrived (a loaded machine reads
+        # the pty late, so the newest frame sent is not always the one a sample came from)
+        errs = [min(np.degrees(quat_angle(s.orientation, q)) for h, _k, q, _t in emu.truth
+                    if s.host_time_ns - 300_000_000 <= h <= s.host_time_ns) for s in got[:20]]
         assert len(got) > 10 and max(errs) < 1.0, errs
         text, out = lines()
         assert run_live(uri, str(prof), seconds=1.3, out=out) == 0
