@@ -258,6 +258,17 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                       avatar=args.avatar)
 
 
+def _delay_pair(text: str) -> tuple[float, float]:
+    """`MEDIAN,MAX` milliseconds, 0 < median <= max <= 1000."""
+    try:
+        med, top = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give MEDIAN,MAX in ms, e.g. 1.2,34") from None
+    if not 0 < med <= top <= 1000:
+        raise argparse.ArgumentTypeError(f"{text!r}: needs 0 < median <= max <= 1000 ms")
+    return med, top
+
+
 def _cmd_emulate(args: argparse.Namespace) -> int:
     if args.device == "serial":
         from .emulate_serial import run_serial_emulator
@@ -277,7 +288,8 @@ def _cmd_emulate(args: argparse.Namespace) -> int:
             return 0
         return run_can_emulator(args.rig, args.motion, transport=args.transport, channel=args.channel, link=args.link,
                                 bitrate=args.bitrate, mode=args.mode, rate=args.rate, heartbeat_ms=args.heartbeat_ms,
-                                speed=args.speed, seconds=args.seconds, record=args.record)
+                                speed=args.speed, seconds=args.seconds, record=args.record,
+                                reply_delay_ms=args.reply_delay_ms)
     from .emulate_oak import record_emulated_session, run_oak_emulator
 
     if args.record:
@@ -465,6 +477,8 @@ def build_parser() -> argparse.ArgumentParser:
     ec.add_argument("--seconds", type=_SECONDS, help="stop after this long")
     ec.add_argument("--heartbeat-ms", type=_number(0, 65535, lo_open=True), help="heartbeat period of every encoder, ms (default: the rig file's)")
     ec.add_argument("--record", metavar="LOG", type=_output_file("--record"), help="also log every frame (.asc or .log, python-can formats)")
+    ec.add_argument("--reply-delay-ms", type=_delay_pair, metavar="MEDIAN,MAX",
+                    help="replies leave a random delay after their SYNC or tick, e.g. 1.2,34 (a busy adapter)")
     ec.add_argument("--session", metavar="DIR", type=_output_dir("--session"), help="instead of serving the bus: record a replayable session "
                     "(python-can's virtual bus into the can:// driver's recorder, --seconds long, default 6)")
     ec.add_argument("--no-faults", action="store_true", help="--session without the lab-bus faults midway "

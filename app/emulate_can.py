@@ -379,7 +379,7 @@ class CanRigEmulator:
         if self.transport == "virtual":
             return f"can://virtual/{self.channel}?{q}"
         if self.transport == "slcan":
-            return f"can://slcan/{self._port.path}?bitrate={self.bitrate}&sleep_after_open=0&{q}"
+            return f"can://slcan/{self._port.path}?bitrate={self.bitrate}&{q}"
         return f"can://socketcan/{self.channel}?bitrate={self.bitrate}&{q}"
 
     def start(self) -> str:
@@ -639,7 +639,7 @@ def run_can_emulator(rig: str = "drill_rail", motion: str = "drill", *, transpor
                      channel: str = "toolpuppet-rig", link: str | None = None, bitrate: int | None = None,
                      mode: str | None = None, rate: float | None = None, heartbeat_ms: float | None = None,
                      speed: float = 1.0, seconds: float | None = None, record: str | None = None,
-                     out=print) -> int:
+                     reply_delay_ms: tuple[float, float] | None = None, out=print) -> int:
     """`toolpuppet emulate can`: run a rig of CiA 406 encoders until Ctrl-C (or `seconds`).
 
     transport: slcan (a pty a separate process opens as can://slcan/<path>), socketcan (a real
@@ -649,7 +649,8 @@ def run_can_emulator(rig: str = "drill_rail", motion: str = "drill", *, transpor
     """
     try:
         emu = CanRigEmulator(rig, motion, transport=transport, channel=channel, link=link, bitrate=bitrate,
-                             mode=mode, rate=rate, heartbeat_ms=heartbeat_ms, speed=speed, record=record)
+                             mode=mode, rate=rate, heartbeat_ms=heartbeat_ms, speed=speed, record=record,
+                             reply_delay_ms=reply_delay_ms)
         uri = emu.start()
     except Exception as e:  # a missing socketcan channel, a bad rig file, an unknown motion
         out(f"cannot start the CAN emulator: {type(e).__name__}: {e}")

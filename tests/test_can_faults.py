@@ -49,7 +49,7 @@ def test_garbage_on_the_slcan_line_resyncs_without_a_reconnect(tmp_path, monkeyp
     monkeypatch.setattr(can_slcan.ResyncSlcanBus, "__init__",
                         lambda self, *a, **kw: (opened.append(kw), real_init(self, *a, **kw))[1])
     emu, uri = slcan_rig(tmp_path)
-    drv = open_source(uri.replace("&sleep_after_open=0", ""))
+    drv = open_source(uri)                                # (no sleep_after_open given)
     ring = RingBuffer(4096)
     try:
         drv.start(ring)
