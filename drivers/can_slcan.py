@@ -11,11 +11,13 @@ ValueError) ends in a disconnect and a re-open, which by its default `sleep_afte
   the next CR, as an adapter's own parser resyncs. Both are counted (`garbage_bytes`,
   `bad_lines`) with the last bad line kept for the status (`last_bad_line`).
 
-* a frame is stamped with the earliest time it can have arrived: the last time.time() at which
-  nothing was waiting on the port before its bytes were read. python-can stamps an SLCAN frame
-  when it parses it, so after a stall (a busy host) every frame of the backlog would look late:
-  heartbeats "lost", SYNC answers "too late". Reading as it arrives, the stamp is within the
-  1 ms poll of the arrival; the recording keeps these stamps, so a replay decides the same.
+* a frame is stamped with the earliest time it can have arrived: the reader's previous look at
+  the port (each look reads all that is waiting, so what a later read gets came after it), or
+  the look itself when nothing was waiting (the read then waits for the byte). python-can stamps
+  an SLCAN frame when it parses it, so after a stall (a busy host) every frame of the backlog
+  would look late: heartbeats "lost", SYNC answers "too late". Reading as it arrives, the stamp is
+  within the 1 ms poll of the arrival, and through a backlog it moves on with every read; the
+  recording keeps these stamps, so a replay decides the same.
 
 Everything else (opening, bitrate commands, sending, CAN FD lines) is python-can's.
 """
@@ -62,7 +64,7 @@ class ResyncSlcanBus(slcanBus):
         self.bad_lines = 0
         self.faults = 0                  # lines skipped or cleaned: one per noisy line
         self.last_bad_line = ""
-        self.queue_empty_at: float | None = None     # nothing was waiting at this time.time()
+        self._looked_at: float | None = None         # time.time() of the last look (all waiting read)
         self._raw_since: float | None = None         # the bound for the bytes in _raw
         self._stamp: float | None = None             # the bound for the line _read returned last
         super().__init__(*args, **kwargs)
@@ -101,11 +103,11 @@ class ResyncSlcanBus(slcanBus):
             try:
                 t = time.time()
                 waiting = port.in_waiting
-                if not waiting and not self._raw:
-                    self.queue_empty_at = t
+                bound = t if not waiting else self._looked_at
                 chunk = port.read(max(1, waiting))
+                self._looked_at = t
                 if chunk and not self._raw:
-                    self._raw_since = self.queue_empty_at
+                    self._raw_since = bound
             except (serial.SerialException, OSError) as e:
                 from can import CanOperationError
                 raise CanOperationError(f"Could not read from serial device: {e}") from e
