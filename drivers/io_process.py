@@ -16,8 +16,8 @@ files only; the app's Recorder keeps manifest.json, adopts the child's stream en
 over its `failure` (e.g. disk full), so the app reports it as for a recording of its own.
 
 Control is a Pipe with one request at a time; `status()` never waits on the child after the first
-answer: it returns the newest status received and asks for the next (the sample age and the ring
-drops are the app's own, exact). If the child dies, the status says so and the source is
+answer: it returns the newest status received and asks for the next (one call old; the sample
+count and age and the ring drops are the app's own, exact). If the child dies, the status says so and the source is
 "disconnected"; the app keeps running.
 """
 
@@ -276,4 +276,5 @@ class ProcessDriver(Driver):
             return st
         latest = ring.latest()
         age = float("inf") if latest is None else (time.monotonic_ns() - latest.host_time_ns) * 1e-9
-        return replace(st, last_sample_age_s=age, ring_drops=ring.dropped, drops=st.device_drops + ring.dropped)
+        return replace(st, last_sample_age_s=age, samples=ring.written, ring_drops=ring.dropped,
+                       drops=st.device_drops + ring.dropped)
