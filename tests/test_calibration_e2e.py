@@ -104,7 +104,9 @@ def test_calibrate_reports_bad_inputs(tmp_path):
 def test_imu_mount_serial_calibrate_save_live(tmp_path, monkeypatch, protocol):
     mount = rpy_quat(np.array([20.0, -35.0, 110.0]))
     poses = [STATIC_POSES[n][0] for n in ("flat", "upright", "side")]
-    monkeypatch.setitem(MOTIONS, "calib_static", static_poses_motion(poses, hold_s=1.2, move_s=0.3, tool="hammer"))
+    # each pose held 2.5 s: at load ~14 a 1.2 s hold was sometimes over before the 0.5 s still window
+    # was seen, and the calibration took the next pose for it and then waited for a fourth
+    monkeypatch.setitem(MOTIONS, "calib_static", static_poses_motion(poses, hold_s=2.5, move_s=0.3, tool="hammer"))
     prof = copy_profile(tmp_path, "hammer", ["hammer_posture.npz"])
     wit = protocol == "witmotion"
     emu = SerialEmulator(protocol, "calib_static", rate=100 if wit else None, baud=115200 if wit else None,
@@ -134,7 +136,8 @@ def test_imu_mount_serial_calibrate_save_live(tmp_path, monkeypatch, protocol):
         got = ring.read_new()[5:]
         # each sample against the frames sent in the 0.3 s before it arrived (a loaded machine reads
         # the pty late, so the newest frame sent is not always the one a sample came from)
-        errs = [min(np.degrees(quat_angle(s.orientation, q)) for h, _k, q, _t in emu.truth
+        truth = list(emu.truth)          # a copy: the emulator's thread appends to it
+        errs = [min(np.degrees(quat_angle(s.orientation, q)) for h, _k, q, _t in truth
                     if s.host_time_ns - 300_000_000 <= h <= s.host_time_ns) for s in got[:20]]
         assert len(got) > 10 and max(errs) < 1.0, errs
         text, out = lines()
