@@ -89,8 +89,8 @@ _ZERO1.setflags(write=False)
 _CHUNK = 1200  # largest batch solved at once
 _FINE_VIOL = 0.2  # rad: least grid violation beyond which the fine grid is not searched ...
 _GIMBAL_UY = math.cos(math.radians(15.0))  # ... unless the upper arm comes within 15 deg of the gimbal
-_BOUNDED_ITERS = 3        # SR steps of a warm one-target solve that no swivel meets (~40 us each)
-_BOUNDED_COLD_ITERS = 12  # the same without a seed (a live loop's first frame)
+_BOUNDED_ITERS = 2        # SR steps of a warm one-target solve that no swivel meets (~40 us each)
+_BOUNDED_COLD_ITERS = 8   # the same without a seed (a live loop's first frame)
 _FAR_JUMP = 0.3           # rad: a warm answer beyond reach further than this from its seed is not taken
 _BOUNDED_SEEDED_ITERS = 6  # a seeded `solve_arm_ik` of one target (the batch walk's warm solves)
 

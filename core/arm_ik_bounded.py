@@ -33,7 +33,7 @@ _LAM_R = 1e-2     # damping of the orientation task
 _LAM_N = 1e-8     # m^2: regularisation of the position task's null-space projector
 _MAX_EP = 0.15    # m: largest position error one step aims at
 _MAX_ER = 0.6     # rad: largest orientation error one step aims at
-_MAX_DQ = 0.1     # rad: largest joint change of one step (3 steps a frame: <= 17 deg a frame)
+_MAX_DQ = 0.1     # rad: largest joint change of one step (2 steps a live frame: <= 11.5 deg a frame)
 _COLD_SEED = (0.4, 0.3, 0.0, 1.2, 0.0, 0.0, 0.0)  # a bent arm in front, no previous answer
 
 
