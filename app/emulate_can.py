@@ -27,8 +27,9 @@ The joint values come from the motion's tool poses through the rig's inverse kin
 (core.rig.rig_ik, warm-started along the trajectory, tabulated over one period and interpolated),
 then become counts by the rig file's resolution, direction and zero (core.rig.joints_to_counts).
 `history` keeps, per position snapshot sent, (index, SYNC counter or None, emulator time, joint
-values, counts), so a test can compare the driver's pose with the rig's forward kinematics of the
-emulated joint values.
+values, counts, latch time as monotonic ns), so a test can compare the driver's pose with the
+rig's forward kinematics of the emulated joint values (`conformance`: position error against the
+true pose at each sample's time, timing error against the latch).
 
 Frames are packed here with struct (not with drivers.canopen), so tests that decode the
 emulator's output cross-check the two.
