@@ -204,3 +204,19 @@ def test_random_frames_never_crash_nor_pose_from_inconsistent_data(frames, mode)
             assert np.all(q >= RAIL.lower - 0.05 * span - 1e-12) and np.all(q <= RAIL.upper + 0.05 * span + 1e-12)
     assert sum(dec.counters[k] for k in ("tpdo", "heartbeat", "emcy", "sync", "nmt", "sdo", "rpdo", "other",
                                          "unknown_ids", "wrong_dlc", "error_frames", "bad_frames")) == len(frames)
+
+
+def test_latch_clock_follows_the_lower_envelope_and_a_lost_reading():
+    from toolpuppet.drivers.can_decoder import LatchClock
+    rng = np.random.default_rng(7)
+    period = 0.010
+    latch = 1e9 + np.arange(600) * period * 1e9 + 2e3 * np.arange(600)      # a timer 0.02 % off nominal
+    latch = np.delete(latch, 300)                                          # one reading lost
+    delay = np.minimum(34e6, 1.2e6 * np.exp(1.11 * rng.standard_normal(len(latch))))   # ns, heavy tail
+    clock = LatchClock(period)
+    err = np.array([clock.update(int(t + d)) - t for t, d in zip(latch, delay)]) * 1e-6   # ms
+    raw = delay * 1e-6
+    settled = np.r_[err[50:299], err[299 + LatchClock.WINDOW + 2:]]
+    assert np.all(err <= raw + 1e-6)                      # never later than the receive time
+    assert np.percentile(np.abs(settled), 95) < 0.3 * np.percentile(raw, 95)
+    assert np.median(np.abs(settled)) < 0.5 and np.abs(err[-50:]).max() < 1.5   # and back after the loss
