@@ -219,4 +219,5 @@ def test_latch_clock_follows_the_lower_envelope_and_a_lost_reading():
     settled = np.r_[err[50:299], err[299 + LatchClock.WINDOW + 2:]]
     assert np.all(err <= raw + 1e-6)                      # never later than the receive time
     assert np.percentile(np.abs(settled), 95) < 0.3 * np.percentile(raw, 95)
-    assert np.median(np.abs(settled)) < 0.5 and np.abs(err[-50:]).max() < 1.5   # and back after the loss
+    after = err[299 + LatchClock.WINDOW + 2:299 + 60]    # soon after the loss (the leak alone would
+    assert np.median(np.abs(settled)) < 0.5 and np.abs(after).max() < 2.5   # take ~200: 7 ms off here)
