@@ -24,15 +24,34 @@ count and age and the ring drops are the app's own, exact). If the child dies, t
 from __future__ import annotations
 
 import multiprocessing as mp
+import pickle
 import threading
 import time
 from dataclasses import replace
+from types import SimpleNamespace
 
 from .base import Driver, SourceError, SourceStatus
 from .ring import RingBuffer
 
 START_TIMEOUT_S = 30.0      # a spawned interpreter imports numpy and python-can: seconds on a loaded machine
 REPLY_TIMEOUT_S = 10.0
+
+
+def io_context(context: dict) -> dict:
+    """The app's context as the child gets it (pickled). A ToolProfile whose expressions are
+    compiled to closures does not pickle; drivers read only its tool kind and extras of it (the
+    IMU's pivot model: drivers.pivot.pivot_for_profile), so those go instead."""
+    out = {}
+    for key, value in context.items():
+        try:
+            pickle.dumps(value)
+        except (pickle.PicklingError, AttributeError, TypeError):
+            if key != "profile":
+                continue
+            kind = getattr(getattr(value, "tool", None), "kind", "generic")
+            value = SimpleNamespace(tool=SimpleNamespace(kind=kind), extras=dict(getattr(value, "extras", None) or {}))
+        out[key] = value
+    return out
 
 
 def _child_main(conn, uri: str, context: dict) -> None:
@@ -101,7 +120,7 @@ class ProcessDriver(Driver):
 
     def __init__(self, uri: str, inner: Driver, context: dict | None = None) -> None:
         super().__init__(inner.name)
-        self.uri, self.inner, self.context = uri, inner, dict(context or {})
+        self.uri, self.inner, self.context = uri, inner, io_context(context or {})
         self.scheme = inner.scheme
         self.records_while_running = inner.records_while_running
         self._proc = None
@@ -170,6 +189,9 @@ class ProcessDriver(Driver):
         if self._proc is None:
             self._spawn()
         try:
+            if self._pending_recorder is not None:   # before the open: some drivers set it up there
+                rec, self._pending_recorder = self._pending_recorder, None
+                self.record_to(rec)
             self._call("open")
         except SourceError:
             self._shutdown()
@@ -177,9 +199,6 @@ class ProcessDriver(Driver):
             raise
         self._opened = True
         self._state = "connected"
-        if self._pending_recorder is not None:
-            rec, self._pending_recorder = self._pending_recorder, None
-            self.record_to(rec)
 
     def start(self, ring: RingBuffer) -> None:
         if self._ring is not None:

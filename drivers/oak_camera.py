@@ -170,6 +170,7 @@ class OakSource(Driver):
         return cls(uri.target, name=uri.text, **o)
 
     records_while_running = False            # the session writer is set up when the device opens
+    io_process = True                        # a camera, or the emulator's rendering and host chain
 
     def record_to(self, recorder) -> None:
         """Record the detections (and with record_frames the frames) plus the samples."""

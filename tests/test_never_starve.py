@@ -167,3 +167,29 @@ def test_io_process_errors_are_one_line_and_a_dead_child_is_disconnected(tmp_pat
         drv.close()
         emu.close()
     assert drv.status().state == "closed"
+
+
+def test_a_profile_with_expressions_reaches_the_io_process():
+    """`rag`'s posture expressions compile to closures, which do not pickle: the I/O process gets
+    what drivers read of a profile (its tool kind and extras) and builds the same pivot model."""
+    from toolpuppet.app.emulate_serial import SerialEmulator
+    from toolpuppet.app.profiles import load_profile
+    from toolpuppet.drivers.pivot import pivot_for_profile
+
+    profile = load_profile("rag")
+    emu = SerialEmulator("bno08x-rvc", "rag")
+    uri = f"serial://{emu.start()}?protocol=bno08x-rvc"
+    drv = open_source(uri, profile=profile, io="process")
+    ring = RingBuffer(1024)
+    try:
+        drv.start(ring)
+        end = time.monotonic() + 10
+        while time.monotonic() < end and ring.written < 20:
+            time.sleep(0.02)
+        got = ring.read_new()
+    finally:
+        drv.close()
+        emu.close()
+    assert len(got) >= 20 and drv.context["profile"].tool.kind == profile.tool.kind
+    same = open_source(uri, profile=profile)                 # the thread driver, built from the profile
+    assert pivot_for_profile(drv.context["profile"]).as_dict() == same.decoder.pivot.as_dict()
