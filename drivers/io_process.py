@@ -10,6 +10,9 @@ shared memory (`RingBuffer.share`): the app's side stays `drv.start(ring)` / `ri
 
     drv = open_source("can://slcan//dev/ttyACM0?rig=drill_rail", io="process")
 
+(The child is spawned, so a script using this needs multiprocessing's usual
+`if __name__ == "__main__":` guard; the `toolpuppet` command has it.)
+
 The child builds the same driver from the same URI (and context), opens, runs and records it:
 recording happens on the I/O side, into the session directory, with a Recorder that writes stream
 files only; the app's Recorder keeps manifest.json, adopts the child's stream entries and takes
