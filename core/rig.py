@@ -39,7 +39,7 @@ from typing import Mapping
 
 import numpy as np
 
-from .config_reader import TableReader
+from .config_reader import TableReader, show_value
 from .errors import ConfigError
 from .rotations import axis_rotation, cross, matrix_to_quat, quat_to_matrix, rotation_log
 
@@ -254,9 +254,9 @@ def _unit(rd: TableReader, name: str, default=None) -> np.ndarray:
 def _int(rd: TableReader, name: str, default=None, lo=None, hi=None) -> int:
     v = rd.raw(name) if default is None else rd.raw(name, default)
     if isinstance(v, bool) or not isinstance(v, int):
-        raise ConfigError(rd.key(name), f"must be an integer, not {v!r}")
+        raise ConfigError(rd.key(name), f"must be an integer, not {show_value(v)}")
     if (lo is not None and v < lo) or (hi is not None and v > hi):
-        raise ConfigError(rd.key(name), f"{v} is outside [{lo}, {hi}]")
+        raise ConfigError(rd.key(name), f"{show_value(v)} is outside [{lo}, {hi}]")
     return v
 
 
@@ -344,7 +344,7 @@ def rig_from_dict(data: Mapping) -> Rig:
         for attr in ("node", "name"):
             v = getattr(j, attr)
             if (attr, v) in seen:
-                raise ConfigError(f"joint[{i}].{attr}", f"{v!r} is used by joint[{seen[(attr, v)]}] too")
+                raise ConfigError(f"joint[{i}].{attr}", f"{show_value(v)} is used by joint[{seen[(attr, v)]}] too")
             seen[(attr, v)] = i
     bus = _bus(rd.table("can", {}))
     if not isinstance(rd.raw("provenance", {}), dict):       # who wrote the zeros, when (calibrate can-zero)
