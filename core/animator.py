@@ -24,7 +24,7 @@ import numpy as np
 
 from .arm import ArmChain, arm_chain
 from .arm_continuity import Continuity, continuous_arm_ik
-from .arm_ik import arm_at_swivel_one, arm_frames_one, solve_arm_ik_one
+from .arm_ik import ArmTargetOne, arm_frames_one
 from .blend import ClipBlend, TrunkBlend, blend_ratio, critically_damped, spring_step, upper_body_weights
 from .blend_params import blend_parameter_components
 from .legs import LegSolver
@@ -371,9 +371,10 @@ class Animator:
             p_local, r_local = self._arm_target(side, hp, hr, wr, wp)
             prev = self._q_prev.get(side)
             seed = () if prev is None else (prev, self._swivel_prev[side] * keep)
-            sol = solve_arm_ik_one(self.chains[side], p_local, r_local, *seed, tol_pos=self.tol_pos, tol_rot=self.tol_rot)
+            target = ArmTargetOne(self.chains[side], p_local, r_local)
+            sol = target.solve(*seed, tol_pos=self.tol_pos, tol_rot=self.tol_rot)
             if prev is not None:
-                sol = self._smooth_swivel_one(side, p_local, r_local, sol, dt)
+                sol = self._smooth_swivel_one(side, target, sol, dt)
             q, frames = sol.q, sol.frames
             self._q_prev[side], self._swivel_prev[side] = q, sol.swivel
             w = self._ik_weight_one(side, gripping, dt)
@@ -456,11 +457,12 @@ class Animator:
         return (f"{self.posture_faults} frames held the last posture: the posture map gave "
                 f"{self.posture_fault} (check the profile's [posture] for that range)")
 
-    def _smooth_swivel_one(self, side: str, p_local, r_local, sol, dt: float):
+    def _smooth_swivel_one(self, side: str, target: ArmTargetOne, sol, dt: float):
         """The live counterpart of the batch's swivel smoothing: the elbow follows the solved swivel
         through a critically damped spring of half-life `swivel_smoothing_halflife` and the arm is
         taken at the spring's swivel where that meets the target on the same shoulder branch
-        (exact hands; `arm_at_swivel_one`), else at the solved one (the spring restarts there)."""
+        (exact hands; `ArmTargetOne.at_swivel`, sharing the solve's set-up of the target), else at the
+        solved one (the spring restarts there)."""
         st = self._swivel_f.get(side)
         if not sol.reachable or st is None or self.swivel_smoothing_halflife <= 0.0:
             self._swivel_f[side] = (sol.swivel, 0.0)
@@ -469,8 +471,8 @@ class Animator:
         goal = x + (sol.swivel - x + math.pi) % (2.0 * math.pi) - math.pi
         xs, vs = [x], [v]
         spring_step(xs, vs, (goal,), dt, 2.0 * math.log(2.0) / self.swivel_smoothing_halflife)
-        alt = arm_at_swivel_one(self.chains[side], p_local, r_local, sol.q, (xs[0] + math.pi) % (2.0 * math.pi) - math.pi,
-                                tol_pos=self.tol_pos, tol_rot=self.tol_rot)
+        alt = target.at_swivel(sol.q, (xs[0] + math.pi) % (2.0 * math.pi) - math.pi, tol_pos=self.tol_pos,
+                               tol_rot=self.tol_rot)
         if alt is None or math.cos(alt.q[1]) * math.cos(sol.q[1]) <= 0.0:
             self._swivel_f[side] = (sol.swivel, 0.0)
             return sol

@@ -70,13 +70,13 @@ import numpy as np
 from .arm import ArmChain, arm_fk, arm_jacobian, manipulability, sr_inverse
 from .arm_ik_batch import _FINE, _GRID, _LOCAL, _ZERO, _absorb, _coeff_array, _gimbal_offset, _search
 from .arm_ik_bounded import bounded_solve
-from .arm_ik_scalar import _WIDE_OFFSETS, _line, _scalar_try, _straight_arm_s
+from .arm_ik_scalar import _WIDE_OFFSETS, _line, _scalar_prep, _scalar_try, _straight_arm_s
 from .arm_swivel import (_A, _COLD_PEN2, _DEFAULT_DIR, _PI, _S, _TWO_PI, _arm_frames, _arm_geometry, _basis,
                          _fk_components, _geom, _pose_error, _soft_reach, _wrist_hopeless, natural_elbow_hint,
                          swivel_basis)
 from .rotations import rotation_log
 
-__all__ = ["ArmIKResult", "ArmSolution", "arm_at_swivel_one", "arm_frames_one", "solve_arm_ik", "solve_arm_ik_one", "natural_elbow_hint",
+__all__ = ["ArmIKResult", "ArmSolution", "ArmTargetOne", "arm_at_swivel_one", "arm_frames_one", "solve_arm_ik", "solve_arm_ik_one", "natural_elbow_hint",
            "swivel_basis"]
 
 _TRUE1 = np.ones(1, dtype=bool)
@@ -493,12 +493,25 @@ def _solve_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach, 
     nearest feasible swivel on the rest of the circle, if any (an elbow jump, as a cold solve would
     make; beyond reach the arm keeps pointing at the target instead). `exact` (with a swivel seed):
     the arm at that swivel where it is feasible and meets the target, else None."""
+    prepared = _prepare_one(chain, p, rt, soft_reach)
+    return None if prepared is None else _solve_prepared(prepared, q_seed, swivel_seed, tol_pos, tol_rot, bounded, exact)
+
+
+def _prepare_one(chain, p, rt, soft_reach):
+    """The target p (3), rt row-major (9) lists (modified: mirrored for a left arm) made ready for
+    `_solve_prepared`: (geometry, p, rt, `_scalar_prep`), or None for a non-finite target."""
     if not math.isfinite(sum(p) + sum(rt)):
         return None
     g = _geom(chain, soft_reach)
     if chain.side == "left":
         p[1] = -p[1]
         rt[1], rt[3], rt[5], rt[7] = -rt[1], -rt[3], -rt[5], -rt[7]
+    return g, p, rt, _scalar_prep(g, p, rt)
+
+
+def _solve_prepared(prepared, q_seed, swivel_seed, tol_pos, tol_rot, bounded=_BOUNDED_ITERS, exact=False):
+    """`_solve_one` of a target `_prepare_one` made ready (its arguments as there)."""
+    g, p, rt, prep = prepared
     pref_branch = 1
     phi = swivel_seed
     if q_seed is not None:
@@ -509,7 +522,7 @@ def _solve_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach, 
         pref_branch = 1 if c2 >= 0.0 else 2
         if phi is None:  # the seed's elbow direction
             phi = (math.sin(q1s) * c2, -math.sin(q2s), -math.cos(q1s) * c2)
-    out = _scalar_try(g, p, rt, phi, pref_branch, tol_pos, tol_rot, q_seed is not None or swivel_seed is not None,
+    out = _scalar_try(g, prep, phi, pref_branch, tol_pos, tol_rot, q_seed is not None or swivel_seed is not None,
                       exact=exact)
     if exact or not bounded or (out is not None and out[2] < tol_pos and out[3] < tol_rot):
         return out
@@ -524,7 +537,7 @@ def _solve_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach, 
         if stalled and not (pe < tol_pos and re < tol_rot) and in_reach:
             # stuck in a limit corner short of a target in reach: a feasible swivel elsewhere on the
             # circle, if there is one
-            wide = _scalar_try(g, p, rt, phi, pref_branch, tol_pos, tol_rot, True, _WIDE_OFFSETS)
+            wide = _scalar_try(g, prep, phi, pref_branch, tol_pos, tol_rot, True, _WIDE_OFFSETS)
             if wide is not None:
                 return wide
     else:
@@ -562,6 +575,38 @@ def arm_frames_one(chain: ArmChain, q, soft_reach: float = 0.01) -> tuple:
     return _unmirror(frames) if chain.side == "left" else frames
 
 
+class ArmTargetOne:
+    """One arm's target prepared once for the solves of one frame (the live loop's solve and its
+    swivel spring's, core.animator): the mirroring, the wrist's geometry and the coefficients of the
+    joint angles in the swivel (`_scalar_prep`) are computed here, so `at_swivel` after `solve`
+    costs only the angles and frames at one swivel. target_pos (3) and target_rot (9, row-major)
+    as float sequences."""
+
+    __slots__ = ("chain", "soft_reach", "_prepared")
+
+    def __init__(self, chain: ArmChain, target_pos, target_rot, soft_reach: float = 0.01) -> None:
+        self.chain, self.soft_reach = chain, soft_reach
+        self._prepared = _prepare_one(chain, list(target_pos), list(target_rot), soft_reach)
+
+    def solve(self, q_seed=None, swivel_seed: float | None = None, *, tol_pos: float = 1e-3,
+              tol_rot: float = math.radians(1.0)) -> ArmSolution:
+        """`solve_arm_ik_one` of this target."""
+        out = None if self._prepared is None else _solve_prepared(self._prepared, q_seed, swivel_seed, tol_pos, tol_rot)
+        q, phi, pe, re, frames = out or _non_finite(self.chain, q_seed, self.soft_reach)
+        return ArmSolution(q, phi, pe, re, pe < tol_pos and re < tol_rot,
+                           _unmirror(frames) if self.chain.side == "left" else frames)
+
+    def at_swivel(self, q_seed, swivel: float, *, tol_pos: float = 1e-3,
+                  tol_rot: float = math.radians(1.0)) -> ArmSolution | None:
+        """`arm_at_swivel_one` of this target."""
+        out = None if self._prepared is None else _solve_prepared(self._prepared, q_seed, swivel, tol_pos, tol_rot,
+                                                                  exact=True)
+        if out is None or not (out[2] < tol_pos and out[3] < tol_rot):
+            return None
+        q, phi, pe, re, frames = out
+        return ArmSolution(q, phi, pe, re, True, _unmirror(frames) if self.chain.side == "left" else frames)
+
+
 def solve_arm_ik_one(chain: ArmChain, target_pos, target_rot, q_seed=None, swivel_seed: float | None = None, *,
                      tol_pos: float = 1e-3, tol_rot: float = math.radians(1.0), soft_reach: float = 0.01
                      ) -> ArmSolution:
@@ -570,12 +615,10 @@ def solve_arm_ik_one(chain: ArmChain, target_pos, target_rot, q_seed=None, swive
     in `solve_arm_ik`. Where a swivel puts every joint inside its limits, `solve_arm_ik`'s answer;
     where none does (beyond the wrist's limits, at the gimbal, out of reach with the hand turned
     away), a few task-priority SR steps from q_seed (position first, then orientation; see
-    core.arm_ik_bounded), which converge over the following calls from their warm start."""
-    p, rt = list(target_pos), list(target_rot)
-    q, phi, pe, re, frames = (_solve_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach)
-                              or _non_finite(chain, q_seed, soft_reach))
-    return ArmSolution(q, phi, pe, re, pe < tol_pos and re < tol_rot,
-                       _unmirror(frames) if chain.side == "left" else frames)
+    core.arm_ik_bounded), which converge over the following calls from their warm start.
+    (`ArmTargetOne` for several solves of one target.)"""
+    return ArmTargetOne(chain, target_pos, target_rot, soft_reach).solve(q_seed, swivel_seed, tol_pos=tol_pos,
+                                                                         tol_rot=tol_rot)
 
 
 def arm_at_swivel_one(chain: ArmChain, target_pos, target_rot, q_seed, swivel: float, *, tol_pos: float = 1e-3,
@@ -583,12 +626,8 @@ def arm_at_swivel_one(chain: ArmChain, target_pos, target_rot, q_seed, swivel: f
     """The arm meeting one target (as `solve_arm_ik_one`'s arguments) with its elbow at exactly
     `swivel`, on q_seed's shoulder branch, or None where that swivel puts a joint outside its
     limits or misses the tolerances (the live loop's smoothed swivel, core.animator)."""
-    out = _solve_one(chain, list(target_pos), list(target_rot), q_seed, swivel, tol_pos, tol_rot, soft_reach,
-                     exact=True)
-    if out is None or not (out[2] < tol_pos and out[3] < tol_rot):
-        return None
-    q, phi, pe, re, frames = out
-    return ArmSolution(q, phi, pe, re, True, _unmirror(frames) if chain.side == "left" else frames)
+    return ArmTargetOne(chain, target_pos, target_rot, soft_reach).at_swivel(q_seed, swivel, tol_pos=tol_pos,
+                                                                             tol_rot=tol_rot)
 
 
 def _non_finite(chain, q_seed, soft_reach):

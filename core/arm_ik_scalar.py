@@ -40,28 +40,21 @@ def _pose_error_s(g, q, p, rt):
             frames)
 
 
-def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, offsets=None, exact=False):
-    """Fast path for one target on floats.
-
-    Cold: the preferred swivel is taken when it is feasible with every joint at least m0 from its
-    limits (then it is the global minimum of the swivel cost, which is >= 0 and 0 there); otherwise
-    the ring search over the 5 deg grid (`_search_scalar`). Warm: from the preferred swivel (or,
-    when that is infeasible, the nearest feasible swivel found by bisection), a bounded descent on
-    J(phi) = wrap(phi - phi_pref)^2 + w_margin * sum_j b_j(phi) on the same shoulder branch: the
-    elbow moves off the joint limits gradually, staying inside the feasible interval it is in.
-    `offsets` (warm): the swivel offsets tried, nearest first, where the preferred one is
-    infeasible (default: within 12 deg; `_WIDE_OFFSETS` the rest of the circle). `exact` (warm):
-    the preferred swivel's solution wherever it is feasible, margins or not, else None.
-    Returns (q, phi, pos_err, rot_err, frames of `_arm_frames`), or None to fall back to the
-    batched path."""
+def _scalar_prep(g, p, rt):
+    """The per-target set-up of `_scalar_try` for the (right-arm) target p (3), rt row-major (9): the
+    wrist's distance and direction, the swivel circle's basis, the coefficients of every joint angle
+    in (cos phi, sin phi) (`_scalar_coeffs`) and `attempt` / `partial`, the arm at one swivel; or
+    None where the float path defers (wrist inside dmin, or no swivel bends the wrist that far).
+    It depends on the target alone, so one frame's solves of one target share it (core.arm_ik's
+    `ArmTargetOne`: the live solve and its swivel spring's)."""
     S = _S
     px, py, pz = p
     H = g.H
     wx, wy, wz = px + H * rt[2], py + H * rt[5], pz + H * rt[8]
     dd = math.sqrt(wx * wx + wy * wy + wz * wz)
     far = dd > g.dmax
+    p0, rt0, dd0 = p, rt, dd
     if far:  # wrist beyond reach: the position-first target of core.arm_ik._position_first
-        p0, rt0, dd0 = p, rt, dd
         p, rt, (wx, wy, wz) = _position_first_s(g, p, rt, (wx, wy, wz), dd)
         dd = math.sqrt(wx * wx + wy * wy + wz * wz)
         d = dd if dd > g.dmin else g.dmin
@@ -84,25 +77,20 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, o
     kb = (nx * _T0x + ny * _T0y + nz * _T0z) / max(1.0 + nx * _B0x + ny * _B0y + nz * _B0z, 1e-9)
     ax_, ay_, az_ = _T0x - kb * (_B0x + nx), _T0y - kb * (_B0y + ny), _T0z - kb * (_B0z + nz)
     basis = (ax_, ay_, az_, ny * az_ - nz * ay_, nz * ax_ - nx * az_, nx * ay_ - ny * ax_)
-    if phi_pref is None:
-        phi_pref = 0.0
-    elif not isinstance(phi_pref, float):  # an elbow vector
-        hx, hy, hz = phi_pref
-        phi_pref = math.atan2(hx * basis[3] + hy * basis[4] + hz * basis[5], hx * basis[0] + hy * basis[1] + hz * basis[2])
     lo, hi, im0 = g.lo, g.hi, g.im0
-    n = (nx, ny, nz)
-
+    coeffs = _scalar_coeffs(g, (nx, ny, nz), basis, c, r, cq4, sq4, rt)
     (uxc, uxa, uxb), (uyc, uya, uyb), (uzc, uza, uzb), (xxc, xxa, xxb), (xyc, xya, xyb), (xzc, xza, xzb), \
         (m01c, m01a, m01b), (m11c, m11a, m11b), (m21c, m21a, m21b), (m20c, m20a, m20b), (m22c, m22a, m22b) = \
-        _scalar_coeffs(g, (nx, ny, nz), basis, c, r, cq4, sq4, rt)
+        coeffs
     atan2, sqrt, cos, sin = math.atan2, math.sqrt, math.cos, math.sin
     lo0, lo1, lo2, lo4, lo5, lo6 = lo[0], lo[1], lo[2], lo[4], lo[5], lo[6]
     hi0, hi1, hi2, hi4, hi5, hi6 = hi[0], hi[1], hi[2], hi[4], hi[5], hi[6]
     m00, m01, m02, _, m04, m05, m06 = g.m0
     im00, im01, im02, _, im04, im05, im06 = im0
 
-    def attempt(phi, br=0):
-        """(q, branch, barrier) at swivel phi on branch br (0: the preferred feasible one), or None."""
+    def attempt(phi, br=0, pref_branch=1):
+        """(q, branch, barrier) at swivel phi on branch br (0: the feasible one, pref_branch where
+        both are), or None."""
         cp, sp = cos(phi), sin(phi)
         m21 = m21c + m21a * cp + m21b * sp
         m20 = m20c + m20a * cp + m20b * sp
@@ -225,6 +213,33 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, o
                 b += t * t
         return b
 
+    return far, p, rt, p0, rt0, dd0, basis, coeffs, q4, attempt, partial
+
+
+def _scalar_try(g, prep, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, offsets=None, exact=False):
+    """Fast path for one target on floats.
+
+    Cold: the preferred swivel is taken when it is feasible with every joint at least m0 from its
+    limits (then it is the global minimum of the swivel cost, which is >= 0 and 0 there); otherwise
+    the ring search over the 5 deg grid (`_search_scalar`). Warm: from the preferred swivel (or,
+    when that is infeasible, the nearest feasible swivel found by bisection), a bounded descent on
+    J(phi) = wrap(phi - phi_pref)^2 + w_margin * sum_j b_j(phi) on the same shoulder branch: the
+    elbow moves off the joint limits gradually, staying inside the feasible interval it is in.
+    `offsets` (warm): the swivel offsets tried, nearest first, where the preferred one is
+    infeasible (default: within 12 deg; `_WIDE_OFFSETS` the rest of the circle). `exact` (warm):
+    the preferred swivel's solution wherever it is feasible, margins or not, else None.
+    prep: the target's `_scalar_prep` (None: defer).
+    Returns (q, phi, pos_err, rot_err, frames of `_arm_frames`), or None to fall back to the
+    batched path."""
+    if prep is None:
+        return None
+    far, p, rt, p0, rt0, dd0, basis, coeffs, q4, attempt, partial = prep
+    lo, hi = g.lo, g.hi
+    if phi_pref is None:
+        phi_pref = 0.0
+    elif not isinstance(phi_pref, float):  # an elbow vector
+        hx, hy, hz = phi_pref
+        phi_pref = math.atan2(hx * basis[3] + hy * basis[4] + hz * basis[5], hx * basis[0] + hy * basis[1] + hz * basis[2])
     phi = phi_pref
     if not warm:
         # the batched path's choice for one target: the preferred swivel when its cheaper branch has
@@ -237,9 +252,9 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, o
         if first is not None and first[2] == 0.0:
             q = first[0]
         else:
-            co = _scalar_coeffs(g, n, basis, c, r, cq4, sq4, rt)
+            co = coeffs
             if phi_pref != 0.0:
-                cp_, sp_ = cos(phi_pref), sin(phi_pref)
+                cp_, sp_ = math.cos(phi_pref), math.sin(phi_pref)
                 co = tuple((C, A * cp_ + B * sp_, B * cp_ - A * sp_) for C, A, B in co)
             found = _search_scalar(g, co, 0.0, _COLD_PEN2)
             if found is not None:
@@ -262,7 +277,7 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, o
         elif phi < -_PI:
             phi += _TWO_PI
         return q, phi, pe, re, frames
-    first = attempt(phi)
+    first = attempt(phi, 0, pref_branch)
     if first is not None and (first[2] == 0.0 or exact):
         q = first[0]
     elif exact:
@@ -271,13 +286,13 @@ def _scalar_try(g, p, rt, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, o
         if first is None:  # nearest feasible swivel, bisected toward the preferred one
             prev_off = {1.0: 0.0, -1.0: 0.0}
             for off in offsets or _WARM_OFFSETS[1:]:
-                first = attempt(phi_pref + off)
+                first = attempt(phi_pref + off, 0, pref_branch)
                 if first is not None:
                     sgn = 1.0 if off > 0.0 else -1.0
                     a, b = prev_off[sgn], off
                     for _ in range(4):
                         mid = 0.5 * (a + b)
-                        fm = attempt(phi_pref + mid)
+                        fm = attempt(phi_pref + mid, 0, pref_branch)
                         if fm is None:
                             a = mid
                         else:

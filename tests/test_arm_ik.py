@@ -429,3 +429,35 @@ def test_solve_one_on_floats_matches_the_array_solver_and_fk(side):
         for got, k in zip(arm_frames_one(chain, one.q), (2, 3, 6)):
             np.testing.assert_allclose(np.reshape(got, (3, 3)), frames[k], atol=1e-12)
     assert same >= 30
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_prepared_target_serves_the_solve_and_every_swivel(side):
+    """ArmTargetOne (the live loop's one set-up per target and frame) answers as fresh calls of
+    solve_arm_ik_one and arm_at_swivel_one in any order and number of solves, and its arm at a
+    swivel has its elbow there, inside the limits, meeting the target (core.arm's FK)."""
+    from toolpuppet.core.arm_ik import ArmTargetOne, arm_at_swivel_one, solve_arm_ik_one
+    chain = RIGHT if side == "right" else LEFT
+    rng = np.random.default_rng(11)
+    q_true = chain.lower + rng.uniform(0.05, 0.95, (30, 7)) * (chain.upper - chain.lower)
+    fk = arm_fk(chain, q_true)
+    p, r = fk.points[:, 3].copy(), fk.tip_rot.copy()
+    p[::6] *= 3.0                                           # some beyond reach
+    met = 0
+    for i in range(len(p)):
+        pi, ri = p[i].tolist(), r[i].reshape(-1).tolist()
+        target = ArmTargetOne(chain, pi, ri)
+        sol = target.solve()
+        assert sol == solve_arm_ik_one(chain, pi, ri)
+        for swivel in (sol.swivel + 0.05, sol.swivel - 0.2, float(rng.uniform(-math.pi, math.pi))):
+            alt = target.at_swivel(sol.q, swivel)
+            assert alt == arm_at_swivel_one(chain, pi, ri, sol.q, swivel)
+            if alt is None:
+                continue
+            met += 1
+            assert abs((alt.swivel - swivel + math.pi) % (2.0 * math.pi) - math.pi) < 1e-12
+            got = arm_fk(chain, np.array(alt.q))
+            assert np.linalg.norm(got.points[0, 3] - p[i]) < TOL_POS and _in_limits(chain, np.array(alt.q)[None])
+        warm = target.solve(sol.q, sol.swivel + 0.1)      # after the swivel solves: as fresh
+        assert warm == solve_arm_ik_one(chain, pi, ri, sol.q, sol.swivel + 0.1)
+    assert met >= 30
