@@ -14,16 +14,20 @@ seeded, deterministic tool trajectories a person on stage produces, for every to
 Prints per tool and trajectory: one-frame p50, p99, max (us) and the share of frames over 1, 2 and
 5 ms; then the batch (offline) throughput of the same trajectories, one `animate` call per whole
 trajectory, against the built-in motion's batch throughput (the in-reach figure of bench.py).
-A profile of the slowest trajectory with --profile TOOL:TRAJECTORY.
+A profile of one trajectory's one-frame calls with --profile TOOL:TRAJECTORY, of its one batch
+`animate` call with --profile-batch TOOL:TRAJECTORY (sorted by own time: the hot functions).
 
     .venv/bin/python bench/bench_adversarial.py [--frames 1200] [--tools drill,bat] [--profile bat:random_walk]
+        [--profile-batch drill:teleport]
 """
 
 from __future__ import annotations
 
 import argparse
 import cProfile
+import os
 import pstats
+import tempfile
 import time
 
 import numpy as np
@@ -162,15 +166,25 @@ def main() -> None:
     ap.add_argument("--trajectories", default=",".join(TRAJECTORIES))
     ap.add_argument("--no-batch", action="store_true", help="skip the batch throughput")
     ap.add_argument("--profile", metavar="TOOL:TRAJECTORY", help="profile one trajectory's one-frame calls")
+    ap.add_argument("--profile-batch", metavar="TOOL:TRAJECTORY", help="profile one trajectory's batch animate call")
     args = ap.parse_args()
     tools, trajs = args.tools.split(","), args.trajectories.split(",")
-    if args.profile:
-        tool, name = args.profile.split(":")
+    spec = args.profile or args.profile_batch
+    if spec:
+        tool, name = spec.split(":")
         prof = load_profile(tool)
         anim = Animator(prof)
         pos, quat, t = trajectory(name, tool, args.frames, prof)
-        cProfile.runctx("frame_times(anim, pos, quat, t)", globals(), locals(), "/tmp/bench_adversarial.prof")
-        pstats.Stats("/tmp/bench_adversarial.prof").sort_stats("cumulative").print_stats(25)
+        if args.profile:
+            run, order = "frame_times(anim, pos, quat, t)", "cumulative"
+        else:
+            anim.animate(pos[:5], quat[:5], t[:5])      # warm caches
+            anim.reset()
+            run, order = "anim.animate(pos, quat, t)", "tottime"
+        with tempfile.TemporaryDirectory() as tmp:
+            out = os.path.join(tmp, "bench_adversarial.prof")
+            cProfile.runctx(run, globals(), locals(), out)
+            pstats.Stats(out).sort_stats(order).print_stats(25)
         return
     print(f"one frame per call, {args.frames} frames per trajectory at {FPS:g} Hz: wall-clock us and share of frames"
           " over 1/2/5 ms; the same frames' CPU time (us; the process's own, preemption left out)")

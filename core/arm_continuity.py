@@ -3,9 +3,10 @@
 `continuous_arm_ik` solves every frame cold (batched), then walks forward keeping each cold answer
 that continues the previous frame's (same shoulder branch, swivel within `swivel_step`); where the
 elbow would jump to another feasible swivel, frames are solved warm one at a time from the previous
-one (as live), or in seeded windows (`_walk`). Offline, one more thing is possible that live is
-not: where a jump is forced — the feasible swivel interval the elbow is in closes as the hand moves
-(a wrist limit, typically) — the answer after the jump is continued backwards in time, and where
+one (as live), or in seeded windows (`_walk`); where no arm meets the target, the arm instead
+ramps in joint space onto the cold answers at a bounded speed, at array speed (`_ramp`). Offline,
+one more thing is possible that live is not: where a jump is forced — the feasible swivel
+interval the elbow is in closes as the hand moves (a wrist limit, typically) — the answer after the jump is continued backwards in time, and where
 that backward path meets the forward one the frames between take it, so the elbow moves into the
 surviving interval before the old one closes instead of flipping (`_splice_forced_jumps`), and
 the swivel sequence is low-passed over time and the arms solved again at it, which takes out the
@@ -21,6 +22,8 @@ import numpy as np
 
 from .arm import ArmChain
 from .arm_ik import solve_arm_ik
+from .arm_ik_bounded import swivel_of
+from .arm_swivel import _A, _basis, _fk_components, _geom
 
 
 @dataclass(frozen=True)
@@ -33,7 +36,9 @@ class Continuity:
     target (without restarts: the walk's warm solves take those frames on from their neighbours);
     the largest joint change (rad) with which a target no arm meets continues the previous frame's
     answer (its swivel is no measure there: a straight arm pointing away has none to speak of);
-    the standard deviation (s) of the Gaussian the swivel sequence is smoothed with (0: off)."""
+    the standard deviation (s) of the Gaussian the swivel sequence is smoothed with (0: off); the
+    largest joint change (rad a frame, beyond the cold answers' own) of the ramp that takes an arm
+    onto the cold answers of targets no arm meets."""
 
     swivel_step: float = math.radians(4.0)
     swivel_return_halflife: float = 0.5
@@ -46,6 +51,7 @@ class Continuity:
     cold_iters: int = 10
     unreach_step: float = 0.15
     swivel_smoothing: float = 0.08
+    ramp_step: float = 0.2
 
 
 def _continues(sw, c2, sw_prev, c2_prev, keep, step):
@@ -63,7 +69,8 @@ def continuous_arm_ik(cfg: Continuity, chain: ArmChain, p_local: np.ndarray, r_l
 
     Every frame is first solved cold (batched). Walking forward, a frame keeps its cold answer
     when that continues the previous frame's (a target no arm meets: when no joint moves more than
-    `unreach_step`). Where it would not, frames are solved warm one
+    `unreach_step`). Where it would not and no arm meets the target, the arm ramps onto the cold
+    answers at `ramp_step` a frame (`_ramp`). Elsewhere frames are solved warm one
     at a time from the previous one (as live), until a cold answer continues again; once
     `warm_rent` of them ran in a row, the frames ahead (`warm_window`) are solved in one batch
     seeded with the previous swivel, eased toward the natural elbow (swivel 0) with half-life
@@ -182,11 +189,15 @@ def _walk(cfg, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, r
     # cold_brk: frames whose cold answer does not continue the previous frame's cold answer
     cont = np.zeros(n, dtype=bool)
     if n > 1:
-        cont[1:] = _continues(cold_sw_a[1:], cold_c2_a[1:], cold_sw_a[:-1], cold_c2_a[:-1], keep[1:], step)
-        cont[1:] |= ~cold.reachable[1:] & (np.abs(np.diff(cold.q, axis=0)).max(axis=1) <= cfg.unreach_step)
+        # a target no arm meets continues by its joints alone (a straight arm's swivel says nothing)
+        cont[1:] = np.where(cold.reachable[1:],
+                            _continues(cold_sw_a[1:], cold_c2_a[1:], cold_sw_a[:-1], cold_c2_a[:-1], keep[1:], step),
+                            np.abs(np.diff(cold.q, axis=0)).max(axis=1) <= cfg.unreach_step)
     cold_miss = (~cold.reachable).tolist()
     near = lambda k, pq: cold_miss[k] and float(np.abs(cold.q[k] - pq).max()) <= cfg.unreach_step  # noqa: E731
     cold_brk = np.flatnonzero(~cont)
+    reach_at = np.flatnonzero(cold.reachable)
+    ramped = []
     # walk state: the previous frame's swivel, cos q2, and its q (an array row, read when seeding)
     if prev_q is None:
         i, ps, pc2, pq = 1, cold_sw[0], cold_c2[0], cold.q[0]
@@ -204,10 +215,23 @@ def _walk(cfg, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, r
                 if i >= n:
                     break
         pref = ps * keep_l[i]
-        if cold_c2[i] * pc2 > 0.0 and abs((cold_sw[i] - pref + pi) % two_pi - pi) < step or near(i, pq):
+        if (not cold_miss[i] and cold_c2[i] * pc2 > 0.0 and abs((cold_sw[i] - pref + pi) % two_pi - pi) < step
+                or near(i, pq)):
             ps, pc2, pq = cold_sw[i], cold_c2[i], cold.q[i]
             prev_cold = True
             i += 1
+            continue
+        if cold_miss[i]:
+            # no arm meets this target and its cold answer is far from the previous answer: a ramp
+            # onto the cold answers instead of single warm solves (`_ramp`)
+            e, done = _ramp(cfg, chain, cold, cold_brk, reach_at, i, pq, q, reachable, ramped)
+            pq = q[e - 1]
+            if done:
+                ps, pc2 = cold_sw[e - 1], cold_c2[e - 1]
+            else:
+                ps, pc2 = swivel_of(_geom(chain, 0.01), pq.tolist()), math.cos(pq.item(1))
+            prev_cold = done
+            i = e
             continue
         # The elbow would jump here. Solve warm one frame at a time (each from the previous
         # frame's answer, as live) until a cold answer continues again; after `rent` of them
@@ -216,8 +240,8 @@ def _walk(cfg, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, r
         k, run, w0, end = i, 0, -1, i
         while k < n:
             pref = ps * keep_l[k]
-            if k > i and (cold_c2[k] * pc2 > 0.0 and abs((cold_sw[k] - pref + pi) % two_pi - pi) < step
-                          or near(k, pq)):
+            if k > i and (not cold_miss[k] and cold_c2[k] * pc2 > 0.0
+                          and abs((cold_sw[k] - pref + pi) % two_pi - pi) < step or near(k, pq)):
                 break
             if k >= end and run >= rent:
                 # a window from here: the previous swivel eased toward 0
@@ -267,3 +291,42 @@ def _walk(cfg, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, r
                     rent, run = 2 * rent, 0
         i = k
         prev_cold = False
+    if ramped:
+        idx = np.concatenate([np.arange(a, b) for a, b in ramped])
+        swivel[idx] = _swivel_batch(_geom(chain, 0.01), q[idx])
+
+
+def _ramp(cfg, chain, cold, cold_brk, reach_at, i, pq, q, reachable, ramped) -> tuple[int, bool]:
+    """Frames i, i + 1, ... (whose targets no arm meets) move from the previous answer pq onto their
+    cold answers in joint space: frame i + j takes cold q + (1 - (j + 1) / L) (pq - cold q_i),
+    clipped to the limits, L = ceil(max |pq - cold q_i| / ramp_step), so no joint moves more than
+    `ramp_step` a frame beyond the cold answers' own motion (as the live loop's bounded steps move
+    the arm at a bounded speed, 0.2 rad a frame). The ramp stops early at the next cold answer
+    that does not continue its predecessor or the next target a cold answer meets. In place (q,
+    reachable False; `ramped` gets the range). Returns (the end frame, whether the ramp arrived)."""
+    d = pq - cold.q[i]
+    steps = max(1, math.ceil(float(np.abs(d).max()) / cfg.ramp_step))
+    n = cold.q.shape[0]
+    e = min(n, i + steps)
+    for stops in (cold_brk, reach_at):
+        k = np.searchsorted(stops, i + 1)
+        if k < stops.size:
+            e = min(e, int(stops[k]))
+    w = 1.0 - np.arange(1, e - i + 1) / steps
+    g = _geom(chain, 0.01)
+    q[i:e] = np.clip(cold.q[i:e] + w[:, None] * d, g.lo_arr, g.hi_arr)
+    reachable[i:e] = False
+    ramped.append((i, e))
+    return e, e == i + steps
+
+
+def _swivel_batch(g, q):
+    """Swivel (N,) of arms q (N, 7): the elbow direction in the swivel basis of the wrist direction
+    (right-arm frame, the answers' convention; `swivel_of` on arrays)."""
+    tip, cols = _fk_components(_A, g, *q.T)
+    w = np.stack(tip, 1) + g.H * np.stack(cols[6:], 1)
+    nw = w / np.maximum(np.linalg.norm(w, axis=1, keepdims=True), 1e-12)
+    ax, ay, az, bx, by, bz = _basis(_A, nw[:, 0], nw[:, 1], nw[:, 2])
+    c2 = np.cos(q[:, 1])
+    u = np.stack([np.sin(q[:, 0]) * c2, -np.sin(q[:, 1]), -np.cos(q[:, 0]) * c2], axis=1)
+    return np.arctan2(u[:, 0] * bx + u[:, 1] * by + u[:, 2] * bz, u[:, 0] * ax + u[:, 1] * ay + u[:, 2] * az)
