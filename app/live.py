@@ -44,14 +44,15 @@ class Takes:
     def active(self) -> bool:
         return self._rec is not None
 
-    def start(self, driver, source_uri: str, tool: str) -> str:
-        """Record `driver` into the next free take directory; raises SessionError or OSError."""
+    def start(self, driver, source_uri: str, tool: str, avatar: str | None = None) -> str:
+        """Record `driver` (running on the `avatar` file, if any) into the next free take directory;
+        raises SessionError or OSError."""
         while True:
             self.n += 1
             d = self.base if self.n == 1 else f"{self.base}-{self.n}"
             if not (Path(d) / "manifest.json").exists():
                 break
-        rec = Recorder(d, source_uri=source_uri, tool=tool, calibration=calibration_snapshot(tool))
+        rec = Recorder(d, source_uri=source_uri, tool=tool, calibration=calibration_snapshot(tool), avatar=avatar)
         try:
             driver.record_to(rec)
         except BaseException:
@@ -100,7 +101,8 @@ def run_live(source_uri: str, tool: str, seconds: float | None = None, record_di
     rec = None
     if record_dir:
         try:
-            rec = Recorder(record_dir, source_uri=source_uri, tool=tool, calibration=calibration_snapshot(tool))
+            rec = Recorder(record_dir, source_uri=source_uri, tool=tool, calibration=calibration_snapshot(tool),
+                           avatar=avatar)
             drv.record_to(rec)          # opens the stream file: a full disk fails here too
         except (SessionError, OSError) as e:
             if rec is not None:

@@ -187,6 +187,7 @@ class LiveLoop:
         from .profiles import load_profile
         self.clock = clock
         self.tool = tool
+        self.avatar = avatar            # the --avatar file as given (a take records it)
         self.profile = load_profile(tool, avatar=avatar)
         self.driver = open_source(source, profile=self.profile, io="process") if isinstance(source, str) else source
         scheme = getattr(self.driver, "scheme", "") or str(source).split(":", 1)[0]

@@ -253,11 +253,33 @@ def animate(animator, tool_pos, tool_quat, t, valid, progress: Progress | None =
     return pose
 
 
+def recorded_avatar(manifest: dict, notes: list[str]) -> str | None:
+    """The avatar file the session was recorded on (its manifest's `avatar`), if it is still there
+    with the same sha256; else None (our own avatar) and a warning appended to `notes`."""
+    entry = manifest.get("avatar")
+    if not entry:
+        return None
+    from toolpuppet.drivers.session import file_sha256
+
+    path, want = entry["path"], entry["sha256"]
+    try:
+        got = file_sha256(path)
+    except OSError as e:
+        why = f"cannot be read ({e.strerror or e}); recorded sha256 {want}"
+    else:
+        if got == want:
+            return path
+        why = f"has changed (sha256 {got}, recorded {want})"
+    notes.append(f"warning: the session's avatar {path} {why}; replaying on the built-in avatar "
+                 "(give --avatar FILE to choose one)")
+    return None
+
+
 def replay_session(directory: str | os.PathLike, tool: str | None = None, *, t_from: float | None = None,
                    t_to: float | None = None, rate: float | None = None, progress: bool | None = None,
                    stream=None, avatar: str | None = None) -> Replay:
     """Decode, resample and animate a session with blend+IK (the core Animator), on `avatar`'s
-    skeleton when given (a .vrm/.glb/.gltf/.toml file)."""
+    skeleton when given (a .vrm/.glb/.gltf/.toml file), else on the avatar it was recorded on."""
     from toolpuppet.core.animator import Animator
 
     from .profiles import load_profile, resolve_profile
@@ -267,6 +289,8 @@ def replay_session(directory: str | os.PathLike, tool: str | None = None, *, t_f
     name = tool or frames.manifest.get("tool")
     if not name:
         raise ToolpuppetError(f"{directory}: the session names no tool; give one with --tool")
+    if avatar is None:
+        avatar = recorded_avatar(frames.manifest, notes)
     profile = load_profile(name, avatar=avatar)
     snap = (frames.manifest.get("calibration") or {}).get("profile_toml")
     if tool is None and snap:
@@ -441,7 +465,7 @@ def run_replay(session: str, *, tool: str | None = None, speed: float = 1.0, fas
     rep = replay_session(session, tool, t_from=t_from, t_to=t_to, rate=rate, progress=progress, avatar=avatar)
     f = rep.frames
     for note in rep.notes:
-        out(f"note: {note}")
+        out(note if note.startswith("warning: ") else f"note: {note}")
     out(f"replay {session}: {rep.tool}, {f.samples} samples ({f.invalid_samples} invalid, {f.device_drops} missing, "
         f"{f.parser_errors} parser errors), {len(rep.pose)} frames at {rep.rate:g} Hz ({int((~rep.pose.valid).sum())} held), "
         f"{rep.t[0]:.2f}–{rep.t[-1]:.2f} s, animated in {time.perf_counter() - t0:.2f} s"

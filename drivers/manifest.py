@@ -164,6 +164,12 @@ def validate_manifest(m: Any) -> dict:
         c = r.table("calibration")
         for key in ("profile_file", "profile_toml", "base_poses_toml"):
             _optional(c, key, c.string)
+    if r.has("avatar"):
+        a = r.table("avatar")
+        a.string("path")
+        digest = a.string("sha256")
+        if len(digest) != 64 or not all(c in "0123456789abcdef" for c in digest):
+            raise ConfigError(a.key("sha256"), f"must be 64 lowercase hex digits, not {digest!r}")
     streams = m.get("streams")
     if not isinstance(streams, list):
         raise ConfigError("streams", f"must be a list of tables, not {type(streams).__name__}")

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import errno
+import hashlib
 import json
 import math
 import os
@@ -203,14 +204,31 @@ class StreamWriter:
             self._f.close()
 
 
+def file_sha256(path: str | os.PathLike) -> str:
+    """The hex sha256 of a file's bytes (OSError if it cannot be read)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def avatar_entry(path: str | os.PathLike) -> dict:
+    """The manifest's `avatar` table: the file's path as given and its sha256."""
+    return {"path": str(path), "sha256": file_sha256(path)}
+
+
 class Recorder:
     """A session directory being recorded: manifest.json plus one record file per stream."""
 
     def __init__(self, directory: str | os.PathLike, *, source_uri: str, tool: str | None = None,
-                 calibration: dict | None = None, extra: dict | None = None, owns_manifest: bool = True) -> None:
-        """`owns_manifest=False`: write stream files only, into a directory whose manifest another
-        Recorder (in the app's process) keeps; a driver's I/O process records this way
-        (drivers.io_process) and hands its stream entries over (`adopt_streams`)."""
+                 calibration: dict | None = None, extra: dict | None = None, owns_manifest: bool = True,
+                 avatar: str | os.PathLike | None = None) -> None:
+        """`avatar`: the --avatar file the session runs on, kept as its path as given and its sha256
+        (`avatar_entry`), so a replay uses it again. `owns_manifest=False`: write stream files only,
+        into a directory whose manifest another Recorder (in the app's process) keeps; a driver's I/O
+        process records this way (drivers.io_process) and hands its stream entries over
+        (`adopt_streams`)."""
         self.dir = Path(directory)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.owns_manifest = owns_manifest
@@ -225,6 +243,8 @@ class Recorder:
             "host": {"python": sys.version.split()[0], "platform": platform.platform()},
             "extra": _jsonable(extra or {}), "streams": [], "closed": False,
         }
+        if avatar is not None:
+            self.manifest["avatar"] = avatar_entry(avatar)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self.failure: str | None = None     # e.g. "recording stopped (disk full)"; then nothing more is written

@@ -151,7 +151,8 @@ class Viewer:
 
     def _start_take(self) -> None:
         try:
-            d = self.takes.start(self.loop.driver, self.loop.driver.name, self.loop.tool)
+            d = self.takes.start(self.loop.driver, self.loop.driver.name, self.loop.tool,
+                                 getattr(self.loop, "avatar", None))
         except (SessionError, OSError) as e:
             self._record = False
             self._say(f"cannot record: {e}")
