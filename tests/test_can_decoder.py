@@ -221,3 +221,19 @@ def test_latch_clock_follows_the_lower_envelope_and_a_lost_reading():
     assert np.percentile(np.abs(settled), 95) < 0.3 * np.percentile(raw, 95)
     after = err[299 + LatchClock.WINDOW + 2:299 + 60]    # soon after the loss (the leak alone would
     assert np.median(np.abs(settled)) < 0.5 and np.abs(after).max() < 2.5   # take ~200: 7 ms off here)
+
+
+def test_latch_clock_is_not_biased_late_between_fast_arrivals():
+    # frames of one node arrive in bus order (never overtaking), after a heavy-tailed delay: the
+    # estimate sits on the lower envelope; an upward leak between fast arrivals would stamp late
+    from toolpuppet.drivers.can_decoder import LatchClock, frame_bits
+    rng = np.random.default_rng(11)
+    period = 0.010
+    latch = 1e9 + np.arange(1500) * period * 1e9 - 1.5e3 * np.arange(1500)     # a timer 0.015 % fast
+    delay = np.minimum(34e6, 1.2e6 * np.exp(1.11 * rng.standard_normal(len(latch))))
+    recv = np.maximum.accumulate(latch + delay)
+    clock = LatchClock(period)
+    err = (np.array([clock.update(int(t)) for t in recv]) - latch)[100:] * 1e-6     # ms
+    assert np.all(err <= (recv - latch)[100:] * 1e-6 + 1e-6)
+    assert np.median(np.abs(err)) < 0.2 and np.percentile(np.abs(err), 95) < 0.45
+    assert frame_bits(4) == 76 and frame_bits(8) == 108       # a TPDO is 152 µs at 500 kbit/s at the soonest
