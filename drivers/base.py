@@ -89,7 +89,7 @@ class SourceStatus:
     state: str                   # "closed", "connecting", "connected", "disconnected", "finished"
     connected: bool
     sample_rate_hz: float        # measured over the last ~second of samples
-    last_sample_age_s: float     # since the newest sample's host receive time (inf if none yet)
+    last_sample_age_s: float     # since the newest sample arrived (inf if none yet)
     samples: int                 # samples emitted
     errors: int                  # checksum failures, rejected records, I/O errors survived
     drops: int                   # samples known lost: device counter gaps + ring overwrites
@@ -118,6 +118,10 @@ class Driver:
     usage: ClassVar[str] = ""
     options: ClassVar[dict[str, Option]] = {}
 
+    # True for a replay at speed=max: its samples keep the recording's host times, so the status
+    # age counts from when the newest sample was emitted, not from its host time.
+    recorded_clock = False
+
     def __init__(self, name: str) -> None:
         self.name = name
         self._ring: RingBuffer | None = None
@@ -130,6 +134,7 @@ class Driver:
         self._reconnects = 0
         self._last_error = ""
         self._last_host_ns = 0
+        self._last_emit_ns = 0         # when the newest sample was emitted, on this host's monotonic clock
         self._rate_times: deque[int] = deque()    # host times of the valid samples of the last second
         self._opened = False
         self.recorder = None           # a session.StreamWriter for raw bytes (see record_to)
@@ -261,6 +266,7 @@ class Driver:
         self._samples += 1
         h = sample.host_time_ns
         self._last_host_ns = h
+        self._last_emit_ns = time.monotonic_ns() if self.recorded_clock else h
         if sample.valid:
             times = self._rate_times
             times.append(h)
@@ -297,7 +303,7 @@ class Driver:
 
     def status(self) -> SourceStatus:
         now = time.monotonic_ns()
-        age = math.inf if self._samples == 0 else (now - self._last_host_ns) * 1e-9
+        age = math.inf if self._samples == 0 else (now - self._last_emit_ns) * 1e-9
         times = self._rate_times
         try:                                  # (the driver thread may clear it meanwhile)
             n, span = len(times), (times[-1] - times[0]) * 1e-9

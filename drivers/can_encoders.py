@@ -131,10 +131,23 @@ class CanEncoderSource(LinkDriver):
         self._logger = crc_log_writer(Path(recorder.dir) / "can.log")     # + can.log.crc (per-line CRC32)
 
     def stop_recording(self) -> None:
-        lg, self._logger = self._logger, None
+        self._end_log()
         super().stop_recording()
+
+    def _end_log(self, failed: OSError | None = None) -> None:
+        """Close can.log and its sidecar. After a failed write (`failed`, or one at closing: a full
+        disk) they end at the last whole line written (drivers.can_log_crc) and the recording
+        stops as for any other stream: Recorder.failure says why (forwarded from an I/O process)."""
+        lg, self._logger = self._logger, None
         if lg is not None:
-            lg.stop()
+            try:
+                lg.stop()
+            except OSError as e:
+                failed = failed or e
+            except ValueError:       # closed meanwhile by close()
+                pass
+        if failed is not None and self.recorder is not None:
+            self.recorder.recorder._fail(failed)
 
     @property
     def log_channel(self) -> str:
@@ -150,9 +163,10 @@ class CanEncoderSource(LinkDriver):
             msg.channel = self.log_channel
             try:
                 lg.on_message_received(msg)
-            except (OSError, ValueError) as e:
+            except OSError as e:
+                self._end_log(e)
+            except ValueError:       # closed meanwhile by close()
                 self._logger = None
-                self._io_error(f"recording stopped: {e}")
 
     # --- bus ------------------------------------------------------------------------------------
     @property
@@ -290,21 +304,17 @@ class CanEncoderSource(LinkDriver):
 
     def _flush_log(self) -> None:
         lg = self._logger
-        f = getattr(lg, "file", None)
-        if f is not None:
+        if lg is not None:
             try:
-                f.flush()
-            except (OSError, ValueError):
-                pass
+                lg.file.flush()
+            except OSError as e:
+                self._end_log(e)
+            except ValueError:       # closed meanwhile by close()
+                self._logger = None
 
     def _close(self) -> None:
         super()._close()
-        if self._logger is not None:
-            lg, self._logger = self._logger, None
-            try:
-                lg.stop()
-            except (OSError, ValueError):
-                pass
+        self._end_log()
 
     # --- status ---------------------------------------------------------------------------------
     def status(self):

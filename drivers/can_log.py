@@ -214,6 +214,7 @@ class CanLogSource(Driver):
         super().__init__(name or f"can://log/{path}")
         self.path = Path(path)
         self.speed = speed
+        self.recorded_clock = math.isinf(speed)
         self.manifest: dict | None = None
         self.log_path = self.path
         self.base_ns: int | None = None

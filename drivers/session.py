@@ -578,6 +578,7 @@ class ReplaySource(Driver):
     def __init__(self, directory: str, *, speed: float = 1.0, stream: str | None = None, name=None) -> None:
         super().__init__(name or f"replay://{directory}")
         self.directory, self.speed, self.stream_name = directory, speed, stream
+        self.recorded_clock = math.isinf(speed)
         self.manifest: dict | None = None
         self.stream: dict | None = None
         self.inner: Driver | None = None

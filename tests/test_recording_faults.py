@@ -162,3 +162,39 @@ def test_a_full_disk_at_the_start_is_one_line_and_exit_2(tmp_path, monkeypatch):
     assert run_live("sim://bat_swing", "bat", seconds=1.0, record_dir=str(tmp_path / "take"), out=text.append) == 2
     assert text == [f"cannot record into {tmp_path / 'take'}: [Errno 28] No space left on device"]
     assert not [t for t in threading.enumerate() if t.name == "toolpuppet-recorder"]
+
+
+def test_disk_full_stops_the_can_log_at_a_whole_line_its_sidecar_covers(tmp_path):
+    """can.log and can.log.crc (drivers.can_log_crc) on a disk that fills: the recording stops and
+    says so (Recorder.failure), the bus runs on, and both files end at the same whole line."""
+    from toolpuppet.app.emulate_can import CanRigEmulator
+    from toolpuppet.drivers.can_log import CanLogDamageWarning, replay_can_samples
+    from toolpuppet.drivers.can_log_crc import MAGIC
+
+    d = tmp_path / "take"
+    emu = CanRigEmulator("drill_rail", "drill", channel=f"full-{os.getpid()}-{time.monotonic_ns()}")
+    drv = open_source(emu.uri())
+    rec = Recorder(d, source_uri=drv.name)
+    drv.record_to(rec)
+    f = drv._logger.file
+    f._log = FullDisk(f._log, 20_000)     # ~500 candump lines, then the disk is full
+    try:
+        drv.start(RingBuffer(4096))
+        emu.start()
+        assert wait_for(lambda: rec.failure is not None, 10.0)
+        n = drv.status().samples
+        assert wait_for(lambda: drv.status().samples > n + 50, 5.0)    # the source runs on
+    finally:
+        drv.close()
+        emu.close()
+    rec.close()
+    assert rec.failure == "recording stopped (disk full)" and read_manifest(d)["failure"] == rec.failure
+    log = (d / "can.log").read_bytes()
+    lines = log.splitlines(keepends=True)
+    assert 0 < len(log) <= 20_000 and log.endswith(b"\n")
+    assert (d / "can.log.crc").read_bytes()[:len(MAGIC)] == MAGIC
+    assert os.path.getsize(d / "can.log.crc") == len(MAGIC) + 4 * len(lines)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CanLogDamageWarning)          # every line there and checked
+        samples, src = replay_can_samples(d)
+    assert len(samples) > 10 and src.status().errors == 0

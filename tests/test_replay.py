@@ -195,3 +195,21 @@ def test_video_renders_headless_at_the_session_rate(tmp_path):
     r = subprocess.run(["ffprobe", "-v", "error", "-show_entries", "stream=r_frame_rate,nb_frames", "-of", "csv=p=0",
                         str(out)], capture_output=True, text=True)
     assert r.stdout.strip() == "100/1,31"
+
+
+@pytest.mark.parametrize("uri", ["replay://{}?speed=max", "can://log/{}?speed=max"])
+def test_a_fast_replay_says_how_long_ago_it_gave_its_last_sample(uri):
+    """speed=max keeps the recording's host times (another boot's clock): the status age is
+    counted from when the replay emitted the sample, never "−1,824,124 ms ago"."""
+    from toolpuppet.drivers.ring import RingBuffer
+    from toolpuppet.drivers.uri import open_source
+
+    t0 = time.monotonic()
+    src = open_source(uri.format(LOGS / ("can_drill" if uri.startswith("can") else "serial_hammer")))
+    src.start(RingBuffer(1 << 16))
+    try:
+        assert src.join(30.0)
+        age = src.status().last_sample_age_s
+    finally:
+        src.close()
+    assert 0.0 <= age <= time.monotonic() - t0
