@@ -11,20 +11,11 @@ from toolpuppet.core import Animator, MOTIONS
 from toolpuppet.core.rotations import quat_rotate
 
 moderngl = pytest.importorskip("moderngl")
-from toolpuppet.app.viewer import SceneFrame, SceneRenderer, load_png, project, save_png  # noqa: E402
+from toolpuppet.app.viewer import SceneFrame, load_png, project, save_png  # noqa: E402
 
-W, H = 320, 240
+from viewer_helpers import H, W, renderer  # noqa: E402,F401  (the shared module fixture)
+
 REF = Path(__file__).parent / "data" / "viewer_hammer_320x240.png"
-
-
-@pytest.fixture(scope="module")
-def renderer():
-    try:
-        r = SceneRenderer.headless((W, H), samples=0)
-    except Exception as e:  # no EGL / no Mesa
-        pytest.skip(f"no offscreen EGL context: {e}")
-    yield r
-    r.release()
 
 
 def fixed_pose(tool: str, t_end: float = 0.6):

@@ -11,22 +11,12 @@ from toolpuppet.core import MOTIONS, Animator
 from toolpuppet.core.rotations import quat_from_rotvec, quat_to_matrix
 
 moderngl = pytest.importorskip("moderngl")
-from toolpuppet.app.viewer import SceneFrame, SceneRenderer, project  # noqa: E402
+from toolpuppet.app.viewer import SceneFrame, project  # noqa: E402
 from toolpuppet.app.viewer.shaders import SKINNED_VS  # noqa: E402
 from toolpuppet.app.viewer.skinned import (MeshPart, SkinnedAvatar, SkinnedDrawer, SkinnedMesh,  # noqa: E402
                                            own_avatar, skin_positions)
+from viewer_helpers import H, W, renderer  # noqa: E402,F401  (the shared module fixture)
 
-W, H = 320, 240
-
-
-@pytest.fixture(scope="module")
-def renderer():
-    try:
-        r = SceneRenderer.headless((W, H), samples=0)
-    except Exception as e:  # no EGL / no Mesa
-        pytest.skip(f"no offscreen EGL context: {e}")
-    yield r
-    r.release()
 
 
 def drill_pose():
