@@ -277,7 +277,7 @@ def _cmd_emulate(args: argparse.Namespace) -> int:
                                    corrupt=args.corrupt, baud=args.baud, seconds=args.seconds, link=args.link,
                                    seed=args.seed)
     if args.device == "can":
-        from .emulate_can import record_can_session, run_can_emulator
+        from .emulate_can_run import record_can_session, run_can_emulator
 
         if args.session:
             detail = record_can_session(args.session, args.rig, args.motion, seconds=args.seconds or 6.0,

@@ -16,7 +16,8 @@ order, as an adapter's or a host's latency delays them), `send_emcy` / `emcy_res
           so another process can attach with no CAN hardware; unplug()/replug() make it vanish)
     CanRigEmulator(..., transport="socketcan", channel="can0")  (a real SocketCAN channel)
 
-`run_can_emulator(...)` is the blocking form for `toolpuppet emulate can`.
+The transports live in app/emulate_can_ports.py; `run_can_emulator(...)`, the blocking form for
+`toolpuppet emulate can`, and `record_can_session(...)` in app/emulate_can_run.py.
 
 Each node behaves as a CiA 301/406 encoder: boot-up heartbeat (0x700+n, 0x00), then
 pre-operational; NMT start/stop/pre-operational/reset (0x000) change its state; heartbeats every
@@ -38,24 +39,19 @@ emulator's output cross-check the two.
 from __future__ import annotations
 
 import math
-import os
-import select
 import struct
 import sys
 import threading
 import time
-import tty
 from collections import deque
 
 import numpy as np
 
-from toolpuppet.app.pty_link import point_link, remove_link
+from toolpuppet.app.emulate_can_ports import BusPort, SlcanPort
 from toolpuppet.core.motions import motion
 from toolpuppet.core.rig import Rig, counts_to_joints, joints_to_counts, rig_fk, rig_ik
 
 TRANSPORTS = ("virtual", "slcan", "socketcan")
-SLCAN_BITRATES = {"S0": 10_000, "S1": 20_000, "S2": 50_000, "S3": 100_000, "S4": 125_000, "S5": 250_000,
-                  "S6": 500_000, "S7": 750_000, "S8": 1_000_000, "S9": 83_300}
 BOOTUP, STOPPED, OPERATIONAL, PREOP = 0x00, 0x04, 0x05, 0x7F
 CATCH_UP_TICKS = 8
 
@@ -89,215 +85,6 @@ def joint_trajectory(rig: Rig, motion, rate: float = 100.0, chunk: int = 25) -> 
         out[k:k + chunk] = qk
         q_prev = qk[-1]
     return t, out, period
-
-
-# --- transports ---------------------------------------------------------------------------------------
-class _BusPort:
-    """A python-can bus (virtual or socketcan): frames as (cob_id, data, flags)."""
-
-    def __init__(self, interface: str, channel: str, bitrate: int | None) -> None:
-        import can
-        # virtual: frames keep the time the emulator stamps them with (the encoders' sampling
-        # instant), as a kernel stamps them on arrival on a real bus
-        kw = {"preserve_timestamps": True} if interface == "virtual" else {"bitrate": bitrate}
-        self.can = can
-        self.bus = can.Bus(interface=interface, channel=channel, **kw)
-        self.sent = 0
-
-    def send(self, cob: int, data: bytes, *, extended=False, error=False, timestamp: float | None = None) -> bool:
-        msg = self.can.Message(arbitration_id=cob, data=data, is_extended_id=extended or error, is_error_frame=error,
-                               dlc=len(data), timestamp=time.time() if timestamp is None else timestamp)
-        try:
-            self.bus.send(msg)
-        except self.can.CanError:
-            return False
-        self.sent += 1
-        return True
-
-    def recv(self, timeout: float):
-        try:
-            m = self.bus.recv(timeout)
-        except self.can.CanError:
-            return None
-        if m is None or m.is_error_frame or m.is_extended_id or m.is_remote_frame:
-            return None
-        # when it was on the bus (the sender's stamp, kept by the virtual bus), on the monotonic clock
-        self.last_arrival = min(time.monotonic(), time.monotonic() - (time.time() - float(m.timestamp)))
-        return int(m.arbitration_id), bytes(m.data)
-
-    last_arrival: float | None = None
-
-    def close(self) -> None:
-        self.bus.shutdown()
-
-
-class _SlcanPort:
-    """A pseudo-terminal that speaks SLCAN (Lawicel ASCII) like a USB-CAN adapter.
-
-    Host commands (each ends in CR): `Sn` bitrate, `O` open, `L` listen-only, `C` close, `V`
-    version (`V1013`), `N` serial (`NTP01`), `F` status flags (`F00`), `Z0/Z1` timestamps off/on,
-    `tIIIL…` / `TIIIIIIIIL…` transmit (answered `z` / `Z`), `rIIIL` remote; unknown: BEL. Frames on
-    the bus reach the host as `tIIILDD…\\r` while the channel is open. `unplug()` closes the
-    pty (the host sees the device vanish) and removes the stable link; `replug()` makes a new one.
-    """
-
-    def __init__(self, link: str | None = None) -> None:
-        self.link = link
-        self._lock = threading.Lock()
-        self.master: int | None = None
-        self.slave: int | None = None
-        self._path: str | None = None
-        self._buf = bytearray()
-        self.opened = False
-        self.bitrate: int | None = None
-        self.commands: deque[str] = deque(maxlen=64)
-        self.sent = 0
-        self.overflows = 0
-        self._since: float | None = None
-        self.last_arrival: float | None = None   # monotonic: when the last frame returned was read
-        self.plug()
-
-    @property
-    def path(self) -> str:
-        return self.link or self._path
-
-    def plug(self) -> None:
-        master, slave = os.openpty()
-        tty.setraw(slave)
-        os.set_blocking(master, False)
-        with self._lock:
-            self.master, self.slave = master, slave
-            self._path = os.ttyname(slave)
-            self._buf.clear()
-            self.opened = False
-        if self.link:
-            point_link(self.link, self._path)
-
-    def unplug(self) -> None:
-        with self._lock:
-            fds = (self.master, self.slave)
-            self.master = self.slave = None
-            self.opened = False
-        remove_link(self.link)
-        for fd in fds:
-            if fd is not None:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
-
-    def _write(self, data: bytes) -> bool:
-        with self._lock:
-            fd = self.master
-            if fd is None:
-                return False
-            try:
-                n = os.write(fd, data)
-            except (BlockingIOError, InterruptedError):
-                self.overflows += 1
-                return False
-            except OSError:
-                return False
-            if n < len(data):
-                self.overflows += 1
-            return n == len(data)
-
-    def send(self, cob: int, data: bytes, *, extended=False, error=False, timestamp=None) -> bool:
-        if not self.opened or error:
-            return False     # SLCAN carries no error frames; the host sees nothing
-        line = (f"T{cob:08X}" if extended else f"t{cob:03X}") + f"{len(data)}" + data.hex().upper() + "\r"
-        ok = self._write(line.encode("ascii"))
-        self.sent += ok
-        return ok
-
-    def recv(self, timeout: float):
-        """The next CAN frame the host transmitted (commands are answered on the way), or None."""
-        end = time.monotonic() + timeout
-        while True:
-            frame = self._take_line()
-            if frame is not None:
-                self.last_arrival = self._since
-                return frame
-            fd = self.master
-            left = end - time.monotonic()
-            if fd is None:
-                time.sleep(max(0.0, min(left, 0.01)))
-                return None
-            if left <= 0:
-                return None
-            try:
-                r, _, _ = select.select([fd], [], [], left)
-            except (OSError, ValueError):
-                return None
-            if not r:
-                return None
-            self._since = time.monotonic()       # the bytes are here now: the frames' arrival
-            try:
-                chunk = os.read(fd, 4096)
-            except (BlockingIOError, InterruptedError):
-                continue
-            except OSError:       # the host closed the port: keep the pty, wait for it to reopen
-                time.sleep(0.005)
-                continue
-            self._buf.extend(chunk)
-
-    def _take_line(self):
-        while True:
-            i = self._buf.find(b"\r")
-            if i < 0:
-                return None
-            line = bytes(self._buf[:i]).decode("ascii", "replace").strip("\n")
-            del self._buf[:i + 1]
-            frame = self._command(line)
-            if frame is not None:
-                return frame
-
-    def _command(self, line: str):
-        self.commands.append(line)
-        if not line:
-            self._write(b"\r")
-            return None
-        c = line[0]
-        try:
-            if c == "S" and line in SLCAN_BITRATES:
-                self.bitrate = SLCAN_BITRATES[line]
-            elif c in "OL":
-                self.opened = True
-            elif c == "C":
-                self.opened = False
-            elif c == "V":
-                self._write(b"V1013\r")
-                return None
-            elif c == "N":
-                self._write(b"NTP01\r")
-                return None
-            elif c == "F":
-                self._write(b"F00\r")
-                return None
-            elif c in "Zs":
-                pass
-            elif c in "tT":
-                n = 3 if c == "t" else 8
-                cob = int(line[1:1 + n], 16)
-                dlc = int(line[1 + n])
-                data = bytes.fromhex(line[2 + n:2 + n + 2 * dlc])
-                if len(data) != dlc or dlc > 8:
-                    raise ValueError("length")
-                self._write(b"z\r" if c == "t" else b"Z\r")
-                return (cob, data) if self.opened and c == "t" else None
-            elif c in "rR":
-                self._write(b"z\r" if c == "r" else b"Z\r")
-                return None
-            else:
-                raise ValueError("unknown command")
-        except (ValueError, IndexError):
-            self._write(b"\a")
-            return None
-        self._write(b"\r")
-        return None
-
-    def close(self) -> None:
-        self.unplug()
 
 
 # --- the rig of encoders ------------------------------------------------------------------------------
@@ -385,9 +172,9 @@ class CanRigEmulator:
 
     def start(self) -> str:
         if self.transport == "slcan":
-            self._port = _SlcanPort(self.link)
+            self._port = SlcanPort(self.link)
         else:
-            self._port = _BusPort(self.transport, self.channel, self.bitrate)
+            self._port = BusPort(self.transport, self.channel, self.bitrate)
         if self.record:
             import can
             self._rec = can.Logger(self.record)
@@ -479,7 +266,7 @@ class CanRigEmulator:
 
     def garbage(self, data: bytes = b"\xff") -> None:
         """Raw bytes on the SLCAN line (noise, a half-written frame such as b't1X2\\r')."""
-        if not isinstance(self._port, _SlcanPort):
+        if not isinstance(self._port, SlcanPort):
             raise RuntimeError("garbage() needs the slcan transport")
         self._port._write(bytes(data))
 
@@ -493,7 +280,7 @@ class CanRigEmulator:
 
     def unplug(self) -> None:
         """SLCAN: the adapter vanishes (the pty closes); the encoders keep running on their bus."""
-        if not isinstance(self._port, _SlcanPort):
+        if not isinstance(self._port, SlcanPort):
             raise RuntimeError("unplug() needs the slcan transport")
         self._port.unplug()
 
@@ -503,7 +290,7 @@ class CanRigEmulator:
 
     @property
     def path(self) -> str | None:
-        return self._port.path if isinstance(self._port, _SlcanPort) else None
+        return self._port.path if isinstance(self._port, SlcanPort) else None
 
     # --- the loop -------------------------------------------------------------------------------
     def _send(self, cob: int, data: bytes, kind: str, *, extended=False, error=False, timestamp=None) -> bool:
@@ -634,91 +421,6 @@ class CanRigEmulator:
             raise
 
     failure = ""
-
-
-def run_can_emulator(rig: str = "drill_rail", motion: str = "drill", *, transport: str = "slcan",
-                     channel: str = "toolpuppet-rig", link: str | None = None, bitrate: int | None = None,
-                     mode: str | None = None, rate: float | None = None, heartbeat_ms: float | None = None,
-                     speed: float = 1.0, seconds: float | None = None, record: str | None = None,
-                     reply_delay_ms: tuple[float, float] | None = None, out=print) -> int:
-    """`toolpuppet emulate can`: run a rig of CiA 406 encoders until Ctrl-C (or `seconds`).
-
-    transport: slcan (a pty a separate process opens as can://slcan/<path>), socketcan (a real
-    channel, e.g. can0), or virtual (python-can's in-process bus: only useful inside one process).
-    record: a .log / .asc path that receives every frame on the bus (python-can Logger).
-    Returns a process exit code (0 ok, 2 cannot start).
-    """
-    try:
-        emu = CanRigEmulator(rig, motion, transport=transport, channel=channel, link=link, bitrate=bitrate,
-                             mode=mode, rate=rate, heartbeat_ms=heartbeat_ms, speed=speed, record=record,
-                             reply_delay_ms=reply_delay_ms)
-        uri = emu.start()
-    except Exception as e:  # a missing socketcan channel, a bad rig file, an unknown motion
-        out(f"cannot start the CAN emulator: {type(e).__name__}: {e}")
-        return 2
-    out(f"emulating rig {emu.rig.name} ({', '.join(f'{j.name}=node {j.node}' for j in emu.rig.joints)}), "
-        f"{emu.mode} mode, on {transport}")
-    out(f"connect with: --source '{uri}'")
-    try:
-        end = math.inf if seconds is None else time.monotonic() + seconds
-        last = time.monotonic()
-        while time.monotonic() < end:
-            time.sleep(min(1.0, max(0.0, end - time.monotonic())))
-            if time.monotonic() - last >= 5.0:
-                last = time.monotonic()
-                out(f"  sent {emu.frames_sent}, received {emu.frames_received}")
-            if emu.failure:
-                out(f"emulator stopped: {emu.failure}")
-                return 1
-    except KeyboardInterrupt:
-        pass
-    finally:
-        emu.close()
-        out(f"emulator closed: sent {emu.frames_sent['tpdo']} position frames ({emu.snapshots} snapshots), "
-            f"{emu.frames_sent['heartbeat']} heartbeats; received {emu.frames_received['sync']} SYNC, "
-            f"{emu.frames_received['nmt']} NMT")
-    return 0
-
-
-def record_can_session(directory: str, rig: str = "drill_rail", motion: str = "drill", *, seconds: float = 3.0,
-                       mode: str | None = None, faults: bool = True, channel: str | None = None) -> dict:
-    """Emulator → virtual bus → can:// driver with a session Recorder: a replayable CAN session.
-
-    With `faults`, the middle of the take has what a lab bus shows: a frame with a wrong DLC, an
-    unknown id, an EMCY and an encoder (the last joint) that stops and comes back (boot-up, NMT
-    start). Returns the driver's final status detail.
-    """
-    from toolpuppet.drivers.ring import RingBuffer
-    from toolpuppet.drivers.session import Recorder
-    from toolpuppet.drivers.uri import open_source
-
-    emu = CanRigEmulator(rig, motion, channel=channel or f"record-{os.getpid()}-{time.monotonic_ns()}", mode=mode)
-    drv = open_source(emu.uri())
-    rec = Recorder(directory, source_uri=drv.name, tool=getattr(emu.motion, "tool", None),
-                   extra={"emulated": True, "rig": emu.rig.name, "motion": getattr(emu.motion, "name", "home")})
-    drv.record_to(rec)
-    ring = RingBuffer(1 << 15)
-    try:
-        drv.start(ring)
-        emu.start()
-        if faults:
-            time.sleep(seconds * 0.3)
-            emu.inject(0x180 + emu.rig.joints[0].node, b"\x01\x02")
-            emu.inject(0x123, b"\x00\x01")
-            emu.send_emcy(emu.rig.joints[1].node, 0x8110, 0x11)
-            last = emu.rig.joints[-1].node
-            emu.stop_node(last)
-            time.sleep(0.4)
-            emu.revive_node(last)
-            time.sleep(max(0.0, seconds * 0.7 - 0.4))
-        else:
-            time.sleep(seconds)
-        detail = drv.status().detail
-    finally:
-        drv.close()
-        emu.close()
-        rec.close()
-    return detail
 
 
 if __name__ == "__main__":  # python -m toolpuppet.app.emulate_can --rig drill_rail --motion drill --link /tmp/tty

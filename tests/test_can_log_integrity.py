@@ -9,7 +9,7 @@ import warnings
 import can
 import pytest
 
-from toolpuppet.app.emulate_can import record_can_session
+from toolpuppet.app.emulate_can_run import record_can_session
 from toolpuppet.drivers.can_log import CanLogDamageWarning, replay_can_samples
 from toolpuppet.drivers.can_log_crc import MAGIC
 
