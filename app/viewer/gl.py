@@ -1,5 +1,6 @@
 """GL plumbing for the renderer, the window and the viewer app: an offscreen context (EGL),
-`gl_flush`, the llvmpipe thread setting, wall time per render pass, and PNG I/O.
+`gl_flush`, the llvmpipe thread setting, wall time per render pass, the uniform cache and write
+masks the render passes share, and PNG I/O.
 """
 
 from __future__ import annotations
@@ -81,3 +82,30 @@ class PassTimer:
             self.ctx.finish()
             self.ms[self._name] = self.ms.get(self._name, 0.0) + (time.perf_counter() - self._t) * 1e3
 
+
+
+class UniformCache:
+    """Sets a program's uniform only when its value changed (moderngl uniform writes cost Python
+    time); one cache is shared by every pass that draws with the renderer's programs."""
+
+    def __init__(self) -> None:
+        self._values: dict = {}
+
+    def set(self, prog, name: str, value) -> None:
+        key = (prog.glo, name)
+        if self._values.get(key) == value:
+            return
+        self._values[key] = value
+        if isinstance(value, bytes):
+            prog[name].write(value)
+        else:
+            prog[name].value = value
+
+
+def set_masks(fbo, color: bool | None = None, depth: bool | None = None) -> None:
+    """Set `fbo`'s write masks and re-bind it, so GL state follows even after a framebuffer blit."""
+    if color is not None:
+        fbo.color_mask = (color,) * 4
+    if depth is not None:
+        fbo.depth_mask = depth
+    fbo.use()
