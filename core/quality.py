@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import balance as b
 from . import metrics as m
 from .animator import SIDE_PREFIX, Animator, BodyPose, arm_chains
 from .baseline import IKOnlyAnimator
@@ -20,8 +21,8 @@ def frame_metrics(pose: BodyPose, dt: float) -> dict[str, np.ndarray]:
     pos, rot = pose.positions, pose.rotations
     hands = list(pose.hand_pos_err)
     feet = dict(ankle_height=skel.ankle_height, toe_height=skel.toe_height)
-    com = m.segment_com(pos, names)
-    poly = m.support_polygon(pos, names, foot_length=skel.foot_length, foot_width=skel.foot_width, **feet)
+    com = b.segment_com(pos, names)
+    poly = b.support_polygon(pos, names, foot_length=skel.foot_length, foot_width=skel.foot_width, **feet)
     arm_count, arm_excess = np.zeros(len(pose)), np.zeros(len(pose))
     flips = []
     chains = arm_chains(skel)
@@ -38,8 +39,8 @@ def frame_metrics(pose: BodyPose, dt: float) -> dict[str, np.ndarray]:
         "hand_ang_err": np.stack([pose.hand_rot_err[h] for h in hands], -1),
         "limit_count": arm_count + trunk_count,
         "limit_excess": np.maximum(arm_excess, np.radians(trunk_excess_deg)),
-        "com_margin": m.com_margin(com, poly),
-        "foot_skate": m.foot_skate(pos, names, **feet),
+        "com_margin": b.com_margin(com, poly),
+        "foot_skate": b.foot_skate(pos, names, **feet),
         "jerk": m.joint_jerk(pos, dt),
         "elbow_flips": np.stack(flips, -1) if flips else np.zeros((len(pose), 1), bool),
         "max_joint_step": m.max_joint_step(rot, skel.parents),
