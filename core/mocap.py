@@ -202,7 +202,8 @@ def place_actor(clip: BvhClip, profile: ToolProfile, explicit: Mapping[str, str]
     floor = float(np.percentile(lower_ankle, 5)) - skel.ankle_height
     mid = 0.5 * (pts[:k0, roles["l_ankle"], :2] + pts[:k0, roles["r_ankle"], :2]).mean(axis=0)
     target_mid = profile.ankles[:, :2].mean(axis=0)
-    pts = pts - np.array([*(mid - target_mid), floor])
+    placed = np.array([*(mid - target_mid), floor])
+    pts, end_pts = pts - placed, end_pts - placed
     joints = {r: pts[:, i] for r, i in roles.items()}
 
     m = turn @ a                                           # file vectors → our placed frame

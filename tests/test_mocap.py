@@ -1,6 +1,7 @@
 """BVH import: the parser against an independent one, clear refusals, joint names by convention, and
 the whole import recovering our own avatar (joints, hands and the tool trajectory) from its export."""
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -153,6 +154,21 @@ def test_importing_our_own_export_recovers_joints_hands_and_the_tool(tool):
     assert resid.max() < 1e-6
 
 
+def test_the_real_hands_do_not_depend_on_where_the_actor_stands_in_the_file():
+    """Placement moves every point of the actor alike, End Sites (the fingertips the grip point is
+    aimed along) included: the same clip 3 m further along the file's x gives the same hands (they
+    were up to 17 cm off, aimed from the wrist toward the file's origin)."""
+    clip = read_bvh(MOCAP / "cmu_143_28_sweeping_push_broom.bvh")
+    root_x = clip.channels[0].index("Xposition")
+    moved = dataclasses.replace(clip, motion=clip.motion + np.eye(clip.motion.shape[1])[root_x] * 3.0 / 0.0254 * 0.45)
+    prof = load_profile("broom")
+    a, b = place_actor(clip, prof), place_actor(moved, prof)
+    for side in ("left", "right"):
+        np.testing.assert_allclose(b.hands[side], a.hands[side], atol=1e-9)
+        reach = np.linalg.norm(a.hands[side] - a.joints[side[0] + "_wrist"], axis=-1)
+        np.testing.assert_allclose(reach, prof.skeleton.length(side[0] + "_hand"))
+
+
 def test_two_hands_further_apart_than_the_grips_are_met_by_least_squares():
     prof = load_profile("bat")
     rng = np.random.default_rng(2)
@@ -169,7 +185,7 @@ def test_import_and_write_a_take(tmp_path):
     take = import_mocap(GOLF, "bat")
     summary = "\n".join(describe(take))
     assert "unit CMU unit" in summary and "up +Y" in summary
-    assert "real hands 105–217 mm apart (median 151); the profile's grips 80 mm" in summary
+    assert "real hands 132–267 mm apart (median 170); the profile's grips 80 mm" in summary
     assert set(take.blend) == {"L"} and take.tool_pos.shape == (77, 3)
     # the golfer's pelvis and shoulders turn through the swing: the shoulders further (the twist)
     assert np.degrees(np.ptp(take.posture["pelvis_yaw"])) > 100
