@@ -10,7 +10,8 @@ Each says what to do, shows live progress, reports the residual and whether it i
 then writes the profile (`app.calib_files.write_profile`: validated, atomic, with provenance).
 They return a process exit code: 0 written, 1 refused (the data would give a wrong or poor
 calibration; nothing written), 2 the profile, the examples or the source could not be opened.
-The math is `core.calibration`; the window version of the guidance comes with the viewer.
+The math is `core.calibration` and `core.calibration_fits`; the window version of the guidance comes
+with the viewer.
 """
 
 from __future__ import annotations
@@ -21,10 +22,10 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from toolpuppet.core.calibration import (GRIP_NAMES, STATIC_POSES, CalibrationError, fit_posture,
-                                         grip_from_guided_pose, imu_mount_from_static_poses,
-                                         named_grip_quat, pivot_calibration, quat_mean,
-                                         rotation_spread_deg, rpy_deg_from_quat, still_window)
+from toolpuppet.core.calibration import (GRIP_NAMES, STATIC_POSES, CalibrationError, grip_from_guided_pose,
+                                         imu_mount_from_static_poses, named_grip_quat, pivot_calibration,
+                                         quat_mean, rotation_spread_deg, rpy_deg_from_quat, still_window)
+from toolpuppet.core.calibration_fits import fit_posture
 from toolpuppet.core.errors import ConfigError
 from toolpuppet.core.rotations import quat_angle, quat_conj, quat_from_axis_angle, quat_mul, quat_normalize
 from toolpuppet.drivers.base import SourceError

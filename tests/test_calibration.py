@@ -1,13 +1,14 @@
-"""core.calibration: pivot calibration, IMU mounting, grip orientation, posture fits."""
+"""core.calibration (pivot calibration, IMU mounting, grip orientation) and core.calibration_fits
+(posture fits)."""
 
 import numpy as np
 import pytest
 
 from toolpuppet.core.calibration import (GRIP_NAMES, GUIDED_HAND_MATRIX, STATIC_POSES, CalibrationError,
-                                         fit_function, fit_posture, fit_table, grip_from_guided_pose,
-                                         imu_mount_from_static_poses, named_grip_quat, pivot_calibration,
-                                         pivot_rocking_motion, quat_mean, rotation_spread_deg,
+                                         grip_from_guided_pose, imu_mount_from_static_poses, named_grip_quat,
+                                         pivot_calibration, pivot_rocking_motion, quat_mean, rotation_spread_deg,
                                          rpy_deg_from_matrix, rpy_deg_from_quat, static_poses_motion, wahba)
+from toolpuppet.core.calibration_fits import fit_function, fit_posture, fit_table
 from toolpuppet.core.posture_map import FunctionMap, TableMap
 from toolpuppet.core.profile import rpy_quat
 from toolpuppet.core.rotations import (matrix_to_quat, quat_angle, quat_conj, quat_from_axis_angle,
