@@ -6,7 +6,7 @@ a quality report, VMC streaming or a video.
 Pipeline (deterministic: the same session and options give byte-identical exports):
 
 1. The session's raw input is decoded by the same parser a live run uses (`replay://…?speed=max`,
-   drivers/session.py): samples with their recorded host receive times.
+   drivers/session_replay.py): samples with their recorded host receive times.
 2. The samples are resampled onto a uniform frame grid at the session's rate (the median sample
    interval, rounded to whole Hz, unless `--rate` says otherwise): t_k = k / rate seconds from the
    first sample (`t` of the exports is seconds from the session's start, i.e. its first sample).
@@ -147,9 +147,10 @@ def load_session(directory: str | os.PathLike, *, rate: float | None = None) -> 
     """Decode a recorded session through its driver's parser and resample it to frames.
 
     The stream and its decoder are chosen by kind exactly as `replay://DIR` chooses them
-    (drivers.session.REPLAY_KINDS: serial bytes, CAN frames, OAK frames/detections, samples)."""
+    (drivers.session_replay.REPLAY_KINDS: serial bytes, CAN frames, OAK frames/detections, samples)."""
     from toolpuppet.drivers.base import SourceError
-    from toolpuppet.drivers.session import ReplaySource, SessionTruncatedWarning
+    from toolpuppet.drivers.session import SessionTruncatedWarning
+    from toolpuppet.drivers.session_replay import ReplaySource
 
     src = ReplaySource(str(directory), speed=math.inf)
     try:

@@ -46,7 +46,7 @@ def stages(d: Path, out: Path) -> None:
 
     from toolpuppet.app.profiles import load_profile
     from toolpuppet.core.animator import Animator
-    from toolpuppet.drivers.session import ReplaySource
+    from toolpuppet.drivers.session_replay import ReplaySource
 
     def clock(label: str, n: int, f, *a):
         t0 = time.perf_counter()

@@ -7,7 +7,7 @@ Frames come from python-can's LogReader and go through the CanDecoder a live ses
 (drivers.can_decoder), so a replay is deterministic. A session directory is what the live driver's
 `record_to` writes: `can.log` (candump format) and the manifest's `can-frames` stream entry, which
 keeps the rig file's text, nodes and mode. `replay://DIR` of such a session dispatches here too
-(`open_replay_stream`, drivers.session.REPLAY_KINDS).
+(`open_replay_stream`, drivers.session_replay.REPLAY_KINDS).
 """
 
 from __future__ import annotations
@@ -189,7 +189,7 @@ def _safe_log_name(name) -> bool:
 
 
 def open_replay_stream(directory: str, stream: dict, *, speed: float = 1.0, name: str | None = None):
-    """`replay://DIR` of a CAN session (drivers.session.REPLAY_KINDS, kind `can-frames`): the
+    """`replay://DIR` of a CAN session (drivers.session_replay.REPLAY_KINDS, kind `can-frames`): the
     session's log through CanDecoder with the rig, nodes and mode kept in the manifest, as
     `can://log/DIR` does."""
     return CanLogSource(directory, None, speed=speed, name=name)

@@ -210,7 +210,7 @@ def _rerun(text: str) -> str:
 
 
 def open_replay_stream(directory: str, stream: dict, *, speed: float = 1.0, name: str | None = None):
-    """`replay://DIR` of an OAK session (drivers.session.REPLAY_KINDS): an `oak-frames` stream
+    """`replay://DIR` of an OAK session (drivers.session_replay.REPLAY_KINDS): an `oak-frames` stream
     reruns the frames through the host depthai nodes, an `oak-detections` stream the recorded
     detections (as `oak://?replay=DIR&rerun=frames|detections`)."""
     rerun = {KIND_FRAMES: "frames", KIND_DETECTIONS: "detections"}[stream["kind"]]

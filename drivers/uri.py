@@ -32,7 +32,7 @@ register_scheme("sim", "toolpuppet.drivers.sim:SimSource", "sim://<motion or too
 register_scheme("csv", "toolpuppet.drivers.csv_source:CsvSource", "csv://<path>?units=m|mm|cm&up=z|y&speed=1|max")
 register_scheme("serial", "toolpuppet.drivers.serial_imu:SerialImuSource",
                 "serial://<device>?protocol=witmotion|bno08x-rvc&baud=N&rate=HZ&tool=NAME")
-register_scheme("replay", "toolpuppet.drivers.session:ReplaySource", "replay://<session dir>?speed=1|max")
+register_scheme("replay", "toolpuppet.drivers.session_replay:ReplaySource", "replay://<session dir>?speed=1|max")
 register_scheme("oak", "toolpuppet.drivers.oak_camera:OakSource", "oak://[device-id]?tag=ID&tag_size=M&fps=30&extrinsics=FILE&emulate=MOTION&replay=DIR")
 register_scheme("can", "toolpuppet.drivers.can_encoders:CanEncoderSource", "can://<interface>/<channel>?bitrate=N&rig=NAME&nodes=1,2,..&mode=sync|event&sync=HZ | can://log/<session dir or .log/.asc>?speed=1|max")
 

@@ -23,7 +23,8 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from toolpuppet.app.cli import main
 from toolpuppet.drivers.base import SourceError
-from toolpuppet.drivers.session import SessionError, SessionTruncatedWarning, read_manifest, replay_samples
+from toolpuppet.drivers.session import SessionError, SessionTruncatedWarning, read_manifest
+from toolpuppet.drivers.session_replay import replay_samples
 from toolpuppet.drivers.uri import open_source
 
 LOGS = Path(__file__).resolve().parents[1] / "replay_logs"

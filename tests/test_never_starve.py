@@ -15,7 +15,8 @@ import pytest
 
 from toolpuppet.drivers import RingBuffer, open_source
 from toolpuppet.drivers.io_process import ProcessDriver
-from toolpuppet.drivers.session import Recorder, read_manifest, replay_samples
+from toolpuppet.drivers.session import Recorder, read_manifest
+from toolpuppet.drivers.session_replay import replay_samples
 
 BUSY_S = 0.3
 

@@ -17,7 +17,8 @@ from toolpuppet.core.rotations import matrix_to_quat  # noqa: E402
 from toolpuppet.drivers import RingBuffer, SourceError, open_source  # noqa: E402
 from toolpuppet.drivers.oak_camera import load_extrinsics  # noqa: E402
 from toolpuppet.drivers.oak_session import iter_frames, open_oak_session, recorded_samples, replay_oak  # noqa: E402
-from toolpuppet.drivers.session import Recorder, SessionError, replay_samples  # noqa: E402
+from toolpuppet.drivers.session import Recorder, SessionError  # noqa: E402
+from toolpuppet.drivers.session_replay import replay_samples  # noqa: E402
 
 SHIPPED = Path(__file__).resolve().parent.parent / "replay_logs" / "camera_rag"
 

@@ -14,8 +14,8 @@ import pytest
 
 from polling import wait_for
 from toolpuppet.drivers.ring import RingBuffer
-from toolpuppet.drivers.session import (SAMPLE, Recorder, SessionTruncatedWarning, read_manifest, read_records,
-                                        replay_samples)
+from toolpuppet.drivers.session import SAMPLE, Recorder, SessionTruncatedWarning, read_manifest, read_records
+from toolpuppet.drivers.session_replay import replay_samples
 from toolpuppet.drivers.uri import open_source
 
 

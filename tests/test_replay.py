@@ -16,7 +16,8 @@ from toolpuppet.app.cli import main
 from toolpuppet.app.replay import Progress, replay_session, resample, run_replay
 from toolpuppet.core.errors import ToolpuppetError
 from toolpuppet.core.quality import frame_metrics
-from toolpuppet.drivers.session import read_manifest, replay_samples
+from toolpuppet.drivers.session import read_manifest
+from toolpuppet.drivers.session_replay import replay_samples
 
 ROOT = Path(__file__).resolve().parents[1]
 LOGS = ROOT / "replay_logs"

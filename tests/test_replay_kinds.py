@@ -1,7 +1,7 @@
-"""replay://DIR dispatches by stream kind (drivers.session.REPLAY_KINDS): CAN frames through the
-CAN decoder, OAK frames/detections through the OAK host chain, serial bytes through the serial
-parser, recorded samples as they are; `toolpuppet replay` (app.replay.load_session) uses the same
-dispatch."""
+"""replay://DIR dispatches by stream kind (drivers.session_replay.REPLAY_KINDS): CAN frames
+through the CAN decoder, OAK frames/detections through the OAK host chain, serial bytes through the
+serial parser, recorded samples as they are; `toolpuppet replay` (app.replay.load_session) uses the
+same dispatch."""
 
 import json
 import shutil
@@ -14,8 +14,8 @@ from toolpuppet.app.replay import load_session
 from toolpuppet.drivers.base import SourceError
 from toolpuppet.drivers.ring import RingBuffer
 from toolpuppet.drivers.sample import ToolSample
-from toolpuppet.drivers import session
-from toolpuppet.drivers.session import REPLAY_KINDS, ReplaySource, read_manifest, replay_samples
+from toolpuppet.drivers.session import read_manifest
+from toolpuppet.drivers.session_replay import REPLAY_KINDS, ReplayKind, ReplaySource, replay_samples
 from toolpuppet.drivers.uri import open_source
 
 LOGS = Path(__file__).resolve().parents[1] / "replay_logs"
@@ -108,7 +108,7 @@ def test_a_registered_kind_is_dispatched_to_its_opener(tmp_path, monkeypatch):
     mod = types.ModuleType("fake_replay_kind")
     mod.open_replay_stream = _Fake.open_replay_stream
     monkeypatch.setitem(sys.modules, "fake_replay_kind", mod)
-    monkeypatch.setitem(REPLAY_KINDS, "lidar-points", session.ReplayKind("fake_replay_kind:open_replay_stream", 15, "x"))
+    monkeypatch.setitem(REPLAY_KINDS, "lidar-points", ReplayKind("fake_replay_kind:open_replay_stream", 15, "x"))
     d = tmp_path / "s"
     shutil.copytree(LOGS / "can_drill", d)
     m = read_manifest(d)

@@ -10,8 +10,8 @@ import pytest
 from toolpuppet.app.emulate_serial import SerialEmulator
 from toolpuppet.drivers.base import SourceError
 from toolpuppet.drivers.ring import RingBuffer
-from toolpuppet.drivers.session import (Recorder, SessionError, SessionTruncatedWarning, read_manifest,
-                                        read_records, replay_samples)
+from toolpuppet.drivers.session import Recorder, SessionError, SessionTruncatedWarning, read_manifest, read_records
+from toolpuppet.drivers.session_replay import replay_samples
 from toolpuppet.drivers.uri import open_source
 
 
@@ -148,7 +148,8 @@ def test_recorder_refuses_to_overwrite_a_session(tmp_path):
 
 def test_no_pickle_in_the_session_code():
     import toolpuppet.drivers.session as s
-    src = open(s.__file__).read()
+    import toolpuppet.drivers.session_replay as r
+    src = open(s.__file__).read() + open(r.__file__).read()
     assert "pickle" not in src.replace("unpickled", "") and "allow_pickle=True" not in src and "eval(" not in src
 
 

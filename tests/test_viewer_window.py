@@ -98,7 +98,8 @@ def test_viewer_closes_the_driver_thread_in_process():
 def test_window_records_the_source_and_streams_vmc(tmp_path):
     """`--record DIR --vmc HOST:PORT` in the window: a closed session of the source's samples that
     replays, and one VMC bundle per frame drawn."""
-    from toolpuppet.drivers.session import read_manifest, replay_samples
+    from toolpuppet.drivers.session import read_manifest
+    from toolpuppet.drivers.session_replay import replay_samples
     proc, display = _xvfb()
     sock, hostport = _udp_listener()
     try:
@@ -126,7 +127,8 @@ def test_recording_key_stops_the_take_and_starts_the_next(tmp_path):
     pytest.importorskip("moderngl")
     from toolpuppet.app.viewer.app import Outputs, ViewOptions, Viewer
     from toolpuppet.app.viewer.gl import headless_context
-    from toolpuppet.drivers.session import read_manifest, replay_samples
+    from toolpuppet.drivers.session import read_manifest
+    from toolpuppet.drivers.session_replay import replay_samples
     try:
         ctx = headless_context()
     except Exception as e:
