@@ -207,7 +207,7 @@ def test_random_frames_never_crash_nor_pose_from_inconsistent_data(frames, mode)
 
 
 def test_latch_clock_follows_the_lower_envelope_and_a_lost_reading():
-    from toolpuppet.drivers.can_decoder import LatchClock
+    from toolpuppet.drivers.can_latch import LatchClock
     rng = np.random.default_rng(7)
     period = 0.010
     latch = 1e9 + np.arange(600) * period * 1e9 + 2e3 * np.arange(600)      # a timer 0.02 % off nominal
@@ -226,7 +226,7 @@ def test_latch_clock_follows_the_lower_envelope_and_a_lost_reading():
 def test_latch_clock_is_not_biased_late_between_fast_arrivals():
     # frames of one node arrive in bus order (never overtaking), after a heavy-tailed delay: the
     # estimate sits on the lower envelope; an upward leak between fast arrivals would stamp late
-    from toolpuppet.drivers.can_decoder import LatchClock, frame_bits
+    from toolpuppet.drivers.can_latch import LatchClock, frame_bits
     rng = np.random.default_rng(11)
     period = 0.010
     latch = 1e9 + np.arange(1500) * period * 1e9 - 1.5e3 * np.arange(1500)     # a timer 0.015 % fast
