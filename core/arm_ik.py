@@ -67,7 +67,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .arm import ArmChain, arm_fk, arm_jacobian, manipulability, sr_inverse
+from .arm import ArmChain, arm_fk
 from .arm_ik_batch import _FINE, _GRID, _LOCAL, _ZERO, _absorb, _coeff_array, _gimbal_offset, _search
 from .arm_ik_bounded import bounded_solve
 from .arm_ik_scalar import _WIDE_OFFSETS, _line, _scalar_prep, _scalar_try, _straight_arm_s
@@ -200,41 +200,52 @@ def _straight_arm(g, p, rt):
 
 
 def _sr_loop(g, q, p, rt, q_ref, rot_w, tol_pos, tol_rot, max_iter, lam0, w0, null_gain):
-    """Limit-clipped SR-inverse loop (right-arm frame). Keeps each target's best iterate."""
+    """Limit-clipped SR-inverse loop (right-arm frame). Keeps each target's best iterate.
+
+    dq = J* e + k (I - J* J)(q_ref - q) with J* = J^T A^-1, A = J J^T + lam I, computed as
+    J^T A^-1 (e - k J (q_ref - q)) + k (q_ref - q): one 6 x 6 solve with one right-hand side. Only
+    the targets still short of the tolerances are carried to the next iteration."""
     chain = g.right
     lo, hi = g.lo_arr, g.hi_arr
     m = q.shape[0]
     best_q = q.copy()
     best_score = np.full(m, np.inf)
     iters = np.zeros(m, dtype=int)
-    active = np.ones(m, dtype=bool)
-    eye7 = np.eye(7)
+    lanes = np.arange(m)                 # the targets still iterating, and their rows below
+    w6 = np.concatenate([np.ones((m, 3)), np.repeat(rot_w[:, None], 3, axis=1)], axis=1)
+    eye6 = np.eye(6)
     for it in range(max_iter + 1):
         fk = arm_fk(chain, q)
-        ep = p - fk.points[:, 3]
+        tip = fk.points[:, 3]
+        ep = p - tip
         er = rotation_log(rt @ np.swapaxes(fk.tip_rot, 1, 2))
         pe = np.linalg.norm(ep, axis=1)
         re = np.linalg.norm(er, axis=1)
         score = pe + rot_w * 0.1 * re
-        better = active & (score < best_score)
-        best_q[better] = q[better]
-        best_score[better] = score[better]
-        done = (pe < 0.5 * tol_pos) & (re < 0.5 * tol_rot)
-        active &= ~done
-        if it == max_iter or not active.any():
+        better = score < best_score[lanes]
+        best_q[lanes[better]] = q[better]
+        best_score[lanes[better]] = score[better]
+        go = ~((pe < 0.5 * tol_pos) & (re < 0.5 * tol_rot))
+        if it == max_iter or not go.any():
             break
-        iters[active] += 1
-        J = arm_jacobian(chain, q)
-        W = np.concatenate([np.ones((m, 3)), np.repeat(rot_w[:, None], 3, axis=1)], axis=1)
-        Jw = J * W[:, :, None]
-        e = np.concatenate([ep, er], axis=1) * W
-        w = manipulability(Jw)
+        if not go.all():
+            lanes, q, p, rt, q_ref, rot_w, w6 = lanes[go], q[go], p[go], rt[go], q_ref[go], rot_w[go], w6[go]
+            fk_z, lever = fk.joint_axes[go], tip[go][:, None, :] - fk.origins[go]
+            ep, er = ep[go], er[go]
+        else:
+            fk_z, lever = fk.joint_axes, tip[:, None, :] - fk.origins
+        iters[lanes] += 1
+        # the geometric Jacobian (`arm_jacobian`) of this iteration's FK, rows weighted
+        jw = np.concatenate([np.swapaxes(np.cross(fk_z, lever), 1, 2), np.swapaxes(fk_z, 1, 2)], axis=1)
+        jw *= w6[:, :, None]
+        a = jw @ np.swapaxes(jw, 1, 2)
+        w = np.sqrt(np.maximum(np.linalg.det(a), 0.0))          # manipulability
         lam = np.where(w < w0, lam0 * (1.0 - w / w0) ** 2, 0.0) + 1e-6
-        Js = sr_inverse(Jw, lam)
-        dq = np.einsum("nij,nj->ni", Js, e)
-        proj = eye7 - Js @ Jw
-        dq += null_gain * np.einsum("nij,nj->ni", proj, q_ref - q)
-        dq = np.where(active[:, None], dq, 0.0)
+        a += lam[:, None, None] * eye6
+        pull = null_gain * (q_ref - q)
+        rhs = np.concatenate([ep, er], axis=1) * w6 - np.einsum("nij,nj->ni", jw, pull)
+        y = np.linalg.solve(a, rhs[:, :, None])[:, :, 0]
+        dq = np.einsum("nji,nj->ni", jw, y) + pull
         q = np.clip(q + dq, lo, hi)
     return best_q, iters
 
@@ -387,12 +398,18 @@ def solve_arm_ik(
         skips targets the 5 deg grid leaves more than `_FINE_VIOL` outside the limits (summed over
         the joints) whose upper arm stays over 15 deg from the gimbal at every swivel: there the
         joint angles turn at most a few times as fast as the swivel, so no feasible interval hides
-        between grid points 5 deg apart."""
+        between grid points 5 deg apart; the gimbal's grid skips every target whose upper arm
+        stays over 15 deg from it. The finer grids look for a feasible swivel only: where none is,
+        the 5 deg grid's least violating pick stays the SR loop's start (their own second pass
+        over every swivel cost more than the loop), as it does for a tip beyond reach, whose
+        fallback is the straight arm."""
+        uy = Kc[1]       # u_y = C + A cos o + B sin o; q2 = +-90 deg where |u_y| = 1
+        gimbal = np.abs(uy[:, 0]) + np.hypot(uy[:, 1], uy[:, 2]) > _GIMBAL_UY
         for rings in (_GRID, _FINE, _LOCAL):
-            keep = ~ok[cand] & ~((far[cand] | hopeless[cand]) & (rings is not _GRID))
-            if rings is _FINE:   # far outside the limits at every grid swivel, away from the gimbal
-                uy = Kc[1]       # u_y = C + A cos o + B sin o; q2 = +-90 deg where |u_y| = 1
-                keep &= (viol[cand] < _FINE_VIOL) | (np.abs(uy[:, 0]) + np.hypot(uy[:, 1], uy[:, 2]) > _GIMBAL_UY)
+            keep = ~ok[cand]
+            if rings is not _GRID:
+                keep &= ~far[cand] & ~hopeless[cand] & (gimbal if rings is _LOCAL else
+                                                        (viol[cand] < _FINE_VIOL) | gimbal)
             redo = cand[keep]
             if redo.size == 0:
                 break
@@ -402,7 +419,8 @@ def solve_arm_ik(
                 centre = phi_pref[redo] + o
                 Kr = Kr.copy()
                 _absorb(Kr, o)
-            q2_, phi2, ok2, viol2 = _search(g, Kr, centre, pen[redo], rings, refine=rings is _GRID)
+            q2_, phi2, ok2, viol2 = _search(g, Kr, centre, pen[redo], rings, refine=rings is _GRID,
+                                            fallback=~line[redo] & (rings is _GRID))
             better = ok2 | (viol2 < viol[redo])
             idx = redo[better]
             q_sh[idx], phi[idx], ok[idx], viol[idx] = q2_[better], phi2[better], ok2[better], viol2[better]

@@ -200,7 +200,7 @@ def _eval_at(g, K, off):
     return Q, feas, bar
 
 
-def _search(g, K, phi_pref, pen, rings, refine=False, need_margin=False):
+def _search(g, K, phi_pref, pen, rings, refine=False, need_margin=False, fallback=None):
     """Candidate swivels phi_pref + o, o over `rings` (both branches): the feasible one of least cost
     J = o^2 + w_margin * barrier + branch penalty (see _MARGIN), else the least violating. A target
     stops after the ring where its best J is below every later ring's o^2 (so the answer is that of
@@ -208,7 +208,10 @@ def _search(g, K, phi_pref, pen, rings, refine=False, need_margin=False):
 
     K (11, M, 3) coefficients with phi_pref absorbed; pen (M, 2). Returns q (M, 7) without q4 (the
     4th column is left 0), phi (M,), feasible (M,), violation (M,) (0 where feasible). need_margin:
-    count as feasible only picks with zero barrier (the fast first stage)."""
+    count as feasible only picks with zero barrier (the fast first stage). fallback (M,) bool: the
+    targets whose least violating pick is wanted where none is feasible (default all; the others
+    get violation inf, their answer replaced by the caller: the grid's second pass over every swivel
+    is the costly part for targets no swivel meets)."""
     M = K.shape[1]
     wm = g.w_margin
     best_c = np.full(M, np.inf)
@@ -247,8 +250,9 @@ def _search(g, K, phi_pref, pen, rings, refine=False, need_margin=False):
     ok = np.isfinite(best_c)
     o, br = best_o, best_b
     viol = np.zeros(M)
-    if not ok.all():  # least violating over the whole grid
-        nf = np.flatnonzero(~ok)
+    viol[~ok] = np.inf
+    nf = np.flatnonzero(~ok if fallback is None else ~ok & fallback)
+    if nf.size:  # least violating over the whole grid
         offs = np.concatenate([ring.off for ring in rings])
         Kf = K[:, nf]
         V = (Kf.reshape(11 * nf.size, 3) @ np.concatenate([ring.T for ring in rings], axis=1)).reshape(11, nf.size, -1)
