@@ -30,7 +30,8 @@ from toolpuppet.app.calib_files import atomic_write_text
 from toolpuppet.core.pnp import average_poses
 from toolpuppet.core.rotations import matrix_to_quat, quat_to_matrix
 from toolpuppet.drivers.base import SourceError
-from toolpuppet.drivers.oak_host import CameraFrame, HostTagChain, PoseSettings, estimate_tag_pose
+from toolpuppet.drivers.oak_host import CameraFrame, HostTagChain
+from toolpuppet.drivers.oak_pose import PoseSettings, estimate_tag_pose
 
 FORMAT = "toolpuppet-camera-extrinsics"
 
@@ -121,7 +122,7 @@ def calibrate_camera(source: str = "oak://", *, world_tag_id: int = 0, world_tag
     average the camera → world pose, report the residual and save it (atomically) to `out`
     (default calibration/camera_<name>.json). world_tag_quat (x, y, z, w) is the tag → world
     rotation; default: on a wall facing −X (the rag wall's orientation, as in the emulator)."""
-    from toolpuppet.drivers.oak_host import RAG_TAG_R
+    from toolpuppet.drivers.oak_pose import RAG_TAG_R
     R_wt = RAG_TAG_R.copy() if world_tag_quat is None else quat_to_matrix(np.asarray(world_tag_quat, float))
     t_wt = np.asarray(world_tag_position, float)
     if frames is None:

@@ -16,7 +16,8 @@ import numpy as np
 
 from toolpuppet.core.rotations import quat_to_matrix
 from toolpuppet.drivers.oak_emulator import EmulatorConfig, OakEmulator, resolve_motion
-from toolpuppet.drivers.oak_host import HostTagChain, PoseSettings, ToolPoseMapper
+from toolpuppet.drivers.oak_host import HostTagChain
+from toolpuppet.drivers.oak_pose import PoseSettings, ToolPoseMapper
 
 
 @dataclass

@@ -11,7 +11,8 @@ import time
 import numpy as np
 
 from toolpuppet.drivers.oak_emulator import EmulatorConfig, OakEmulator
-from toolpuppet.drivers.oak_host import FrameObservation, HostTagChain, estimate_tag_pose
+from toolpuppet.drivers.oak_host import FrameObservation, HostTagChain
+from toolpuppet.drivers.oak_pose import estimate_tag_pose
 
 
 def main(n: int = 90) -> None:

@@ -49,8 +49,8 @@ from toolpuppet.core.errors import ConfigError
 from toolpuppet.core.input_files import read_input_file
 
 from .base import SEED, Driver, Option, SourceError, number_option, parse_speed
-from .oak_host import (FAMILIES, CameraFrame, CameraRig, HostTagChain, Intrinsics, PoseSettings, ToolPoseMapper,
-                       import_depthai, RAG_TAG_R, RAG_TAG_T)
+from .oak_host import FAMILIES, CameraFrame, HostTagChain, Intrinsics, import_depthai
+from .oak_pose import RAG_TAG_R, RAG_TAG_T, CameraRig, PoseSettings, ToolPoseMapper
 from .oak_session import OakReplaySource, OakSessionWriter, _rerun
 
 BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 5.0)
@@ -69,7 +69,7 @@ def _size(text: str) -> tuple[int, int]:
 
 def load_extrinsics(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:
     """(R_world_cam, t_world_cam, the file's table) from a calibrate_camera JSON file."""
-    from .oak_host import quat_to_matrix
+    from toolpuppet.core.rotations import quat_to_matrix
     p = Path(path)
     try:
         d = json.loads(read_input_file(p, limit=2**20, what="camera extrinsics file").decode("utf-8"))

@@ -4,7 +4,7 @@
     frame, truth = frames.render(seq=0, t=0.0)       # CameraFrame (mono + depth) and the true poses
 
 The scene (world frame: Z up, X forward, Y left): a wall at x = 0.52 m (the rag motion's wall), the
-floor, the tool's tag36h11 tag on a white plate on the back of the rag (`drivers.oak_host.RAG_TAG_*`),
+floor, the tool's tag36h11 tag on a white plate on the back of the rag (`drivers.oak_pose.RAG_TAG_*`),
 optionally a world tag on the wall for extrinsics calibration (static, so drawn into the background
 once; `oak://?emulate=…` shows it by default: `toolpuppet calibrate camera --source
 'oak://?emulate=rag_wipe'` finds it at the command's default pose), and an occluder (a hand-sized
@@ -34,7 +34,8 @@ import numpy as np
 from toolpuppet.core.motions import RAG_WALL_X, motion
 from toolpuppet.core.rotations import quat_to_matrix
 
-from .oak_host import RAG_TAG_R, RAG_TAG_T, CameraFrame, CameraRig, Intrinsics, stereo_depth_sigma
+from .oak_host import CameraFrame, Intrinsics
+from .oak_pose import RAG_TAG_R, RAG_TAG_T, CameraRig, stereo_depth_sigma
 from .tag36h11 import tag_cells
 
 BLACK, WHITE = 25.0, 225.0

@@ -36,8 +36,8 @@ from typing import Iterator
 import numpy as np
 
 from .base import Driver, SourceError
-from .oak_host import (CameraFrame, CameraRig, FrameObservation, HostTagChain, Intrinsics, PoseSettings,
-                       ToolPoseMapper)
+from .oak_host import CameraFrame, FrameObservation, HostTagChain, Intrinsics
+from .oak_pose import CameraRig, PoseSettings, ToolPoseMapper
 from .sample import ToolSample
 from .session import RX, MAX_RECORD, SessionError, read_manifest, read_records
 

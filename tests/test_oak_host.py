@@ -12,8 +12,8 @@ from toolpuppet.app.emulate_oak import run_oak_emulator  # noqa: E402
 from toolpuppet.drivers.oak_emulator import EmulatorConfig, Occluder, OakEmulator  # noqa: E402
 from toolpuppet.core.pnp import rotation_angle  # noqa: E402
 from toolpuppet.drivers import tag36h11  # noqa: E402
-from toolpuppet.drivers.oak_host import (CameraFrame, FrameObservation, HostTagChain, Intrinsics,  # noqa: E402
-                                         estimate_tag_pose)
+from toolpuppet.drivers.oak_host import CameraFrame, FrameObservation, HostTagChain, Intrinsics  # noqa: E402
+from toolpuppet.drivers.oak_pose import estimate_tag_pose  # noqa: E402
 
 
 @pytest.fixture(scope="module")
