@@ -32,7 +32,7 @@ from toolpuppet.app.emulate_serial import SerialEmulator, bno_frame, wit_words
 from toolpuppet.drivers import witmotion as wit
 from toolpuppet.drivers.bno08x_rvc import Bno08xRvcParser
 from toolpuppet.drivers.ring import RingBuffer
-from toolpuppet.drivers.serial_imu import Bno08xRvcDecoder, WitMotionDecoder
+from toolpuppet.drivers.serial_decoder import Bno08xRvcDecoder, WitMotionDecoder
 from toolpuppet.drivers.uri import open_source
 
 WIT_RATE = 200 * 55          # bytes/s at 200 Hz, 5 packets per sample

@@ -95,7 +95,7 @@ class RecordStreamReplay(Driver):
     def _open(self) -> None:
         if self.stream["kind"] == "serial-bytes":
             from .pivot import PivotModel
-            from .serial_imu import make_decoder
+            from .serial_decoder import make_decoder
             try:
                 pivot = PivotModel.from_dict(self.stream.get("pivot") or {})
             except (ValueError, TypeError) as e:

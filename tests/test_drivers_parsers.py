@@ -10,7 +10,7 @@ from toolpuppet.core.rotations import quat_angle, quat_normalize
 from toolpuppet.drivers import witmotion as wit
 from toolpuppet.drivers.bno08x_rvc import Bno08xRvcParser, BnoBanner, BnoFrame
 from toolpuppet.drivers.pivot import euler_zyx_quat
-from toolpuppet.drivers.serial_imu import Bno08xRvcDecoder, WitMotionDecoder
+from toolpuppet.drivers.serial_decoder import Bno08xRvcDecoder, WitMotionDecoder
 
 
 def wit_pkt(kind, words, fmt="<hhhh"):

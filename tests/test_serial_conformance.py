@@ -26,7 +26,7 @@ from toolpuppet.drivers import witmotion as wit
 from toolpuppet.drivers.bno08x_rvc import Bno08xRvcParser, BnoBanner
 from toolpuppet.drivers.pivot import euler_zyx_quat
 from toolpuppet.drivers.ring import RingBuffer
-from toolpuppet.drivers.serial_imu import Bno08xRvcDecoder, WitMotionDecoder
+from toolpuppet.drivers.serial_decoder import Bno08xRvcDecoder, WitMotionDecoder
 from toolpuppet.drivers.uri import open_source
 
 from polling import wait_for
