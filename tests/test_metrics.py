@@ -4,6 +4,7 @@ trunk posture, the summary and its table."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -162,23 +163,22 @@ def test_trunk_angles_known_rotations():
     assert np.allclose(a["chest_world"], [[35, 0, 90]], atol=1e-9)
 
 
+# order → (the rotation made of the flexion (y), lateral (x) and axial (z) turns, each angle's
+# range in degrees: the middle turn of the order stays within ±85°, away from gimbal lock)
+EULER_ORDERS = {"flexion_first": (lambda ry, rx, rz: ry @ rx @ rz, (170, 85, 170)),
+                "heading_first": (lambda ry, rx, rz: rz @ ry @ rx, (85, 170, 170))}
+
+
+@pytest.mark.parametrize("order", EULER_ORDERS)
 @settings(max_examples=100, deadline=None)
-@given(st.floats(-170, 170), st.floats(-85, 85), st.floats(-170, 170))
-def test_trunk_euler_round_trip(flex, lat, axial):
+@given(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1))
+def test_trunk_euler_round_trip(order, u, v, w):
+    compose, (f_max, l_max, a_max) = EULER_ORDERS[order]
+    flex, lat, axial = u * f_max, v * l_max, w * a_max
     ry = axis_rotation(np.array([0, 1.0, 0]), np.deg2rad(flex))
     rx = axis_rotation(np.array([1.0, 0, 0]), np.deg2rad(-lat))
     rz = axis_rotation(np.array([0, 0, 1.0]), np.deg2rad(axial))
-    got = M.trunk_euler_deg(matrix_to_quat(ry @ rx @ rz))
-    assert np.allclose(got, [flex, lat, axial], atol=1e-6)
-
-
-@settings(max_examples=100, deadline=None)
-@given(st.floats(-85, 85), st.floats(-170, 170), st.floats(-170, 170))
-def test_trunk_euler_heading_first_round_trip(flex, lat, axial):
-    ry = axis_rotation(np.array([0, 1.0, 0]), np.deg2rad(flex))
-    rx = axis_rotation(np.array([1.0, 0, 0]), np.deg2rad(-lat))
-    rz = axis_rotation(np.array([0, 0, 1.0]), np.deg2rad(axial))
-    got = M.trunk_euler_deg(matrix_to_quat(rz @ ry @ rx), "heading_first")
+    got = M.trunk_euler_deg(matrix_to_quat(compose(ry, rx, rz)), order)
     assert np.allclose(got, [flex, lat, axial], atol=1e-6)
 
 
