@@ -35,7 +35,7 @@ from .base import BAUD, LinkDriver, Option, SourceError, number_option, parse_bo
 from .can_decoder import CanDecoder
 from .can_log import CanLogSource
 from .can_log_crc import crc_log_writer
-from .can_uri import COMMON_OPTIONS, load_rig_option, parse_nonneg, parse_positive, rig_with_nodes, split_target
+from .can_uri import COMMON_OPTIONS, load_rig_option, rig_with_nodes, split_target
 
 __all__ = ["CanEncoderSource", "interface_error_message"]
 
@@ -67,9 +67,11 @@ class CanEncoderSource(LinkDriver):
         "sync_counter": Option(parse_bool, False, "send the SYNC counter byte (1..240)"),
         "nmt": Option(str, "start", "start: send NMT start to the nodes at open and on boot-up; none: never",
                       ("start", "none")),
-        "retry_max": Option(parse_positive, 2.0, "longest wait between re-open attempts, seconds"),
-        "sleep_after_open": Option(parse_nonneg, None, "slcan: seconds to wait after opening the port (default 0; "
-                                   "2 for adapters that reset on open)"),
+        "retry_max": Option(number_option(0, 3600, lo_open=True), 2.0,
+                            "longest wait between re-open attempts, seconds"),
+        "sleep_after_open": Option(number_option(0, 60), None,
+                                   "slcan: seconds to wait after opening the port (default 0; 2 for adapters that "
+                                   "reset on open)"),
         "tty_baudrate": Option(BAUD, None, "slcan: serial baud of the adapter"),
         "receive_own_messages": Option(parse_bool, False, "python-can bus option"),
     }

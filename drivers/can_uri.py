@@ -6,13 +6,12 @@ Shared by the live driver (drivers.can_encoders) and the log replay (drivers.can
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 from toolpuppet.core.errors import ConfigError
 from toolpuppet.core.rig import Rig
 
-from .base import Option, SourceError
+from .base import Option, SourceError, number_option
 from .rigs import DEFAULT_RIG, load_rig
 
 
@@ -23,26 +22,14 @@ def _nodes(text: str) -> tuple[int, ...]:
     return v
 
 
-def parse_nonneg(text: str) -> float:
-    v = float(text)
-    if not (v >= 0 and math.isfinite(v)):
-        raise ValueError("must be a finite number ≥ 0")
-    return v
-
-
-def parse_positive(text: str) -> float:
-    v = float(text)
-    if not (v > 0 and math.isfinite(v)):
-        raise ValueError("must be a finite number > 0")
-    return v
-
-
 COMMON_OPTIONS = {
     "rig": Option(str, DEFAULT_RIG, "rig description: a name from calibration/rigs or a .toml path"),
     "nodes": Option(_nodes, None, "node ids per joint, in joint order (default: the rig file's)"),
     "mode": Option(str, None, "sync (TPDOs answer SYNC) or event (encoders' own timer)", ("sync", "event")),
-    "window_ms": Option(parse_nonneg, None, "event mode: one joint vector spans at most this long"),
-    "heartbeat_ms": Option(parse_positive, None, "the nodes' heartbeat period (lost after 2.5 periods)"),
+    # at most what a rig file's [bus] takes (core.rig): the heartbeat is CiA 301's 16-bit 1017h, ms
+    "window_ms": Option(number_option(0, 10_000), None, "event mode: one joint vector spans at most this long"),
+    "heartbeat_ms": Option(number_option(0, 65_535, lo_open=True), None,
+                           "the nodes' heartbeat period (lost after 2.5 periods)"),
     "pdo": Option(int, None, "TPDO number carrying 6004h, 1..4", ("1", "2", "3", "4")),
 }
 

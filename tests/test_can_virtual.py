@@ -161,3 +161,26 @@ def test_open_errors_name_the_interface():
         open_source("can://virtual")
     with pytest.raises(SourceError, match="no rig named 'gantry'"):
         open_source("can://virtual/x?rig=gantry")
+
+
+@pytest.mark.parametrize("uri, option", [
+    ("can://socketcan/can0?bitrate=1e12", "bitrate"),
+    ("can://socketcan/can0?bitrate=1000000000000", "bitrate"),
+    ("can://virtual/x?sync=1e9", "sync"),
+    ("can://virtual/x?heartbeat_ms=3.2e10", "heartbeat_ms"),        # a year
+    ("can://virtual/x?heartbeat_ms=1e400", "heartbeat_ms"),
+    ("can://virtual/x?window_ms=86400000", "window_ms"),            # a day
+    ("can://virtual/x?retry_max=31536000", "retry_max"),            # a year between re-opens
+    ("can://slcan//dev/ttyACM0?sleep_after_open=1e7", "sleep_after_open"),
+    ("can://slcan//dev/ttyACM0?tty_baudrate=1e15", "tty_baudrate"),
+    ("can://virtual/x?nodes=1,2,3,128", "nodes"),
+    ("can://virtual/x?nodes=1,2,3,99999999999999999999", "nodes"),
+    ("can://log/replay_logs/can_drill?heartbeat_ms=1e12", "heartbeat_ms"),
+])
+def test_absurd_numeric_options_are_refused_naming_the_option(uri, option):
+    """A number no bus has (a terabit, a heartbeat a year apart) is a clear one-line error naming
+    the option, before anything is opened, not a source that waits for ever."""
+    with pytest.raises(SourceError) as e:
+        open_source(uri)
+    text = str(e.value)
+    assert f"option {option}=" in text and "\n" not in text, text
