@@ -10,6 +10,12 @@ PYTHON ?= $(shell $(SYSTEM_PYTHON) -c 'import sys, ensurepip, venv; sys.exit(sys
 	2>/dev/null && echo $(SYSTEM_PYTHON) || echo python3)
 VENV ?= .venv
 BIN := $(VENV)/bin
+# setuptools ends every editable install of this layout (package-dir mappings, installed through its
+# meta-path finder, the one strategy that makes `toolpuppet.*` importable and nothing else) with an
+# "Editable installation" notice, and pip prints a build backend's warnings even with --quiet. No
+# pyproject setting or setuptools version drops it, so pip runs with a filter for that notice's text
+# alone; every other warning still shows.
+PIP := PYTHONWARNINGS="$${PYTHONWARNINGS:+$$PYTHONWARNINGS,}ignore:Editable installation." $(BIN)/python -m pip
 
 .PHONY: demo test bench clean
 
@@ -18,11 +24,11 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(VENV)/.installed: pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e .
+	$(PIP) install --quiet -e .
 	touch $@
 
 $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e ".[test]"
+	$(PIP) install --quiet -e ".[test]"
 	# the Khronos glTF validator for tests/test_export_*.py, and three.js, three-vrm(-animation) and
 	# puppeteer-core (which downloads no browser; it drives Debian's chromium) for
 	# tests/test_browser_vrm.py; those tests skip when npm or chromium is absent
@@ -38,7 +44,7 @@ test: $(VENV)/.installed-test
 	$(BIN)/python tests/run_by_file.py
 
 bench: $(VENV)/.installed-test
-	$(BIN)/python -m pip install --quiet -e ".[bench]"
+	$(PIP) install --quiet -e ".[bench]"
 	$(BIN)/python bench/bench.py
 
 clean:
