@@ -235,14 +235,13 @@ def _set(doc: dict, path: tuple[str, ...], value) -> None:
 
 
 def _edit_sections(text: str, target: Mapping, paths: list[tuple[str, ...]]) -> str:
-    """Replace (or append) the bodies of the leaf tables `paths` with their values in `target`,
-    and the top-level ``schema`` line."""
+    """Replace (or append) the bodies of the tables `paths` with their values in `target` (a
+    sub-table keeps its own section: ``[posture]`` and ``[posture.learned]`` are two paths), and the
+    top-level ``schema`` line."""
     lines = text.splitlines()
     for path in paths:
         table = _get(target, path)
-        if any(isinstance(v, Mapping) for v in table.values()):
-            raise ValueError(f"{'.'.join(path)} is not a leaf table")
-        body = [f"{_key(k)} = {render_value(v)}" for k, v in table.items()]
+        body = [f"{_key(k)} = {render_value(v)}" for k, v in table.items() if not isinstance(v, Mapping)]
         headers = [(i, _split_path(m.group(1))) for i, line in enumerate(lines)
                    if (m := _HEADER.match(line))]
         found = [k for k, (_, p) in enumerate(headers) if p == path]

@@ -27,6 +27,7 @@ from toolpuppet.core.calibration import (GRIP_NAMES, STATIC_POSES, CalibrationEr
                                          quat_mean, rotation_spread_deg, rpy_deg_from_quat, still_window)
 from toolpuppet.core.calibration_fits import fit_posture
 from toolpuppet.core.errors import ConfigError
+from toolpuppet.core.mocap_fit import authored_outputs
 from toolpuppet.core.rotations import quat_angle, quat_conj, quat_from_axis_angle, quat_mul, quat_normalize
 from toolpuppet.drivers.base import SourceError
 from toolpuppet.drivers.ring import RingBuffer
@@ -349,7 +350,9 @@ def calibrate_posture(tool: str, examples: str, output: str | None = None, *, no
     [--nodes examples|keep] [--kernel thin_plate|cubic|linear|gaussian] [--smoothing L] [--force]``.
     Table: node values by least squares, nodes at the examples (or the profile's, `nodes="keep"`);
     function: the constants its expressions use, by least squares; learned: the model refitted and
-    saved beside the profile. Refused (1) if the fit misses an example by more than `tolerance`.
+    saved beside the profile, or where the model is joined with an authored table or function
+    (``posture.learned.plus``, e.g. the hammer's), that part, the model fitted from mocap kept.
+    Refused (1) if the fit misses an example by more than `tolerance`.
     """
     try:
         path = resolve_profile(tool)
@@ -362,6 +365,10 @@ def calibrate_posture(tool: str, examples: str, output: str | None = None, *, no
     posture = doc["posture"]
     kind = posture["kind"]
     inputs = tuple(profile.posture.inputs)
+    declared = posture.get("outputs")
+    authored = authored_outputs(profile)
+    if authored:            # a learned model joined with an authored part: the examples fit that part
+        kind, declared = posture["learned"]["plus"], authored
 
     def refuse(key, reason):
         out(f"cannot fit: {ConfigError(key, reason, file=ex.file)}")
@@ -381,9 +388,10 @@ def calibrate_posture(tool: str, examples: str, output: str | None = None, *, no
         missing = [o for o in outputs if o not in posture["function"]]
         if missing:
             return refuse("outputs", f"{missing[0]!r} has no expression in [posture.function]")
-    if "outputs" in posture and kind != "function" and set(posture["outputs"]) != set(outputs):
-        return refuse("outputs", f"are {', '.join(outputs)} but the profile's posture.outputs lists "
-                      f"{', '.join(posture['outputs'])}")
+    if declared is not None and kind != "function" and set(declared) != set(outputs):
+        what = (f"the model joined to [posture.{kind}] is fitted from mocap (--from-bvh), the table gives"
+                if authored else "the profile's posture.outputs lists")
+        return refuse("outputs", f"are {', '.join(outputs)} but {what} {', '.join(declared)}")
     keep_nodes = None
     if kind == "table" and (nodes == "keep" or len(inputs) == 2):
         raw = posture["table"]["nodes"]

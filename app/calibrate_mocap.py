@@ -14,7 +14,8 @@ import numpy as np
 
 from toolpuppet.core.bvh import BvhError
 from toolpuppet.core.errors import ConfigError
-from toolpuppet.core.mocap_fit import HELD_OUT_SHARE, MEASURED, ActorClip, fit_profile_to_actors, held_out_frames
+from toolpuppet.core.mocap_fit import (HELD_OUT_SHARE, MEASURED, ActorClip, authored_outputs, fit_profile_to_actors,
+                                       held_out_frames)
 from toolpuppet.core.posture_measure import ANGLES, MEASURES
 from toolpuppet.core.posture_offsets import VOCABULARY
 
@@ -66,12 +67,17 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
         out(f"cannot load: {e}")
         return 2
     inputs = tuple(profile.posture.inputs)
-    halves = tuple(h for h in (profile.upper.param, profile.lower.param) if h is not None)
+    authored = authored_outputs(profile)          # a joined table's, which no fit changes
+    halves = tuple(h for h in (profile.upper.param, profile.lower.param) if h is not None and h not in authored)
     measured = [v for v in VOCABULARY if all(v in t.posture and np.isfinite(t.posture[v]).any() for t in takes)]
-    vocab = tuple(outputs) if outputs else tuple(measured)
+    vocab = tuple(outputs) if outputs else tuple(v for v in measured if v not in authored)
     unknown = [v for v in vocab if v not in MEASURED]
     if unknown:
         out(f"cannot fit: --outputs {unknown[0]!r} is not a measured posture name ({', '.join(MEASURED)})")
+        return 2
+    fixed = [v for v in vocab if v in authored]
+    if fixed:
+        out(f"cannot fit: --outputs {fixed[0]!r} is authored in the profile (posture.learned.plus), not fitted")
         return 2
     missing = [v for v in vocab if v not in measured]
     if missing:
@@ -109,8 +115,11 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
     model_name = doc["posture"].get("learned", {}).get("model") or f"{profile.name}_posture.npz"
     target = Path(model_name) if Path(model_name).is_absolute() else dest.parent / model_name
     before = target.read_bytes() if target.exists() else None
-    changes = {("posture",): {"kind": "learned", "inputs": list(inputs), "outputs": list(names)},
-               ("posture", "learned"): {"model": model_name}}
+    changes = {("posture",): {"kind": "learned", "inputs": list(inputs), "outputs": [*names, *authored]},
+               ("posture", "learned"): {**doc["posture"].get("learned", {}), "model": model_name}}
+    plus = doc["posture"].get("learned", {}).get("plus")
+    if plus is not None:                          # the joined authored part, kept as it is
+        changes[("posture", plus)] = doc["posture"][plus]
     worst_cv = max(fit.cv_rms.values())
     prov = provenance_entry(
         f"learned fit from mocap: {fit.frames_fitted} frames, ridge {fit.smoothing:g}, {rounds} rounds",

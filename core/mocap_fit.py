@@ -24,6 +24,7 @@ import numpy as np
 from .animator import Animator
 from .learned_map import LearnedMap
 from .naturalness import FOLLOW, avatar_posture
+from .posture_map import JoinedMap
 from .posture_measure import ANGLES, MEASURES, wrap_angle
 from .profile import ToolProfile
 
@@ -135,6 +136,19 @@ class ProfileFit:
     rounds: int
 
 
+def with_model(profile: ToolProfile, model: LearnedMap) -> ToolProfile:
+    """`profile` animated by `model` in place of its learned map (joined as before with the
+    authored part of a `JoinedMap`, which the fit leaves as it is)."""
+    pm = profile.posture
+    return replace(profile, posture=JoinedMap(model, *pm.maps[1:]) if isinstance(pm, JoinedMap) else model)
+
+
+def authored_outputs(profile: ToolProfile) -> tuple[str, ...]:
+    """The outputs of `profile`'s map that no fit changes: those of a `JoinedMap`'s authored part."""
+    pm = profile.posture
+    return tuple(o for m in pm.maps[1:] for o in m.outputs) if isinstance(pm, JoinedMap) else ()
+
+
 def _avatar_measures(profile: ToolProfile, clip: ActorClip, names: Sequence[str]) -> np.ndarray:
     m = avatar_posture(Animator(profile).animate(clip.tool_pos, clip.tool_quat, clip.t))
     return np.stack([m[n] if n in MEASURED else np.full(len(clip.t), np.nan) for n in names], axis=-1)
@@ -157,13 +171,13 @@ def fit_profile_to_actors(profile: ToolProfile, names: Sequence[str], clips: Seq
     fit = fit_posture_from_clips(inputs, names, [c.x for c in clips], targets, share=share,
                                  smoothing_grid=smoothing_grid)
     for _ in range(rounds):
-        prof = replace(profile, posture=fit.model)
+        prof = with_model(profile, fit.model)
         for c, y in zip(clips, targets):
             rows = fit_frames(len(c.t), share)
             y[rows] += _misses(names, c.y, _avatar_measures(prof, c, names))[rows]
         fit = fit_posture_from_clips(inputs, names, [c.x for c in clips], targets, share=share,
                                      smoothing_grid=(fit.smoothing,))
-    prof = replace(profile, posture=fit.model)
+    prof = with_model(profile, fit.model)
     errs = {"fit": [], "held": []}
     for c in clips:
         miss = _misses(names, c.y, _avatar_measures(prof, c, names))

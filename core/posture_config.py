@@ -14,7 +14,7 @@ from .config_reader import show_value
 from .errors import ConfigError, ExpressionError
 from .expression import compile_expression
 from .learned_map import LearnedMap
-from .posture_map import FunctionMap, PostureMap, TableMap, _check_nodes, _names
+from .posture_map import FunctionMap, JoinedMap, PostureMap, TableMap, _check_nodes, _names
 
 __all__ = ["posture_map_from_config", "check_posture_map"]
 
@@ -38,7 +38,9 @@ def posture_map_from_config(
     * ``table``: ``nodes`` (a list for one input, ``[[x...], [y...]]`` for two) and one list (1-D)
       or grid (2-D, rows along the first input) per output;
     * ``function``: one expression string per output, over the inputs and `constants`;
-    * ``learned``: ``model``, a .npz path relative to `base_dir` (or absolute).
+    * ``learned``: ``model``, a .npz path relative to `base_dir` (or absolute), and optionally
+      ``plus = "table"`` or ``"function"``: that sub-table's outputs are joined to the model's
+      (`JoinedMap`), authored where the model's clips show nothing (it clamps its inputs to them).
 
     Sub-tables of the kinds not selected are ignored. Errors raise ``ConfigError(key, reason)``
     with the key path under `prefix` (e.g. ``posture.table.nodes``) and `file` when given.
@@ -74,6 +76,9 @@ def posture_map_from_config(
         pm = _function_from_config(section, inputs, constants, err)
     else:
         pm = _learned_from_config(section, inputs, base_dir, err)
+        plus = section.get("plus")
+        if plus is not None:
+            pm = _joined(pm, plus, cfg, inputs, constants, err)
 
     if "outputs" in cfg:
         try:
@@ -178,10 +183,25 @@ def _function_from_config(section, inputs, constants, err) -> FunctionMap:
     return FunctionMap(inputs, compiled, consts)
 
 
+def _joined(model: LearnedMap, plus, cfg, inputs, constants, err) -> JoinedMap:
+    """The learned `model` joined with the [posture.<plus>] sub-table's map."""
+    if plus not in ("table", "function"):
+        raise err("learned.plus", f"{show_value(plus)} is not one of 'table', 'function'")
+    section = cfg.get(plus)
+    if not isinstance(section, Mapping):
+        raise err(plus, f"missing (learned.plus = {show_value(plus)} needs a [posture.{plus}] table)")
+    authored = (_table_from_config(section, inputs, err) if plus == "table"
+                else _function_from_config(section, inputs, constants, err))
+    both = sorted(set(model.outputs) & set(authored.outputs))
+    if both:
+        raise err(f"{plus}.{both[0]}", "is an output of the learned model too (each name comes from one map)")
+    return JoinedMap(model, authored)
+
+
 def _learned_from_config(section, inputs, base_dir, err) -> LearnedMap:
-    unknown = sorted(set(section) - {"model"})
+    unknown = sorted(set(section) - {"model", "plus"})
     if unknown:
-        raise err(f"learned.{unknown[0]}", "unknown key (expected: model)")
+        raise err(f"learned.{unknown[0]}", "unknown key (expected: model, plus)")
     model = section.get("model")
     if model is None:
         raise err("learned.model", "missing (path of the .npz model, relative to the profile)")

@@ -12,6 +12,9 @@ posture parameters (name → array (N,), e.g. ``bend`` and ``squat``). The text 
 * :class:`~toolpuppet.core.learned_map.LearnedMap` (core.learned_map) — a polyharmonic/RBF
   interpolant with an affine tail fitted with numpy to example (blend parameter → posture) pairs.
 
+:class:`JoinedMap` puts maps over the same inputs side by side, each giving its own outputs (a
+learned map joined with an authored table for what its clips do not cover).
+
 Every map is batched: the inputs broadcast together and every output has their broadcast shape, so
 one call serves one frame (scalars) or N; `PostureMap.call_floats` serves one frame on Python floats.
 Inputs not named by the map are ignored. core.posture_config builds a map from a tool profile's
@@ -29,7 +32,7 @@ import numpy as np
 from .config_reader import show_value
 from .expression import Expression, compile_expression
 
-__all__ = ["PostureMap", "TableMap", "FunctionMap"]
+__all__ = ["PostureMap", "TableMap", "FunctionMap", "JoinedMap"]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -235,3 +238,36 @@ class FunctionMap(PostureMap):
     def _evaluate_floats(self, x):
         env = dict(zip(self.inputs, x))
         return {k: e.evaluate_float(env) for k, e in self.expressions.items()}
+
+
+# ----------------------------------------------------------------------------------------------
+# joined
+
+
+class JoinedMap(PostureMap):
+    """Several maps over the same inputs, each giving its own outputs: a learned map fitted where
+    motion capture shows the body, joined with an authored table or function for what no clip
+    covers (the hammer's bend and squat over nail heights its one clip never reached).
+
+    ``JoinedMap(learned, table)``; the outputs are the maps' in order and must not overlap.
+    """
+
+    def __init__(self, *maps: PostureMap) -> None:
+        if len(maps) < 2:
+            raise ValueError(f"a joined map needs at least 2 maps, got {len(maps)}")
+        self.maps = maps
+        self.inputs = maps[0].inputs
+        for m in maps[1:]:
+            if m.inputs != self.inputs:
+                raise ValueError(f"inputs: {type(m).__name__} reads {', '.join(m.inputs)}, the "
+                                 f"{type(maps[0]).__name__} {', '.join(self.inputs)}")
+        self.outputs = _names([o for m in maps for o in m.outputs], "outputs")
+
+    def _evaluate(self, x):
+        return {k: v for m in self.maps for k, v in m._evaluate(x).items()}
+
+    def _evaluate_floats(self, x):
+        out = self.maps[0]._evaluate_floats(x)
+        for m in self.maps[1:]:
+            out.update(m._evaluate_floats(x))
+        return out

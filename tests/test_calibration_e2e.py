@@ -208,8 +208,9 @@ def test_posture_calibrate_save_live(tmp_path, tool):
         between = p.posture({"Z": mid})["bend"]
         y = truth(X)[:, 0]
         assert np.all((between <= np.maximum(y[:-1], y[1:]) + 1e-3) & (between >= np.minimum(y[:-1], y[1:]) - 1e-3))
-    if tool == "hammer":
-        assert (tmp_path / "hammer_posture.npz").read_bytes() != old_model
+    if tool == "hammer":    # the examples fit the table joined to the model; the mocap fit is kept
+        assert (tmp_path / "hammer_posture.npz").read_bytes() == old_model
+        assert "forward_bend" in p.posture.outputs
     assert p.extras["provenance"]["posture"]["samples"] == 5
     motion = {"drill": "drill_push", "rag": "rag_wipe", "hammer": "hammer_strikes"}[tool]
     text, out = lines()

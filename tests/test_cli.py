@@ -13,8 +13,8 @@ def test_quality_prints_both_columns(capsys):
 
 
 def test_unknown_tool_and_motion_are_clear_errors(capsys):
-    assert main(["quality", "--tool", "axe"]) == 2
-    assert "no tool profile named 'axe'" in capsys.readouterr().err
+    assert main(["quality", "--tool", "chainsaw"]) == 2
+    assert "no tool profile named 'chainsaw'" in capsys.readouterr().err
     assert main(["quality", "--tool", "bat", "--motion", "juggle"]) == 2
     assert "unknown motion 'juggle'" in capsys.readouterr().err
 

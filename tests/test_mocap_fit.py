@@ -59,7 +59,12 @@ def test_calibrate_posture_from_bvh_writes_a_model_and_a_profile_that_animates(t
     prov = prof.extras["provenance"]["posture"]
     assert "cmu_62_08_hammering_nail.bvh frames 29-41 of 42" in prov["note"] and prov["samples"] == 29
     model = LearnedMap.load(tmp_path / "hammer_posture.npz")
-    assert set(model.outputs) == {"forward_bend", "side_bend", "knee_l", "knee_r", "bend", "squat"}
+    # the halves' bend and squat stay the profile's authored table (posture.learned.plus)
+    assert set(model.outputs) == {"forward_bend", "side_bend", "knee_l", "knee_r"}
+    assert set(prof.posture.outputs) == set(model.outputs) | {"bend", "squat"}
+    # the profile's sections are edited in place: its comments and the joined table stay
+    shipped, written = (CALIBRATION_DIR / "hammer.toml").read_text(), dest.read_text()
+    assert written.startswith(shipped[:shipped.index("schema")]) and "[posture.table]" in written
     # the avatar animated with it bends over the nail as the actor does, on frames it never saw
     nat = score_take(import_mocap(HAMMER, prof), held_out_frames(42))
     assert np.degrees(nat.rows["blend+IK"]["forward_bend"]["rms"]) < 3.0
@@ -82,11 +87,9 @@ def test_refining_against_the_animated_avatar_removes_what_the_base_poses_alread
     # actor's own figures adds them again (rounds=0), the refined one does not
     prof = load_profile("hammer")
     take = import_mocap(HAMMER, prof)
-    names = ("forward_bend", "pelvis_drop", "bend", "squat")
+    names = ("forward_bend", "pelvis_drop")
     x = np.asarray(take.blend["Z"], float)[:, None]
-    current = prof.posture({"Z": x[:, 0]})
-    y = np.stack([take.posture["forward_bend"], take.posture["pelvis_drop"],
-                  np.broadcast_to(current["bend"], x[:, 0].shape), np.broadcast_to(current["squat"], x[:, 0].shape)], -1)
+    y = np.stack([take.posture["forward_bend"], take.posture["pelvis_drop"]], -1)
     clip = ActorClip(take.tool_pos, take.tool_quat, take.t, x, y)
     raw = fit_profile_to_actors(prof, names, [clip], rounds=0)
     refined = fit_profile_to_actors(prof, names, [clip], rounds=2)

@@ -54,7 +54,6 @@ NOT_YET = {
     ("axe", "knee_r"): "RMS 10.3 vs 22.9 deg",
     ("axe", "hand_median"): "66 vs 60 mm",
     ("axe", "reachable"): "0 % vs 100 %",
-    ("hammering", "forward_bend"): "RMS 17.8 vs 47.1 deg",
     ("washing", "twist_sign"): "0 % vs 18 %",
     ("washing", "pelvis_yaw"): "RMS 14.4 vs 14.4 deg",
     ("washing", "pelvis_shift_x"): "RMS 116 vs 116 mm",

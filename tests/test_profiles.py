@@ -9,7 +9,7 @@ import pytest
 from toolpuppet.app.profiles import CALIBRATION_DIR, load_profile, profile_names
 from toolpuppet.core.errors import ConfigError
 from toolpuppet.core.learned_map import LearnedMap
-from toolpuppet.core.posture_map import FunctionMap, TableMap
+from toolpuppet.core.posture_map import FunctionMap, JoinedMap, TableMap
 
 
 def test_shipped_profiles_load_with_their_mapping_kinds():
@@ -17,7 +17,7 @@ def test_shipped_profiles_load_with_their_mapping_kinds():
     kinds = {n: type(load_profile(n).posture) for n in profile_names()}
     assert kinds["drill"] is TableMap
     assert kinds["bat_patent"] is FunctionMap and kinds["rag_patent"] is FunctionMap and kinds["bat"] is TableMap
-    assert LearnedMap in kinds.values()
+    assert kinds["hammer"] is JoinedMap and [type(m) for m in load_profile("hammer").posture.maps] == [LearnedMap, TableMap]
     assert load_profile("bat").hands == ("left", "right")
     assert load_profile("hammer").hands == ("right",)
 
@@ -40,8 +40,8 @@ def test_tool_argument_takes_a_path_too(tmp_path):
     path = tmp_path / "mydrill.toml"
     shutil.copy(CALIBRATION_DIR / "drill.toml", path)
     assert load_profile(str(path)).name == "drill"
-    with pytest.raises(ConfigError, match="no tool profile named 'axe'.*drill"):
-        load_profile("axe")
+    with pytest.raises(ConfigError, match="no tool profile named 'chainsaw'.*drill"):
+        load_profile("chainsaw")
 
 
 def _edit(tmp_path: Path, old: str, new: str, name: str = "drill") -> Path:
@@ -73,6 +73,33 @@ def test_malformed_profile_names_file_key_and_reason(tmp_path, old, new, key, re
     assert e.value.key.startswith(key), e.value
     assert reason in e.value.reason
     assert str(path) in str(e.value) and key in str(e.value)
+
+
+def test_hammer_trunk_follows_the_actor_at_his_height_and_rises_for_a_higher_nail():
+    """The learned part holds the fitted bend outside the clip's heights (its inputs are clamped);
+    the joined table still straightens the halves for a higher nail and bends them for a lower one."""
+    hammer = load_profile("hammer")
+    z = np.array([0.8, 1.0, 1.3])
+    out = hammer.posture({"Z": z})
+    assert np.all(np.diff(out["bend"]) < -0.1) and np.all(np.diff(out["squat"]) <= 0)
+    assert np.degrees(out["forward_bend"]).min() > 10 and np.ptp(out["forward_bend"]) < np.radians(1)
+    one = hammer.posture.call_floats({"Z": 1.3})
+    assert one == pytest.approx({k: v[-1] for k, v in out.items()}, abs=1e-12)
+
+
+@pytest.mark.parametrize("old, new, key, reason", [
+    ('plus = "table"', 'plus = "spline"', "posture.learned.plus", "not one of"),
+    ('plus = "table"', 'plus = "function"', "posture.function", "missing"),
+    ("squat = [", "forward_bend = [0.1, 0.1, 0.1, 0.1, 0.1]\nsquat = [", "posture.table.forward_bend",
+     "learned model too"),
+    ("nodes = [0.55, 0.75, 0.95, 1.15, 1.35]", "nodes = [0.55, 0.75, 0.95]", "posture.table.bend", "nodes need"),
+])
+def test_malformed_joined_map_names_its_key(tmp_path, old, new, key, reason):
+    shutil.copy(CALIBRATION_DIR / "hammer_posture.npz", tmp_path)
+    path = _edit(tmp_path, old, new, name="hammer")
+    with pytest.raises(ConfigError) as e:
+        load_profile(str(path))
+    assert e.value.file == str(path) and e.value.key == key and reason in e.value.reason, e.value
 
 
 def test_missing_key_and_bad_toml(tmp_path):
