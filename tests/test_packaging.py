@@ -38,10 +38,12 @@ def test_make_installs_editable_without_the_setuptools_notice_and_hides_no_other
     plan = subprocess.run([make, "-n", "-B", f"VENV={venv}", f"{venv}/.installed"], cwd=ROOT,
                           capture_output=True, text=True, check=True).stdout.splitlines()
     install = next(line for line in plan if " install --quiet -e ." in line)
-    r = subprocess.run(f"{install} --no-deps --prefix {tmp_path}", shell=True, cwd=ROOT, capture_output=True,
-                       text=True, timeout=300)
+    # --ignore-installed: pip would otherwise uninstall this venv's own toolpuppet first
+    r = subprocess.run(f"{install} --no-deps --ignore-installed --prefix {tmp_path}", shell=True, cwd=ROOT,
+                       capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     assert (r.stdout + r.stderr).strip() == "", r.stdout + r.stderr
+    assert subprocess.run([sys.executable, "-c", "import toolpuppet.app.cli"]).returncode == 0    # still installed
     env = install[:install.index(f" {venv}/bin/python")]        # the VAR=value words before pip
     warn = "import warnings; warnings.warn('Editable installation. (the notice)'); warnings.warn('a real one')"
     r = subprocess.run(f'{env} {sys.executable} -c "{warn}"', shell=True, capture_output=True, text=True)
