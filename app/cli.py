@@ -8,10 +8,12 @@ import sys
 import warnings
 from typing import Callable, Sequence
 
-from toolpuppet.core.config_reader import number_from_text
 from toolpuppet.core.errors import ToolpuppetError
 
-from .output_paths import check_output_dir, check_output_file
+from .cli_args import (BAUD, FRACTION, HELD_OUT, RATE_HZ, SECONDS, SEED, SPEED, TIME_POINT, add_avatar_flag,
+                       add_output_flags, add_view_flags, delay_pair, number, output_dir, output_file, setup_baud,
+                       vmc_target)
+from .output_paths import check_output_file
 
 QUALITY_MAX_FRAMES = 200_000
 """Most frames `quality` animates in one run (--seconds × --fps; an hour at 55 Hz), ~1 GB at most."""
@@ -22,69 +24,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
-def _number(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False, integer: bool = False):
-    """An argparse type: a finite number (whole when `integer`) in [lo, hi], lo excluded when `lo_open`."""
-    def parse(text: str):
-        try:
-            return number_from_text(text, lo=lo, hi=hi, lo_open=lo_open, integer=integer)
-        except ValueError as e:
-            raise argparse.ArgumentTypeError(str(e)) from None
-    return parse
-
-
-# The command line's number kinds (a day of seconds is far beyond any run; rates a device can have).
-_SECONDS = _number(0, 7 * 86400, lo_open=True)
-_TIME_POINT = _number(0, 7 * 86400)
-_RATE_HZ = _number(0, 1000, lo_open=True)
-_SPEED = _number(0, 1000, lo_open=True)
-_FRACTION = _number(0, 1)
-_SEED = _number(0, 2**32 - 1, integer=True)
-_HELD_OUT = _number(0, 0.9)   # a share of a clip's frames kept out of a fit
-_BAUD = _number(50, 12_000_000, integer=True)
-
-
-def _output_file(option: str, *, makes_folders: bool = False):
-    """An argparse type: a file path that can be written (checked before any work is done)."""
-    def parse(text: str) -> str:
-        try:
-            check_output_file(text, option, makes_folders=makes_folders)
-        except ToolpuppetError as e:
-            raise argparse.ArgumentTypeError(str(e).removeprefix(f"{option} {text}: ")) from None
-        return text
-    return parse
-
-
-def _output_dir(option: str):
-    """An argparse type: a folder that exists and can be written, or can be made."""
-    def parse(text: str) -> str:
-        try:
-            check_output_dir(text, option)
-        except ToolpuppetError as e:
-            raise argparse.ArgumentTypeError(str(e).removeprefix(f"{option} {text}: ")) from None
-        return text
-    return parse
-
-
-def _vmc_target(text: str) -> str:
-    """An argparse type: HOST:PORT whose host resolves (so a typo is named, not blamed on the GPU)."""
-    import socket
-
-    from .vmc import parse_hostport
-
-    try:
-        host, port = parse_hostport(text)
-        socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
-    except ToolpuppetError as e:
-        raise argparse.ArgumentTypeError(str(e).removeprefix(f"--vmc {text!r}: ")) from None
-    except (OSError, UnicodeError) as e:
-        raise argparse.ArgumentTypeError(f"cannot resolve host {host!r} ({getattr(e, 'strerror', None) or e})") from None
-    return text
-
-
-def _setup_baud(text: str):
-    return "auto" if text == "auto" else _BAUD(text)
 
 
 def _cmd_quality(args: argparse.Namespace) -> int:
@@ -162,50 +101,6 @@ def _first_motion(profile) -> str:
     return motion(profile.motions[0]).name
 
 
-MAX_VIEW_SIZE = 8192
-
-
-def _parse_size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-        if 0 < w <= MAX_VIEW_SIZE and 0 < h <= MAX_VIEW_SIZE:
-            return w, h
-    except ValueError:
-        pass
-    raise argparse.ArgumentTypeError(f"size {text!r} is not WIDTHxHEIGHT, each 1..{MAX_VIEW_SIZE} (e.g. 1280x720)")
-
-
-def _add_view_flags(p: argparse.ArgumentParser, seconds: bool = True) -> None:
-    """The viewer's flags (app/viewer): window by default, --headless renders offscreen via EGL."""
-    p.add_argument("--headless", action="store_true", help="render offscreen through EGL (no window)")
-    p.add_argument("--frames", type=_number(1, 10**9, integer=True), help="stop after N frames")
-    if seconds:
-        p.add_argument("--seconds", type=_SECONDS, help="stop after S seconds")
-    p.add_argument("--screenshot", metavar="PNG", type=_output_file("--screenshot"), help="save the last frame as a PNG")
-    p.add_argument("--size", type=_parse_size, default=(1280, 720), help="WxH (default 1280x720)")
-    p.add_argument("--no-ghost", action="store_true", help="hide the IK-only baseline ghost (key G)")
-    p.add_argument("--skeleton", action="store_true", help="show the skeleton overlay (key K)")
-    p.add_argument("--no-hud", action="store_true", help="hide the HUD (key H)")
-    p.add_argument("--msaa", type=_number(0, 16, integer=True),
-                   help="multisamples (default 4 headless or on a GPU, 0 on a software GL window)")
-    p.add_argument("--delay-ms", type=_number(0, 1000), default=10.0,
-                   help="interpolate this far behind the newest sample (default 10)")
-    p.add_argument("--predict-ms", type=_number(0, 30), default=0.0, help="predict ahead, at most 30 ms (default 0)")
-
-
-def _add_avatar_flag(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--avatar", metavar="FILE", help="solve on this avatar's skeleton: a VRM 1.0 / VRM 0.x (.vrm), glTF "
-                   "(.glb/.gltf, bones by Mixamo/Unity/our names) or a .toml bone map (model = …, [bones])")
-
-
-def _add_output_flags(p: argparse.ArgumentParser) -> None:
-    """Recording and VMC: the same in the window, headless and with --console."""
-    p.add_argument("--record", metavar="DIR", type=_output_dir("--record"), help="record the raw input to a session directory "
-                                                   "(in the window key C stops the take and starts the next, DIR-2 …)")
-    p.add_argument("--vmc", metavar="HOST:PORT", nargs="?", const="127.0.0.1:39539", type=_vmc_target,
-                   help="stream the pose over VMC (OSC/UDP; default 127.0.0.1:39539)")
-
-
 def _view(args: argparse.Namespace, playlist, cycle_s=None) -> int:
     from .viewer.app import Outputs, ViewOptions
     from .viewer.run import run_viewer
@@ -256,17 +151,6 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                       t_from=getattr(args, "from"), t_to=args.to, exports=args.export, vmc=args.vmc,
                       report=args.report, video=args.video, rate=args.rate, bvh_units=args.bvh_units,
                       avatar=args.avatar)
-
-
-def _delay_pair(text: str) -> tuple[float, float]:
-    """`MEDIAN,MAX` milliseconds, 0 < median <= max <= 1000."""
-    try:
-        med, top = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: give MEDIAN,MAX in ms, e.g. 1.2,34") from None
-    if not 0 < med <= top <= 1000:
-        raise argparse.ArgumentTypeError(f"{text!r}: needs 0 < median <= max <= 1000 ms")
-    return med, top
 
 
 def _cmd_emulate(args: argparse.Namespace) -> int:
@@ -387,9 +271,9 @@ def build_parser() -> argparse.ArgumentParser:
     q = sub.add_parser("quality", help="blend+IK against the IK-only baseline on a built-in motion")
     q.add_argument("--tool", help="profile name from calibration/ or a profile file (default: all)")
     q.add_argument("--motion", help="built-in motion (default: the profile's own)")
-    q.add_argument("--seconds", type=_SECONDS, help="length (default: one period of the motion)")
-    q.add_argument("--fps", type=_RATE_HZ, default=60.0, help="frame rate (default 60)")
-    _add_avatar_flag(q)
+    q.add_argument("--seconds", type=SECONDS, help="length (default: one period of the motion)")
+    q.add_argument("--fps", type=RATE_HZ, default=60.0, help="frame rate (default 60)")
+    add_avatar_flag(q)
     q.set_defaults(func=_cmd_quality)
 
     mc = sub.add_parser("mocap", help="motion capture: import a BVH actor as posture and a tool trajectory")
@@ -401,7 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "(default: CMU, Mixamo and Unity-humanoid names)")
     mi.add_argument("--mirror", action="store_true", help="swap the actor's left and right "
                     "(a left-handed actor for a right-handed profile)")
-    mi.add_argument("--out", metavar="DIR", type=_output_dir("--out"), help="write NAME.npz and NAME_tool.csv (a csv:// source) here")
+    mi.add_argument("--out", metavar="DIR", type=output_dir("--out"), help="write NAME.npz and NAME_tool.csv (a csv:// source) here")
     mi.set_defaults(func=_cmd_mocap_import)
 
     na = sub.add_parser("naturalness", help="the avatar against a real actor (BVH): posture and hands, "
@@ -411,40 +295,40 @@ def build_parser() -> argparse.ArgumentParser:
     na.add_argument("--joints", metavar="TOML", help="explicit joint map (see `mocap import --joints`)")
     na.add_argument("--mirror", action="store_true", help="swap the actor's left and right "
                     "(a left-handed actor for a right-handed profile)")
-    na.add_argument("--held-out", type=_HELD_OUT, metavar="SHARE", help="score only the clip's last SHARE of frames, "
+    na.add_argument("--held-out", type=HELD_OUT, metavar="SHARE", help="score only the clip's last SHARE of frames, "
                     "those `calibrate posture --from-bvh --held-out SHARE` never fits on (e.g. 0.3)")
-    na.add_argument("--report", metavar="DIR", type=_output_dir("--report"), help="also write the table, JSON and plots of actor against avatar here")
+    na.add_argument("--report", metavar="DIR", type=output_dir("--report"), help="also write the table, JSON and plots of actor against avatar here")
     na.set_defaults(func=_cmd_naturalness)
 
     lv = sub.add_parser("live", help="run a tracked source into the avatar", epilog=_sources_help())
     lv.add_argument("--source", default="sim://hammer_strikes", help="source URI (default sim://hammer_strikes)")
     lv.add_argument("--tool", default="hammer", help="profile name from calibration/ or a profile file")
-    lv.add_argument("--seconds", type=_SECONDS, help="stop after this long")
-    _add_output_flags(lv)
+    lv.add_argument("--seconds", type=SECONDS, help="stop after this long")
+    add_output_flags(lv)
     lv.add_argument("--console", action="store_true",
                     help="no window: print the source status each second (also without a display)")
-    _add_view_flags(lv, seconds=False)
-    _add_avatar_flag(lv)
+    add_view_flags(lv, seconds=False)
+    add_avatar_flag(lv)
     lv.set_defaults(func=_cmd_live)
 
     rp = sub.add_parser("replay", help="replay a recorded session: exports, report, VMC, video")
     rp.add_argument("session", help="session directory (recorded with live --record)")
     pace = rp.add_mutually_exclusive_group()
-    pace.add_argument("--speed", type=_SPEED, default=1.0, help="pace of what is streamed or shown (default 1)")
+    pace.add_argument("--speed", type=SPEED, default=1.0, help="pace of what is streamed or shown (default 1)")
     pace.add_argument("--fast", action="store_true", help="stream as fast as possible")
     rp.add_argument("--headless", action="store_true", help="no window")
-    rp.add_argument("--from", type=_TIME_POINT, metavar="S", help="start, seconds from the session's start")
-    rp.add_argument("--to", type=_TIME_POINT, metavar="S", help="end, seconds from the session's start")
-    rp.add_argument("--export", action="append", metavar="PATH", type=_output_file("--export", makes_folders=True), help="write .bvh, .glb, .vrma, .csv or .npz (repeatable; on the --avatar's rig when given)")
+    rp.add_argument("--from", type=TIME_POINT, metavar="S", help="start, seconds from the session's start")
+    rp.add_argument("--to", type=TIME_POINT, metavar="S", help="end, seconds from the session's start")
+    rp.add_argument("--export", action="append", metavar="PATH", type=output_file("--export", makes_folders=True), help="write .bvh, .glb, .vrma, .csv or .npz (repeatable; on the --avatar's rig when given)")
     rp.add_argument("--bvh-units", choices=["m", "cm"], default="m",
                     help="BVH units: m for Blender's default import (default), cm for MotionBuilder")
-    rp.add_argument("--vmc", metavar="HOST:PORT", nargs="?", const="127.0.0.1:39539", type=_vmc_target,
+    rp.add_argument("--vmc", metavar="HOST:PORT", nargs="?", const="127.0.0.1:39539", type=vmc_target,
                     help="stream over VMC (OSC/UDP; default 127.0.0.1:39539)")
-    rp.add_argument("--report", metavar="DIR", type=_output_dir("--report"), help="write the quality table and plots into DIR")
-    rp.add_argument("--video", metavar="OUT.mp4", type=_output_file("--video"), help="render headless to a video (needs ffmpeg)")
+    rp.add_argument("--report", metavar="DIR", type=output_dir("--report"), help="write the quality table and plots into DIR")
+    rp.add_argument("--video", metavar="OUT.mp4", type=output_file("--video"), help="render headless to a video (needs ffmpeg)")
     rp.add_argument("--tool", help="tool profile (default: the session's)")
-    rp.add_argument("--rate", type=_RATE_HZ, help="frame rate, Hz (default: the session's sample rate)")
-    _add_avatar_flag(rp)
+    rp.add_argument("--rate", type=RATE_HZ, help="frame rate, Hz (default: the session's sample rate)")
+    add_avatar_flag(rp)
     rp.set_defaults(func=_cmd_replay)
 
     em = sub.add_parser("emulate", help="emulate a device with its real wire protocol (no hardware)")
@@ -452,15 +336,15 @@ def build_parser() -> argparse.ArgumentParser:
     es = em_sub.add_parser("serial", help="a serial IMU on a pseudo-terminal")
     es.add_argument("--protocol", choices=["witmotion", "bno08x-rvc"], default="witmotion")
     es.add_argument("--motion", default="hammer", help="tool motion or tool name (default hammer)")
-    es.add_argument("--rate", type=_RATE_HZ, help="output rate in Hz (default: the device's)")
-    es.add_argument("--noise", type=_number(0, 180), default=0.0, help="orientation noise, degrees")
-    es.add_argument("--dropouts", type=_FRACTION, default=0.0, help="fraction of packets dropped")
-    es.add_argument("--garbage", type=_FRACTION, default=0.0, help="fraction of packets followed by garbage bytes")
-    es.add_argument("--corrupt", type=_FRACTION, default=0.0, help="fraction of packets with a bad checksum")
-    es.add_argument("--baud", type=_BAUD, help="line rate (default: the device's factory default)")
-    es.add_argument("--seconds", type=_SECONDS, help="stop after this long")
+    es.add_argument("--rate", type=RATE_HZ, help="output rate in Hz (default: the device's)")
+    es.add_argument("--noise", type=number(0, 180), default=0.0, help="orientation noise, degrees")
+    es.add_argument("--dropouts", type=FRACTION, default=0.0, help="fraction of packets dropped")
+    es.add_argument("--garbage", type=FRACTION, default=0.0, help="fraction of packets followed by garbage bytes")
+    es.add_argument("--corrupt", type=FRACTION, default=0.0, help="fraction of packets with a bad checksum")
+    es.add_argument("--baud", type=BAUD, help="line rate (default: the device's factory default)")
+    es.add_argument("--seconds", type=SECONDS, help="stop after this long")
     es.add_argument("--link", help="also make this symlink to the pty (survives unplug/replug)")
-    es.add_argument("--seed", type=_SEED, default=0)
+    es.add_argument("--seed", type=SEED, default=0)
     es.set_defaults(func=_cmd_emulate)
 
     ec = em_sub.add_parser("can", help="a rig of CiA 406 encoders (SLCAN pty, socketcan or virtual bus)")
@@ -470,28 +354,28 @@ def build_parser() -> argparse.ArgumentParser:
                     help="slcan: a pty another process opens as can://slcan/<pty> (default)")
     ec.add_argument("--channel", default="toolpuppet-rig", help="socketcan or virtual channel name")
     ec.add_argument("--link", help="also make this symlink to the SLCAN pty")
-    ec.add_argument("--bitrate", type=_number(10_000, 1_000_000, integer=True), help="bus bitrate (default: the rig file's)")
+    ec.add_argument("--bitrate", type=number(10_000, 1_000_000, integer=True), help="bus bitrate (default: the rig file's)")
     ec.add_argument("--mode", choices=["sync", "event"], help="SYNC-driven or event-driven PDOs (default: the rig file's)")
-    ec.add_argument("--rate", type=_RATE_HZ, help="PDO rate, Hz")
-    ec.add_argument("--speed", type=_SPEED, default=1.0, help="motion playback speed")
-    ec.add_argument("--seconds", type=_SECONDS, help="stop after this long")
-    ec.add_argument("--heartbeat-ms", type=_number(0, 65535, lo_open=True), help="heartbeat period of every encoder, ms (default: the rig file's)")
-    ec.add_argument("--record", metavar="LOG", type=_output_file("--record"), help="also log every frame (.asc or .log, python-can formats)")
-    ec.add_argument("--reply-delay-ms", type=_delay_pair, metavar="MEDIAN,MAX",
+    ec.add_argument("--rate", type=RATE_HZ, help="PDO rate, Hz")
+    ec.add_argument("--speed", type=SPEED, default=1.0, help="motion playback speed")
+    ec.add_argument("--seconds", type=SECONDS, help="stop after this long")
+    ec.add_argument("--heartbeat-ms", type=number(0, 65535, lo_open=True), help="heartbeat period of every encoder, ms (default: the rig file's)")
+    ec.add_argument("--record", metavar="LOG", type=output_file("--record"), help="also log every frame (.asc or .log, python-can formats)")
+    ec.add_argument("--reply-delay-ms", type=delay_pair, metavar="MEDIAN,MAX",
                     help="replies leave a random delay after their SYNC or tick, e.g. 1.2,34 (a busy adapter)")
-    ec.add_argument("--session", metavar="DIR", type=_output_dir("--session"), help="instead of serving the bus: record a replayable session "
+    ec.add_argument("--session", metavar="DIR", type=output_dir("--session"), help="instead of serving the bus: record a replayable session "
                     "(python-can's virtual bus into the can:// driver's recorder, --seconds long, default 6)")
     ec.add_argument("--no-faults", action="store_true", help="--session without the lab-bus faults midway "
                     "(a wrong DLC, an unknown id, an EMCY, the last encoder lost and started again)")
     ec.set_defaults(func=_cmd_emulate)
     eo = em_sub.add_parser("oak", help="render what an OAK-D sees of a tagged tool and run the host tag chain")
     eo.add_argument("--motion", default="rag", help="tool motion or tool name (default rag)")
-    eo.add_argument("--seconds", type=_number(0, 3600, lo_open=True), default=2.0, help="how long (default 2)")
-    eo.add_argument("--fps", type=_number(0, 120, lo_open=True), default=30.0, help="camera frame rate (default 30)")
-    eo.add_argument("--seed", type=_SEED, default=0)
-    eo.add_argument("--record", metavar="DIR", type=_output_dir("--record"), help="record the emulated session (detections) to DIR")
+    eo.add_argument("--seconds", type=number(0, 3600, lo_open=True), default=2.0, help="how long (default 2)")
+    eo.add_argument("--fps", type=number(0, 120, lo_open=True), default=30.0, help="camera frame rate (default 30)")
+    eo.add_argument("--seed", type=SEED, default=0)
+    eo.add_argument("--record", metavar="DIR", type=output_dir("--record"), help="record the emulated session (detections) to DIR")
     eo.add_argument("--record-frames", action="store_true", help="with --record: keep the mono and depth frames too")
-    eo.add_argument("--frames-for", type=_number(0, 3600, lo_open=True), metavar="S",
+    eo.add_argument("--frames-for", type=number(0, 3600, lo_open=True), metavar="S",
                     help="with --record-frames: keep the frames of the first S seconds only (the detections of all)")
     eo.set_defaults(func=_cmd_emulate)
 
@@ -502,7 +386,7 @@ def build_parser() -> argparse.ArgumentParser:
     cg.add_argument("--hand", choices=["left", "right"], help="which hand's grip (default: the profile's first)")
     cg.add_argument("--grip", choices=["guided", "keep", "overhand", "underhand", "pistol", "two-handed"],
                     help="grip orientation: from a guided pose, kept, or a named grip")
-    cg.add_argument("--seconds", type=_number(0, 600, lo_open=True), default=8.0, help="how long to rock the tool (default 8)")
+    cg.add_argument("--seconds", type=number(0, 600, lo_open=True), default=8.0, help="how long to rock the tool (default 8)")
     ci = ca_sub.add_parser("imu-mount", help="IMU-to-tool rotation from the tool held still in known orientations")
     ci.add_argument("--source", required=True, help="serial://… source of the IMU")
     ci.add_argument("--poses", default="flat,upright,side", help="poses to hold, in order (default flat,upright,side)")
@@ -510,47 +394,47 @@ def build_parser() -> argparse.ArgumentParser:
     cp = ca_sub.add_parser("posture", help="fit the profile's posture map to example (blend → posture) pairs")
     cp.add_argument("--from", dest="examples", help="EXAMPLES.toml with the example pairs")
     cp.add_argument("--from-bvh", nargs="+", metavar="BVH", help="fit the learned map to real actors in these clips")
-    cp.add_argument("--held-out", type=_HELD_OUT, default=0.3, help="--from-bvh: share of each clip's last frames "
+    cp.add_argument("--held-out", type=HELD_OUT, default=0.3, help="--from-bvh: share of each clip's last frames "
                     "never fitted on (default 0.3)")
     cp.add_argument("--outputs", help="--from-bvh: the posture names to fit, comma-separated (default: all measured)")
-    cp.add_argument("--rounds", type=_number(0, 20, integer=True), default=2, help="--from-bvh: refinements against the animated avatar "
+    cp.add_argument("--rounds", type=number(0, 20, integer=True), default=2, help="--from-bvh: refinements against the animated avatar "
                     "(default 2; 0 fits the actor's measures as they are)")
     cp.add_argument("--nodes", choices=["examples", "keep"], default="examples", help="table nodes: at the examples or kept")
     cp.add_argument("--kernel", default="thin_plate", help="learned map kernel (default thin_plate)")
-    cp.add_argument("--smoothing", type=_number(0, 1e6), default=0.0, help="learned map ridge term (0 interpolates)")
+    cp.add_argument("--smoothing", type=number(0, 1e6), default=0.0, help="learned map ridge term (0 interpolates)")
     for c in (cg, ci, cp):
         c.add_argument("--tool", required=True, help="profile name from calibration/ or a profile file")
-        c.add_argument("--output", type=_output_file("--output"),
+        c.add_argument("--output", type=output_file("--output"),
                        help="write the calibrated profile here (default: over the profile)")
         c.add_argument("--force", action="store_true", help="write even when the fit is not good enough")
     cz = ca_sub.add_parser("can-zero", help="record the rig encoders' current counts as its home pose")
     cz.add_argument("--source", required=True, help="can://… source of the rig")
     cz.add_argument("--rig", default="drill_rail", help="rig description (default drill_rail)")
-    cz.add_argument("--output", type=_output_file("--output"), help="write the rig file here (default: over the rig file)")
-    cz.add_argument("--samples", type=_number(1, 100_000, integer=True), default=20, help="readings to average (default 20)")
-    cz.add_argument("--timeout", type=_number(0, 3600, lo_open=True), default=10.0,
+    cz.add_argument("--output", type=output_file("--output"), help="write the rig file here (default: over the rig file)")
+    cz.add_argument("--samples", type=number(1, 100_000, integer=True), default=20, help="readings to average (default 20)")
+    cz.add_argument("--timeout", type=number(0, 3600, lo_open=True), default=10.0,
                     help="give up after this long, s (default 10)")
-    cz.add_argument("--max-spread-counts", type=_number(0, 2**31 - 1, integer=True), default=4,
+    cz.add_argument("--max-spread-counts", type=number(0, 2**31 - 1, integer=True), default=4,
                     help="refuse when an encoder moves more than this while zeroing (default 4)")
     cz.add_argument("--dry-run", action="store_true", help="show the counts, write nothing")
     cc = ca_sub.add_parser("camera", help="camera→world extrinsics from a world tag of known pose")
     cc.add_argument("--source", default="oak://", help="oak:// source (default oak://; oak://?emulate=rag_wipe to try)")
-    cc.add_argument("--tag-id", type=_number(0, 65535, integer=True), default=0, help="the world tag's id (default 0)")
-    cc.add_argument("--tag-size", type=_number(0, 5, lo_open=True), default=0.16, help="its printed size, m (default 0.16)")
-    cc.add_argument("--tag-position", type=_number(-50, 50), nargs=3, default=(0.519, -0.70, 1.45), metavar=("X", "Y", "Z"),
+    cc.add_argument("--tag-id", type=number(0, 65535, integer=True), default=0, help="the world tag's id (default 0)")
+    cc.add_argument("--tag-size", type=number(0, 5, lo_open=True), default=0.16, help="its printed size, m (default 0.16)")
+    cc.add_argument("--tag-position", type=number(-50, 50), nargs=3, default=(0.519, -0.70, 1.45), metavar=("X", "Y", "Z"),
                     help="its centre in the world, m")
-    cc.add_argument("--seconds", type=_number(0, 600, lo_open=True), default=3.0, help="how long to watch it (default 3)")
+    cc.add_argument("--seconds", type=number(0, 600, lo_open=True), default=3.0, help="how long to watch it (default 3)")
     cc.add_argument("--name", default="oak", help="calibration name: calibration/camera_<name>.json")
-    cc.add_argument("--output", type=_output_file("--output"), help="write here instead")
+    cc.add_argument("--output", type=output_file("--output"), help="write here instead")
     for c in (cg, ci, cp, cz, cc):
         c.set_defaults(func=_cmd_calibrate)
 
     si = sub.add_parser("setup-imu", help="configure a serial IMU (rate, baud, quaternion output) and save")
     si.add_argument("port", help="serial device, e.g. /dev/ttyUSB0")
     si.add_argument("--protocol", choices=["witmotion"], default="witmotion")
-    si.add_argument("--baud", type=_setup_baud, default="auto", help="current baud rate, or auto (default)")
-    si.add_argument("--rate", type=_RATE_HZ, default=100.0, help="output rate, Hz (default 100)")
-    si.add_argument("--new-baud", type=_BAUD, default=115200, help="baud rate to switch to (default 115200)")
+    si.add_argument("--baud", type=setup_baud, default="auto", help="current baud rate, or auto (default)")
+    si.add_argument("--rate", type=RATE_HZ, default=100.0, help="output rate, Hz (default 100)")
+    si.add_argument("--new-baud", type=BAUD, default=115200, help="baud rate to switch to (default 115200)")
     si.add_argument("--no-save", action="store_true", help="do not save to the device's flash")
     si.set_defaults(func=_cmd_setup_imu)
 
@@ -559,17 +443,17 @@ def build_parser() -> argparse.ArgumentParser:
     ai = av_sub.add_parser("info", help="read an avatar (.vrm, .glb, .gltf or a .toml bone map) and show its skeleton")
     ai.add_argument("file")
     am = av_sub.add_parser("make-test", help="write the project's test avatars (VRM 1.0, VRM 0.x, Mixamo glTF)")
-    am.add_argument("directory", type=_output_dir("directory"))
-    am.add_argument("--triangles", type=_number(12, 1_000_000, integer=True), default=2400, help="about this many triangles each (default 2400)")
+    am.add_argument("directory", type=output_dir("directory"))
+    am.add_argument("--triangles", type=number(12, 1_000_000, integer=True), default=2400, help="about this many triangles each (default 2400)")
     for c in (ai, am):
         c.set_defaults(func=_cmd_avatar)
 
     d = sub.add_parser("demo", help="the embedded default: every tool on the sim:// source, in the window")
     d.add_argument("--tool", help="only this profile")
-    d.add_argument("--cycle", type=_SECONDS, help="seconds per tool when cycling (default: a motion period, at least 8)")
-    _add_output_flags(d)
-    _add_view_flags(d)
-    _add_avatar_flag(d)
+    d.add_argument("--cycle", type=SECONDS, help="seconds per tool when cycling (default: a motion period, at least 8)")
+    add_output_flags(d)
+    add_view_flags(d)
+    add_avatar_flag(d)
     d.set_defaults(func=_cmd_demo)
     return parser
 

@@ -32,7 +32,7 @@ def _actions(parser: argparse.ArgumentParser, prefix=()):
 
 
 def test_no_option_takes_a_bare_int_or_float():
-    """int and float accept nan, inf and 20-digit numbers; every number goes through cli._number."""
+    """int and float accept nan, inf and 20-digit numbers; every number goes through cli_args.number."""
     bare = [f"{' '.join(p)} {a.option_strings}" for p, a in _actions(build_parser()) if a.type in (int, float)]
     assert bare == []
 
@@ -40,7 +40,7 @@ def test_no_option_takes_a_bare_int_or_float():
 def _number_options():
     out = []
     for path, a in _actions(build_parser()):
-        if a.option_strings and getattr(a.type, "__qualname__", "").startswith("_number."):
+        if a.option_strings and getattr(a.type, "__qualname__", "").startswith("number."):
             out.append((path, a.option_strings[0], a.nargs))
     return out
 
