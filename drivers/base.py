@@ -83,6 +83,16 @@ def parse_speed(text: str) -> float:
     return v
 
 
+def wait_until_due(stop: threading.Event, start_ns: int, rel_s: float, speed: float) -> bool:
+    """Pace a replay: wait until what was recorded `rel_s` seconds into the take is due, at `speed` ×
+    real time from the replay's start (`start_ns`, monotonic); no wait at speed=max. False when
+    `stop` was set first."""
+    if math.isinf(speed):
+        return True
+    wait = (start_ns + rel_s / speed * 1e9 - time.monotonic_ns()) * 1e-9
+    return not (wait > 0 and stop.wait(wait))
+
+
 @dataclass(frozen=True)
 class SourceStatus:
     source: str

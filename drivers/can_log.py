@@ -23,7 +23,7 @@ from pathlib import Path
 
 from toolpuppet.core.rig import Rig
 
-from .base import Driver, Option, SourceError, parse_speed
+from .base import Driver, Option, SourceError, parse_speed, wait_until_due
 from .can_decoder import CanDecoder
 from .can_log_crc import LineCrc
 from .can_uri import COMMON_OPTIONS, load_rig_option, rig_with_nodes, split_target
@@ -362,10 +362,8 @@ class CanLogSource(Driver):
                 else:
                     self.origin_ns = start
             rel = ts - t_first
-            if not math.isinf(self.speed):
-                wait = (start + rel / self.speed * 1e9 - time.monotonic_ns()) * 1e-9
-                if wait > 0 and stop.wait(wait):
-                    return
+            if not wait_until_due(stop, start, rel, self.speed):
+                return
             host = self.origin_ns + int(round(rel * 1e9 / (1.0 if math.isinf(self.speed) else self.speed)))
             self.frames += 1
             for s in dec.feed(msg, host):
@@ -386,10 +384,8 @@ class CanLogSource(Driver):
         if not (0 < rel < 86400):
             return
         scale = 1.0 if math.isinf(self.speed) else self.speed
-        if not math.isinf(self.speed):
-            wait = (start + rel / self.speed * 1e9 - time.monotonic_ns()) * 1e-9
-            if wait > 0 and stop.wait(wait):
-                return
+        if not wait_until_due(stop, start, rel, self.speed):
+            return
         host = self.origin_ns + int(round(rel * 1e9 / scale))
         dec = self.decoder
         for s in dec.tick(end, host):

@@ -38,7 +38,7 @@ import numpy as np
 
 from toolpuppet.core.rotations import matrix_to_quat, quat_normalize, quat_to_matrix
 
-from .base import Driver, Option, SourceError, parse_bool, parse_speed
+from .base import Driver, Option, SourceError, parse_bool, parse_speed, wait_until_due
 from .sample import ToolSample
 
 _UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
@@ -361,9 +361,7 @@ class CsvSource(Driver):
                     return
                 rel = lap + float(self.t[k] - self.t[0])
                 if math.isfinite(self.speed):
-                    due = start + int(rel / self.speed * 1e9)
-                    wait = (due - time.monotonic_ns()) * 1e-9
-                    if wait > 0 and stop.wait(wait):
+                    if not wait_until_due(stop, start, rel, self.speed):
                         return
                     host = time.monotonic_ns()
                 else:

@@ -35,7 +35,7 @@ from typing import Iterator
 
 import numpy as np
 
-from .base import Driver, SourceError
+from .base import Driver, SourceError, wait_until_due
 from .oak_host import CameraFrame, FrameObservation, HostTagChain, Intrinsics
 from .oak_pose import CameraRig, PoseSettings, ToolPoseMapper
 from .sample import ToolSample
@@ -267,10 +267,8 @@ class OakReplaySource(Driver):
                 if first is None:
                     first = obs.host_time_ns
                     self.host_offset_ns = 0 if math.isinf(self.speed) else start - first
-                if not math.isinf(self.speed):
-                    wait = (start + (obs.host_time_ns - first) / self.speed - time.monotonic_ns()) * 1e-9
-                    if wait > 0 and stop.wait(wait):
-                        return
+                if not wait_until_due(stop, start, (obs.host_time_ns - first) * 1e-9, self.speed):
+                    return
                 obs = dataclasses.replace(obs, host_time_ns=obs.host_time_ns + self.host_offset_ns)
                 self._emit(mapper.sample(obs, self.name))
         except SessionError as e:

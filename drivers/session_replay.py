@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .base import Driver, Option, SourceError, SourceStatus, parse_speed
+from .base import Driver, Option, SourceError, SourceStatus, parse_speed, wait_until_due
 from .sample import ToolSample
 from .session import EVENT, RX, SAMPLE, SAMPLE_PAYLOAD, SessionError, read_manifest, read_records
 
@@ -118,11 +118,8 @@ class RecordStreamReplay(Driver):
                 if first is None:
                     first = rec.host_ns
                     self.host_offset_ns = 0 if math.isinf(self.speed) else start_now - first
-                if not math.isinf(self.speed):
-                    due = start_now + int((rec.host_ns - first) / self.speed)
-                    wait = (due - time.monotonic_ns()) * 1e-9
-                    if wait > 0 and stop.wait(wait):
-                        return
+                if not wait_until_due(stop, start_now, (rec.host_ns - first) * 1e-9, self.speed):
+                    return
                 host = rec.host_ns + self.host_offset_ns
                 if rec.type == RX and self.decoder is not None:
                     for s in self.decoder.feed(rec.payload, host):

@@ -1,6 +1,7 @@
 """Source URIs, the driver interface, sim://, csv:// and the pivot model."""
 
 import math
+import threading
 import time
 
 import numpy as np
@@ -8,7 +9,7 @@ import pytest
 
 from toolpuppet.core.motions import MOTIONS
 from toolpuppet.core.rotations import quat_angle, quat_from_axis_angle, quat_rotate
-from toolpuppet.drivers.base import SourceError
+from toolpuppet.drivers.base import SourceError, wait_until_due
 from toolpuppet.drivers.pivot import DEFAULT_PIVOTS, PivotModel, euler_zyx_quat, pivot_for_tool
 from toolpuppet.drivers.ring import RingBuffer
 from toolpuppet.drivers.uri import open_source, parse_source_uri, register_scheme, schemes
@@ -167,3 +168,18 @@ def test_pivot_mount_and_heading():
     assert pivot_for_tool("bat", heading_deg=5.0).heading_deg == 5.0
     with pytest.raises(ValueError):
         pivot_for_tool("kazoo")
+
+
+def test_replay_pacing_waits_at_speed_and_ends_on_stop():
+    """A paced replay (csv://, replay://, can://log, oak://?replay) waits for each record's time at
+    `speed` × real time, not at all at speed=max, and a stop ends the wait at once."""
+    stop = threading.Event()
+    start = time.monotonic_ns()
+    assert wait_until_due(stop, start, 3600.0, math.inf)
+    assert time.monotonic_ns() - start < 50e6                        # max: no wait
+    assert wait_until_due(stop, start, 0.2, 2.0)                     # 0.2 s of take at 2x: due 0.1 s in
+    assert 0.095 <= (time.monotonic_ns() - start) * 1e-9 < 1.0
+    threading.Timer(0.05, stop.set).start()
+    t0 = time.monotonic()
+    assert not wait_until_due(stop, time.monotonic_ns(), 3600.0, 1.0)
+    assert time.monotonic() - t0 < 1.0
