@@ -4,7 +4,8 @@
 that continues the previous frame's (same shoulder branch, swivel within `swivel_step`); where the
 elbow would jump to another feasible swivel, frames are solved warm one at a time from the previous
 one (as live), or in seeded windows (`_walk`); where no arm meets the target, the arm instead
-ramps in joint space onto the cold answers at a bounded speed, at array speed (`_ramp`). Offline,
+ramps in joint space onto the cold answers at a bounded speed, a few float operations a frame
+(`_ramp`). Offline,
 one more thing is possible that live is not: where a jump is forced — the feasible swivel
 interval the elbow is in closes as the hand moves (a wrist limit, typically) — the answer after the jump is continued backwards in time, and where
 that backward path meets the forward one the frames between take it, so the elbow moves into the
@@ -196,7 +197,12 @@ def _walk(cfg, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, r
     cold_miss = (~cold.reachable).tolist()
     near = lambda k, pq: cold_miss[k] and float(np.abs(cold.q[k] - pq).max()) <= cfg.unreach_step  # noqa: E731
     cold_brk = np.flatnonzero(~cont)
-    reach_at = np.flatnonzero(cold.reachable)
+    # the ramps' stops: for each frame the next one whose cold answer breaks or meets its target
+    stops = np.union1d(cold_brk, np.flatnonzero(cold.reachable))
+    k = np.searchsorted(stops, np.arange(1, n + 1))
+    next_stop = np.where(k < stops.size, stops[np.minimum(k, stops.size - 1)], n).tolist()
+    is_brk, cold_q = (~cont).tolist(), cold.q.tolist()
+    g = _geom(chain, 0.01)
     ramped = []
     # walk state: the previous frame's swivel, cos q2, and its q (an array row, read when seeding)
     if prev_q is None:
@@ -224,12 +230,16 @@ def _walk(cfg, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, r
         if cold_miss[i]:
             # no arm meets this target and its cold answer is far from the previous answer: a ramp
             # onto the cold answers instead of single warm solves (`_ramp`)
-            e, done = _ramp(cfg, chain, cold, cold_brk, reach_at, i, pq, q, reachable, ramped)
+            rows = []
+            e, done = _ramp(cfg, g.lo, g.hi, cold_q, cold_miss, is_brk, next_stop, i, [float(v) for v in pq], rows)
+            q[i:e] = rows
+            reachable[i:e] = False
+            ramped.append((i, e))
             pq = q[e - 1]
             if done:
                 ps, pc2 = cold_sw[e - 1], cold_c2[e - 1]
             else:
-                ps, pc2 = swivel_of(_geom(chain, 0.01), pq.tolist()), math.cos(pq.item(1))
+                ps, pc2 = swivel_of(g, pq.tolist()), math.cos(pq.item(1))
             prev_cold = done
             i = e
             continue
@@ -293,31 +303,35 @@ def _walk(cfg, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, r
         prev_cold = False
     if ramped:
         idx = np.concatenate([np.arange(a, b) for a, b in ramped])
-        swivel[idx] = _swivel_batch(_geom(chain, 0.01), q[idx])
+        swivel[idx] = _swivel_batch(g, q[idx])
 
 
-def _ramp(cfg, chain, cold, cold_brk, reach_at, i, pq, q, reachable, ramped) -> tuple[int, bool]:
+def _ramp(cfg, lo, hi, cold_q, cold_miss, is_brk, next_stop, i, pq, rows) -> tuple[int, bool]:
     """Frames i, i + 1, ... (whose targets no arm meets) move from the previous answer pq onto their
     cold answers in joint space: frame i + j takes cold q + (1 - (j + 1) / L) (pq - cold q_i),
     clipped to the limits, L = ceil(max |pq - cold q_i| / ramp_step), so no joint moves more than
     `ramp_step` a frame beyond the cold answers' own motion (as the live loop's bounded steps move
     the arm at a bounded speed, 0.2 rad a frame). The ramp stops early at the next cold answer
-    that does not continue its predecessor or the next target a cold answer meets. In place (q,
-    reachable False; `ramped` gets the range). Returns (the end frame, whether the ramp arrived)."""
-    d = pq - cold.q[i]
-    steps = max(1, math.ceil(float(np.abs(d).max()) / cfg.ramp_step))
-    n = cold.q.shape[0]
-    e = min(n, i + steps)
-    for stops in (cold_brk, reach_at):
-        k = np.searchsorted(stops, i + 1)
-        if k < stops.size:
-            e = min(e, int(stops[k]))
-    w = 1.0 - np.arange(1, e - i + 1) / steps
-    g = _geom(chain, 0.01)
-    q[i:e] = np.clip(cold.q[i:e] + w[:, None] * d, g.lo_arr, g.hi_arr)
-    reachable[i:e] = False
-    ramped.append((i, e))
-    return e, e == i + steps
+    that does not continue its predecessor or the next target a cold answer meets (`next_stop`);
+    where that frame is another target no arm meets, its cold answer far from the ramp's, a new ramp
+    starts there at once (targets sweeping beyond reach break every frame). On Python floats (the
+    ramps are often a frame or two long), the rows appended to `rows`; cold_q, pq lists. Returns
+    (the end frame, whether the last ramp arrived)."""
+    n = len(cold_q)
+    while True:
+        d = [a - b for a, b in zip(pq, cold_q[i])]
+        steps = max(1, math.ceil(max(abs(v) for v in d) / cfg.ramp_step))
+        e = min(i + steps, next_stop[i])
+        for j in range(i, e):
+            w = 1.0 - (j - i + 1) / steps
+            rows.append([min(max(c + w * v, a), b) for c, v, a, b in zip(cold_q[j], d, lo, hi)])
+        done = e == i + steps
+        if e >= n or not cold_miss[e] or done and not is_brk[e]:
+            return e, done
+        pq = rows[-1]
+        if max(abs(a - b) for a, b in zip(cold_q[e], pq)) <= cfg.unreach_step:
+            return e, done      # the walk takes the cold answer there
+        i = e
 
 
 def _swivel_batch(g, q):
