@@ -68,7 +68,8 @@ from typing import NamedTuple
 import numpy as np
 
 from .arm import ArmChain, arm_fk
-from .arm_ik_batch import _FINE, _GRID, _LOCAL, _ZERO, _absorb, _coeff_array, _gimbal_offset, _search
+from .arm_ik_batch import (_FINE, _GRID, _LOCAL, _ZERO, _absorb, _coeff_array, _gimbal_offset, _search,
+                           _search_fine)
 from .arm_ik_bounded import bounded_solve
 from .arm_ik_scalar import _WIDE_OFFSETS, _line, _scalar_prep, _scalar_try, _straight_arm_s
 from .arm_swivel import (_A, _COLD_PEN2, _DEFAULT_DIR, _PI, _S, _TWO_PI, _arm_frames, _arm_geometry, _basis,
@@ -419,8 +420,11 @@ def solve_arm_ik(
                 centre = phi_pref[redo] + o
                 Kr = Kr.copy()
                 _absorb(Kr, o)
-            q2_, phi2, ok2, viol2 = _search(g, Kr, centre, pen[redo], rings, refine=rings is _GRID,
-                                            fallback=~line[redo] & (rings is _GRID))
+            if rings is _FINE:
+                q2_, phi2, ok2, viol2 = _search_fine(g, Kr, centre, pen[redo], gimbal[keep], _FINE_VIOL)
+            else:
+                q2_, phi2, ok2, viol2 = _search(g, Kr, centre, pen[redo], rings, refine=rings is _GRID,
+                                                fallback=~line[redo] & (rings is _GRID))
             better = ok2 | (viol2 < viol[redo])
             idx = redo[better]
             q_sh[idx], phi[idx], ok[idx], viol[idx] = q2_[better], phi2[better], ok2[better], viol2[better]

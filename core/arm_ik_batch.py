@@ -292,13 +292,85 @@ def _search(g, K, phi_pref, pen, rings, refine=False, need_margin=False, fallbac
         q = Q1[:, :, 0]
         if need_margin:
             ok &= b1[br, rows, 0] == 0.0
-    b2 = br == 1
-    out = np.empty((M, 7))
+    phi = phi_pref + o
+    phi = (phi + _PI) % _TWO_PI - _PI
+    return _branch_q(q, br == 1), phi, ok, viol
+
+
+def _branch_q(q, b2):
+    """Joint rows (9, M) of both branches at the picks -> q (M, 7) of the picked branch (b2: the
+    second), q4 left 0."""
+    out = np.empty((q.shape[1], 7))
     out[:, 0] = np.where(b2, q[3], q[0])
     out[:, 1] = np.where(b2, q[4], q[1])
     out[:, 2] = np.where(b2, q[5], q[2])
     out[:, 3] = 0.0
     out[:, 4:] = q[6:].T
-    phi = phi_pref + o
-    phi = (phi + _PI) % _TWO_PI - _PI
+    return out
+
+
+_NEAR = np.radians(np.arange(-2.5, 2.5 + 1e-9, 0.5))   # the fine grid's points about one 5 deg grid point
+
+
+def _grid_violation(g, K):
+    """Least violation of the two branches (M, C) at every 5 deg grid offset (`_GRID`, rings'
+    order), exact angles."""
+    T = np.concatenate([ring.T for ring in _GRID], axis=1)
+    V = (K.reshape(11 * K.shape[1], 3) @ T).reshape(11, K.shape[1], -1)
+    return _violation_rows(g, _joint_rows(V, exact=True)).min(axis=0)
+
+
+def _search_fine(g, K, phi_pref, pen, gimbal, viol_max):
+    """The fine grid (`_FINE`, feasible picks only): every point for targets whose upper arm comes
+    near the gimbal, elsewhere only the points within 2.5 deg of the 5 deg grid points less than
+    `viol_max` outside the limits: away from the gimbal the joint angles turn at most a few times as
+    fast as the swivel, so no feasible swivel lies within 2.5 deg of a grid point further outside
+    (the argument by which the fine grid skips whole targets). Returns as `_search`."""
+    M = K.shape[1]
+    out, phi = np.zeros((M, 7)), phi_pref.copy()
+    ok, viol = np.zeros(M, dtype=bool), np.full(M, np.inf)
+    near = np.zeros(M, dtype=bool)
+    if not gimbal.all():
+        far_g = np.flatnonzero(~gimbal)
+        sel = _grid_violation(g, K[:, far_g]) < viol_max
+        cnt = sel.sum(axis=1)
+        use = cnt > 0
+        near[far_g[use]] = True
+        if use.any():
+            sel, cnt = sel[use], cnt[use]
+            w = int(cnt.max())
+            order = np.argsort(~sel, axis=1, kind="stable")[:, :w]      # the selected grid points first
+            order = np.where(np.arange(w) < cnt[:, None], order, order[:, :1])
+            offs = np.concatenate([ring.off for ring in _GRID])
+            idx = far_g[use]
+            res = _search_near(g, K[:, idx], phi_pref[idx], pen[idx], offs[order])
+            out[idx], phi[idx], ok[idx], viol[idx] = res
+    rest = np.flatnonzero(~near)
+    if rest.size:
+        res = _search(g, K[:, rest], phi_pref[rest], pen[rest], _FINE, fallback=np.zeros(rest.size, dtype=bool))
+        out[rest], phi[rest], ok[rest], viol[rest] = res
     return out, phi, ok, viol
+
+
+def _search_near(g, K, phi_pref, pen, centres):
+    """The fine grid's search (`_search` over `_FINE`, feasible picks only) restricted to its points
+    within 2.5 deg of given 5 deg grid offsets: centres (M, W), a row's entries repeated to pad it.
+    Same cost J and branch choice; returns q (M, 7) without q4, phi (M,), feasible (M,), violation
+    (M,) (0 where feasible, else inf)."""
+    M = K.shape[1]
+    off = (centres[:, :, None] + _NEAR).reshape(M, -1)
+    co, so = np.cos(off), np.sin(off)
+    V = K[:, :, 0:1] + K[:, :, 1:2] * co + K[:, :, 2:3] * so
+    feas, bar = _scores(g, _joint_rows(V, g.wide))
+    bar *= g.w_margin
+    bar += off * off
+    np.putmask(bar, ~feas, np.inf)
+    rows = np.arange(M)
+    k1, k2 = np.argmin(bar[0], axis=1), np.argmin(bar[1], axis=1)
+    c1, c2 = bar[0, rows, k1] + pen[:, 0], bar[1, rows, k2] + pen[:, 1]
+    br = (c2 < c1).astype(np.intp)
+    o = off[rows, np.where(br == 1, k2, k1)]
+    ok = np.isfinite(np.minimum(c1, c2))
+    Q, _, _ = _eval_at(g, K, o[:, None])
+    phi = (phi_pref + o + _PI) % _TWO_PI - _PI
+    return _branch_q(Q[:, :, 0], br == 1), phi, ok, np.where(ok, 0.0, np.inf)
