@@ -312,43 +312,38 @@ def _branch_q(q, b2):
 _NEAR = np.radians(np.arange(-2.5, 2.5 + 1e-9, 0.5))   # the fine grid's points about one 5 deg grid point
 
 
-def _grid_violation(g, K):
-    """Least violation of the two branches (M, C) at every 5 deg grid offset (`_GRID`, rings'
-    order), exact angles."""
+def _grid_violation(g, K, gimbal):
+    """Per target (M,) and 5 deg grid offset (`_GRID`, rings' order) the distance outside the limits
+    (exact angles), summed over the joints, the least of the two branches; over the wrist's joints
+    alone for targets whose upper arm comes near the gimbal (`gimbal` (M,)), where the shoulder's
+    angles sweep through their ranges between grid points but the wrist's do not. (M, C)."""
     T = np.concatenate([ring.T for ring in _GRID], axis=1)
     V = (K.reshape(11 * K.shape[1], 3) @ T).reshape(11, K.shape[1], -1)
-    return _violation_rows(g, _joint_rows(V, exact=True)).min(axis=0)
+    v = np.maximum(np.abs(_joint_rows(V, exact=True) - g.mid9) - g.hr9, 0.0)
+    wrist = v[6] + v[7] + v[8]
+    whole = np.minimum(v[0] + v[1] + v[2], v[3] + v[4] + v[5]) + wrist
+    return np.where(gimbal[:, None], wrist, whole)
 
 
 def _search_fine(g, K, phi_pref, pen, gimbal, viol_max):
-    """The fine grid (`_FINE`, feasible picks only): every point for targets whose upper arm comes
-    near the gimbal, elsewhere only the points within 2.5 deg of the 5 deg grid points less than
-    `viol_max` outside the limits: away from the gimbal the joint angles turn at most a few times as
-    fast as the swivel, so no feasible swivel lies within 2.5 deg of a grid point further outside
-    (the argument by which the fine grid skips whole targets). Returns as `_search`."""
+    """The fine grid (`_FINE`, feasible picks only) at its points within 2.5 deg of the 5 deg grid
+    points less than `viol_max` outside the limits (`_grid_violation`: the wrist's alone where the
+    upper arm comes near the gimbal, `gimbal` (M,)): the joint angles counted there turn at most a
+    few times as fast as the swivel, so no feasible swivel lies within 2.5 deg of a grid point
+    further outside (the argument by which the fine grid skips whole targets). Returns as `_search`."""
     M = K.shape[1]
     out, phi = np.zeros((M, 7)), phi_pref.copy()
     ok, viol = np.zeros(M, dtype=bool), np.full(M, np.inf)
-    near = np.zeros(M, dtype=bool)
-    if not gimbal.all():
-        far_g = np.flatnonzero(~gimbal)
-        sel = _grid_violation(g, K[:, far_g]) < viol_max
-        cnt = sel.sum(axis=1)
-        use = cnt > 0
-        near[far_g[use]] = True
-        if use.any():
-            sel, cnt = sel[use], cnt[use]
-            w = int(cnt.max())
-            order = np.argsort(~sel, axis=1, kind="stable")[:, :w]      # the selected grid points first
-            order = np.where(np.arange(w) < cnt[:, None], order, order[:, :1])
-            offs = np.concatenate([ring.off for ring in _GRID])
-            idx = far_g[use]
-            res = _search_near(g, K[:, idx], phi_pref[idx], pen[idx], offs[order])
-            out[idx], phi[idx], ok[idx], viol[idx] = res
-    rest = np.flatnonzero(~near)
-    if rest.size:
-        res = _search(g, K[:, rest], phi_pref[rest], pen[rest], _FINE, fallback=np.zeros(rest.size, dtype=bool))
-        out[rest], phi[rest], ok[rest], viol[rest] = res
+    sel = _grid_violation(g, K, gimbal) < viol_max
+    cnt = sel.sum(axis=1)
+    idx = np.flatnonzero(cnt)
+    if idx.size:
+        sel, cnt = sel[idx], cnt[idx]
+        w = int(cnt.max())
+        order = np.argsort(~sel, axis=1, kind="stable")[:, :w]      # the selected grid points first
+        order = np.where(np.arange(w) < cnt[:, None], order, order[:, :1])
+        offs = np.concatenate([ring.off for ring in _GRID])
+        out[idx], phi[idx], ok[idx], viol[idx] = _search_near(g, K[:, idx], phi_pref[idx], pen[idx], offs[order])
     return out, phi, ok, viol
 
 
