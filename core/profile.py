@@ -14,7 +14,7 @@ from typing import Mapping
 import numpy as np
 
 from .blend import Clip, clip_from_config
-from .blend_params import MEASURES, POINTS, BlendParam
+from .blend_params import MEASURES, POINTS, BlendParam, swing_radius
 from .config_reader import TableReader
 from .errors import ConfigError
 from .grip import Grip
@@ -162,8 +162,8 @@ def _plausible_inputs(blend, skel: Skeleton, tool: ToolShape, ankles, target) ->
         if b.measure == "axis":
             v = (corners - feet - b.origin) @ b.axis
             a, c = float(v.min()), float(v.max())
-        elif b.measure == "swing_arc":   # |(T - C)_xy| times an angle in (-pi, pi]
-            r = float(np.hypot(*(np.asarray(target)[:2] - feet[:2] - b.origin[:2])))
+        elif b.measure == "swing_arc":   # |(T - C)⊥| times an angle in (-pi, pi]
+            r = swing_radius(b, np.asarray(target) - feet)
             a, c = -np.pi * r, np.pi * r
         else:
             a, c = 0.0, float(np.max(np.hypot(*(corners[:, :2] - np.asarray(target)[:2]).T)))
@@ -225,14 +225,14 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
         if measure == "axis" and scale < 1e-9:
             raise ConfigError(bt.key("axis"), "must be a non-zero vector")
         axis = axis / scale if scale > 0 else axis
-        if measure == "swing_arc" and (abs(axis[2]) < 1e-9 or np.linalg.norm(axis[:2]) > 1e-9):
-            raise ConfigError(bt.key("axis"), "a swing_arc's axis is the swing's vertical axis: [0, 0, 1] or [0, 0, -1]")
+        if measure == "swing_arc" and scale < 1e-9:
+            raise ConfigError(bt.key("axis"), "a swing_arc's axis must be a non-zero vector")
         origin = bt.vector("origin", 3, [0, 0, 0], limit=WORLD_LIMIT_M, unit="m")
         bt.done()
         blend.append(BlendParam(pname, point, measure, axis / max(np.linalg.norm(axis), 1e-12), origin))
     b.done()
     for bp in blend:
-        if bp.measure == "swing_arc" and np.hypot(*(work_target[:2] - bp.origin[:2])) < 0.05:
+        if bp.measure == "swing_arc" and swing_radius(bp, work_target) < 0.05:
             raise ConfigError(f"blend.{bp.name}.origin", "the swing's axis must not pass through the work target")
     if not blend:
         raise ConfigError("blend", "defines no blend parameter")

@@ -186,7 +186,7 @@ def test_import_and_write_a_take(tmp_path):
     summary = "\n".join(describe(take))
     assert "unit CMU unit" in summary and "up +Y" in summary
     assert "real hands 132–267 mm apart (median 170); the profile's grips 80 mm" in summary
-    assert set(take.blend) == {"L"} and take.tool_pos.shape == (77, 3)
+    assert set(take.blend) == {"L", "F"} and take.tool_pos.shape == (77, 3)
     # the golfer's pelvis and shoulders turn through the swing: the shoulders further (the twist)
     assert np.degrees(np.ptp(take.posture["pelvis_yaw"])) > 100
     assert np.degrees(np.ptp(take.posture["chest_yaw"])) > np.degrees(np.ptp(take.posture["pelvis_yaw"]))

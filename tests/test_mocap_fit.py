@@ -72,13 +72,14 @@ def test_calibrate_posture_from_bvh_writes_a_model_and_a_profile_that_animates(t
 
 
 def test_a_profile_moved_by_the_vocabulary_alone_is_fitted_without_halves(tmp_path, capsys):
-    """The bat has no [upper]/[lower] blend: its map is the vocabulary only, over its signed arc L."""
+    """The bat has no [upper]/[lower] blend: its map is the vocabulary only, over its signed arc L and
+    the hands' clock F."""
     dest = tmp_path / "bat.toml"
     golf = HAMMER.parent / "cmu_64_01_golf_swing.bvh"
     assert main(["calibrate", "posture", "--tool", "bat", "--from-bvh", str(golf), "--rounds", "0",
                  "--outputs", "pelvis_yaw,chest_yaw", "--output", str(dest)]) == 0
     model = LearnedMap.load(tmp_path / "bat_posture.npz")
-    assert model.inputs == ("L",) and set(model.outputs) == {"pelvis_yaw", "chest_yaw"}
+    assert model.inputs == ("L", "F") and set(model.outputs) == {"pelvis_yaw", "chest_yaw"}
     assert load_profile(dest).upper.param is None
 
 

@@ -38,15 +38,12 @@ CHECKS = ("twist_sign", *RMS_LIMITS, "hand_median", "reachable")
 
 # (clip, check) → the figure measured, blend+IK vs IK-only (deg, mm, share)
 NOT_YET = {
-    ("golf", "twist_sign"): "74 % vs 91 %",
-    ("golf", "twist"): "RMS 29.3 vs 93.0 deg",
-    ("golf", "pelvis_yaw"): "RMS 88.0 vs 100.5 deg",
-    ("golf", "chest_yaw"): "RMS 117.3 vs 81.0 deg",
-    ("golf", "pelvis_shift_x"): "RMS 70 vs 70 mm",
-    ("golf", "pelvis_shift_y"): "RMS 189 vs 250 mm",
-    ("golf", "knee_r"): "RMS 13.5 vs 18.2 deg",
-    ("golf", "hand_median"): "62 vs 62 mm",
-    ("golf", "reachable"): "0 % vs 52 %",
+    ("golf", "pelvis_yaw"): "RMS 58.1 vs 100.5 deg",
+    ("golf", "chest_yaw"): "RMS 72.1 vs 53.2 deg",
+    ("golf", "pelvis_shift_y"): "RMS 198 vs 250 mm",
+    ("golf", "knee_r"): "RMS 15.3 vs 18.2 deg",
+    ("golf", "hand_median"): "126 vs 79 mm",
+    ("golf", "reachable"): "0 % vs 30 %",
     ("axe", "forward_bend"): "RMS 27.6 vs 47.9 deg",
     ("axe", "pelvis_shift_x"): "RMS 62 vs 58 mm",
     ("axe", "pelvis_drop"): "RMS 24 vs 20 mm",
