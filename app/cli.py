@@ -207,7 +207,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
             return calibrate_posture_from_bvh(args.tool, args.from_bvh, args.output, held_out=args.held_out,
                                                         outputs=args.outputs.split(",") if args.outputs else None,
-                                                        rounds=args.rounds)
+                                                        rounds=args.rounds, table=args.table)
         if not args.examples:
             raise ToolpuppetError("calibrate posture: give --from EXAMPLES.toml or --from-bvh CLIPS")
         return calibrate.calibrate_posture(args.tool, args.examples, args.output, nodes=args.nodes,
@@ -397,6 +397,8 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--held-out", type=HELD_OUT, default=0.3, help="--from-bvh: share of each clip's last frames "
                     "never fitted on (default 0.3)")
     cp.add_argument("--outputs", help="--from-bvh: the posture names to fit, comma-separated (default: all measured)")
+    cp.add_argument("--table", type=number(2, 12, integer=True), metavar="N", help="--from-bvh: fit a table of N nodes "
+                    "over the fitted frames' range of the profile's one blend input instead of the learned map")
     cp.add_argument("--rounds", type=number(0, 20, integer=True), default=2, help="--from-bvh: refinements against the animated avatar "
                     "(default 2; 0 fits the actor's measures as they are)")
     cp.add_argument("--nodes", choices=["examples", "keep"], default="examples", help="table nodes: at the examples or kept")

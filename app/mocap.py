@@ -145,6 +145,9 @@ def describe(take: MocapTake) -> list[str]:
              f"  tool {take.profile.name}: grips off the real hands median "
              + ", ".join(f"{s} {1000 * np.median(take.grip_residual[:, i]):.0f} mm"
                          for i, s in enumerate(take.profile.hands))]
+    if a.travel is not None:
+        lines.append(f"  walks: his stance travels {np.linalg.norm(a.travel[-1, :2]):.2f} m; taken relative to it "
+                     f"(the avatar stands where he stands)")
     if len(take.profile.hands) == 2:
         gap = np.linalg.norm(a.hands["left"] - a.hands["right"], axis=-1)
         grips = np.linalg.norm(take.profile.grips["left"].position - take.profile.grips["right"].position)

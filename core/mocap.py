@@ -15,7 +15,11 @@ Pipeline (`place_actor`, then `fit_tool_trajectory`):
 4. Placement: heading so that the actor faces +X (the hip line's normal over the first frames, the
    stance he takes toward the work), the ankles' midpoint of those frames on the profile's feet
    midpoint, the floor at z = 0 where the lower ankle's 5th-percentile height is our skeleton's
-   ankle height. The rest pose's trunk angles (`neutral`: a CMU actor's hip centres sit 4.5 cm in
+   ankle height. An actor who walks (both feet's paths span `WALKING_FOOT_TRAVEL`; a pivoting or
+   shuffling foot, as the golfer's back foot, moves less) is taken relative to his stance: every
+   point less the stance's travel, the ankles' midpoint averaged over `STANCE_WINDOW` (about a
+   step) less its first-frames value, as the avatar stands where he stands while he uses the tool.
+   The rest pose's trunk angles (`neutral`: a CMU actor's hip centres sit 4.5 cm in
    front of his spine, so his upright rest reads 8–15° of backward bend) are what the posture
    measurement takes as upright.
 5. Real hands: the grip point sits our hand length beyond the wrist toward the hand's descendants
@@ -65,6 +69,8 @@ UNITS = (("m", 1.0), ("cm", 0.01), ("mm", 0.001), ("in", 0.0254), ("CMU unit (1/
 HUMAN_LEG_M = (0.55, 1.25)
 AXIS_TIP = 0.1
 STANCE_FRAMES = 0.1        # the share of the first frames that set the heading and origin
+WALKING_FOOT_TRAVEL = 0.15  # m each foot's horizontal path spans in a take where the actor walks
+STANCE_WINDOW = 0.5         # s a walking actor's stance is averaged over
 
 
 def _norm(name: str) -> str:
@@ -135,6 +141,7 @@ class PlacedActor:
     neutral: dict[str, float]              # his upright rest pose's trunk measures (posture_measure)
     head_forward: np.ndarray | None        # (N, 3) the head's facing direction (None: no head joint)
     mirrored: bool = False                 # left and right swapped (`mirror_actor`)
+    travel: np.ndarray | None = None       # (N, 3) a walking actor's stance travel, taken out (None: he stands)
 
     def posture(self, target: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """The posture vocabulary per frame (core.posture_measure), his rest pose upright; with a
@@ -204,6 +211,9 @@ def place_actor(clip: BvhClip, profile: ToolProfile, explicit: Mapping[str, str]
     target_mid = profile.ankles[:, :2].mean(axis=0)
     placed = np.array([*(mid - target_mid), floor])
     pts, end_pts = pts - placed, end_pts - placed
+    travel = stance_travel(pts[:, roles["l_ankle"]], pts[:, roles["r_ankle"]], k0, clip.frame_time)
+    if travel is not None:
+        pts, end_pts = pts - travel[:, None], end_pts - travel[:, None]
     joints = {r: pts[:, i] for r, i in roles.items()}
 
     m = turn @ a                                           # file vectors → our placed frame
@@ -228,7 +238,25 @@ def place_actor(clip: BvhClip, profile: ToolProfile, explicit: Mapping[str, str]
     neutral = neutral_of({r: a @ rest_p[i] for r, i in roles.items()})
     # the head faces +X in the rest pose (so in our rest frame): its frame's x axis, carried along
     head_forward = (m @ wr[:, roles["head"]] @ m.T @ turn)[:, :, 0] if "head" in roles else None
-    return PlacedActor(joints, hands, hand_rot, t, scale, unit, up_name, heading, legs, neutral, head_forward)
+    return PlacedActor(joints, hands, hand_rot, t, scale, unit, up_name, heading, legs, neutral, head_forward,
+                       travel=travel)
+
+
+def stance_travel(l_ankle: np.ndarray, r_ankle: np.ndarray, k0: int, frame_time: float) -> np.ndarray | None:
+    """(N, 3) how far a walking actor's stance has moved (horizontal, z = 0): the ankles' midpoint
+    averaged over `STANCE_WINDOW` less its mean over the first `k0` frames; None where he does not
+    walk (either foot's horizontal path spans less than `WALKING_FOOT_TRAVEL`)."""
+    span = [np.ptp(a[:, :2], axis=0).max() for a in (l_ankle, r_ankle)]
+    if min(span) < WALKING_FOOT_TRAVEL:
+        return None
+    mid = 0.5 * (l_ankle + r_ankle)
+    w = max(1, int(round(STANCE_WINDOW / frame_time)) // 2)
+    padded = np.pad(mid[:, :2], ((w, w), (0, 0)), mode="edge")
+    kernel = np.full(2 * w + 1, 1.0 / (2 * w + 1))
+    avg = np.stack([np.convolve(padded[:, k], kernel, mode="valid") for k in range(2)], axis=-1)
+    out = np.zeros_like(mid)
+    out[:, :2] = avg - mid[:k0, :2].mean(axis=0)
+    return out
 
 
 _MIRROR = np.diag([1.0, -1.0, 1.0])
@@ -249,6 +277,7 @@ def mirror_actor(actor: PlacedActor, profile: ToolProfile) -> PlacedActor:
                    hand_rot={sides[s]: _MIRROR @ r @ _MIRROR for s, r in actor.hand_rot.items()},
                    neutral={k: _MIRROR_SIGNS.get(k, 1.0) * v for k, v in actor.neutral.items()},
                    head_forward=None if actor.head_forward is None else actor.head_forward @ _MIRROR,
+                   travel=None if actor.travel is None else actor.travel @ _MIRROR,
                    mirrored=not actor.mirrored)
 
 

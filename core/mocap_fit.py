@@ -7,6 +7,11 @@ clips (each clip predicted by the fit to the others), else the fitted part's own
 out by time. The choice minimises the mean over outputs of the RMS error over the output's spread
 (so degrees and millimetres weigh alike).
 
+The map is the learned RBF interpolant (core.learned_map), or with `nodes` a one-input table
+(core.posture_map.TableMap, the cheap kind on the live frame) whose node values are the least-squares
+fit of the frames, λ then weighing the node values' second differences (a straight line costs
+nothing; nodes no frame reaches are carried on straight).
+
 `fit_profile_to_actors` then makes the map's outputs what the animated avatar shows, whatever the
 animator does with them (an offset on top of the blended base poses, or an absolute value): it
 animates every clip with the fitted map, measures the avatar as the actor is measured, adds the
@@ -24,7 +29,7 @@ import numpy as np
 from .animator import Animator
 from .learned_map import LearnedMap
 from .naturalness import FOLLOW, avatar_posture
-from .posture_map import JoinedMap
+from .posture_map import JoinedMap, PostureMap, TableMap
 from .posture_measure import ANGLES, MEASURES, wrap_angle
 from .profile import ToolProfile
 
@@ -53,7 +58,7 @@ class MocapFit:
     """The fitted map, its λ, and per output the RMS at the fitted frames, in validation (`cv`,
     by `cv_kind`) and on the held-out frames."""
 
-    model: LearnedMap
+    model: PostureMap
     smoothing: float
     fit_rms: dict[str, float]
     cv_rms: dict[str, float]
@@ -62,33 +67,62 @@ class MocapFit:
     frames_fitted: int
 
 
-def _rms(model: LearnedMap, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
-    e = model.predict(X) - Y
+def fit_table(inputs: Sequence[str], outputs: Sequence[str], X: np.ndarray, Y: np.ndarray, nodes: np.ndarray, *,
+              smoothing: float = 0.0) -> TableMap:
+    """A one-input table at `nodes` fitted to M examples X (M, 1) → Y (M, k): the node values v (n, k)
+    minimise ‖B v − Y‖² + λ M ‖D v‖², B (M, n) the table's own interpolation weights of each example
+    (clamped outside the nodes), D the second differences of neighbouring nodes."""
+    if len(inputs) != 1:
+        raise ValueError(f"a fitted table takes one input, not {len(inputs)} ({', '.join(inputs)})")
+    nodes = np.asarray(nodes, dtype=float)
+    n = nodes.size
+    hats = TableMap(inputs, nodes, {f"n{j}": np.eye(n)[j] for j in range(n)})
+    b = np.stack([v for v in hats({inputs[0]: np.asarray(X, float).reshape(-1)}).values()], axis=-1)
+    d = np.diff(np.eye(n), 2, axis=0) * np.sqrt(smoothing * len(b))
+    v = np.linalg.lstsq(np.vstack([b, d]), np.vstack([np.asarray(Y, float), np.zeros((len(d), Y.shape[1]))]),
+                        rcond=None)[0]
+    return TableMap(inputs, nodes, {o: v[:, k] for k, o in enumerate(outputs)})
+
+
+def _fit(inputs, outputs, X, Y, smoothing, nodes) -> PostureMap:
+    if nodes is None:
+        return LearnedMap.fit(inputs, outputs, X, Y, smoothing=smoothing)
+    return fit_table(inputs, outputs, X, Y, nodes, smoothing=smoothing)
+
+
+def _predict(model: PostureMap, X: np.ndarray) -> np.ndarray:
+    out = model({name: X[:, k] for k, name in enumerate(model.inputs)})
+    return np.stack([out[o] for o in model.outputs], axis=-1)
+
+
+def _rms(model: PostureMap, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    e = _predict(model, X) - Y
     return np.sqrt(np.mean(e * e, axis=0))
 
 
-def _validation(inputs, outputs, Xs, Ys, smoothing, share) -> tuple[np.ndarray, str]:
+def _validation(inputs, outputs, Xs, Ys, smoothing, share, nodes) -> tuple[np.ndarray, str]:
     """(k,) RMS per output of the fit part's validation, and its kind."""
     if len(Xs) >= 2:
         errs = []
         for i in range(len(Xs)):
             train_x = np.concatenate([x for j, x in enumerate(Xs) if j != i])
             train_y = np.concatenate([y for j, y in enumerate(Ys) if j != i])
-            m = LearnedMap.fit(inputs, outputs, train_x, train_y, smoothing=smoothing)
-            errs.append(m.predict(Xs[i]) - Ys[i])
+            m = _fit(inputs, outputs, train_x, train_y, smoothing, nodes)
+            errs.append(_predict(m, Xs[i]) - Ys[i])
         e = np.concatenate(errs)
         return np.sqrt(np.mean(e * e, axis=0)), "leave-one-clip-out"
     x, y = Xs[0], Ys[0]
     val = held_out_frames(len(x), share)
     tr = np.arange(val[0])
-    m = LearnedMap.fit(inputs, outputs, x[tr], y[tr], smoothing=smoothing)
+    m = _fit(inputs, outputs, x[tr], y[tr], smoothing, nodes)
     return _rms(m, x[val], y[val]), "held out by time"
 
 
 def fit_posture_from_clips(inputs: Sequence[str], outputs: Sequence[str], X: Sequence[np.ndarray],
                            Y: Sequence[np.ndarray], *, share: float = HELD_OUT_SHARE,
-                           smoothing_grid: Sequence[float] = SMOOTHING_GRID) -> MocapFit:
-    """Fit blend parameters X[i] (N_i, d) → posture Y[i] (N_i, k) of every clip i (module doc)."""
+                           smoothing_grid: Sequence[float] = SMOOTHING_GRID, nodes: np.ndarray | None = None) -> MocapFit:
+    """Fit blend parameters X[i] (N_i, d) → posture Y[i] (N_i, k) of every clip i (module doc): the
+    learned map, or a table at `nodes`."""
     inputs, outputs = tuple(inputs), tuple(outputs)
     parts = [fit_frames(len(x), share) for x in X]
     held = [held_out_frames(len(x), share) for x in X]
@@ -98,13 +132,13 @@ def fit_posture_from_clips(inputs: Sequence[str], outputs: Sequence[str], X: Seq
     spread = np.where(spread > 1e-9, spread, 1.0)
     best = None
     for lam in smoothing_grid:
-        cv, kind = _validation(inputs, outputs, Xf, Yf, lam, share)
+        cv, kind = _validation(inputs, outputs, Xf, Yf, lam, share, nodes)
         score = float(np.mean(cv / spread))
         if best is None or score < best[0]:
             best = (score, lam, cv, kind)
     _, lam, cv, kind = best
     x_all, y_all = np.concatenate(Xf), np.concatenate(Yf)
-    model = LearnedMap.fit(inputs, outputs, x_all, y_all, smoothing=lam)
+    model = _fit(inputs, outputs, x_all, y_all, lam, nodes)
     fit = _rms(model, x_all, y_all)
     ho = _rms(model, np.concatenate([np.asarray(x, float)[h] for x, h in zip(X, held)]),
               np.concatenate([np.asarray(y, float)[h] for y, h in zip(Y, held)]))
@@ -136,7 +170,7 @@ class ProfileFit:
     rounds: int
 
 
-def with_model(profile: ToolProfile, model: LearnedMap) -> ToolProfile:
+def with_model(profile: ToolProfile, model: PostureMap) -> ToolProfile:
     """`profile` animated by `model` in place of its learned map (joined as before with the
     authored part of a `JoinedMap`, which the fit leaves as it is)."""
     pm = profile.posture
@@ -164,19 +198,20 @@ def _misses(names, actor: np.ndarray, avatar: np.ndarray) -> np.ndarray:
 
 def fit_profile_to_actors(profile: ToolProfile, names: Sequence[str], clips: Sequence[ActorClip], *,
                           share: float = HELD_OUT_SHARE, rounds: int = 2,
-                          smoothing_grid: Sequence[float] = SMOOTHING_GRID) -> ProfileFit:
-    """Fit `profile`'s learned map to the clips and refine it against the animated avatar (module doc)."""
+                          smoothing_grid: Sequence[float] = SMOOTHING_GRID, nodes: np.ndarray | None = None) -> ProfileFit:
+    """Fit `profile`'s learned map (a table at `nodes`) to the clips and refine it against the
+    animated avatar (module doc)."""
     inputs, names = tuple(profile.posture.inputs), tuple(names)
     targets = [c.y.astype(float).copy() for c in clips]
     fit = fit_posture_from_clips(inputs, names, [c.x for c in clips], targets, share=share,
-                                 smoothing_grid=smoothing_grid)
+                                 smoothing_grid=smoothing_grid, nodes=nodes)
     for _ in range(rounds):
         prof = with_model(profile, fit.model)
         for c, y in zip(clips, targets):
             rows = fit_frames(len(c.t), share)
             y[rows] += _misses(names, c.y, _avatar_measures(prof, c, names))[rows]
         fit = fit_posture_from_clips(inputs, names, [c.x for c in clips], targets, share=share,
-                                     smoothing_grid=(fit.smoothing,))
+                                     smoothing_grid=(fit.smoothing,), nodes=nodes)
     prof = with_model(profile, fit.model)
     errs = {"fit": [], "held": []}
     for c in clips:

@@ -155,9 +155,10 @@ BROOM_LENGTH = 1.35
 
 
 def _broom(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # the hands low and ahead of the hips, as a real sweeper's (calibration/broom.toml's actor)
     w = 2 * np.pi / 2.4
-    head = np.stack([0.72 + 0.06 * np.cos(2 * w * t), 0.40 * np.sin(w * t), np.full_like(t, 0.03)], -1)
-    top = np.stack([np.full_like(t, 0.05), 0.02 + 0.10 * np.sin(w * t), np.full_like(t, 1.10)], -1)
+    head = np.stack([1.00 + 0.06 * np.cos(2 * w * t), 0.35 * np.sin(w * t), np.full_like(t, 0.03)], -1)
+    top = np.stack([np.full_like(t, 0.30), 0.02 + 0.08 * np.sin(w * t), np.full_like(t, 0.95)], -1)
     d = head - top
     d = d / np.linalg.norm(d, axis=-1, keepdims=True)
     rot = look_rotation(d, np.broadcast_to([0.0, 0.0, 1.0], d.shape))

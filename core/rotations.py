@@ -339,22 +339,22 @@ def c_axes_rotations(xp, axes, angles):
     col_j' = −s col_i + c col_j, with c = cos θ, s = σ sin θ.
     """
     cols = None
+    cos, sin = xp.cos, xp.sin
     for (k, sigma), q in zip(axes, angles):
-        c, s = xp.cos(q), xp.sin(q)
+        c, s = cos(q), sin(q)
         if sigma < 0:
             s = -s
-        i, j = (k + 1) % 3, (k + 2) % 3
-        if cols is None:
-            e = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-            cols = [tuple(v) for v in e]
-            ci = [0.0, 0.0, 0.0]
-            cj = [0.0, 0.0, 0.0]
-            ci[i], ci[j] = c, s
-            cj[i], cj[j] = -s, c
-            cols[i], cols[j] = tuple(ci), tuple(cj)
+        if cols is None:        # the first rotation's columns as they are (no products with the identity)
+            if k == 0:
+                cols = [(1.0, 0.0, 0.0), (0.0, c, s), (0.0, -s, c)]
+            elif k == 1:
+                cols = [(c, 0.0, -s), (0.0, 1.0, 0.0), (s, 0.0, c)]
+            else:
+                cols = [(c, s, 0.0), (-s, c, 0.0), (0.0, 0.0, 1.0)]
             continue
-        a, b = cols[i], cols[j]
-        cols[i] = (c * a[0] + s * b[0], c * a[1] + s * b[1], c * a[2] + s * b[2])
-        cols[j] = (c * b[0] - s * a[0], c * b[1] - s * a[1], c * b[2] - s * a[2])
+        i, j = (k + 1) % 3, (k + 2) % 3
+        (a0, a1, a2), (b0, b1, b2) = cols[i], cols[j]
+        cols[i] = (c * a0 + s * b0, c * a1 + s * b1, c * a2 + s * b2)
+        cols[j] = (c * b0 - s * a0, c * b1 - s * a1, c * b2 - s * a2)
     x, y, z = cols
     return (x[0], y[0], z[0], x[1], y[1], z[1], x[2], y[2], z[2])

@@ -82,7 +82,7 @@ DEFAULT_PIVOTS: dict[str, PivotModel] = {
     "bat": PivotModel(_m.BAT_CENTRE - np.array([0.0, 0.0, 0.10]), np.array([-0.30, 0.0, 0.0])),
     "drill": PivotModel(np.array([_m.DRILL_WALL_X + 0.10, -0.12, 1.45]) - _m.DRILL_TIP, np.zeros(3)),
     "rag": PivotModel(np.array([_m.RAG_WALL_X, -0.22, 1.18]), np.zeros(3)),
-    "broom": PivotModel(np.array([0.10, 0.14, 1.00]), np.array([0.09, 0.0, 0.0])),
+    "broom": PivotModel(np.array([0.29, 0.14, 0.94]), np.array([0.09, 0.0, 0.0])),
     "generic": PivotModel(),
 }
 

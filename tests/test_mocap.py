@@ -169,6 +169,24 @@ def test_the_real_hands_do_not_depend_on_where_the_actor_stands_in_the_file():
         np.testing.assert_allclose(reach, prof.skeleton.length(side[0] + "_hand"))
 
 
+def test_a_walking_actor_is_taken_relative_to_his_stance():
+    """The push-broom actor walks 0.44 m: he is taken where the avatar stands (his stance's travel
+    out, his posture unchanged); an actor whose feet stay, or only pivot (the golfer's back foot
+    rolls 19 cm), is placed as he stands."""
+    path = MOCAP / "cmu_143_28_sweeping_push_broom.bvh"
+    prof = load_profile("broom")
+    actor = place_actor(read_bvh(path), prof)
+    assert np.linalg.norm(actor.travel[-1, :2]) > 0.4 and np.all(actor.travel[:, 2] == 0)
+    feet = 0.5 * (actor.joints["l_ankle"] + actor.joints["r_ankle"])[:, :2]
+    assert np.abs(feet - prof.ankles[:, :2].mean(axis=0)).max() < 0.12
+    world = {r: p + actor.travel for r, p in actor.joints.items()}
+    for k, v in actor.posture().items():
+        np.testing.assert_allclose(v, dataclasses.replace(actor, joints=world).posture()[k], atol=1e-9)
+    assert "walks: his stance travels 0.44 m" in "\n".join(describe(import_mocap(path, prof)))
+    for other in ("cmu_64_01_golf_swing.bvh", "cmu_80_05_digging.bvh", "cmu_143_27_washing_window.bvh"):
+        assert place_actor(read_bvh(MOCAP / other), prof).travel is None
+
+
 def test_two_hands_further_apart_than_the_grips_are_met_by_least_squares():
     prof = load_profile("bat")
     rng = np.random.default_rng(2)

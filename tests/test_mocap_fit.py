@@ -9,8 +9,9 @@ from toolpuppet.app.mocap import import_mocap
 from toolpuppet.app.naturalness import score_take
 from toolpuppet.app.profiles import CALIBRATION_DIR, load_profile
 from toolpuppet.core.learned_map import LearnedMap
-from toolpuppet.core.mocap_fit import (ActorClip, fit_frames, fit_posture_from_clips, fit_profile_to_actors,
+from toolpuppet.core.mocap_fit import (ActorClip, fit_frames, fit_posture_from_clips, fit_profile_to_actors, fit_table,
                                        held_out_frames)
+from toolpuppet.core.posture_map import TableMap
 
 HAMMER = CALIBRATION_DIR / "mocap" / "cmu_62_08_hammering_nail.bvh"
 
@@ -96,6 +97,43 @@ def test_refining_against_the_animated_avatar_removes_what_the_base_poses_alread
     refined = fit_profile_to_actors(prof, names, [clip], rounds=2)
     assert raw.avatar_fit_rms["pelvis_drop"] > 0.01 and refined.avatar_fit_rms["pelvis_drop"] < 0.005
     assert refined.avatar_held_out_rms["forward_bend"] < 0.5 * raw.avatar_held_out_rms["forward_bend"]
+
+
+def test_a_table_is_fitted_to_the_frames_by_least_squares():
+    """Node values are the least-squares fit of noisy frames of a piecewise-linear posture; the
+    second-difference weight straightens them, and a node no frame reaches is carried on straight."""
+    rng = np.random.default_rng(3)
+    x = rng.uniform(0.0, 1.0, 400)
+    truth = TableMap(["R"], [0.0, 0.5, 1.0], {"bend": [0.0, 0.4, 0.2]})
+    y = truth({"R": x})["bend"] + rng.normal(0, 0.02, x.size)
+    exact = fit_table(["R"], ["bend"], x, y[:, None], [0.0, 0.5, 1.0])
+    np.testing.assert_allclose(exact.values["bend"], [0.0, 0.4, 0.2], atol=0.01)
+    stiff = fit_table(["R"], ["bend"], x, y[:, None], [0.0, 0.5, 1.0], smoothing=1e4)
+    bent = lambda v: abs(v[0] - 2 * v[1] + v[2])  # noqa: E731
+    assert bent(stiff.values["bend"]) < 1e-3 and bent(exact.values["bend"]) > 0.5
+    beyond = fit_table(["R"], ["bend"], x, (0.3 * x)[:, None], [0.0, 0.5, 1.0, 1.5], smoothing=1e-3)
+    np.testing.assert_allclose(beyond.values["bend"], [0.0, 0.15, 0.3, 0.45], atol=1e-6)
+    with pytest.raises(ValueError, match="one input"):
+        fit_table(["R", "Z"], ["bend"], np.zeros((4, 2)), np.zeros((4, 1)), [0.0, 1.0])
+
+
+def test_calibrate_posture_from_bvh_writes_a_table(tmp_path, capsys):
+    """`--table N`: N nodes over the fitted frames' range of the one input, the values in the
+    profile's [posture.table] (no model file), the split in the provenance."""
+    sweep = HAMMER.parent / "cmu_143_28_sweeping_push_broom.bvh"
+    dest = tmp_path / "broom.toml"
+    assert main(["calibrate", "posture", "--tool", "broom", "--from-bvh", str(sweep), "--table", "4", "--rounds", "1",
+                 "--outputs", "forward_bend,knee_l", "--output", str(dest)]) == 0
+    assert "table of 4 nodes" in capsys.readouterr().out
+    prof = load_profile(dest)
+    assert isinstance(prof.posture, TableMap) and set(prof.posture.outputs) == {"forward_bend", "knee_l"}
+    take = import_mocap(sweep, prof)
+    seen = np.asarray(take.blend["R"])[fit_frames(len(take.t))]
+    np.testing.assert_allclose(prof.posture.nodes[0][[0, -1]], [seen.min(), seen.max()], atol=1e-4)
+    assert "cmu_143_28_sweeping_push_broom.bvh frames 50-70 of 71" in prof.extras["provenance"]["posture"]["note"]
+    assert list(tmp_path.iterdir()) == [dest]
+    assert main(["calibrate", "posture", "--tool", "bat", "--from-bvh", str(sweep), "--table", "1",
+                 "--output", str(dest)]) == 2
 
 
 def test_calibrate_posture_from_bvh_refuses_a_bad_clip_and_writes_nothing(tmp_path, capsys):
