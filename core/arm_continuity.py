@@ -24,7 +24,7 @@ import numpy as np
 from .arm import ArmChain
 from .arm_ik import solve_arm_ik
 from .arm_ik_bounded import swivel_of
-from .arm_swivel import _A, _basis, _fk_components, _geom
+from .arm_swivel import _A, _basis, _fk_components, _geom, _soft_reach
 
 
 @dataclass(frozen=True)
@@ -72,7 +72,8 @@ def continuous_arm_ik(cfg: Continuity, chain: ArmChain, p_local: np.ndarray, r_l
     when that continues the previous frame's (a target no arm meets: when no joint moves more than
     `unreach_step`). Where it would not and no arm meets the target, the arm ramps onto the cold
     answers at `ramp_step` a frame (`_ramp`). Elsewhere frames are solved warm one
-    at a time from the previous one (as live), until a cold answer continues again; once
+    at a time from the previous one (as live), until a cold answer continues again or the tip's
+    target goes beyond reach (a ramp from there); once
     `warm_rent` of them ran in a row, the frames ahead (`warm_window`) are solved in one batch
     seeded with the previous swivel, eased toward the natural elbow (swivel 0) with half-life
     `swivel_return_halflife`, and its answers are kept while they continue (single warm solves
@@ -195,6 +196,14 @@ def _walk(cfg, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, r
                             _continues(cold_sw_a[1:], cold_c2_a[1:], cold_sw_a[:-1], cold_c2_a[:-1], keep[1:], step),
                             np.abs(np.diff(cold.q, axis=0)).max(axis=1) <= cfg.unreach_step)
     cold_miss = (~cold.reachable).tolist()
+    g = _geom(chain, 0.01)
+    # no arm meets the target, the tip itself is beyond reach and the cold answer's shoulder is off
+    # its limits (core.arm_ik: the straight arm toward the target, not turned away by a limit),
+    # where the warm walk hands over to a ramp
+    dd = np.linalg.norm(p_local + g.H * r_local[:, :, 2], axis=1)
+    beyond_a = (~cold.reachable & (np.linalg.norm(p_local, axis=1) > _soft_reach(_A, dd, g.dmax, g.band) + g.H)
+                & (dd > g.dmax) & np.all((cold.q[:, :2] > g.lo_arr[:2]) & (cold.q[:, :2] < g.hi_arr[:2]), axis=1))
+    beyond = beyond_a.tolist()
     near = lambda k, pq: cold_miss[k] and float(np.abs(cold.q[k] - pq).max()) <= cfg.unreach_step  # noqa: E731
     cold_brk = np.flatnonzero(~cont)
     # the ramps' stops: for each frame the next one whose cold answer breaks or meets its target
@@ -202,7 +211,6 @@ def _walk(cfg, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, r
     k = np.searchsorted(stops, np.arange(1, n + 1))
     next_stop = np.where(k < stops.size, stops[np.minimum(k, stops.size - 1)], n).tolist()
     is_brk, cold_q = (~cont).tolist(), cold.q.tolist()
-    g = _geom(chain, 0.01)
     ramped = []
     # walk state: the previous frame's swivel, cos q2, and its q (an array row, read when seeding)
     if prev_q is None:
@@ -244,15 +252,17 @@ def _walk(cfg, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, r
             i = e
             continue
         # The elbow would jump here. Solve warm one frame at a time (each from the previous
-        # frame's answer, as live) until a cold answer continues again; after `rent` of them
+        # frame's answer, as live) until a cold answer continues again or the tip's target goes
+        # beyond reach (the straight arm toward it is the answer there: a ramp onto it, above,
+        # where the warm solves' bounded steps crawled toward it ~0.3 ms a frame); after `rent` of them
         # in a row, a window ahead seeded with the previous swivel, its answers taken while
         # they continue, single solves where they do not.
         k, run, w0, end = i, 0, -1, i
         while k < n:
             pref = ps * keep_l[k]
-            if k > i and (not cold_miss[k] and cold_c2[k] * pc2 > 0.0
+            if k > i and (beyond[k] or not cold_miss[k] and cold_c2[k] * pc2 > 0.0
                           and abs((cold_sw[k] - pref + pi) % two_pi - pi) < step or near(k, pq)):
-                break
+                break       # a cold answer continues again, or the tip's target is beyond reach
             if k >= end and run >= rent:
                 # a window from here: the previous swivel eased toward 0
                 w0, end = k, min(n, k + cfg.warm_window)
@@ -276,6 +286,7 @@ def _walk(cfg, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, r
                         wa, wb, ca, kp = slice(m + 1, m1), slice(m, m1 - 1), slice(k + 1, end), keep[k + 1:end]
                         ev = ~_continues(w_sw[wa], w_c2[wa], w_sw[wb], w_c2[wb], kp, step)
                         ev |= _continues(cold_sw_a[ca], cold_c2_a[ca], w_sw[wb], w_c2[wb], kp, step)
+                        ev |= beyond_a[ca]
                         hit = np.flatnonzero(ev)
                         j = k + 1 + (int(hit[0]) if hit.size else m1 - m - 1)
                     q[k:j], swivel[k:j], reachable[k:j] = w_q[m:j - w0], w_sw[m:j - w0], w_reach[m:j - w0]
