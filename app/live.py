@@ -4,6 +4,7 @@ second (the window and `--headless` go through the viewer, app/viewer); recordin
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from pathlib import Path
@@ -138,6 +139,7 @@ def run_live(source_uri: str, tool: str, seconds: float | None = None, record_di
         period = 1.0 / fps
         hand_err = []
         told = failure = told_posture = None
+        gc.freeze()      # the startup's objects out of the cyclic GC's full collections (LiveLoop.start)
 
         def report() -> None:
             """The status line, with the frames animated and the worst hand error since the last."""

@@ -20,6 +20,7 @@ newest sample's when held or predicted) to the moment it was drawn.
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from collections import deque
@@ -216,6 +217,9 @@ class LiveLoop:
     def start(self) -> None:
         self.driver.start(self.ring)
         self.started = True
+        # what is alive now (modules, profile, animator) leaves the cyclic GC's full collections,
+        # which otherwise traverse it inside a frame (~2-3 ms: the one-frame benchmark's maximum)
+        gc.freeze()
         self._t0_ns = self.clock()
 
     def close(self) -> None:

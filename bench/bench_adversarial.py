@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import gc
 import os
 import pstats
 import tempfile
@@ -139,6 +140,7 @@ def frame_times(anim: Animator, pos, quat, t) -> tuple[np.ndarray, np.ndarray, f
     process was preempted, which on a shared machine dominates the wall-clock maximum), and the
     share of frames where a hand was out of reach."""
     anim.reset()
+    gc.freeze()     # as the live loop does before its frames (app/live_loop.py LiveLoop.start)
     wall, cpu = np.empty(len(t)), np.empty(len(t))
     missed = 0
     for i in range(len(t)):
