@@ -38,7 +38,7 @@ from toolpuppet.core.animator import Animator
 from toolpuppet.core.motions import motion
 from toolpuppet.core.rotations import quat_from_rotvec, quat_mul, quat_normalize
 
-TOOLS = ("drill", "bat", "hammer", "rag", "broom")
+TOOLS = ("drill", "bat", "hammer", "rag", "broom", "spade")
 FPS = 60.0
 CHEST = np.array([0.0, 0.0, 1.35])
 

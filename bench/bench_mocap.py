@@ -24,7 +24,7 @@ from toolpuppet.core.posture_measure import MEASURES
 
 CLIPS = {"cmu_64_01_golf_swing.bvh": "bat", "cmu_79_01_chopping_wood.bvh": "bat",
          "cmu_62_08_hammering_nail.bvh": "hammer", "cmu_143_27_washing_window.bvh": "rag",
-         "cmu_143_28_sweeping_push_broom.bvh": "broom", "cmu_80_05_digging.bvh": "broom"}
+         "cmu_143_28_sweeping_push_broom.bvh": "broom", "cmu_80_05_digging.bvh": "spade"}
 
 
 def median_ms(fn, repeats: int) -> tuple[float, object]:

@@ -36,15 +36,21 @@ def _smoothstep(u: np.ndarray) -> np.ndarray:
     return u * u * (3.0 - 2.0 * u)
 
 
-def _segments(t: np.ndarray, period: float, knots: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """Piecewise smoothstep through (knot time, value) pairs over one period, looping.
+def _smootherstep(u: np.ndarray) -> np.ndarray:
+    """C² ease 0→1 on [0, 1] (clamped outside): zero velocity and acceleration at both ends."""
+    u = np.clip(u, 0.0, 1.0)
+    return u * u * u * (u * (6.0 * u - 15.0) + 10.0)
+
+
+def _segments(t: np.ndarray, period: float, knots: np.ndarray, values: np.ndarray, ease=_smoothstep) -> np.ndarray:
+    """Piecewise `ease` (smoothstep) through (knot time, value) pairs over one period, looping.
 
     `knots` (K,) rise from 0 to `period`; `values` (K, D) with values[-1] == values[0] for a loop.
     Each segment eases in and out, so the velocity is zero at every knot (no pops).
     """
     u = np.mod(t, period)
     i = np.clip(np.searchsorted(knots, u, side="right") - 1, 0, len(knots) - 2)
-    w = _smoothstep((u - knots[i]) / (knots[i + 1] - knots[i]))[:, None]
+    w = ease((u - knots[i]) / (knots[i + 1] - knots[i]))[:, None]
     return values[i] * (1.0 - w) + values[i + 1] * w
 
 
@@ -166,6 +172,26 @@ def _broom(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return pos, matrix_to_quat(rot)
 
 
+# --- spade: digging in front: thrust down, lift, toss to the left ----------------------------------
+SPADE_LENGTH = 1.40
+# (time s, the handle's top x y z, a point the shaft points at x y z, roll about the shaft deg), one
+# loop: the hands where the CMU digger's trunk, as calibration/spade.toml maps it, lets them reach
+SPADE_KEYS = np.array([
+    [0.0, 0.114, -0.261, 1.041, 1.160, 0.389, 0.590, -20.0],    # the blade raised in front
+    [0.9, 0.251, -0.212, 1.123, 0.666, 0.418, 0.254, -21.3],    # thrust down into the ground
+    [1.6, 0.129, -0.317, 1.042, 1.112, 0.481, 0.659, -15.2],    # levered and lifted with its load
+    [2.3, 0.164, -0.362, 1.092, 0.986, 0.449, 1.034, -28.9],    # tossed to the left
+    [3.0, 0.114, -0.261, 1.041, 1.160, 0.389, 0.590, -20.0],
+])
+
+
+def _spade(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    v = _segments(t, SPADE_KEYS[-1, 0], SPADE_KEYS[:, 0], SPADE_KEYS[:, 1:], _smootherstep)
+    top, d = v[:, 0:3], v[:, 3:6] - v[:, 0:3]
+    pitch = np.arcsin(d[:, 2] / np.linalg.norm(d, axis=-1))
+    return top, matrix_to_quat(_pitch_yaw_rotation(pitch, np.arctan2(d[:, 1], d[:, 0]), np.radians(v[:, 6])))
+
+
 MOTIONS: dict[str, Motion] = {
     m.name: m
     for m in (
@@ -174,6 +200,7 @@ MOTIONS: dict[str, Motion] = {
         Motion("bat_swing", "bat", 3.0, _bat, "wind-up, swing through the target T, recovery"),
         Motion("rag_wipe", "rag", 24.0, _rag, "wiping circles carried across a wall, feet fixed"),
         Motion("broom_sweep", "broom", 2.4, _broom, "side-to-side sweep of the floor in front"),
+        Motion("spade_dig", "spade", 3.0, _spade, "thrust down, lever and lift, toss to the left"),
     )
 }
 

@@ -83,6 +83,7 @@ DEFAULT_PIVOTS: dict[str, PivotModel] = {
     "drill": PivotModel(np.array([_m.DRILL_WALL_X + 0.10, -0.12, 1.45]) - _m.DRILL_TIP, np.zeros(3)),
     "rag": PivotModel(np.array([_m.RAG_WALL_X, -0.22, 1.18]), np.zeros(3)),
     "broom": PivotModel(np.array([0.29, 0.14, 0.94]), np.array([0.09, 0.0, 0.0])),
+    "spade": PivotModel(np.array([0.20, -0.25, 1.03]), np.array([0.05, 0.0, 0.0])),
     "generic": PivotModel(),
 }
 

@@ -151,7 +151,7 @@ class SerialImuSource(LinkDriver):
                           "witmotion: outputs to enable when configuring (default time,accel,gyro,angle,quat)"),
         "save": Option(parse_bool, True, "witmotion: save the configuration in the module (1/0)"),
         "orientation": Option(str, "auto", "witmotion: orientation from quat, angle or auto", ("auto", "quat", "angle")),
-        "tool": Option(str, None, "tool kind for the pivot defaults: hammer, drill, rag, bat, broom, generic "
+        "tool": Option(str, None, "tool kind for the pivot defaults: hammer, drill, rag, bat, broom, spade, generic "
                                   "(default: the app's --tool profile)"),
         "mount": Option(_float_list(3), None, "IMU mounting rotation in the tool frame, roll,pitch,yaw degrees"),
         "heading": Option(number_option(-360, 360), None, "yaw of the IMU's reference frame in the world, degrees"),

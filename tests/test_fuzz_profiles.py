@@ -29,7 +29,7 @@ from toolpuppet.core.motions import motion
 
 from subprocess_limits import run_limited
 
-SHIPPED = ("drill", "bat", "rag", "hammer", "broom")
+SHIPPED = ("drill", "bat", "rag", "hammer", "broom", "spade")
 
 
 def _text(name: str) -> str:

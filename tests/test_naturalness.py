@@ -24,7 +24,7 @@ CLIPS = {
     "hammering": ("cmu_62_08_hammering_nail.bvh", "hammer"),
     "washing": ("cmu_143_27_washing_window.bvh", "rag"),
     "broom": ("cmu_143_28_sweeping_push_broom.bvh", "broom"),
-    "digging": ("cmu_80_05_digging.bvh", "broom"),
+    "digging": ("cmu_80_05_digging.bvh", "spade"),
 }
 DEG, MM = np.radians(1.0), 1e-3
 # check → (figure, threshold); posture RMS must be at or below, twist sign and reach at or above
@@ -62,14 +62,14 @@ NOT_YET = {
     ("broom", "hand_median"): "73 vs 65 mm",
     ("broom", "reachable"): "0 % vs 100 %",
     ("digging", "twist_sign"): "0 % vs 0 %",
-    ("digging", "pelvis_yaw"): "RMS 13.4 vs 3.1 deg",
-    ("digging", "forward_bend"): "RMS 19.5 vs 28.3 deg",
-    ("digging", "side_bend"): "RMS 17.6 vs 16.6 deg",
-    ("digging", "pelvis_shift_x"): "RMS 71 vs 71 mm",
-    ("digging", "pelvis_drop"): "RMS 38 vs 4 mm",
-    ("digging", "knee_l"): "RMS 24.4 vs 4.0 deg",
-    ("digging", "knee_r"): "RMS 31.2 vs 3.0 deg",
-    ("digging", "hand_median"): "91 vs 94 mm",
+    ("digging", "pelvis_yaw"): "RMS 8.6 vs 3.1 deg",
+    ("digging", "chest_yaw"): "RMS 15.1 vs 13.4 deg",
+    ("digging", "forward_bend"): "RMS 27.5 vs 68.1 deg",
+    ("digging", "pelvis_shift_x"): "RMS 46 vs 71 mm",
+    ("digging", "pelvis_drop"): "RMS 20 vs 4 mm",
+    ("digging", "knee_l"): "RMS 15.5 vs 4.0 deg",
+    ("digging", "knee_r"): "RMS 9.1 vs 3.0 deg",
+    ("digging", "hand_median"): "73 vs 59 mm",
     ("digging", "reachable"): "0 % vs 100 %",
 }
 

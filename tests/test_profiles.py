@@ -13,7 +13,7 @@ from toolpuppet.core.posture_map import FunctionMap, JoinedMap, TableMap
 
 
 def test_shipped_profiles_load_with_their_mapping_kinds():
-    assert set(profile_names()) >= {"drill", "hammer", "bat", "rag", "broom"}
+    assert set(profile_names()) >= {"drill", "hammer", "bat", "rag", "broom", "spade"}
     kinds = {n: type(load_profile(n).posture) for n in profile_names()}
     assert kinds["drill"] is TableMap
     assert kinds["bat_patent"] is FunctionMap and kinds["rag_patent"] is FunctionMap and kinds["bat"] is TableMap
@@ -85,6 +85,22 @@ def test_hammer_trunk_follows_the_actor_at_his_height_and_rises_for_a_higher_nai
     assert np.degrees(out["forward_bend"]).min() > 10 and np.ptp(out["forward_bend"]) < np.radians(1)
     one = hammer.posture.call_floats({"Z": 1.3})
     assert one == pytest.approx({k: v[-1] for k, v in out.items()}, abs=1e-12)
+
+
+def test_the_spade_digs_bent_over_its_low_hands():
+    """spade_dig drives the blade to the ground in front and lifts it over 0.9 m; the fitted trunk
+    bends further forward and turns further right the lower the hands, as the real digger's."""
+    from toolpuppet.core.animator import Animator
+    from toolpuppet.core.motions import motion
+
+    spade = load_profile("spade")
+    t = np.arange(180) / 60
+    pose = Animator(spade).animate(*motion("spade_dig")(t), t)
+    assert pose.contact[:, 2].min() < 0.08 and pose.contact[:, 2].max() > 0.9
+    assert all(e.max() <= 1e-3 for e in pose.hand_pos_err.values())
+    out = spade.posture({"Z": np.array([1.0, 1.2, 1.4])})
+    assert np.all(np.diff(out["forward_bend"]) < -np.radians(3)) and np.all(np.diff(out["pelvis_yaw"]) > 0)
+    assert np.all(out["pelvis_shift_x"] > 0.08)
 
 
 @pytest.mark.parametrize("old, new, key, reason", [

@@ -1,4 +1,4 @@
-"""Tool models (hammer, drill, rag, bat, broom) in their tool frames, and how a hand grasps each.
+"""Tool models (hammer, drill, rag, bat, broom, spade) in their tool frames, and how a hand grasps each.
 
 Tool frames are the profiles' (core/motions.py): origin at the handle butt or grip, +x along the
 handle toward the working end, +z the tool's up. Each model is one merged mesh with vertex colours;
@@ -81,7 +81,17 @@ def broom() -> Mesh:
     return Mesh.merge([handle, ferrule, stock, bristles])
 
 
-TOOL_MESHES = {"hammer": hammer, "drill": drill, "rag": rag, "bat": bat, "broom": broom}
+def spade() -> Mesh:
+    # a long-handled spade: a D-grip at the top, the shaft, a steel blade whose tip is the contact
+    grip = rounded_box((0.02, 0.065, 0.014), 4.0).transformed(trans=(0.0, 0, 0), color=DARK)
+    xs = np.array([0.0, 0.001, 0.01, 0.02, 1.10, 1.15, 1.151])
+    rs = np.array([0.0, 0.013, 0.0165, 0.0165, 0.0165, 0.0185, 0.0])
+    shaft = lathe(xs, rs, 16).transformed(color=WOOD)
+    blade = rounded_box((0.125, 0.095, 0.004), 3.0).transformed(trans=(1.275, 0, 0), color=STEEL)
+    return Mesh.merge([grip, shaft, blade])
+
+
+TOOL_MESHES = {"hammer": hammer, "drill": drill, "rag": rag, "bat": bat, "broom": broom, "spade": spade}
 
 
 def tool_mesh(kind: str) -> Mesh:
@@ -112,6 +122,8 @@ GRASPS: dict[str, dict[str, Grasp]] = {
             "left": Grasp("wrap", (0, 0, 0), (1, 0, 0), 0.0142)},
     "broom": {"right": Grasp("wrap", (0, 0, 0), (1, 0, 0), 0.0125),
               "left": Grasp("wrap", (0, 0, 0), (1, 0, 0), 0.0125)},
+    "spade": {"right": Grasp("wrap", (0, 0, 0), (0, 1, 0), 0.014),
+              "left": Grasp("wrap", (0, 0, 0), (1, 0, 0), 0.0165)},
     "drill": {"right": Grasp("wrap", (0, 0, 0), _DRILL_GRIP_AXIS, 0.019, palm=(-1.0, 0.0, 0.0)),
               "left": Grasp("wrap", (0, 0, 0.09), (1, 0, 0), 0.036)},
     "rag": {"right": Grasp("flat", (0, 0, 0), (1, 0, 0), 0.0),
@@ -126,4 +138,5 @@ SHADOW_CAPSULES = {
     "rag": [((0, 0, -0.07), (0, 0, 0.07), 0.05)],
     "bat": [((0, 0, 0), (0.4, 0, 0), 0.015), ((0.45, 0, 0), (0.82, 0, 0), 0.03)],
     "broom": [((0, 0, 0), (1.25, 0, 0), 0.012), ((1.3, -0.13, 0), (1.3, 0.13, 0), 0.035)],
+    "spade": [((0, 0, 0), (1.15, 0, 0), 0.017), ((1.15, 0, 0), (1.40, 0, 0), 0.05)],
 }
