@@ -15,7 +15,7 @@ from typing import Callable
 
 import numpy as np
 
-from .rotations import matrix_to_quat, look_rotation
+from .rotations import look_rotation, matrix_to_quat
 
 
 @dataclass(frozen=True)
@@ -192,6 +192,43 @@ def _spade(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return top, matrix_to_quat(_pitch_yaw_rotation(pitch, np.arctan2(d[:, 1], d[:, 0]), np.radians(v[:, 6])))
 
 
+# --- axe: chops onto a low block beside the right foot -------------------------------------------
+# Keyframes of the CMU 79_01 chopper's axe (knob position, quaternion x y z w) every 0.1 s from the
+# axe resting on the block to the handle raised beside his right shoulder (frames 27-39 of the shipped
+# clip imported for calibration/axe.toml, all in the part its posture fit uses).
+AXE_KEYS = np.array([
+    [0.343, -0.275, 1.030, 0.5467, -0.5453, -0.5586, -0.3028],
+    [0.278, -0.286, 1.063, 0.5351, -0.6546, -0.4199, -0.3299],
+    [0.228, -0.269, 1.123, 0.5366, -0.7626, -0.2120, -0.2924],
+    [0.199, -0.237, 1.210, 0.4990, -0.8302, -0.0063, -0.2484],
+    [0.190, -0.188, 1.318, 0.4690, -0.8329, 0.1832, -0.2297],
+])
+
+
+def _catmull_rom(keys: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """C¹ curve through the rows of `keys` at s = 0, 1, …, K−1 (ends held: zero slope there)."""
+    k = len(keys)
+    i = np.clip(np.floor(s).astype(int), 0, k - 2)
+    u = (s - i)[:, None]
+    p0, p1, p2, p3 = (keys[np.clip(i + d, 0, k - 1)] for d in (-1, 0, 1, 2))
+    m1 = np.where((i == 0)[:, None], 0.0, 0.5 * (p2 - p0))
+    m2 = np.where((i == k - 2)[:, None], 0.0, 0.5 * (p3 - p1))
+    h = (2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u, -2 * u**3 + 3 * u**2, u**3 - u**2)
+    return h[0] * p1 + h[1] * m1 + h[2] * p2 + h[3] * m2
+
+
+def _axe(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    period = 2.4
+    # s runs along the keyframes: the lift 1.0 s, a 0.2 s hold at the top, the strike back down the
+    # same arc in 0.5 s, 0.7 s with the blade in the block.
+    k = np.array([0.0, 1.0, 1.2, 1.7, 2.4])
+    top = len(AXE_KEYS) - 1.0
+    s = _segments(t, period, k, np.array([[0.0], [top], [top], [0.0], [0.0]]))[:, 0]
+    pose = _catmull_rom(AXE_KEYS, s)
+    quat = pose[:, 3:] / np.linalg.norm(pose[:, 3:], axis=-1, keepdims=True)
+    return pose[:, :3], quat
+
+
 MOTIONS: dict[str, Motion] = {
     m.name: m
     for m in (
@@ -201,6 +238,7 @@ MOTIONS: dict[str, Motion] = {
         Motion("rag_wipe", "rag", 24.0, _rag, "wiping circles carried across a wall, feet fixed"),
         Motion("broom_sweep", "broom", 2.4, _broom, "side-to-side sweep of the floor in front"),
         Motion("spade_dig", "spade", 3.0, _spade, "thrust down, lever and lift, toss to the left"),
+        Motion("axe_chop", "axe", 2.4, _axe, "lift beside the right shoulder, strike down onto a low block, hold"),
     )
 }
 

@@ -29,7 +29,7 @@ from .skeleton import DEFAULT_STATURE, Skeleton, build_skeleton
 SCHEMA_VERSION = 2
 """2: the optional [provenance] table (how each calibration was made); the calibration procedures write 2."""
 PROVENANCE_SECTIONS = ("grip_left", "grip_right", "imu", "posture")
-TOOL_KINDS = ("hammer", "drill", "rag", "bat", "broom", "spade", "generic")
+TOOL_KINDS = ("hammer", "drill", "rag", "bat", "broom", "spade", "axe", "generic")
 SIDES = ("left", "right")
 # Magnitude bounds of profile vectors, beyond which a value is a typo, not a tool: tool-frame
 # offsets (grip, contact) in m, world positions (work target, blend origin, IMU pivot) in m, angles.

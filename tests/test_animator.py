@@ -34,6 +34,22 @@ def test_every_profile_has_a_builtin_motion():
         assert prof.motions and all(m in MOTIONS for m in prof.motions)
 
 
+def test_axe_chop_follows_the_chopper_and_strikes_faster_than_it_lifts():
+    """The chop passes through its keyframes (the real chopper's axe), smoothly: no velocity jump."""
+    from toolpuppet.core.motions import AXE_KEYS
+    mo = motion("axe_chop")
+    pos, quat = mo(np.array([0.0, 1.1]))                       # on the block, at the top
+    for got, key in zip(np.c_[pos, quat], AXE_KEYS[[0, -1]]):
+        assert np.allclose(got[:3], key[:3], atol=1e-9)
+        assert abs(got[3:] @ key[3:]) / np.linalg.norm(key[3:]) > 1 - 1e-9
+    t = np.arange(int(mo.period * 600)) / 600
+    p, _ = mo(t)
+    v = np.diff(p, axis=0) * 600
+    speed = np.linalg.norm(v, axis=1)
+    assert np.abs(np.diff(v, axis=0)).max() * 600 < 60             # m/s²: C¹, no kink at a keyframe
+    assert speed[t[1:] > 1.2].max() > 1.5 * speed[t[1:] < 1.0].max()
+
+
 def test_hands_stay_on_the_grip(session):
     _, _, ours, _, m, _ = session
     assert np.nanmax(m["hand_pos_err"]) <= 1e-3

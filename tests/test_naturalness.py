@@ -20,7 +20,7 @@ from toolpuppet.core.naturalness import compare_measure, hand_figures
 MOCAP = CALIBRATION_DIR / "mocap"
 CLIPS = {
     "golf": ("cmu_64_01_golf_swing.bvh", "bat"),
-    "axe": ("cmu_79_01_chopping_wood.bvh", "bat_patent"),    # an overhead chop: the patent's "bat or axe" L
+    "axe": ("cmu_79_01_chopping_wood.bvh", "axe"),
     "hammering": ("cmu_62_08_hammering_nail.bvh", "hammer"),
     "washing": ("cmu_143_27_washing_window.bvh", "rag"),
     "broom": ("cmu_143_28_sweeping_push_broom.bvh", "broom"),
@@ -44,13 +44,11 @@ NOT_YET = {
     ("golf", "knee_r"): "RMS 15.3 vs 18.2 deg",
     ("golf", "hand_median"): "126 vs 79 mm",
     ("golf", "reachable"): "0 % vs 30 %",
-    ("axe", "forward_bend"): "RMS 27.6 vs 47.9 deg",
-    ("axe", "pelvis_shift_x"): "RMS 62 vs 58 mm",
-    ("axe", "pelvis_drop"): "RMS 24 vs 20 mm",
-    ("axe", "knee_l"): "RMS 11.3 vs 21.5 deg",
-    ("axe", "knee_r"): "RMS 10.3 vs 22.9 deg",
-    ("axe", "hand_median"): "66 vs 60 mm",
-    ("axe", "reachable"): "0 % vs 100 %",
+    ("axe", "pelvis_yaw"): "RMS 13.3 vs 7.9 deg",
+    ("axe", "forward_bend"): "RMS 13.7 vs 51.7 deg",
+    ("axe", "pelvis_shift_y"): "RMS 18 vs 17 mm",
+    ("axe", "hand_median"): "22 vs 15 mm",
+    ("axe", "reachable"): "27 % vs 91 %",
     ("washing", "twist_sign"): "0 % vs 18 %",
     ("washing", "pelvis_yaw"): "RMS 14.4 vs 14.4 deg",
     ("washing", "pelvis_shift_x"): "RMS 116 vs 116 mm",

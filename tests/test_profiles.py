@@ -13,7 +13,7 @@ from toolpuppet.core.posture_map import FunctionMap, JoinedMap, TableMap
 
 
 def test_shipped_profiles_load_with_their_mapping_kinds():
-    assert set(profile_names()) >= {"drill", "hammer", "bat", "rag", "broom", "spade"}
+    assert set(profile_names()) >= {"drill", "hammer", "bat", "rag", "broom", "spade", "axe"}
     kinds = {n: type(load_profile(n).posture) for n in profile_names()}
     assert kinds["drill"] is TableMap
     assert kinds["bat_patent"] is FunctionMap and kinds["rag_patent"] is FunctionMap and kinds["bat"] is TableMap

@@ -1,4 +1,4 @@
-"""Tool models (hammer, drill, rag, bat, broom, spade) in their tool frames, and how a hand grasps each.
+"""Tool models (hammer, drill, rag, bat, broom, spade, axe) in their tool frames, and how a hand grasps each.
 
 Tool frames are the profiles' (core/motions.py): origin at the handle butt or grip, +x along the
 handle toward the working end, +z the tool's up. Each model is one merged mesh with vertex colours;
@@ -91,7 +91,19 @@ def spade() -> Mesh:
     return Mesh.merge([grip, shaft, blade])
 
 
-TOOL_MESHES = {"hammer": hammer, "drill": drill, "rag": rag, "bat": bat, "broom": broom, "spade": spade}
+def axe() -> Mesh:
+    """A splitting axe: an 0.8 m hickory handle swelling to a knob at the butt, and a steel head
+    (about 1.5 kg) whose edge, 10 cm below the handle's line, leads the strike (−z)."""
+    xs = np.array([0.0, 0.002, 0.01, 0.03, 0.05, 0.3, 0.6, 0.72, 0.8, 0.801])
+    rs = np.array([0.0, 0.017, 0.02, 0.019, 0.0155, 0.0145, 0.0145, 0.016, 0.016, 0.0])
+    handle = lathe(xs, rs, 20).transformed(color=WOOD)
+    eye = rounded_box((0.022, 0.017, 0.028), 5.0).transformed(trans=(0.76, 0, 0.012), color=STEEL)
+    cheek = rounded_box((0.026, 0.012, 0.04), 4.0).transformed(trans=(0.76, 0, -0.045), color=STEEL)
+    bit = rounded_box((0.04, 0.005, 0.018), 2.0).transformed(trans=(0.76, 0, -0.085), color="#d7dde3")
+    return Mesh.merge([handle, eye, cheek, bit])
+
+
+TOOL_MESHES = {"hammer": hammer, "drill": drill, "rag": rag, "bat": bat, "broom": broom, "spade": spade, "axe": axe}
 
 
 def tool_mesh(kind: str) -> Mesh:
@@ -120,6 +132,8 @@ GRASPS: dict[str, dict[str, Grasp]] = {
                "left": Grasp("wrap", (0, 0, 0), (1, 0, 0), 0.0158)},
     "bat": {"right": Grasp("wrap", (0, 0, 0), (1, 0, 0), 0.0142),
             "left": Grasp("wrap", (0, 0, 0), (1, 0, 0), 0.0142)},
+    "axe": {"right": Grasp("wrap", (0, 0, 0), (1, 0, 0), 0.0145),
+            "left": Grasp("wrap", (0, 0, 0), (1, 0, 0), 0.0155)},
     "broom": {"right": Grasp("wrap", (0, 0, 0), (1, 0, 0), 0.0125),
               "left": Grasp("wrap", (0, 0, 0), (1, 0, 0), 0.0125)},
     "spade": {"right": Grasp("wrap", (0, 0, 0), (0, 1, 0), 0.014),
@@ -139,4 +153,5 @@ SHADOW_CAPSULES = {
     "bat": [((0, 0, 0), (0.4, 0, 0), 0.015), ((0.45, 0, 0), (0.82, 0, 0), 0.03)],
     "broom": [((0, 0, 0), (1.25, 0, 0), 0.012), ((1.3, -0.13, 0), (1.3, 0.13, 0), 0.035)],
     "spade": [((0, 0, 0), (1.15, 0, 0), 0.017), ((1.15, 0, 0), (1.40, 0, 0), 0.05)],
+    "axe": [((0, 0, 0), (0.8, 0, 0), 0.016), ((0.76, 0, 0.03), (0.76, 0, -0.1), 0.02)],
 }
