@@ -1,12 +1,19 @@
-"""`toolpuppet calibrate posture --from-bvh`: a profile's learned posture map fitted to real actors.
+"""`toolpuppet calibrate posture --from-bvh`: a profile's posture map fitted to real actors.
 
 The clips are imported for the profile (app.mocap), fitted and refined against the animated avatar
-(core.mocap_fit) with each clip's last frames held out, and the model and the profile written like
-every calibration (app.calib_files: atomic, validated, with provenance).
+(core.mocap_fit) with each clip's last frames held out, and the model (a learned map), the table or
+the constants (a function map: its expressions are the structure, kept as written) and the profile
+written like every calibration (app.calib_files: atomic, validated, with provenance).
+
+A clip argument may name what of it to fit: ``FILE@mirror`` (the actor mirrored left ↔ right, his
+other hand's work as the profile's hand's) and ``FILE@FIRST-LAST`` (only those frames, e.g. where
+the tool's hand is at work; never held-out ones), as in ``washing.bvh@38-52 washing.bvh@mirror@0-27``.
 """
 
 from __future__ import annotations
 
+import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
@@ -14,8 +21,9 @@ import numpy as np
 
 from toolpuppet.core.bvh import BvhError
 from toolpuppet.core.errors import ConfigError
-from toolpuppet.core.mocap_fit import (HELD_OUT_SHARE, MEASURED, ActorClip, authored_outputs, fit_frames,
+from toolpuppet.core.mocap_fit import (HELD_OUT_SHARE, MEASURED, ActorClip, authored_outputs, chosen_frames,
                                        fit_profile_to_actors, held_out_frames)
+from toolpuppet.core.posture_map import FunctionMap
 from toolpuppet.core.posture_measure import ANGLES, MEASURES
 from toolpuppet.core.posture_offsets import VOCABULARY
 
@@ -34,6 +42,44 @@ def _unit(name: str) -> tuple[float, str]:
     return (100.0, "%") if name == "head_follow" else (1.0, "")
 
 
+@dataclass(frozen=True)
+class ClipSpec:
+    """One ``--from-bvh`` argument: the file, mirrored or not, and the frames to fit (None: all
+    but the held-out ones)."""
+
+    path: str
+    mirror: bool = False
+    frames: tuple[int, int] | None = None
+
+    def label(self) -> str:
+        name = Path(self.path).name + (" mirrored" if self.mirror else "")
+        return name if self.frames is None else f"{name} frames {self.frames[0]}-{self.frames[1]}"
+
+    def rows(self) -> np.ndarray | None:
+        return None if self.frames is None else np.arange(self.frames[0], self.frames[1] + 1)
+
+
+_OPTION = re.compile(r"mirror|(\d+)-(\d+)")
+
+
+def parse_clip_spec(text: str) -> ClipSpec:
+    """``FILE[@mirror][@FIRST-LAST]`` (module doc); trailing ``@`` pieces that are not options
+    belong to the file name."""
+    parts = text.split("@")
+    mirror, frames = False, None
+    while len(parts) > 1 and (m := _OPTION.fullmatch(parts[-1])):
+        parts.pop()
+        if m.group(1) is None:
+            mirror = True
+        else:
+            first, last = int(m.group(1)), int(m.group(2))
+            if last <= first:
+                raise ConfigError(None, f"frames {first}-{last}: the last frame must come after the first",
+                                  file="@".join(parts))
+            frames = (first, last)
+    return ClipSpec("@".join(parts), mirror, frames)
+
+
 def _filled(v: np.ndarray) -> np.ndarray:
     """A measure with its undefined frames (head_follow toward a target straight ahead) filled by
     linear interpolation over time (held at the ends)."""
@@ -47,26 +93,33 @@ def _filled(v: np.ndarray) -> np.ndarray:
 def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | None = None, *,
                                outputs: Sequence[str] | None = None, held_out: float = HELD_OUT_SHARE,
                                rounds: int = 2, table: int | None = None, out: Out = print) -> int:
-    """Fit `tool`'s learned posture map (blend parameters → the posture vocabulary) to real actors.
+    """Fit `tool`'s posture map (blend parameters → the posture vocabulary) to real actors.
 
-    CLI: ``toolpuppet calibrate posture --tool NAME --from-bvh A.bvh B.bvh … [--outputs a,b]
-    [--held-out 0.3] [--output FILE]``. Each clip is imported for the profile (app.mocap); its last
-    `held_out` share of frames is never fitted on (core.mocap_fit) and the split is written in the
-    provenance note. Outputs: the vocabulary the animator applies (core.posture_offsets) as the
-    actor measures it, plus the profile's two blend parameters (the actor's measure where the name
-    is one, e.g. the bat's `twist`; else the profile's current map, so the halves blend as before),
-    refined `rounds` times against the animated avatar (core.mocap_fit.fit_profile_to_actors).
-    The model (.npz, never pickle) and the profile are written atomically; a failed profile write
-    leaves the model as it was. `table` (``--table N``): a table of N nodes spread evenly over the
-    fitted frames' range of the profile's one input instead (core.mocap_fit.fit_table), written
-    into the profile's [posture.table].
+    CLI: ``toolpuppet calibrate posture --tool NAME --from-bvh A.bvh B.bvh@mirror … [--outputs a,b]
+    [--held-out 0.3] [--output FILE]``. Each clip (`parse_clip_spec`) is imported for the profile
+    (app.mocap); its last `held_out` share of frames is never fitted on (core.mocap_fit) and the
+    split is written in the provenance note. A learned map's outputs: the vocabulary the animator
+    applies (core.posture_offsets) as the actor measures it, plus the profile's two blend
+    parameters (the actor's measure where the name is one, e.g. the bat's `twist`; else the
+    profile's current map, so the halves blend as before). A function map keeps its expressions
+    (its outputs; `outputs` may not be given) and gets its constants fitted. Either is refined
+    `rounds` times against the animated avatar (core.mocap_fit.fit_profile_to_actors). The model
+    (.npz, never pickle) and the profile are written atomically; a failed profile write leaves the
+    model as it was. `table` (``--table N``): a table of N nodes spread evenly over the fitted
+    frames' range of the profile's one input instead (core.mocap_fit.fit_table), written into the
+    profile's [posture.table].
     """
     try:
+        specs = [parse_clip_spec(c) for c in clips]
         path = resolve_profile(tool)
         profile = load_profile(path)
-        takes = [import_mocap(c, profile) for c in clips]
+        takes = [import_mocap(c.path, profile, mirror=c.mirror) for c in specs]
     except (ConfigError, BvhError) as e:
         out(f"cannot load: {e}")
+        return 2
+    function = profile.posture if isinstance(profile.posture, FunctionMap) and table is None else None
+    if function is not None and outputs:
+        out("cannot fit: a function map fits its own expressions' outputs; --outputs is for a learned map")
         return 2
     inputs = tuple(profile.posture.inputs)
     authored = authored_outputs(profile)          # a joined table's, which no fit changes
@@ -76,8 +129,9 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
         return 2
     halves = tuple(h for h in (profile.upper.param, profile.lower.param) if h is not None and h not in authored)
     measured = [v for v in VOCABULARY if all(v in t.posture and np.isfinite(t.posture[v]).any() for t in takes)]
-    vocab = tuple(outputs) if outputs else tuple(v for v in measured if v not in authored)
-    unknown = [v for v in vocab if v not in MEASURED]
+    vocab = (function.outputs if function is not None else
+             tuple(outputs) if outputs else tuple(v for v in measured if v not in authored))
+    unknown = [v for v in vocab if v not in MEASURED and not (function is not None and v in halves)]
     if unknown:
         out(f"cannot fit: --outputs {unknown[0]!r} is not a measured posture name ({', '.join(MEASURED)})")
         return 2
@@ -85,21 +139,26 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
     if fixed:
         out(f"cannot fit: --outputs {fixed[0]!r} is authored in the profile (posture.learned.plus), not fitted")
         return 2
-    missing = [v for v in vocab if v not in measured]
+    missing = [v for v in vocab if v not in measured and v not in halves]
     if missing:
         out(f"cannot fit: {missing[0]!r} is not measured on every clip (a clip without a head joint has no "
             f"head_follow)")
         return 2
     names = vocab + tuple(h for h in halves if h not in vocab)
     clips = []
-    for take in takes:
+    for spec, take in zip(specs, takes):
         x = np.stack([np.asarray(take.blend[i], float) for i in inputs], axis=-1)
         current = profile.posture({i: x[:, k] for k, i in enumerate(inputs)})
         cols = [_filled(take.posture[n]) if n in MEASURED else np.broadcast_to(current[n], x.shape[:1]) for n in names]
-        clips.append(ActorClip(take.tool_pos, take.tool_quat, take.t, x, np.stack(cols, axis=-1)))
+        try:
+            chosen_frames(len(take.t), spec.rows(), held_out)
+        except ValueError as e:
+            out(f"cannot fit {spec.label()}: {e}")
+            return 2
+        clips.append(ActorClip(take.tool_pos, take.tool_quat, take.t, x, np.stack(cols, axis=-1), spec.rows()))
     nodes = None
     if table is not None:
-        seen = np.concatenate([c.x[fit_frames(len(c.t), held_out), 0] for c in clips])
+        seen = np.concatenate([c.x[chosen_frames(len(c.t), c.rows, held_out), 0] for c in clips])
         nodes = np.round(np.linspace(seen.min(), seen.max(), table), 4)
     try:
         pf = fit_profile_to_actors(profile, names, clips, share=held_out, rounds=rounds, nodes=nodes)
@@ -109,9 +168,12 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
     fit = pf.fit
     split = "; ".join(f"{Path(t.file).name} frames {h[0]}-{h[-1]} of {len(t.t)}"
                       for t, h in ((t, held_out_frames(len(t.t), held_out)) for t in takes))
-    kind = "learned map" if table is None else f"table of {table} nodes"
+    fitted = ", ".join(s.label() for s in specs)
+    kind = ("function map's constants" if function is not None else
+            "learned map" if table is None else f"table of {table} nodes")
+    how = "" if fit.smoothing is None else f"ridge {fit.smoothing:g}, "
     out(f"Posture fit from mocap: {profile.name} ({kind}, {', '.join(inputs)} → {len(names)} outputs) from "
-        f"{fit.frames_fitted} frames of {len(takes)} clip(s), ridge {fit.smoothing:g}, {rounds} rounds against "
+        f"{fit.frames_fitted} frames of {len(takes)} clip(s) ({fitted}), {how}{rounds} rounds against "
         f"the animated avatar")
     out(f"  held out by time, never fitted: {split}")
     out(f"  {'':20s} {'RMS: map against its targets':^31s}  {'avatar against the actor':^24s}")
@@ -126,7 +188,7 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
     if table is not None:
         values = {"nodes": nodes.tolist(), **{n: np.round(fit.model.values[n], 5).tolist() for n in names}}
         prov = provenance_entry(f"table fit from mocap: {fit.frames_fitted} frames, {table} nodes, second-difference "
-                                f"weight {fit.smoothing:g}, {rounds} rounds", ", ".join(Path(t.file).name for t in takes),
+                                f"weight {fit.smoothing:g}, {rounds} rounds", fitted,
                                 samples=fit.frames_fitted, note=split_note)
         try:
             written = write_profile(path, {("posture",): {"kind": "table", "inputs": list(inputs), "outputs": list(names)},
@@ -136,6 +198,10 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
             return 2
         out(f"wrote the posture table to {written}")
         return 0
+    if function is not None:
+        prov = provenance_entry(f"function fit from mocap: {fit.frames_fitted} frames, {rounds} rounds", fitted,
+                                samples=fit.frames_fitted, note=split_note)
+        return _write_constants(path, fit.model, prov, output, out)
     doc = read_toml(Path(path))
     model_name = doc["posture"].get("learned", {}).get("model") or f"{profile.name}_posture.npz"
     target = Path(model_name) if Path(model_name).is_absolute() else dest.parent / model_name
@@ -147,7 +213,7 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
         changes[("posture", plus)] = doc["posture"][plus]
     prov = provenance_entry(
         f"learned fit from mocap: {fit.frames_fitted} frames, ridge {fit.smoothing:g}, {rounds} rounds",
-        ", ".join(Path(t.file).name for t in takes), samples=fit.frames_fitted, note=split_note)
+        fitted, samples=fit.frames_fitted, note=split_note)
     try:
         save_learned_model(fit.model, target)
         written = write_profile(path, changes, {"posture": prov}, output=output)
@@ -160,4 +226,16 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
         return 2
     out(f"  wrote the model {target}")
     out(f"wrote the learned posture map to {written}")
+    return 0
+
+
+def _write_constants(path: Path, model: FunctionMap, prov: dict, output: str | None, out: Out) -> int:
+    """The profile with the function map's fitted constants (its expressions as they were)."""
+    changes = {("constants",): {k: float(f"{v:.6g}") for k, v in model.constants.items()}}
+    try:
+        written = write_profile(path, changes, {"posture": prov}, output=output)
+    except (ConfigError, OSError) as e:
+        out(f"not written: {e}")
+        return 2
+    out(f"wrote the fitted constants to {written}")
     return 0

@@ -393,7 +393,8 @@ def build_parser() -> argparse.ArgumentParser:
     ci.add_argument("--no-heading", action="store_true", help="do not store the heading (it resets at power-up)")
     cp = ca_sub.add_parser("posture", help="fit the profile's posture map to example (blend → posture) pairs")
     cp.add_argument("--from", dest="examples", help="EXAMPLES.toml with the example pairs")
-    cp.add_argument("--from-bvh", nargs="+", metavar="BVH", help="fit the learned map to real actors in these clips")
+    cp.add_argument("--from-bvh", nargs="+", metavar="BVH", help="fit the posture map to real actors in these clips "
+                    "(FILE@mirror: the actor mirrored left-right; FILE@FIRST-LAST: only those frames)")
     cp.add_argument("--held-out", type=HELD_OUT, default=0.3, help="--from-bvh: share of each clip's last frames "
                     "never fitted on (default 0.3)")
     cp.add_argument("--outputs", help="--from-bvh: the posture names to fit, comma-separated (default: all measured)")

@@ -1,7 +1,8 @@
-"""A learned posture map (core.learned_map) fitted to motion-capture clips, with frames held out.
+"""A posture map fitted to motion-capture clips, with frames held out.
 
 Each clip's last `share` of frames (`held_out_frames`) is held out by time and never fitted on, so
-the naturalness score can be taken on frames no model saw; the rest (`fit_frames`) is fitted. The
+the naturalness score can be taken on frames no model saw; the rest (`fit_frames`), or the frames of
+it a clip names (`ActorClip.rows`, e.g. those where the tool's hand is at work), is fitted. The
 map's ridge term λ is chosen on the fitted part alone: leave-one-clip-out where there are several
 clips (each clip predicted by the fit to the others), else the fitted part's own last `share` held
 out by time. The choice minimises the mean over outputs of the RMS error over the output's spread
@@ -10,7 +11,8 @@ out by time. The choice minimises the mean over outputs of the RMS error over th
 The map is the learned RBF interpolant (core.learned_map), or with `nodes` a one-input table
 (core.posture_map.TableMap, the cheap kind on the live frame) whose node values are the least-squares
 fit of the frames, λ then weighing the node values' second differences (a straight line costs
-nothing; nodes no frame reaches are carried on straight).
+nothing; nodes no frame reaches are carried on straight), or with `function` a function map's
+constants (its expressions, the structure, stay as written; no λ).
 
 `fit_profile_to_actors` then makes the map's outputs what the animated avatar shows, whatever the
 animator does with them (an offset on top of the blended base poses, or an absolute value): it
@@ -27,9 +29,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .animator import Animator
+from .calibration_fits import fit_function
 from .learned_map import LearnedMap
 from .naturalness import FOLLOW, avatar_posture
-from .posture_map import JoinedMap, PostureMap, TableMap
+from .posture_map import FunctionMap, JoinedMap, PostureMap, TableMap
 from .posture_measure import ANGLES, MEASURES, wrap_angle
 from .profile import ToolProfile
 
@@ -53,13 +56,26 @@ def fit_frames(n: int, share: float = HELD_OUT_SHARE) -> np.ndarray:
     return np.arange(n - len(held_out_frames(n, share)))
 
 
+def chosen_frames(n: int, rows: Sequence[int] | None, share: float = HELD_OUT_SHARE) -> np.ndarray:
+    """`rows` (sorted, unique) where given, else `fit_frames`; ValueError if a row is held out or
+    outside the clip."""
+    free = fit_frames(n, share)
+    if rows is None:
+        return free
+    r = np.unique(np.asarray(rows, dtype=int))
+    if len(r) < 2 or r[0] < 0 or r[-1] > free[-1]:
+        raise ValueError(f"frames {r[0] if len(r) else '-'}-{r[-1] if len(r) else '-'} are not two or more "
+                         f"of the fitted frames 0-{free[-1]} (the last {n - len(free)} of {n} are held out)")
+    return r
+
+
 @dataclass
 class MocapFit:
-    """The fitted map, its λ, and per output the RMS at the fitted frames, in validation (`cv`,
-    by `cv_kind`) and on the held-out frames."""
+    """The fitted map, its λ (None for a function map), and per output the RMS at the fitted
+    frames, in validation (`cv`, by `cv_kind`) and on the held-out frames."""
 
     model: PostureMap
-    smoothing: float
+    smoothing: float | None
     fit_rms: dict[str, float]
     cv_rms: dict[str, float]
     cv_kind: str
@@ -84,7 +100,10 @@ def fit_table(inputs: Sequence[str], outputs: Sequence[str], X: np.ndarray, Y: n
     return TableMap(inputs, nodes, {o: v[:, k] for k, o in enumerate(outputs)})
 
 
-def _fit(inputs, outputs, X, Y, smoothing, nodes) -> PostureMap:
+def _fit(inputs, outputs, X, Y, smoothing, nodes, function: FunctionMap | None = None) -> PostureMap:
+    if function is not None:
+        texts = {o: function.expressions[o].text for o in outputs}
+        return FunctionMap(inputs, texts, fit_function(inputs, outputs, texts, function.constants, X, Y)[0])
     if nodes is None:
         return LearnedMap.fit(inputs, outputs, X, Y, smoothing=smoothing)
     return fit_table(inputs, outputs, X, Y, nodes, smoothing=smoothing)
@@ -92,7 +111,7 @@ def _fit(inputs, outputs, X, Y, smoothing, nodes) -> PostureMap:
 
 def _predict(model: PostureMap, X: np.ndarray) -> np.ndarray:
     out = model({name: X[:, k] for k, name in enumerate(model.inputs)})
-    return np.stack([out[o] for o in model.outputs], axis=-1)
+    return np.stack([np.broadcast_to(out[o], X.shape[:1]) for o in model.outputs], axis=-1)   # a constant's too
 
 
 def _rms(model: PostureMap, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
@@ -100,45 +119,48 @@ def _rms(model: PostureMap, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean(e * e, axis=0))
 
 
-def _validation(inputs, outputs, Xs, Ys, smoothing, share, nodes) -> tuple[np.ndarray, str]:
+def _validation(inputs, outputs, Xs, Ys, smoothing, share, nodes, function) -> tuple[np.ndarray, str]:
     """(k,) RMS per output of the fit part's validation, and its kind."""
     if len(Xs) >= 2:
         errs = []
         for i in range(len(Xs)):
             train_x = np.concatenate([x for j, x in enumerate(Xs) if j != i])
             train_y = np.concatenate([y for j, y in enumerate(Ys) if j != i])
-            m = _fit(inputs, outputs, train_x, train_y, smoothing, nodes)
+            m = _fit(inputs, outputs, train_x, train_y, smoothing, nodes, function)
             errs.append(_predict(m, Xs[i]) - Ys[i])
         e = np.concatenate(errs)
         return np.sqrt(np.mean(e * e, axis=0)), "leave-one-clip-out"
     x, y = Xs[0], Ys[0]
     val = held_out_frames(len(x), share)
     tr = np.arange(val[0])
-    m = _fit(inputs, outputs, x[tr], y[tr], smoothing, nodes)
+    m = _fit(inputs, outputs, x[tr], y[tr], smoothing, nodes, function)
     return _rms(m, x[val], y[val]), "held out by time"
 
 
 def fit_posture_from_clips(inputs: Sequence[str], outputs: Sequence[str], X: Sequence[np.ndarray],
                            Y: Sequence[np.ndarray], *, share: float = HELD_OUT_SHARE,
-                           smoothing_grid: Sequence[float] = SMOOTHING_GRID, nodes: np.ndarray | None = None) -> MocapFit:
-    """Fit blend parameters X[i] (N_i, d) → posture Y[i] (N_i, k) of every clip i (module doc): the
-    learned map, or a table at `nodes`."""
+                           smoothing_grid: Sequence[float] = SMOOTHING_GRID, nodes: np.ndarray | None = None,
+                           rows: Sequence[Sequence[int] | None] | None = None,
+                           function: FunctionMap | None = None) -> MocapFit:
+    """Fit blend parameters X[i] (N_i, d) → posture Y[i] (N_i, k) of every clip i on its frames
+    `rows[i]` (default: all but the held-out ones; module doc): the learned map, a table at `nodes`,
+    or `function`'s constants."""
     inputs, outputs = tuple(inputs), tuple(outputs)
-    parts = [fit_frames(len(x), share) for x in X]
+    parts = [chosen_frames(len(x), None if rows is None else rows[i], share) for i, x in enumerate(X)]
     held = [held_out_frames(len(x), share) for x in X]
     Xf = [np.asarray(x, float)[p] for x, p in zip(X, parts)]
     Yf = [np.asarray(y, float)[p] for y, p in zip(Y, parts)]
     spread = np.std(np.concatenate(Yf), axis=0)
     spread = np.where(spread > 1e-9, spread, 1.0)
     best = None
-    for lam in smoothing_grid:
-        cv, kind = _validation(inputs, outputs, Xf, Yf, lam, share, nodes)
+    for lam in (None,) if function is not None else smoothing_grid:
+        cv, kind = _validation(inputs, outputs, Xf, Yf, lam, share, nodes, function)
         score = float(np.mean(cv / spread))
         if best is None or score < best[0]:
             best = (score, lam, cv, kind)
     _, lam, cv, kind = best
     x_all, y_all = np.concatenate(Xf), np.concatenate(Yf)
-    model = _fit(inputs, outputs, x_all, y_all, lam, nodes)
+    model = _fit(inputs, outputs, x_all, y_all, lam, nodes, function)
     fit = _rms(model, x_all, y_all)
     ho = _rms(model, np.concatenate([np.asarray(x, float)[h] for x, h in zip(X, held)]),
               np.concatenate([np.asarray(y, float)[h] for y, h in zip(Y, held)]))
@@ -149,13 +171,15 @@ def fit_posture_from_clips(inputs: Sequence[str], outputs: Sequence[str], X: Seq
 @dataclass(frozen=True)
 class ActorClip:
     """One clip to fit on: the tool trajectory, the profile's blend inputs (N, d) and the targets
-    (N, k): the actor's measures, and for a name he has no measure of, what the map should give."""
+    (N, k): the actor's measures, and for a name he has no measure of, what the map should give;
+    `rows` the frames to fit on (None: all but the held-out ones)."""
 
     tool_pos: np.ndarray
     tool_quat: np.ndarray
     t: np.ndarray
     x: np.ndarray
     y: np.ndarray
+    rows: np.ndarray | None = None
 
 
 @dataclass
@@ -199,24 +223,26 @@ def _misses(names, actor: np.ndarray, avatar: np.ndarray) -> np.ndarray:
 def fit_profile_to_actors(profile: ToolProfile, names: Sequence[str], clips: Sequence[ActorClip], *,
                           share: float = HELD_OUT_SHARE, rounds: int = 2,
                           smoothing_grid: Sequence[float] = SMOOTHING_GRID, nodes: np.ndarray | None = None) -> ProfileFit:
-    """Fit `profile`'s learned map (a table at `nodes`) to the clips and refine it against the
-    animated avatar (module doc)."""
+    """Fit `profile`'s map to the clips (its function's constants where it is a function map, else
+    a learned map, or a table at `nodes`) and refine it against the animated avatar (module doc)."""
     inputs, names = tuple(profile.posture.inputs), tuple(names)
+    function = profile.posture if isinstance(profile.posture, FunctionMap) else None
     targets = [c.y.astype(float).copy() for c in clips]
-    fit = fit_posture_from_clips(inputs, names, [c.x for c in clips], targets, share=share,
-                                 smoothing_grid=smoothing_grid, nodes=nodes)
+    rows = [chosen_frames(len(c.t), c.rows, share) for c in clips]
+    refit = lambda ys, grid: fit_posture_from_clips(  # noqa: E731
+        inputs, names, [c.x for c in clips], ys, share=share, smoothing_grid=grid, nodes=nodes, rows=rows,
+        function=function)
+    fit = refit(targets, smoothing_grid)
     for _ in range(rounds):
         prof = with_model(profile, fit.model)
-        for c, y in zip(clips, targets):
-            rows = fit_frames(len(c.t), share)
-            y[rows] += _misses(names, c.y, _avatar_measures(prof, c, names))[rows]
-        fit = fit_posture_from_clips(inputs, names, [c.x for c in clips], targets, share=share,
-                                     smoothing_grid=(fit.smoothing,), nodes=nodes)
+        for c, y, r in zip(clips, targets, rows):
+            y[r] += _misses(names, c.y, _avatar_measures(prof, c, names))[r]
+        fit = refit(targets, (fit.smoothing,))
     prof = with_model(profile, fit.model)
     errs = {"fit": [], "held": []}
-    for c in clips:
+    for c, r in zip(clips, rows):
         miss = _misses(names, c.y, _avatar_measures(prof, c, names))
-        errs["fit"].append(miss[fit_frames(len(c.t), share)])
+        errs["fit"].append(miss[r])
         errs["held"].append(miss[held_out_frames(len(c.t), share)])
     rms = {k: np.sqrt(np.mean(np.concatenate(v) ** 2, axis=0)) for k, v in errs.items()}   # misses: 0 where undefined
     measured = [k for k, n in enumerate(names) if n in MEASURED]

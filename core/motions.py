@@ -141,17 +141,21 @@ def _bat(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 # --- rag: wiping a wall with the feet fixed --------------------------------------------------------
 RAG_WALL_X = 0.52
+RAG_PATCH = (-0.12, 1.42)     # the patch's centre on the wall (y, z): in front of the chest, at shoulder height
 
 
 def _rag(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    # Small wiping circles (0.7 Hz) carried slowly across a wide patch of wall.
+    # Small wiping circles (0.7 Hz) carried slowly across a patch of wall from the right shoulder's
+    # line to the body's left, chest to head high, where a person washing a window wipes (the CMU
+    # washer's hands: 1.35–1.7 m). Lower, the palm cannot stay on the wall within the wrist's limits.
     w = 2 * np.pi
-    y = -0.22 + 0.26 * np.sin(w * t / 8.0) + 0.07 * np.cos(w * 0.7 * t)
-    z = 1.12 + 0.24 * np.sin(w * t / 12.0) + 0.06 * np.sin(w * 0.7 * t)
+    y = RAG_PATCH[0] + 0.16 * np.sin(w * t / 8.0) + 0.06 * np.cos(w * 0.7 * t)
+    z = RAG_PATCH[1] + 0.09 * np.sin(w * t / 12.0) + 0.06 * np.sin(w * 0.7 * t)
     pos = np.stack([np.full_like(t, RAG_WALL_X), y, z], axis=-1)
-    # The rag lies flat on the wall (x into the wall, z up); the hand turns it with the wipe and
-    # tilts its fingers toward the side it reaches to, as a wiping wrist does.
-    roll = np.radians(4.0) * np.sin(w * 0.7 * t) + 0.9 * (y + 0.22)
+    # The rag lies flat on the wall (x into the wall, z up); the hand turns it a little with each
+    # circle and leans its fingers toward the side it reaches to (1.5 rad per m along the wall), as
+    # a wiping wrist does: the wrist's deviation stays off its limits.
+    roll = np.radians(4.0) * np.sin(w * 0.7 * t) - 1.5 * (y - RAG_PATCH[0])
     rot = _pitch_yaw_rotation(np.zeros_like(t), np.zeros_like(t), roll)
     return pos, matrix_to_quat(rot)
 

@@ -57,7 +57,7 @@ def look_at_camera(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
 # (PIVOT_GRIP, rag tool frame) and turned as the rag profile's is, so calibrating `rag` from
 # `oak://?emulate=pivot_rock` finds PIVOT_GRIP and about the profile's orientation.
 PIVOT_GRIP = np.array([-0.03, 0.015, -0.02])
-PIVOT_GRIP_RPY_DEG = np.array([-25.6, -85.7, 32.3])
+PIVOT_GRIP_RPY_DEG = np.array([-104.4, 54.5, 126.1])
 PIVOT_AT = np.array([RAG_WALL_X - 0.12, -0.22, 1.12])
 
 

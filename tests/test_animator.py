@@ -253,14 +253,33 @@ def test_one_frame_path_equals_the_batch_path_and_fk():
         assert max(nxt.hand_pos_err[s][0] for s in profile.hands) < 1e-3
 
 
+def _low_thumb_up_wipe(t):
+    """A wipe low and wide on the wall, the rag turned with the reach (rag_wipe before issue #13
+    moved it up to where people wipe), for a hand held thumb up with the fingers into the wall."""
+    from toolpuppet.core.motions import _pitch_yaw_rotation
+    from toolpuppet.core.rotations import matrix_to_quat
+    w = 2 * np.pi
+    y = -0.22 + 0.26 * np.sin(w * t / 8.0) + 0.07 * np.cos(w * 0.7 * t)
+    z = 1.12 + 0.24 * np.sin(w * t / 12.0) + 0.06 * np.sin(w * 0.7 * t)
+    roll = np.radians(4.0) * np.sin(w * 0.7 * t) + 0.9 * (y + 0.22)
+    rot = _pitch_yaw_rotation(np.zeros_like(t), np.zeros_like(t), roll)
+    return np.stack([np.full_like(t, 0.52), y, z], axis=-1), matrix_to_quat(rot)
+
+
 def test_forced_elbow_flip_in_a_long_batch_is_spliced_away():
-    """rag_wipe past its 24 s period: at 60.1 s the feasible swivel interval the forward walk's
-    elbow is in closes (the wrist's deviation limit) and the walk alone flips the elbow;
-    the backward continuation of the answer after the flip moves the elbow over earlier instead."""
+    """A low wide wipe past its 24 s period, the hand thumb up: at 60.1 s the feasible swivel
+    interval the forward walk's elbow is in closes (the wrist's deviation limit) and the walk
+    alone flips the elbow; the backward continuation of the answer after the flip moves the elbow
+    over earlier instead."""
+    from dataclasses import replace
     from toolpuppet.core import arm_continuity
-    profile = load_profile("rag")
+    from toolpuppet.core.grip import Grip
+    from toolpuppet.core.profile import rpy_quat
+    patent = load_profile("rag_patent")
+    grip = Grip(np.array([-0.025, 0.0, 0.0]), rpy_quat(np.array([-25.6, -85.7, 32.3])))
+    profile = replace(patent, grips={"right": grip})
     t = np.arange(int(62 * FPS)) / FPS
-    pos, quat = motion(profile.motions[0])(t)
+    pos, quat = _low_thumb_up_wipe(t)
     whole = Animator(profile).animate(pos, quat, t)
     m = frame_metrics(whole, 1 / FPS)
     assert not m["elbow_flips"].any()

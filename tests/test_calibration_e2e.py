@@ -181,7 +181,7 @@ CASES = {
     # tool: inputs, outputs, X (5 examples), truth function of X → Y
     "drill": (["Z"], ["bend", "squat"], np.array([[0.6], [0.8], [1.0], [1.2], [1.4]]),
               lambda X: np.stack([0.9 - 0.9 * (X[:, 0] - 0.6), np.clip(1.2 - X[:, 0], 0, 1)], 1)),
-    "rag": (["X", "Z"], ["side_bend", "squat"], np.array([[-0.3, -0.2], [-0.1, 0.1], [0.0, -0.4], [0.2, 0.0], [0.35, -0.1]]),
+    "rag_patent": (["X", "Z"], ["side_bend", "squat"], np.array([[-0.3, -0.2], [-0.1, 0.1], [0.0, -0.4], [0.2, 0.0], [0.35, -0.1]]),
             lambda X: np.stack([0.9 * X[:, 0], -1.3 * X[:, 1] - 0.25 * X[:, 0]], 1)),
     "hammer": (["Z"], ["bend", "squat"], np.array([[0.5], [0.7], [0.9], [1.1], [1.3]]),
                lambda X: np.stack([0.9 - 0.8 * (X[:, 0] - 0.5), np.maximum(0.0, 1.0 - X[:, 0])], 1)),
@@ -201,7 +201,7 @@ def test_posture_calibrate_save_live(tmp_path, tool):
     got = p.posture({n: X[:, i] for i, n in enumerate(inputs)})
     for j, o in enumerate(outputs):
         assert np.allclose(got[o], truth(X)[:, j], atol=1e-5), o           # reproduces the 5 pairs
-    if tool == "rag":
+    if tool == "rag_patent":
         assert p.constants == pytest.approx({"k": 0.9, "m": -1.3, "n": 0.25}, abs=1e-6)
     else:   # between the examples: between their values (these examples are monotone)
         mid = (X[:-1, 0] + X[1:, 0]) / 2
@@ -212,7 +212,7 @@ def test_posture_calibrate_save_live(tmp_path, tool):
         assert (tmp_path / "hammer_posture.npz").read_bytes() == old_model
         assert "forward_bend" in p.posture.outputs
     assert p.extras["provenance"]["posture"]["samples"] == 5
-    motion = {"drill": "drill_push", "rag": "rag_wipe", "hammer": "hammer_strikes"}[tool]
+    motion = {"drill": "drill_push", "rag_patent": "rag_wipe", "hammer": "hammer_strikes"}[tool]
     text, out = lines()
     assert run_live(f"sim://{motion}?rate=60", str(prof), seconds=1.2, out=out) == 0
     assert any("animated" in t for t in text), text

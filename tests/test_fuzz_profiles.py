@@ -84,7 +84,7 @@ EDITS = [
      "exceeds"),
     ("smoothing halflife of 1e-308", "rag", "halflife = 0.2", "halflife = 1e-308", "smoothing.halflife",
      "at least 0.001 s"),
-    ("blend origin far away", "rag", "origin = [0, 0, 1.30]", "origin = [0, 0, 1e200]", "blend.Z.origin", "implausible"),
+    ("blend origin far away", "rag_patent", "origin = [0, 0, 1.30]", "origin = [0, 0, 1e200]", "blend.Z.origin", "implausible"),
     ("root offset a string", "drill", None, '[poses.stand]\nroot_offset = "abc"', "poses.stand.root_offset",
      "3 finite numbers"),
     ("rotvec_deg a number", "drill", None, "[poses.stand]\nrotvec_deg = 5", "poses.stand.rotvec_deg",

@@ -147,3 +147,53 @@ def test_calibrate_posture_from_bvh_refuses_a_bad_clip_and_writes_nothing(tmp_pa
     assert main(["calibrate", "posture", "--tool", "hammer", "--from-bvh", str(HAMMER), "--outputs", "elbow",
                  "--output", str(dest)]) == 2
     assert "'elbow' is not a measured posture name" in capsys.readouterr().out
+
+
+WASHING = HAMMER.parent / "cmu_143_27_washing_window.bvh"
+
+
+def test_a_clip_argument_names_its_mirror_and_its_frames():
+    from toolpuppet.app.calibrate_mocap import ClipSpec, parse_clip_spec
+    from toolpuppet.core.errors import ConfigError
+    assert parse_clip_spec("a.bvh") == ClipSpec("a.bvh")
+    assert parse_clip_spec("dir/a.bvh@mirror@0-27") == ClipSpec("dir/a.bvh", True, (0, 27))
+    assert parse_clip_spec("a.bvh@38-52") == ClipSpec("a.bvh", False, (38, 52))
+    assert parse_clip_spec("me@home.bvh@3-9") == ClipSpec("me@home.bvh", False, (3, 9))   # not an option: the name's
+    with pytest.raises(ConfigError, match="must come after"):
+        parse_clip_spec("a.bvh@9-3")
+
+
+def test_frames_named_for_a_fit_may_not_be_held_out(tmp_path, capsys):
+    dest = tmp_path / "rag.toml"
+    assert main(["calibrate", "posture", "--tool", "rag", "--from-bvh", f"{WASHING}@40-60", "--output", str(dest)]) == 2
+    out = capsys.readouterr().out
+    assert "cannot fit cmu_143_27_washing_window.bvh frames 40-60" in out and "fitted frames 0-52" in out
+    assert not dest.exists()
+
+
+def test_a_function_map_keeps_its_expressions_and_gets_its_constants(tmp_path, capsys):
+    """The rag's map: its expressions are the structure, the washer (his right-hand wiping and, mirrored,
+    his left-hand wiping) fits their constants; on frames the fit never saw the avatar then turns,
+    leans and shifts its weight as he does, with its hand on his."""
+    dest = tmp_path / "rag.toml"
+    assert main(["calibrate", "posture", "--tool", "rag", "--from-bvh", f"{WASHING}@38-52", f"{WASHING}@mirror@0-27",
+                 "--output", str(dest)]) == 0
+    assert "function map's constants" in capsys.readouterr().out
+    prof, shipped = load_profile(dest), load_profile("rag")
+    texts = lambda p: {o: e.text for o, e in p.posture.expressions.items()}  # noqa: E731
+    assert texts(prof) == texts(shipped)
+    assert prof.posture.constants == pytest.approx(shipped.posture.constants, rel=1e-4)
+    c = prof.posture.constants
+    assert c["yaw_x"] < 0 and c["chest_x"] < c["yaw_x"]        # both turn toward the rag, the chest further
+    assert c["lean_0"] > 0.05 and c["shift_0"] > 0.01          # hips into the wall, weight on the far foot
+    prov = prof.extras["provenance"]["posture"]
+    assert prov["samples"] == 43 and "mirrored frames 0-27" in prov["source"]
+    nat = score_take(import_mocap(WASHING, prof), held_out_frames(75))
+    assert nat.hands["blend+IK"]["reachable"] == 1.0
+    rows = nat.rows["blend+IK"]
+    assert np.degrees(rows["chest_yaw"]["rms"]) < 10 and rows["pelvis_shift_x"]["rms"] < 0.02
+    # the same structure fitted without the mirrored half sees only a hand left of the shoulder:
+    # its turn's slope has the wrong sign (the chest turning away from a rag to the right)
+    one = tmp_path / "one.toml"
+    assert main(["calibrate", "posture", "--tool", "rag", "--from-bvh", f"{WASHING}@38-52", "--output", str(one)]) == 0
+    assert load_profile(one).posture.constants["yaw_x"] > 0

@@ -93,10 +93,10 @@ def test_live_frames_equal_the_batch_with_the_vocabulary():
 
 
 def test_a_vocabulary_name_that_is_a_halfs_blend_parameter_only_blends():
-    """The rag's map gives side_bend, its [upper] blend parameter: it blends the base poses and is
-    no offset besides (the shipped profiles animate as before the vocabulary)."""
+    """The patent's rag map gives side_bend, its [upper] blend parameter: it blends the base poses
+    and is no offset besides (the patent's profiles animate as before the vocabulary)."""
     from toolpuppet.app.profiles import load_profile
-    assert not Animator(load_profile("rag")).offsets
+    assert not Animator(load_profile("rag_patent")).offsets
     prof = vocabulary_profile({"side_bend": "0.2 + 0*L"})
     assert Animator(prof).offsets.names == {"side_bend"}
 

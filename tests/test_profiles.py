@@ -140,3 +140,19 @@ def test_optional_imu_table_is_validated(tmp_path):
     path = _edit(tmp_path, "[work]", "[imu]\nmount_rpy_deg = [0, 90]\n\n[work]")
     with pytest.raises(ConfigError, match="imu.mount_rpy_deg"):
         load_profile(str(path))
+
+
+def test_the_rag_is_wiped_with_the_palm_on_the_wall():
+    """#13 item 6: the rag's grip holds the palm (the right hand's +y) toward the wall (+X), within
+    50 deg of its normal on every frame of rag_wipe; the old grip had the palm facing sideways,
+    97 deg off."""
+    from toolpuppet.core.grip import hand_pose
+    from toolpuppet.core.motions import motion
+    from toolpuppet.core.rotations import quat_to_matrix
+    t = np.arange(0, 24, 0.05)
+    pos, quat = motion("rag_wipe")(t)
+    for name in ("rag", "rag_patent"):
+        _, hq = hand_pose(pos, quat, load_profile(name).grips["right"])
+        r = quat_to_matrix(hq)
+        palm_off = np.degrees(np.arccos(np.clip(r[:, 0, 1], -1, 1)))
+        assert palm_off.max() < 50.0, name

@@ -23,7 +23,7 @@ def work_surface(kind: str, target) -> np.ndarray | None:
     counter-clockwise seen from the person, or None.
 
     drill, rag: the wall, the vertical plane through T facing the person (normal −X), 3.2 m wide
-    (wide enough for the ghost beside the avatar too) and 2.2 m high, standing on the floor (the
+    (wide enough for the ghost beside the avatar too) and 2.4 m high (a room's), standing on the floor (the
     rag's cloth is a few mm thick: its wall sits that much behind T). hammer, bat, broom: none
     (the broom's surface is the floor).
     """
@@ -31,7 +31,7 @@ def work_surface(kind: str, target) -> np.ndarray | None:
         return None
     t = np.asarray(target, float)
     x = t[0] + (0.006 if kind == "rag" else 0.0)
-    y0, y1, z1 = t[1] - 1.6, t[1] + 1.6, 2.2
+    y0, y1, z1 = t[1] - 1.6, t[1] + 1.6, 2.4
     # Seen from −X, +Y is to the left: (y1, 0) → (y0, 0) → (y0, z1) → (y1, z1) runs counter-clockwise.
     return np.array([[x, y1, 0.0], [x, y0, 0.0], [x, y0, z1], [x, y1, z1]])
 
