@@ -13,6 +13,9 @@ from toolpuppet.core.profile import ToolProfile, profile_from_dict
 CALIBRATION_DIR = Path(__file__).resolve().parent.parent / "calibration"
 BASE_POSES = "base_poses.toml"
 _NOT_PROFILES = {"base_poses", "hammer_examples"}
+SHIPPED_TOOLS = ("drill", "bat", "hammer", "rag", "broom", "spade", "axe")
+"""The tool profiles that ship in calibration/, one per tool (each its own kind); `bat_patent` and
+`rag_patent` ship beside them as the patent's reference formulas. Tests and benches iterate this."""
 MAX_TOML_BYTES = 4 * 2**20
 """The largest profile or examples file read (the shipped ones are < 8 KiB)."""
 

@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_ik import main as ik_main  # noqa: E402
 
-from toolpuppet.app.profiles import load_profile  # noqa: E402
+from toolpuppet.app.profiles import SHIPPED_TOOLS, load_profile  # noqa: E402
 from toolpuppet.core.animator import Animator  # noqa: E402
 from toolpuppet.core.motions import motion  # noqa: E402
 
@@ -80,7 +80,7 @@ def main() -> None:
     print("  (wall clock; then the process's own CPU time, which leaves out preemption on a shared machine)")
     print(f"  {'tool':8s} {'hands':>5s} {'1-frame p50 us':>15s} {'p99 us':>9s} {'batch frames/s':>15s}"
           f" {'cpu p50 us':>11s} {'cpu p99 us':>11s} {'cpu frames/s':>13s}")
-    for tool in ("drill", "bat", "hammer", "rag", "broom", "spade"):
+    for tool in SHIPPED_TOOLS:
         f = animate_figures(tool, frames, single)
         print(f"  {f['tool']:8s} {f['hands']:5d} {f['single_p50_us']:15.0f} {f['single_p99_us']:9.0f} {f['batch_frames_per_s']:15,.0f}"
               f" {f['cpu_p50_us']:11.0f} {f['cpu_p99_us']:11.0f} {f['batch_cpu_frames_per_s']:13,.0f}")

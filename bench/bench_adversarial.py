@@ -33,12 +33,12 @@ import time
 
 import numpy as np
 
-from toolpuppet.app.profiles import load_profile
+from toolpuppet.app.profiles import SHIPPED_TOOLS, load_profile
 from toolpuppet.core.animator import Animator
 from toolpuppet.core.motions import motion
 from toolpuppet.core.rotations import quat_from_rotvec, quat_mul, quat_normalize
 
-TOOLS = ("drill", "bat", "hammer", "rag", "broom", "spade")
+TOOLS = SHIPPED_TOOLS
 FPS = 60.0
 CHEST = np.array([0.0, 0.0, 1.35])
 

@@ -22,7 +22,7 @@ from toolpuppet.core.mocap import fit_tool_trajectory, place_actor
 from toolpuppet.core.mocap_fit import fit_posture_from_clips
 from toolpuppet.core.posture_measure import MEASURES
 
-CLIPS = {"cmu_64_01_golf_swing.bvh": "bat", "cmu_79_01_chopping_wood.bvh": "bat",
+CLIPS = {"cmu_64_01_golf_swing.bvh": "bat", "cmu_79_01_chopping_wood.bvh": "axe",
          "cmu_62_08_hammering_nail.bvh": "hammer", "cmu_143_27_washing_window.bvh": "rag",
          "cmu_143_28_sweeping_push_broom.bvh": "broom", "cmu_80_05_digging.bvh": "spade"}
 

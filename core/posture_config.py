@@ -97,12 +97,17 @@ def _list(v):
     return list(v)
 
 
+_FLOAT_MAX = int(np.finfo(float).max)     # compared with ints exactly (an int > a float converts it)
+
+
 def _numbers(v, ndim: int) -> np.ndarray:
     """A float array of `ndim` dimensions from nested lists of int/float (no bools, no strings)."""
     def check(x, depth):
         if depth == ndim:
             if isinstance(x, bool) or not isinstance(x, (int, float)):
                 raise ValueError(f"expected a number, got {show_value(x)}")
+            if isinstance(x, int) and abs(x) > _FLOAT_MAX:      # float(x) would raise OverflowError
+                raise ValueError(f"{show_value(x)} is not finite as a float")
             return
         if isinstance(x, (str, bytes)) or not isinstance(x, Sequence):
             raise ValueError(f"expected a {'list' if depth + 1 == ndim else 'list of lists'}, "

@@ -84,6 +84,7 @@ DEFAULT_PIVOTS: dict[str, PivotModel] = {
     "rag": PivotModel(np.array([_m.RAG_WALL_X, -0.22, 1.18]), np.zeros(3)),
     "broom": PivotModel(np.array([0.29, 0.14, 0.94]), np.array([0.09, 0.0, 0.0])),
     "spade": PivotModel(np.array([0.20, -0.25, 1.03]), np.array([0.05, 0.0, 0.0])),
+    "axe": PivotModel(np.array([0.27, -0.29, 1.02]), np.array([0.05, 0.0, 0.0])),    # the knob hand, axe_chop's median
     "generic": PivotModel(),
 }
 

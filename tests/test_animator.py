@@ -8,7 +8,7 @@ COM over the support polygon, and blend+IK more natural than IK-only.
 import numpy as np
 import pytest
 
-from toolpuppet.app.profiles import load_profile, profile_names
+from toolpuppet.app.profiles import SHIPPED_TOOLS, load_profile, profile_names
 from toolpuppet.core.animator import Animator
 from toolpuppet.core.metrics import summarise
 from toolpuppet.core.motions import MOTIONS, motion
@@ -292,7 +292,7 @@ def test_forced_elbow_flip_in_a_long_batch_is_spliced_away():
     assert np.degrees(np.abs(np.diff(flipped.arm_q["right"], axis=0)).max()) > 45.0
 
 
-@pytest.mark.parametrize("tool", ["drill", "bat", "hammer", "rag", "broom", "spade"])
+@pytest.mark.parametrize("tool", SHIPPED_TOOLS)
 def test_batch_joint_jerk_at_or_below_the_ik_only_baseline(tool):
     """#13 item 7, offline: with the swivel sequence smoothed over time (arm_continuity's
     _smooth_swivel) the batch's joint jerk p95 is at or below the IK-only baseline's on every
@@ -305,7 +305,7 @@ def test_batch_joint_jerk_at_or_below_the_ik_only_baseline(tool):
     assert mo["limit_count"].sum() == 0 and not mo["elbow_flips"].any()
 
 
-@pytest.mark.parametrize("tool", ["drill", "bat", "hammer", "rag", "broom", "spade"])
+@pytest.mark.parametrize("tool", SHIPPED_TOOLS)
 def test_live_joint_jerk_at_or_below_the_ik_only_baseline(tool):
     """#13 item 7, live: one frame per call, the elbow following its solved swivel through the
     swivel spring (Animator._smooth_swivel_one), joint jerk p95 at or below the IK-only baseline's

@@ -183,3 +183,19 @@ def test_replay_pacing_waits_at_speed_and_ends_on_stop():
     t0 = time.monotonic()
     assert not wait_until_due(stop, time.monotonic_ns(), 3600.0, 1.0)
     assert time.monotonic() - t0 < 1.0
+
+
+def test_every_shipped_tool_has_an_imu_pivot_on_its_own_motion():
+    """An orientation-only IMU places the tool by its kind's pivot: every shipped tool has one, and
+    it sits within 0.5 m of where the tool's built-in motion carries that point on the median (the
+    drill and the rag travel, so the pivot is their work's middle); the generic pivot, at the
+    origin, would put the tool on the floor at the feet."""
+    from toolpuppet.app.profiles import SHIPPED_TOOLS, load_profile
+    from toolpuppet.core.motions import motion
+    for tool in SHIPPED_TOOLS:
+        assert tool in DEFAULT_PIVOTS, tool
+        pm = DEFAULT_PIVOTS[tool]
+        m = motion(load_profile(tool).motions[0])
+        pos, quat = m(np.arange(int(m.period * 30)) / 30)
+        point = pos + quat_rotate(quat, pm.pivot_in_tool)
+        assert np.linalg.norm(np.median(point, axis=0) - pm.pivot_world) < 0.5, tool

@@ -20,7 +20,7 @@ import tomllib
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from toolpuppet.app.profiles import CALIBRATION_DIR, load_profile
+from toolpuppet.app.profiles import CALIBRATION_DIR, SHIPPED_TOOLS, load_profile
 from toolpuppet.core.animator import Animator
 from toolpuppet.core.config_reader import parse_toml
 from toolpuppet.core.errors import ConfigError, ToolpuppetError
@@ -28,8 +28,6 @@ from toolpuppet.core.learned_map import LearnedMap
 from toolpuppet.core.motions import motion
 
 from subprocess_limits import run_limited
-
-SHIPPED = ("drill", "bat", "rag", "hammer", "broom", "spade")
 
 
 def _text(name: str) -> str:
@@ -82,6 +80,8 @@ EDITS = [
     ("sqrt(-1-L)", "bat_patent", 'twist = "2*atan(L)"', 'twist = "sqrt(-1-L)"', "posture.function.twist", "not finite"),
     ("table of +-1e308", "drill", DRILL_BEND, "bend  = [1e308, -1e308, 0.40, 0.10, -0.30]", "posture.table.bend",
      "exceeds"),
+    ("400-digit integer in a table", "drill", DRILL_BEND, "bend  = [1" + "0" * 400 + ", 0.62, 0.40, 0.10, -0.30]",
+     "posture.table.bend", "not finite"),
     ("smoothing halflife of 1e-308", "rag", "halflife = 0.2", "halflife = 1e-308", "smoothing.halflife",
      "at least 0.001 s"),
     ("blend origin far away", "rag_patent", "origin = [0, 0, 1.30]", "origin = [0, 0, 1e200]", "blend.Z.origin", "implausible"),
@@ -250,7 +250,7 @@ _profile_dir(_FUZZ_DIR)
 
 
 @settings(max_examples=int(os.environ.get("FUZZ_EXAMPLES", 120)), deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(name=st.sampled_from(SHIPPED), data=st.data(), value=st.none() | _HOSTILE_VALUES)
+@given(name=st.sampled_from(SHIPPED_TOOLS), data=st.data(), value=st.none() | _HOSTILE_VALUES)
 def test_any_value_anywhere_loads_or_is_refused_naming_its_key(name, data, value):
     doc = tomllib.loads(_text(name))
     path = data.draw(st.sampled_from(sorted(_paths(doc))))

@@ -6,14 +6,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from toolpuppet.app.profiles import CALIBRATION_DIR, load_profile, profile_names
+from toolpuppet.app.profiles import CALIBRATION_DIR, SHIPPED_TOOLS, load_profile, profile_names
 from toolpuppet.core.errors import ConfigError
 from toolpuppet.core.learned_map import LearnedMap
 from toolpuppet.core.posture_map import FunctionMap, JoinedMap, TableMap
 
 
 def test_shipped_profiles_load_with_their_mapping_kinds():
-    assert set(profile_names()) >= {"drill", "hammer", "bat", "rag", "broom", "spade", "axe"}
+    assert set(profile_names()) == set(SHIPPED_TOOLS) | {"bat_patent", "rag_patent"}
+    assert all(load_profile(n).tool.kind == n for n in SHIPPED_TOOLS)
     kinds = {n: type(load_profile(n).posture) for n in profile_names()}
     assert kinds["drill"] is TableMap
     assert kinds["bat_patent"] is FunctionMap and kinds["rag_patent"] is FunctionMap and kinds["bat"] is TableMap
