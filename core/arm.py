@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .rotations import axes_rotations, axis_rotation
+from .rotations import axes_rotations
 
 JOINT_NAMES = (
     "shoulder_flexion",
@@ -130,12 +130,9 @@ def arm_fk(chain: ArmChain, q: np.ndarray) -> ArmFK:
     tip = wrist + F_7 (0,0,-hand). q (N, 7) or (7,) -> batch of N."""
     q = _as_q(q)
     n = q.shape[0]
-    frames = np.empty((n, 7, 3, 3))
-    f = None
-    for i in range(7):
-        r = axis_rotation(chain.axes[i], q[:, i])
-        f = r if f is None else f @ r
-        frames[:, i] = f
+    frames = axes_rotations(chain.axes, q)         # R_i, then in place their running products F_i
+    for i in range(1, 7):
+        np.matmul(frames[:, i - 1], frames[:, i], out=frames[:, i])
     shoulder = np.zeros((n, 3))
     elbow = -chain.upper_len * frames[:, 2, :, 2]
     wrist = elbow - chain.fore_len * frames[:, 3, :, 2]

@@ -75,7 +75,6 @@ from .arm_ik_scalar import _WIDE_OFFSETS, _line, _scalar_prep, _scalar_try, _str
 from .arm_swivel import (_A, _COLD_PEN2, _DEFAULT_DIR, _PI, _S, _TWO_PI, _arm_frames, _arm_geometry, _basis,
                          _fk_components, _geom, _pose_error, _soft_reach, _wrist_hopeless, natural_elbow_hint,
                          swivel_basis)
-from .rotations import rotation_log
 
 __all__ = ["ArmIKResult", "ArmSolution", "ArmTargetOne", "arm_at_swivel_one", "arm_frames_one", "solve_arm_ik", "solve_arm_ik_one", "natural_elbow_hint",
            "swivel_basis"]
@@ -94,6 +93,7 @@ _BOUNDED_ITERS = 2        # SR steps of a warm one-target solve that no swivel m
 _BOUNDED_COLD_ITERS = 8   # the same without a seed (a live loop's first frame)
 _FAR_JUMP = 0.3           # rad: a warm answer beyond reach further than this from its seed is not taken
 _BOUNDED_SEEDED_ITERS = 6  # a seeded `solve_arm_ik` of one target (the batch walk's warm solves)
+_COS_150 = math.cos(math.radians(150.0))
 
 
 @dataclass(frozen=True, eq=False)
@@ -200,6 +200,29 @@ def _straight_arm(g, p, rt):
     return best
 
 
+def _rotation_vector(e):
+    """log of rotation matrices e (M, 3, 3) as rotation vectors (M, 3) (`rotation_log` to rounding,
+    a tenth of its numpy calls: the SR loop's per-iteration cost): the skew part's direction times
+    the angle, the axis from the symmetric part beyond 150 deg, where the skew part vanishes."""
+    v = 0.5 * np.stack([e[:, 2, 1] - e[:, 1, 2], e[:, 0, 2] - e[:, 2, 0], e[:, 1, 0] - e[:, 0, 1]], axis=1)
+    c = 0.5 * (e[:, 0, 0] + e[:, 1, 1] + e[:, 2, 2] - 1.0)
+    s = np.linalg.norm(v, axis=1)
+    ang = np.arctan2(s, c)
+    out = v * np.where(s > 1e-12, ang / np.maximum(s, 1e-300), 1.0)[:, None]
+    big = c < _COS_150
+    if big.any():   # (e + e^T) / 2 = c I + (1 - c) a a^T: the axis from its largest diagonal entry
+        eb, cb, vb = e[big], c[big], v[big]
+        b = (0.5 * (eb + np.swapaxes(eb, 1, 2)) - cb[:, None, None] * np.eye(3)) / (1.0 - cb)[:, None, None]
+        d = np.maximum(np.diagonal(b, axis1=1, axis2=2), 0.0)
+        k = np.argmax(d, axis=1)
+        rows = np.arange(k.size)
+        ax = b[rows, k] / np.sqrt(d[rows, k])[:, None]
+        ax[rows, k] = np.sqrt(d[rows, k])
+        ax *= np.where(np.sum(ax * vb, axis=1) < 0.0, -1.0, 1.0)[:, None]
+        out[big] = ax / np.linalg.norm(ax, axis=1, keepdims=True) * ang[big][:, None]
+    return out
+
+
 def _sr_loop(g, q, p, rt, q_ref, rot_w, tol_pos, tol_rot, max_iter, lam0, w0, null_gain):
     """Limit-clipped SR-inverse loop (right-arm frame). Keeps each target's best iterate.
 
@@ -219,7 +242,7 @@ def _sr_loop(g, q, p, rt, q_ref, rot_w, tol_pos, tol_rot, max_iter, lam0, w0, nu
         fk = arm_fk(chain, q)
         tip = fk.points[:, 3]
         ep = p - tip
-        er = rotation_log(rt @ np.swapaxes(fk.tip_rot, 1, 2))
+        er = _rotation_vector(rt @ np.swapaxes(fk.tip_rot, 1, 2))
         pe = np.linalg.norm(ep, axis=1)
         re = np.linalg.norm(er, axis=1)
         score = pe + rot_w * 0.1 * re
