@@ -25,10 +25,12 @@ import numpy as np
 from .arm import ArmChain, arm_chain
 from .arm_continuity import Continuity, continuous_arm_ik
 from .arm_ik import ArmTargetOne, arm_frames_one
+from .balance import sole_offsets
 from .blend import ClipBlend, TrunkBlend, blend_ratio, critically_damped, spring_step, upper_body_weights
 from .blend_params import blend_parameter_components
 from .legs import LegSolver
 from .motions import motion
+from .pivot import FootPivot
 from .posture_offsets import PostureOffsets
 from .profile import ToolProfile
 from .stepping import Stepper
@@ -163,6 +165,8 @@ class Animator:
         self.stepper = None if profile.stepping is None else Stepper(
             profile.stepping, profile.ankles.tolist(), (skel.offsets[0] + skel.offsets[self.legs.hip].mean(axis=0)).tolist(),
             self.legs.reach, skel.foot_length)
+        self.pivot = None if profile.pivot is None else FootPivot(
+            profile.pivot, profile.foot_yaw.tolist(), sole_offsets(skel.foot_length, skel.ankle_height)[1])
         self.trunk = TrunkBlend(ClipBlend(profile.poses[profile.upper.pose_min], profile.poses[profile.upper.pose_max]),
                                 ClipBlend(profile.poses[profile.lower.pose_min], profile.poses[profile.lower.pose_max]),
                                 upper_body_weights(skel, {"spine1": profile.lumbar_upper_weight}))
@@ -516,7 +520,10 @@ class Animator:
         ankles = self._ankles
         if self.stepper is not None:
             root, ankles = self._step(xp, root, pelvis_r, dt, hands)
-        root, legs = self.legs.plant_components(xp, root, pelvis_r, ankles, self._foot_rot, knees)
+        feet, follow = self._foot_rot, None
+        if self.pivot is not None:
+            ankles, feet, follow = self.pivot.feet(xp, pelvis_r, ankles, feet, self.legs.knee_follows_foot)
+        root, legs = self.legs.plant_components(xp, root, pelvis_r, ankles, feet, knees, follow)
         wr, wp = {0: pelvis_r}, {0: root}
         for joints, (rots, worlds, places) in zip(self._leg_idx, legs):
             for j, r, w, p in zip(joints, rots, worlds, places):

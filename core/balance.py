@@ -116,7 +116,97 @@ def segment_com(
 # Support polygon and balance
 # --------------------------------------------------------------------------------------------
 
+# m a foot's end may stand above its other end and still touch the ground: a flat foot's ends are
+# level; a foot tilted about its toe tip (a pivoting back foot, its heel lifting) or its heel by more
+# than 1 mm (0.2° over its length) stands on the lower end alone
+TILT_GAP = 1e-3
+HEEL_BACK = 0.2               # the heel's back edge behind the ankle, as a share of the foot's length
 MAX_SUPPORT_VERTICES = 8  # two feet × (two heel corners + two toe corners)
+
+
+def sole_offsets(foot_length: float, ankle_height: float, heel_back: float | None = None):
+    """The heel's and the toe tip's sole points in the foot's (ankle joint's) frame, x forward, z up:
+    (−b, 0, −h) and (L − b, 0, −h), b = heel_back (default HEEL_BACK·L), h the ankle's height."""
+    hb = HEEL_BACK * foot_length if heel_back is None else heel_back
+    return (-hb, 0.0, -ankle_height), (foot_length - hb, 0.0, -ankle_height)
+
+
+def _soles(pos, idx, side, *, foot_length, ankle_height, toe_height, heel_back, rotations):
+    """Heel and toe tip sole points (N, 3) of one foot and its horizontal direction d (N, 2).
+
+    With `rotations` (N, J, 3, 3, world) the points are placed by the foot's frame (tilted or
+    rolled feet included); without, the foot is taken as flat: d the horizontal ankle→toe
+    direction (X forward if degenerate), the heel `heel_back` behind the ankle and the tip
+    `foot_length` ahead of the heel, at the ankle's and toe's heights less theirs at rest."""
+    ankle = _joint(pos, idx, f"{side}ankle")
+    hb = HEEL_BACK * foot_length if heel_back is None else heel_back
+    if rotations is not None:
+        r = np.asarray(rotations, dtype=float)[..., idx[f"{side}ankle"], :, :]
+        heel_o, tip_o = (np.array(o) for o in sole_offsets(foot_length, ankle_height, heel_back))
+        heel, tip = ankle + r @ heel_o, ankle + r @ tip_o
+        d = tip[..., :2] - heel[..., :2]
+    else:
+        toe = _joint(pos, idx, f"{side}toe")
+        d = toe[..., :2] - ankle[..., :2]
+    n = np.linalg.norm(d, axis=-1, keepdims=True)
+    d = np.where(n > 1e-9, d / np.where(n > 1e-9, n, 1.0), np.array([1.0, 0.0]))
+    if rotations is None:
+        heel = np.concatenate([ankle[..., :2] - hb * d, ankle[..., 2:] - ankle_height], axis=-1)
+        tip = np.concatenate([heel[..., :2] + foot_length * d, toe[..., 2:] - toe_height], axis=-1)
+    return heel, tip, d
+
+
+def foot_contact_points(
+    positions: np.ndarray,
+    names: Sequence[str],
+    side: str,
+    *,
+    foot_length: float,
+    foot_width: float,
+    heel_back: float | None = None,
+    ankle_height: float = 0.0,
+    rotations: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ground corners of one foot: heel corners (N, 2, 2) and toe corners (N, 2, 2), in x, y: each
+    sole point's (`_soles`: by the foot's frame with `rotations`, else the foot taken as flat) ±
+    foot_width/2 along the lateral l = ẑ × d of the foot's horizontal direction d.
+    """
+    pos = np.asarray(positions, dtype=float)
+    heel, tip, d = _soles(pos, _index(names), side, foot_length=foot_length, ankle_height=ankle_height,
+                          toe_height=0.0, heel_back=heel_back, rotations=rotations)
+    half = 0.5 * foot_width * np.stack([-d[..., 1], d[..., 0]], axis=-1)
+    heel_c = np.stack([heel[..., :2] + half, heel[..., :2] - half], axis=-2)
+    toe_c = np.stack([tip[..., :2] + half, tip[..., :2] - half], axis=-2)
+    return heel_c, toe_c
+
+
+def contact_flags(
+    positions: np.ndarray,
+    names: Sequence[str],
+    side: str,
+    contact_height: float = 0.03,
+    *,
+    ankle_height: float = 0.0,
+    toe_height: float = 0.0,
+    foot_length: float | None = None,
+    rotations: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Heel and toe on the ground (N,) bool: each end's height below `contact_height` and not more
+    than `TILT_GAP` above the foot's other end (a foot tilted about its toe tip stands on the tip
+    alone). The heights are (ankle_z − ankle_height) and (toe_z − toe_height), `ankle_height` /
+    `toe_height` the joints' heights above the sole in the rest pose (pass the skeleton's; the
+    default 0 treats the joints as sole points); with `rotations` (and `foot_length`) they are the
+    heel's and toe tip's sole points' placed by the foot's frame."""
+    pos = np.asarray(positions, dtype=float)
+    idx = _index(names)
+    if rotations is None:
+        heel = _joint(pos, idx, f"{side}ankle")[..., 2] - ankle_height
+        toe = _joint(pos, idx, f"{side}toe")[..., 2] - toe_height
+    else:
+        h, t, _ = _soles(pos, idx, side, foot_length=foot_length, ankle_height=ankle_height, toe_height=toe_height,
+                         heel_back=None, rotations=rotations)
+        heel, toe = h[..., 2], t[..., 2]
+    return ((heel < contact_height) & (heel <= toe + TILT_GAP)), ((toe < contact_height) & (toe <= heel + TILT_GAP))
 
 
 def _convex_hull_ccw(points: np.ndarray) -> np.ndarray:
@@ -143,58 +233,6 @@ def _convex_hull_ccw(points: np.ndarray) -> np.ndarray:
     return np.array(lower[:-1] + upper[:-1])
 
 
-def foot_contact_points(
-    positions: np.ndarray,
-    names: Sequence[str],
-    side: str,
-    *,
-    foot_length: float,
-    foot_width: float,
-    heel_back: float | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Ground corners of one foot: heel corners (N, 2, 2) and toe corners (N, 2, 2), in x, y.
-
-    The foot's direction d is the horizontal ankle→toe direction (X forward if degenerate), its
-    lateral l = ẑ × d. Heel centre h = ankle_xy − heel_back·d (default heel_back = 0.2·foot_length,
-    the heel ~ 5 cm behind the malleolus of a 26 cm foot); toe centre t = h + foot_length·d; each
-    edge spans ± foot_width/2 along l.
-    """
-    pos = np.asarray(positions, dtype=float)
-    idx = _index(names)
-    ankle = _joint(pos, idx, f"{side}ankle")[..., :2]
-    toe = _joint(pos, idx, f"{side}toe")[..., :2]
-    d = toe - ankle
-    n = np.linalg.norm(d, axis=-1, keepdims=True)
-    d = np.where(n > 1e-9, d / np.where(n > 1e-9, n, 1.0), np.array([1.0, 0.0]))
-    lat = np.stack([-d[..., 1], d[..., 0]], axis=-1)
-    hb = 0.2 * foot_length if heel_back is None else heel_back
-    heel = ankle - hb * d
-    tip = heel + foot_length * d
-    half = 0.5 * foot_width * lat
-    heel_c = np.stack([heel + half, heel - half], axis=-2)
-    toe_c = np.stack([tip + half, tip - half], axis=-2)
-    return heel_c, toe_c
-
-
-def contact_flags(
-    positions: np.ndarray,
-    names: Sequence[str],
-    side: str,
-    contact_height: float = 0.03,
-    *,
-    ankle_height: float = 0.0,
-    toe_height: float = 0.0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Heel and toe on the ground (N,) bool: (ankle_z − ankle_height) and (toe_z − toe_height)
-    below `contact_height`. `ankle_height`/`toe_height` are the joints' heights above the sole in
-    the rest pose (pass the skeleton's; the default 0 treats the joints as sole points)."""
-    pos = np.asarray(positions, dtype=float)
-    idx = _index(names)
-    heel = _joint(pos, idx, f"{side}ankle")[..., 2] - ankle_height < contact_height
-    toe = _joint(pos, idx, f"{side}toe")[..., 2] - toe_height < contact_height
-    return heel, toe
-
-
 def support_polygon(
     positions: np.ndarray,
     names: Sequence[str],
@@ -205,25 +243,30 @@ def support_polygon(
     ankle_height: float = 0.0,
     toe_height: float = 0.0,
     heel_back: float | None = None,
+    rotations: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Support polygon per frame: (vertices (N, 8, 2) padded with NaN, counts (N,) int).
 
     The convex hull, counter-clockwise, of the contact corners (see `foot_contact_points`) of each
-    heel and toe that is on the ground (`contact_flags`). Count 0: no support (in flight); 1–2:
-    degenerate (a point or an edge).
+    heel and toe that is on the ground (`contact_flags`); with the joints' world `rotations`
+    (N, J, 3, 3) the feet are placed by their frames (a pivoting foot's toe tip). Count 0: no
+    support (in flight); 1–2: degenerate (a point or an edge).
     """
     pos = np.asarray(positions, dtype=float)
     single = pos.ndim == 2
     if single:
         pos = pos[None]
+        rotations = None if rotations is None else np.asarray(rotations)[None]
     n_frames = pos.shape[0]
     corners, flags = [], []
     for s in SIDES:
         heel_c, toe_c = foot_contact_points(
-            pos, names, s, foot_length=foot_length, foot_width=foot_width, heel_back=heel_back
+            pos, names, s, foot_length=foot_length, foot_width=foot_width, heel_back=heel_back,
+            ankle_height=ankle_height, rotations=rotations,
         )
         heel_on, toe_on = contact_flags(
-            pos, names, s, contact_height, ankle_height=ankle_height, toe_height=toe_height
+            pos, names, s, contact_height, ankle_height=ankle_height, toe_height=toe_height,
+            foot_length=foot_length, rotations=rotations,
         )
         corners += [heel_c, toe_c]
         flags += [np.repeat(heel_on[:, None], 2, 1), np.repeat(toe_on[:, None], 2, 1)]
@@ -285,10 +328,15 @@ def foot_skate(
     *,
     ankle_height: float = 0.0,
     toe_height: float = 0.0,
+    foot_length: float | None = None,
+    rotations: np.ndarray | None = None,
 ) -> np.ndarray:
     """Foot skate (N,) in metres per frame: the largest horizontal displacement, between frames
-    t−1 and t, of a planted contact point (each foot's ankle and toe), where a point is planted when
-    it is on the ground (`contact_flags`) in both frames. Frame 0 is 0.
+    t−1 and t, of a planted contact point, where a point is planted when it is on the ground
+    (`contact_flags`) in both frames. Frame 0 is 0. The contact points are each foot's heel and
+    toe tip sole points placed by the foot's frame where the joints' world `rotations` (N, J, 3, 3)
+    and `foot_length` are given (a pivoting foot turns about its toe tip: the tip is measured, the
+    lifting heel is not), else the ankle and toe joints (the same for a foot that only translates).
 
     Divide by dt for a sliding speed (m/s).
     """
@@ -298,11 +346,15 @@ def foot_skate(
     if pos.shape[0] < 2:
         return out
     for s in SIDES:
-        heel_on, toe_on = contact_flags(
-            pos, names, s, contact_height, ankle_height=ankle_height, toe_height=toe_height
-        )
-        for joint, on in ((f"{s}ankle", heel_on), (f"{s}toe", toe_on)):
-            xy = _joint(pos, idx, joint)[..., :2]
+        heel_on, toe_on = contact_flags(pos, names, s, contact_height, ankle_height=ankle_height,
+                                        toe_height=toe_height, foot_length=foot_length, rotations=rotations)
+        if rotations is None:
+            points = (_joint(pos, idx, f"{s}ankle"), _joint(pos, idx, f"{s}toe"))
+        else:
+            points = _soles(pos, idx, s, foot_length=foot_length, ankle_height=ankle_height, toe_height=toe_height,
+                            heel_back=None, rotations=rotations)[:2]
+        for p, on in zip(points, (heel_on, toe_on)):
+            xy = p[..., :2]
             step = np.linalg.norm(xy[1:] - xy[:-1], axis=-1)
             planted = on[1:] & on[:-1]
             out[1:] = np.maximum(out[1:], np.where(planted, step, 0.0))

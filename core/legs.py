@@ -73,11 +73,12 @@ class LegSolver:
         a, b = self.thigh, self.shank
         return xp.minimum(xp.sqrt(a * a + b * b + 2.0 * a * b * xp.cos(knee)), self.reach)
 
-    def plant_components(self, xp, pelvis_pos, pelvis_rot, ankles, foot_rot, knees=None):
+    def plant_components(self, xp, pelvis_pos, pelvis_rot, ankles, foot_rot, knees=None, follow=None):
         """`plant` on components: pelvis position (3) and rotation (9), the two ankles' positions
         ((3), (3)) and planted foot rotations ((9), (9)); floats for one frame, arrays for N.
         `knees` (left, right flexion, rad), when given, sets the pelvis height instead of
-        pelvis_pos's: the mean of the heights at which each leg flexes its knee so.
+        pelvis_pos's: the mean of the heights at which each leg flexes its knee so. `follow`, when
+        given, is each leg's knee_follows_foot (left, right) instead of the solver's.
 
         Returns the (lowered) pelvis position and, per leg, the hip, knee and ankle local
         rotations (9-tuples) and their world rotations and positions (the thigh's, shank's and
@@ -101,11 +102,11 @@ class LegSolver:
             drop = xp.maximum(drop, hz - ank[2] - xp.sqrt(r2 - h2))
         fw = (pelvis_rot[0], pelvis_rot[3], pelvis_rot[6])
         out = []
-        for (hx, hy, hz), ank, foot in zip(hips, ankles, foot_rot):
+        for k, ((hx, hy, hz), ank, foot) in enumerate(zip(hips, ankles, foot_rot)):
             hip = (hx, hy, hz - drop)
             forward = fw
-            if self.knee_follows_foot:
-                f = self.knee_follows_foot
+            f = self.knee_follows_foot if follow is None else follow[k]
+            if follow is not None or f:
                 forward = (fw[0] + f * (foot[0] - fw[0]), fw[1] + f * (foot[3] - fw[1]), fw[2] + f * (foot[6] - fw[2]))
             knee, r_thigh, r_shank = c_leg_frames(xp, hip, ank, self.thigh, self.shank, forward)
             out.append(((c_tmatmul(pelvis_rot, r_thigh), c_tmatmul(r_thigh, r_shank), c_tmatmul(r_shank, foot)),

@@ -22,6 +22,7 @@ from .motions import MOTIONS, motion
 from .posture_config import check_posture_map, posture_map_from_config
 from .posture_map import PostureMap
 from .posture_offsets import weights_from_config
+from .pivot import PivotParams
 from .stepping import SteppingParams
 from .rotations import matrix_to_quat, axis_rotation
 from .skeleton import DEFAULT_STATURE, Skeleton, build_skeleton
@@ -82,6 +83,7 @@ class ToolProfile:
     extras: dict = field(default_factory=dict)
     posture_weights: dict | None = None   # per-joint shares of the vocabulary (core.posture_offsets)
     stepping: SteppingParams | None = None   # feet that step (core.stepping); None: always planted
+    pivot: PivotParams | None = None       # the back foot's pivot on a swing's finish (core.pivot); None: none
     workspace: object = None        # core.workspace.Workspace: the work re-placed for another body
 
     @property
@@ -261,6 +263,15 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
                                   sp.number("slack", d.slack, lo=0.0, hi=0.3), sp.number("margin", d.margin, lo=0.0, hi=0.1),
                                   sp.number("max_stride", d.max_stride, lo=0.05, hi=1.2))
         sp.done()
+    pivot = None
+    if rd.has("pivot"):
+        pv = rd.table("pivot")
+        d = PivotParams()
+        deg = lambda key, v, lo, hi: np.radians(pv.number(key, np.degrees(v), lo=lo, hi=hi))  # noqa: E731
+        pivot = PivotParams(deg("free_deg", d.free, 10.0, 90.0), deg("ramp_deg", d.ramp, 1.0, 60.0),
+                            deg("heel_lift_deg", d.heel_lift, 0.0, 75.0), deg("heel_rate_deg", d.heel_rate, 1.0, 60.0),
+                            deg("roll_deg", d.roll, 0.0, 45.0), pv.number("lead_knee_follows_foot", d.lead_follow, lo=0.0, hi=1.0))
+        pv.done()
     upper, lower = _half(rd, "upper"), _half(rd, "lower")
     for key, half in (("upper.param", upper), ("lower.param", lower)):
         if half.param is not None and half.param not in posture.outputs:
@@ -313,5 +324,5 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
 
     return ToolProfile(name, description, skel, tool, grips, work_target, ankles, foot_yaw,
                        tuple(blend), constants, posture, upper, lower, poses, halflife, lumbar, motions, extras,
-                       posture_weights, stepping)
+                       posture_weights, stepping, pivot)
 

@@ -20,9 +20,11 @@ def frame_metrics(pose: BodyPose, dt: float) -> dict[str, np.ndarray]:
     names = skel.names
     pos, rot = pose.positions, pose.rotations
     hands = list(pose.hand_pos_err)
-    feet = dict(ankle_height=skel.ankle_height, toe_height=skel.toe_height)
+    # the feet placed by their frames: a pivoting foot's heel lifts about its toe tip
+    feet = dict(ankle_height=skel.ankle_height, toe_height=skel.toe_height, foot_length=skel.foot_length,
+                rotations=pose.world_matrices)
     com = b.segment_com(pos, names)
-    poly = b.support_polygon(pos, names, foot_length=skel.foot_length, foot_width=skel.foot_width, **feet)
+    poly = b.support_polygon(pos, names, foot_width=skel.foot_width, **feet)
     arm_count, arm_excess = np.zeros(len(pose)), np.zeros(len(pose))
     flips = []
     chains = arm_chains(skel)

@@ -38,12 +38,9 @@ CHECKS = ("twist_sign", *RMS_LIMITS, "hand_median", "reachable")
 
 # (clip, check) → the figure measured, blend+IK vs IK-only (deg, mm, share)
 NOT_YET = {
-    ("golf", "pelvis_yaw"): "RMS 58.1 vs 100.5 deg",
-    ("golf", "chest_yaw"): "RMS 72.1 vs 53.2 deg",
-    ("golf", "pelvis_shift_y"): "RMS 198 vs 250 mm",
-    ("golf", "knee_r"): "RMS 15.3 vs 18.2 deg",
-    ("golf", "hand_median"): "126 vs 79 mm",
-    ("golf", "reachable"): "0 % vs 30 %",
+    ("golf", "knee_r"): "RMS 12.8 vs 18.2 deg",
+    ("golf", "hand_median"): "86 vs 79 mm",
+    ("golf", "reachable"): "26 % vs 30 %",
     ("axe", "pelvis_yaw"): "RMS 13.3 vs 7.9 deg",
     ("axe", "forward_bend"): "RMS 13.7 vs 51.7 deg",
     ("axe", "pelvis_shift_y"): "RMS 18 vs 17 mm",
