@@ -38,12 +38,13 @@ def _kernel(name: str, r: np.ndarray, epsilon: float) -> np.ndarray:
     raise ValueError(f"unknown kernel {name!r} (one of {', '.join(LearnedMap.KERNELS)})")
 
 
-# `_kernel` of one radius on floats (the learned map's one-frame path)
+# `_kernel` on floats (the learned map's one-frame path): every centre's φ from its squared
+# distance s = r² (r² log r = s log s / 2), so no square root is taken where the kernel needs none
 _FLOAT_KERNELS = {
-    "thin_plate": lambda r, eps: r * r * math.log(r) if r > 0.0 else 0.0,
-    "cubic": lambda r, eps: r * r * r,
-    "linear": lambda r, eps: r,
-    "gaussian": lambda r, eps: math.exp(-((eps * r) ** 2)),
+    "thin_plate": lambda ss, eps: [0.5 * s * math.log(s) if s > 0.0 else 0.0 for s in ss],
+    "cubic": lambda ss, eps: [s * math.sqrt(s) for s in ss],
+    "linear": lambda ss, eps: [math.sqrt(s) for s in ss],
+    "gaussian": lambda ss, eps: [math.exp(-eps * eps * s) for s in ss],
 }
 
 
@@ -161,29 +162,25 @@ class LearnedMap(PostureMap):
         return {name: Y[:, j].reshape(shape) for j, name in enumerate(self.outputs)}
 
     def _evaluate_floats(self, x: list[float]) -> dict[str, float]:
-        """`predict` of one frame on Python floats (the same sums, to rounding)."""
+        """`predict` of one frame: the kernel values on Python floats, then one product with the
+        weights and the affine tail stacked, [w; a_1..a_d; a_0] (the same sums, to rounding)."""
         fl = self._floats
         if fl is None:
-            fl = self._floats = (self.lo.tolist(), self._scale.tolist(), self.centres.tolist(),
-                                 self.weights.tolist(), self.poly.tolist(), _FLOAT_KERNELS[self.kernel])
-        lo, scale, centres, weights, poly, kernel = fl
+            fl = self._floats = (self.lo.tolist(), self._scale.tolist(), self.centres.T.tolist(),
+                                 np.vstack([self.weights, self.poly[1:], self.poly[:1]]), _FLOAT_KERNELS[self.kernel])
+        lo, scale, columns, stacked, kernel = fl
         u = []
         for v, a, s in zip(x, lo, scale):
             w = (v - a) / s
             u.append(w if w != w else (0.0 if w < 0.0 else (1.0 if w > 1.0 else w)))  # NaN stays NaN
-        y = list(poly[0])
-        eps = self.epsilon
-        for c, wrow in zip(centres, weights):
-            s = 0.0
-            for a, b in zip(u, c):
-                s += (a - b) * (a - b)
-            phi = kernel(math.sqrt(s), eps)
-            for k, wk in enumerate(wrow):
-                y[k] += phi * wk
-        for uj, prow in zip(u, poly[1:]):
-            for k, pk in enumerate(prow):
-                y[k] += uj * pk
-        return dict(zip(self.outputs, y))
+        ss = None
+        for uj, col in zip(u, columns):      # squared distances to the centres, one input at a time
+            ss = ([(uj - c) * (uj - c) for c in col] if ss is None
+                  else [s + (uj - c) * (uj - c) for s, c in zip(ss, col)])
+        terms = kernel(ss, self.epsilon)
+        terms += u
+        terms.append(1.0)
+        return dict(zip(self.outputs, np.dot(terms, stacked).tolist()))
 
     # -- persistence ---------------------------------------------------------------------------
     _KEYS = ("format_version", "kind", "kernel", "inputs", "outputs", "centres", "weights",

@@ -30,7 +30,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from .errors import ConfigError
-from .rotations import FloatOps, c_axes_rotations, c_matmul, c_matvec
+from .rotations import FloatOps, c_matmul, c_matvec, c_rot_yxz, c_rot_zxy
 from .skeleton import JOINT_RANGES_DEG, Skeleton
 
 VOCABULARY = ("pelvis_yaw", "chest_yaw", "forward_bend", "side_bend", "pelvis_shift_x", "pelvis_shift_y",
@@ -55,10 +55,6 @@ def _wrap(a, xp):
     if xp is FloatOps:
         return (a + math.pi) % (2.0 * math.pi) - math.pi
     return np.mod(a + np.pi, 2.0 * np.pi) - np.pi
-
-
-_PELVIS_AXES = ((2, 1.0), (0, 1.0), (1, 1.0))    # R_z(yaw) R_x(side) R_y(bend): the hip line keeps its heading
-_SPINE_AXES = ((1, 1.0), (0, 1.0), (2, 1.0))     # R_y(bend) R_x(side) R_z(twist): bends in the incoming frame
 
 
 def weights_from_config(cfg: Mapping | None, key: str = "posture_weights") -> dict[str, dict[str, float]]:
@@ -133,7 +129,8 @@ class PostureOffsets:
             yaw_p = get("pelvis_yaw", 0.0)
             twist = xp.clip(get("chest_yaw", yaw_p) - yaw_p, -MAX_TWIST, MAX_TWIST)
             bp, sp = self._bend[0], self._side[0]
-            pelvis_r = c_matmul(c_axes_rotations(xp, _PELVIS_AXES, (yaw_p, -sp * side, bp * bend)), pelvis_r)
+            # R_z(yaw) R_x(side) R_y(bend): the hip line keeps its heading
+            pelvis_r = c_matmul(c_rot_zxy(xp, yaw_p, -sp * side, bp * bend), pelvis_r)
             loc[0] = pelvis_r
             bend, side = (1.0 - bp) * bend, (1.0 - sp) * side
             base = [loc.get(j) for j in self.spine]
@@ -141,8 +138,12 @@ class PostureOffsets:
             if "chest_yaw" in self.names:
                 # the twist about bent axes turns the shoulder line a little less or more than asked:
                 # one correction step by what the chest's heading misses (slope ~1 in the twist)
-                r = c_matmul(c_matmul(c_matmul(pelvis_r, spine[0]), spine[1]), spine[2])
-                miss = _wrap(get("chest_yaw") - xp.atan2(-r[1], r[4]), xp)
+                # (the heading atan2(-r01, r11) reads only the y column of r = R_pelvis S1 S2 S3)
+                s3 = spine[2]
+                y = c_matvec(spine[0], c_matvec(spine[1], (s3[1], s3[4], s3[7])))
+                r01 = pelvis_r[0] * y[0] + pelvis_r[1] * y[1] + pelvis_r[2] * y[2]
+                r11 = pelvis_r[3] * y[0] + pelvis_r[4] * y[1] + pelvis_r[5] * y[2]
+                miss = _wrap(get("chest_yaw") - xp.atan2(-r01, r11), xp)
                 spine = self._spine(xp, base, xp.clip(twist + miss, -MAX_TWIST, MAX_TWIST), bend, side)
             for j, m in zip(self.spine, spine):
                 loc[j] = m
@@ -166,7 +167,7 @@ class PostureOffsets:
             if not first:
                 c, s = xp.cos(turned), xp.sin(turned)
                 x, y = c * x + s * y, c * y - s * x
-            e = c_axes_rotations(xp, _SPINE_AXES, (y, x, wt * twist))
+            e = c_rot_yxz(xp, y, x, wt * twist)      # R_y(bend) R_x(side) R_z(twist): bends in the incoming frame
             turned = turned + wt * twist
             out.append(e if m is None else c_matmul(m, e))
         return out

@@ -331,6 +331,24 @@ def c_quat_slerp(xp, a, b, t):
     return ox * k, oy * k, oz * k, ow * k
 
 
+def c_rot_zxy(xp, a, b, c):
+    """R_z(a) R_x(b) R_y(c) as a 3x3 component tuple: `c_axes_rotations` of those axes, multiplied out."""
+    ca, sa, cb, sb, cc, sc = xp.cos(a), xp.sin(a), xp.cos(b), xp.sin(b), xp.cos(c), xp.sin(c)
+    sasb, casb = sa * sb, ca * sb
+    return (ca * cc - sasb * sc, -sa * cb, ca * sc + sasb * cc,
+            sa * cc + casb * sc, ca * cb, sa * sc - casb * cc,
+            -cb * sc, sb, cb * cc)
+
+
+def c_rot_yxz(xp, a, b, c):
+    """R_y(a) R_x(b) R_z(c) as a 3x3 component tuple: `c_axes_rotations` of those axes, multiplied out."""
+    ca, sa, cb, sb, cc, sc = xp.cos(a), xp.sin(a), xp.cos(b), xp.sin(b), xp.cos(c), xp.sin(c)
+    sasb, casb = sa * sb, ca * sb
+    return (ca * cc + sasb * sc, sasb * cc - ca * sc, sa * cb,
+            cb * sc, cb * cc, -sb,
+            casb * sc - sa * cc, sa * sc + casb * cc, ca * cb)
+
+
 def c_axes_rotations(xp, axes, angles):
     """Product R(a_1, θ_1) R(a_2, θ_2) … as a 3x3 component tuple, for signed coordinate axes a_i.
 
