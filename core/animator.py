@@ -588,19 +588,18 @@ class Animator:
         parents, offsets = self._parents, self._offsets
         rots, poss = [], []
         for j in joints:
-            p = wp.get(j)
-            if p is None:
+            p, r = wp.get(j), wr.get(j)
+            if p is None or r is None:
                 par = parents[j]
-                o = c_matvec(wr[par], offsets[j])
-                pp = wp[par]
-                wp[j] = p = (pp[0] + o[0], pp[1] + o[1], pp[2] + o[2])
-            r = wr.get(j)
-            if r is None:
-                m = loc.get(j)
-                r = wr[parents[j]]
-                if m is not None:
-                    r = c_matmul(r, m)
-                wr[j] = r
+                rp = wr[par]
+                if p is None:       # p_parent + R_parent o_j, c_matvec inlined
+                    ox, oy, oz = offsets[j]
+                    pp = wp[par]
+                    wp[j] = p = (pp[0] + (rp[0] * ox + rp[1] * oy + rp[2] * oz), pp[1] + (rp[3] * ox + rp[4] * oy + rp[5] * oz),
+                                 pp[2] + (rp[6] * ox + rp[7] * oy + rp[8] * oz))
+                if r is None:
+                    m = loc.get(j)
+                    wr[j] = r = rp if m is None else c_matmul(rp, m)
             rots += r
             poss += p
         return rots, poss
