@@ -6,7 +6,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from toolpuppet.core.rotations import (
-    axis_rotation, look_rotation, matrix_to_quat, quat_angle, quat_conj, quat_from_axis_angle,
+    ArrayOps, FloatOps, c_axes_rotations, c_rot_yxz, c_rot_zxy, axis_rotation, look_rotation, matrix_to_quat, quat_angle, quat_conj, quat_from_axis_angle,
     quat_from_rotvec, quat_mul, quat_normalize, quat_rotate, quat_slerp, quat_to_matrix,
     quat_to_rotvec, rotation_log,
 )
@@ -100,3 +100,16 @@ def test_component_slerp_floats_equal_arrays():
         ref = c_quat_slerp(ArrayOps, tuple(a[:, None]), tuple(b[:, None]), np.array([t]))
         np.testing.assert_allclose(got, np.ravel(ref), atol=1e-15)
         assert all(type(v) is float for v in got)
+
+
+@given(st.floats(-4.0, 4.0), st.floats(-4.0, 4.0), st.floats(-4.0, 4.0))
+def test_multiplied_out_euler_products_match_the_axis_products(a, b, c):
+    """c_rot_zxy / c_rot_yxz (the posture offsets' pelvis and spine turns) are R_z R_x R_y and
+    R_y R_x R_z, the products of the three axis rotations, on floats and on arrays alike."""
+    for fn, axes in ((c_rot_zxy, ((2, 1.0), (0, 1.0), (1, 1.0))), (c_rot_yxz, ((1, 1.0), (0, 1.0), (2, 1.0)))):
+        want = np.array(c_axes_rotations(FloatOps, axes, (a, b, c)))
+        np.testing.assert_allclose(fn(FloatOps, a, b, c), want, atol=1e-12)
+        got = np.stack(fn(ArrayOps, np.array([a, -a]), np.array([b, b]), np.array([c, c])), axis=-1)
+        np.testing.assert_allclose(got[0], want, atol=1e-12)
+        ref = np.array([quat_to_matrix(quat_from_axis_angle(np.eye(3)[k], v)) for (k, _), v in zip(axes, (a, b, c))])
+        np.testing.assert_allclose(got[0].reshape(3, 3), ref[0] @ ref[1] @ ref[2], atol=1e-9)
