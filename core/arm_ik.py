@@ -68,7 +68,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .arm import ArmChain, arm_fk
-from .arm_ik_batch import (_FINE, _GRID, _LOCAL, _ZERO, _absorb, _coeff_array, _gimbal_offset, _search,
+from .arm_ik_batch import (_FINE, _GRID, _LOCAL, _NARROW, _ZERO, _absorb, _coeff_array, _gimbal_offset, _search,
                            _search_fine)
 from .arm_ik_bounded import bounded_solve
 from .arm_ik_scalar import _WIDE_OFFSETS, _line, _scalar_prep, _scalar_try, _straight_arm_s
@@ -423,28 +423,33 @@ def solve_arm_ik(
         the joints) whose upper arm stays over 15 deg from the gimbal at every swivel: there the
         joint angles turn at most a few times as fast as the swivel, so no feasible interval hides
         between grid points 5 deg apart; the gimbal's grid skips every target whose upper arm
-        stays over 15 deg from it. The finer grids look for a feasible swivel only: where none is,
-        the 5 deg grid's least violating pick stays the SR loop's start (their own second pass
-        over every swivel cost more than the loop), as it does for a tip beyond reach, whose
-        fallback is the straight arm."""
+        stays over 15 deg from it. Where the fine grid finds none, a 0.0025 deg grid about its
+        least violating point, if that is close (`_NARROW`): near a corner of the limits a feasible
+        interval can be narrower than the fine grid's step. The finer grids look for a feasible
+        swivel only: where none is, the 5 deg grid's least violating pick stays the SR loop's start
+        (their own second pass over every swivel cost more than the loop), as it does for a tip
+        beyond reach, whose fallback is the straight arm."""
         uy = Kc[1]       # u_y = C + A cos o + B sin o; q2 = +-90 deg where |u_y| = 1
         gimbal = np.abs(uy[:, 0]) + np.hypot(uy[:, 1], uy[:, 2]) > _GIMBAL_UY
-        for rings in (_GRID, _FINE, _LOCAL):
+        near = np.full(cand.size, np.nan)  # the fine grid's least violating offset where it found none
+        for rings in (_GRID, _FINE, _NARROW, _LOCAL):
             keep = ~ok[cand]
-            if rings is not _GRID:
+            if rings is _NARROW:
+                keep &= np.isfinite(near)
+            elif rings is not _GRID:
                 keep &= ~far[cand] & ~hopeless[cand] & (gimbal if rings is _LOCAL else
                                                         (viol[cand] < _FINE_VIOL) | gimbal)
             redo = cand[keep]
             if redo.size == 0:
-                break
+                continue
             Kr, centre = Kc[:, keep], phi_pref[redo]
-            if rings is _LOCAL:
-                o = _gimbal_offset(Kr)
+            if rings is _LOCAL or rings is _NARROW:
+                o = _gimbal_offset(Kr) if rings is _LOCAL else near[keep]
                 centre = phi_pref[redo] + o
                 Kr = Kr.copy()
                 _absorb(Kr, o)
             if rings is _FINE:
-                q2_, phi2, ok2, viol2 = _search_fine(g, Kr, centre, pen[redo], gimbal[keep], _FINE_VIOL)
+                q2_, phi2, ok2, viol2, near[keep] = _search_fine(g, Kr, centre, pen[redo], gimbal[keep], _FINE_VIOL)
             else:
                 q2_, phi2, ok2, viol2 = _search(g, Kr, centre, pen[redo], rings, refine=rings is _GRID,
                                                 fallback=~line[redo] & (rings is _GRID))

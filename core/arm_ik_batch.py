@@ -6,7 +6,9 @@ Every swivel quantity is C + A cos phi + B sin phi with per-target coefficients 
 `_search` evaluates the rings in growing |offset| -- a target stops after the ring where its best J
 is below every later ring's offset^2, so the pick is the whole grid's -- and refines the 5 deg grid
 (`_GRID`) by one parabolic step; `_ZERO` is the preferred swivel alone, `_FINE` the 0.5 deg grid,
-`_LOCAL` a 0.0025 deg grid about the shoulder's gimbal (`_gimbal_offset`).
+`_LOCAL` a 0.0025 deg grid about the shoulder's gimbal (`_gimbal_offset`), `_NARROW` one about the
+fine grid's least violating point (a feasible interval near a corner of the limits can lie between
+two fine grid points).
 """
 
 from __future__ import annotations
@@ -45,6 +47,11 @@ _FINE = _rings(np.radians(np.arange(-180.0, 180.0, 0.5)), ())
 _ZERO = _rings(np.zeros(1), ())
 # about one swivel (`_gimbal_offset`), 0.0025 deg apart
 _LOCAL = _rings(np.radians(np.arange(-0.25, 0.25 + 1e-9, 0.0025)), ())
+# about the fine grid's least violating point, over both its neighbouring steps, 0.0025 deg apart, where
+# that point is less than _NARROW_VIOL (rad, summed over the joints) outside the limits: one within
+# 0.25 deg of a feasible interval is less, unless a joint turns over ten times as fast as the swivel
+_NARROW = _rings(np.radians(np.arange(-0.5, 0.5 + 1e-9, 0.0025)), ())
+_NARROW_VIOL = 0.05
 
 
 def _gimbal_offset(K):
@@ -330,10 +337,12 @@ def _search_fine(g, K, phi_pref, pen, gimbal, viol_max):
     points less than `viol_max` outside the limits (`_grid_violation`: the wrist's alone where the
     upper arm comes near the gimbal, `gimbal` (M,)): the joint angles counted there turn at most a
     few times as fast as the swivel, so no feasible swivel lies within 2.5 deg of a grid point
-    further outside (the argument by which the fine grid skips whole targets). Returns as `_search`."""
+    further outside (the argument by which the fine grid skips whole targets). Returns as `_search`,
+    and the offset (M,) of the least violating point searched where none is feasible and it is less
+    than `_NARROW_VIOL` outside (nan elsewhere)."""
     M = K.shape[1]
     out, phi = np.zeros((M, 7)), phi_pref.copy()
-    ok, viol = np.zeros(M, dtype=bool), np.full(M, np.inf)
+    ok, viol, near = np.zeros(M, dtype=bool), np.full(M, np.inf), np.full(M, np.nan)
     sel = _grid_violation(g, K, gimbal) < viol_max
     cnt = sel.sum(axis=1)
     idx = np.flatnonzero(cnt)
@@ -343,20 +352,24 @@ def _search_fine(g, K, phi_pref, pen, gimbal, viol_max):
         order = np.argsort(~sel, axis=1, kind="stable")[:, :w]      # the selected grid points first
         order = np.where(np.arange(w) < cnt[:, None], order, order[:, :1])
         offs = np.concatenate([ring.off for ring in _GRID])
-        out[idx], phi[idx], ok[idx], viol[idx] = _search_near(g, K[:, idx], phi_pref[idx], pen[idx], offs[order])
-    return out, phi, ok, viol
+        out[idx], phi[idx], ok[idx], viol[idx], near[idx] = _search_near(g, K[:, idx], phi_pref[idx], pen[idx],
+                                                                           offs[order])
+    return out, phi, ok, viol, near
 
 
 def _search_near(g, K, phi_pref, pen, centres):
     """The fine grid's search (`_search` over `_FINE`, feasible picks only) restricted to its points
     within 2.5 deg of given 5 deg grid offsets: centres (M, W), a row's entries repeated to pad it.
     Same cost J and branch choice; returns q (M, 7) without q4, phi (M,), feasible (M,), violation
-    (M,) (0 where feasible, else inf)."""
+    (M,) (0 where feasible, else inf) and, where none is feasible, the offset of the least violating
+    point (M,) where that is less than `_NARROW_VIOL` outside (nan elsewhere; unless g.wide an angle
+    of the wrong cosine sign counts _FAR outside)."""
     M = K.shape[1]
     off = (centres[:, :, None] + _NEAR).reshape(M, -1)
     co, so = np.cos(off), np.sin(off)
     V = K[:, :, 0:1] + K[:, :, 1:2] * co + K[:, :, 2:3] * so
-    feas, bar = _scores(g, _joint_rows(V, g.wide))
+    Qa = _joint_rows(V, g.wide)
+    feas, bar = _scores(g, Qa)
     bar *= g.w_margin
     bar += off * off
     np.putmask(bar, ~feas, np.inf)
@@ -366,6 +379,14 @@ def _search_near(g, K, phi_pref, pen, centres):
     br = (c2 < c1).astype(np.intp)
     o = off[rows, np.where(br == 1, k2, k1)]
     ok = np.isfinite(np.minimum(c1, c2))
+    near = np.full(M, np.nan)
+    nf = np.flatnonzero(~ok)
+    if nf.size:
+        vs = _violation_rows(g, Qa[:, nf])
+        vs = np.minimum(vs[0], vs[1])
+        kv = np.argmin(vs, axis=1)
+        close = vs[np.arange(nf.size), kv] < _NARROW_VIOL
+        near[nf[close]] = off[nf[close], kv[close]]
     Q, _, _ = _eval_at(g, K, o[:, None])
     phi = (phi_pref + o + _PI) % _TWO_PI - _PI
-    return _branch_q(Q[:, :, 0], br == 1), phi, ok, np.where(ok, 0.0, np.inf)
+    return _branch_q(Q[:, :, 0], br == 1), phi, ok, np.where(ok, 0.0, np.inf), near

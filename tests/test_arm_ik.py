@@ -398,6 +398,40 @@ def test_narrow_feasible_swivel_interval_at_the_shoulder_gimbal_is_found():
 
 
 @pytest.mark.parametrize("side", ["right", "left"])
+def test_narrow_feasible_swivel_interval_at_a_limit_corner_is_found(side):
+    """Found by hypothesis (#12): with q1, q2 and q7 within 0.3 deg of their limits the only
+    feasible swivels lie 107.04 to 107.49 deg from the natural elbow, between the fine grid's
+    points 107.0 and 107.5; the SR loop from the 5 deg grid's least violating pick stalled 4.4 mm
+    off. The 0.0025 deg grid about the fine grid's least violating point finds them, batched and
+    for one target, with no SR iteration."""
+    chain = arm_chain(side)
+    q = np.array([2.96304547, 2.61485229, -0.52359878, 1.83566368, 1.1126474, 1.23263878, 0.34224816])
+    fk = arm_fk(chain, np.stack([q, q]))
+    p, r = fk.points[:, 3], fk.tip_rot
+    for res, pp, rr in ((solve_arm_ik(chain, p, r), p, r), (solve_arm_ik(chain, p[0], r[0]), p[:1], r[:1])):
+        ok, _ = _check_pose(chain, res, pp, rr)
+        assert ok.all() and res.reachable.all() and res.within_limits.all()
+        assert (res.iterations == 0).all()
+
+
+def test_round_trip_cold_near_limit_corners():
+    """Configurations with each joint within 1 deg of one of its limits at odds 0.4 (several at
+    once: narrow feasible swivel intervals, #12): the batched cold solve meets 99.9 % of them
+    (without the 0.0025 deg grid about the fine grid's least violating point it missed 10 of
+    these 3,000, with it 2)."""
+    rng = np.random.default_rng(0)
+    n, lo, hi = 3000, RIGHT.lower, RIGHT.upper
+    q = rng.uniform(lo, hi, (n, 7))
+    edge = np.where(rng.uniform(size=(n, 7)) < 0.5, lo + rng.uniform(0, 0.0175, (n, 7)),
+                    hi - rng.uniform(0, 0.0175, (n, 7)))
+    q = np.where(rng.uniform(size=(n, 7)) < 0.4, edge, q)
+    fk = arm_fk(RIGHT, q)
+    res = solve_arm_ik(RIGHT, fk.points[:, 3], fk.tip_rot)
+    ok, _ = _check_pose(RIGHT, res, fk.points[:, 3], fk.tip_rot)
+    assert ok.mean() >= 0.999, np.flatnonzero(~ok)
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
 def test_solve_one_on_floats_matches_the_array_solver_and_fk(side):
     """solve_arm_ik_one (the live loop's float call) gives solve_arm_ik's answer wherever a swivel
     meets the target, and its segment frames are core.arm's FK frames (F_3, F_4, F_7), cold and
