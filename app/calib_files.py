@@ -356,6 +356,20 @@ class Examples:
     Y: np.ndarray
 
 
+
+def write_profile_reported(path: str | os.PathLike, changes: Mapping[tuple[str, ...], Mapping],
+                           provenance: Mapping[str, Mapping], output: str | os.PathLike | None, out, wrote: str) -> int:
+    """`write_profile`, reported as the calibrate commands do: "wrote WROTE to FILE" and exit code 0,
+    or "not written: why" and 2 (nothing written)."""
+    try:
+        written = write_profile(path, changes, provenance, output=output)
+    except (ConfigError, OSError) as e:
+        out(f"not written: {e}")
+        return 2
+    out(f"wrote {wrote} to {written}")
+    return 0
+
+
 def _names(rd: TableReader, key: str) -> list[str]:
     names = rd.string_list(key)
     if not names:

@@ -33,7 +33,7 @@ from toolpuppet.drivers.base import SourceError
 from toolpuppet.drivers.ring import RingBuffer
 from toolpuppet.drivers.uri import open_source
 
-from .calib_files import load_examples, provenance_entry, save_learned_model, write_profile
+from .calib_files import load_examples, provenance_entry, save_learned_model, write_profile_reported
 from .profiles import load_profile, read_toml, resolve_profile
 
 Out = Callable[[str], None]
@@ -245,13 +245,8 @@ def calibrate_grip(tool: str, source: str, hand: str | None = None, grip: str | 
     method = ("pivot" if pivot is not None else "kept position") + (
         ", guided pose" if mode == "guided" else f", named grip {mode}" if mode in GRIP_NAMES else "")
     prov = provenance_entry(method, drv.name, residual=residual, samples=samples or None)
-    try:
-        written = write_profile(path, {("grip", hand): table}, {f"grip_{hand}": prov}, output=output)
-    except (ConfigError, OSError) as e:
-        out(f"not written: {e}")
-        return 2
-    out(f"wrote [grip.{hand}] position = {table['position']}, rpy_deg = {table['rpy_deg']} to {written}")
-    return 0
+    return write_profile_reported(path, {("grip", hand): table}, {f"grip_{hand}": prov}, output, out,
+                                  f"[grip.{hand}] position = {table['position']}, rpy_deg = {table['rpy_deg']}")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -326,14 +321,9 @@ def calibrate_imu_mount(tool: str, source: str, output: str | None = None, *,
         imu["heading_deg"] = round(res.heading_deg, 3)
     prov = provenance_entry(f"static poses {', '.join(poses)}", drv.name, residual_deg=res.residual_deg,
                             samples=samples)
-    try:
-        written = write_profile(path, {("imu",): imu}, {"imu": prov}, output=output)
-    except (ConfigError, OSError) as e:
-        out(f"not written: {e}")
-        return 2
-    out(f"wrote [imu] mount_rpy_deg = {imu['mount_rpy_deg']}"
-        + (f", heading_deg = {imu['heading_deg']}" if heading else "") + f" to {written}")
-    return 0
+    return write_profile_reported(path, {("imu",): imu}, {"imu": prov}, output, out,
+                                  f"[imu] mount_rpy_deg = {imu['mount_rpy_deg']}"
+                                  + (f", heading_deg = {imu['heading_deg']}" if heading else ""))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -436,10 +426,4 @@ def calibrate_posture(tool: str, examples: str, output: str | None = None, *, no
     loo = max((v for v in fit.loo_rms.values() if np.isfinite(v)), default=float("nan"))
     prov = provenance_entry(f"{kind} fit from {len(X)} examples", ex.file, residual=fit.worst, samples=len(X),
                             note=f"leave-one-out rms {loo:.4g}" if np.isfinite(loo) else None)
-    try:
-        written = write_profile(path, changes, {"posture": prov}, output=output)
-    except (ConfigError, OSError) as e:
-        out(f"not written: {e}")
-        return 2
-    out(f"wrote the {kind} posture map to {written}")
-    return 0
+    return write_profile_reported(path, changes, {"posture": prov}, output, out, f"the {kind} posture map")

@@ -27,7 +27,7 @@ from toolpuppet.core.posture_map import FunctionMap
 from toolpuppet.core.posture_measure import ANGLES, MEASURES
 from toolpuppet.core.posture_offsets import VOCABULARY
 
-from .calib_files import atomic_write_bytes, provenance_entry, save_learned_model, write_profile
+from .calib_files import atomic_write_bytes, provenance_entry, save_learned_model, write_profile, write_profile_reported
 from .calibrate import Out
 from .mocap import import_mocap
 from .profiles import load_profile, read_toml, resolve_profile
@@ -190,14 +190,9 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
         prov = provenance_entry(f"table fit from mocap: {fit.frames_fitted} frames, {table} nodes, second-difference "
                                 f"weight {fit.smoothing:g}, {rounds} rounds", fitted,
                                 samples=fit.frames_fitted, note=split_note)
-        try:
-            written = write_profile(path, {("posture",): {"kind": "table", "inputs": list(inputs), "outputs": list(names)},
-                                           ("posture", "table"): values}, {"posture": prov}, output=output)
-        except (ConfigError, OSError) as e:
-            out(f"not written: {e}")
-            return 2
-        out(f"wrote the posture table to {written}")
-        return 0
+        changes = {("posture",): {"kind": "table", "inputs": list(inputs), "outputs": list(names)},
+                   ("posture", "table"): values}
+        return write_profile_reported(path, changes, {"posture": prov}, output, out, "the posture table")
     if function is not None:
         prov = provenance_entry(f"function fit from mocap: {fit.frames_fitted} frames, {rounds} rounds", fitted,
                                 samples=fit.frames_fitted, note=split_note)
@@ -232,10 +227,4 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
 def _write_constants(path: Path, model: FunctionMap, prov: dict, output: str | None, out: Out) -> int:
     """The profile with the function map's fitted constants (its expressions as they were)."""
     changes = {("constants",): {k: float(f"{v:.6g}") for k, v in model.constants.items()}}
-    try:
-        written = write_profile(path, changes, {"posture": prov}, output=output)
-    except (ConfigError, OSError) as e:
-        out(f"not written: {e}")
-        return 2
-    out(f"wrote the fitted constants to {written}")
-    return 0
+    return write_profile_reported(path, changes, {"posture": prov}, output, out, "the fitted constants")
