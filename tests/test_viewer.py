@@ -100,6 +100,22 @@ def test_fixed_pose_matches_the_reference_image(renderer, tmp_path):
     assert (d.max(axis=-1) > 40).mean() <= 0.02
 
 
+def test_hud_shows_a_long_description_whole_on_a_few_lines_not_cut():
+    """The HUD's description line: a profile's description wrapped at DESC_WIDTH characters on at
+    most DESC_LINES lines (every shipped one whole), a longer one ending in an ellipsis, so the panel
+    neither stretches over the scene nor cuts a word in half."""
+    from toolpuppet.app.viewer.hud import DESC_LINES, DESC_WIDTH, description_lines
+
+    for name in profile_names():
+        desc = load_profile(name).description
+        lines = description_lines(desc)
+        assert all(len(line) <= DESC_WIDTH for line in lines) and len(lines) <= DESC_LINES, name
+        assert " ".join(lines) == " ".join(desc.split()), name
+    long = description_lines("word " * 100)
+    assert len(long) == DESC_LINES and long[-1].endswith(" …") and all(len(x) <= DESC_WIDTH for x in long)
+    assert description_lines("") == []
+
+
 def test_hud_renders_headless(renderer):
     from toolpuppet.app.viewer.hud import ImGuiRenderer, draw_hud
 

@@ -13,6 +13,7 @@ in one draw; the labels that follow 3D points are drawn every frame.
 from __future__ import annotations
 
 import ctypes
+import textwrap
 
 import moderngl
 import numpy as np
@@ -204,6 +205,16 @@ class CachedHud:
         self.gui.release()
 
 
+DESC_WIDTH, DESC_LINES = 64, 3   # characters a line, lines: about the width of the parameter plots
+
+
+def description_lines(text: str, width: int = DESC_WIDTH, most: int = DESC_LINES) -> list[str]:
+    """A profile's description as the HUD shows it: wrapped at `width` characters, at most `most`
+    lines, the last ending in " …" where the text goes on (the panel sizes itself to its widest
+    line, so one long line would stretch it over the scene)."""
+    return textwrap.wrap(" ".join(text.split()), width, max_lines=most, placeholder=" …")
+
+
 def _ms(x: float) -> str:
     return "-" if not np.isfinite(x) else f"{x * 1e3:.1f} ms"
 
@@ -223,7 +234,8 @@ def draw_hud(state: dict, labels: list[tuple[float, float, str, tuple]] = ()) ->
     imgui.begin("toolpuppet", None, flags)
     imgui.text_colored(imgui.ImVec4(1.0, 0.75, 0.3, 1.0), f"toolpuppet  -  {state.get('tool', '')}")
     if state.get("profile_desc"):
-        imgui.text_disabled(state["profile_desc"][:70])
+        for line in description_lines(state["profile_desc"]):
+            imgui.text_disabled(line)
     imgui.separator()
     imgui.text(f"{state.get('fps', 0.0):5.1f} fps   core {_ms(state.get('core', np.nan))}   draw {_ms(state.get('draw', np.nan))}")
     imgui.text(f"latency sample->frame  p50 {_ms(state.get('latency_p50', np.nan))}  p99 {_ms(state.get('latency_p99', np.nan))}")
