@@ -24,7 +24,7 @@ import numpy as np
 
 from .arm import ArmChain, arm_chain
 from .arm_continuity import Continuity, continuous_arm_ik
-from .arm_ik import ArmTargetOne, arm_frames_one
+from .arm_ik_one import ArmTargetOne, arm_frames_one
 from .balance import sole_offsets
 from .blend import ClipBlend, TrunkBlend, blend_ratio, critically_damped, spring_step, upper_body_weights
 from .blend_params import blend_parameter_components

@@ -436,7 +436,7 @@ def test_solve_one_on_floats_matches_the_array_solver_and_fk(side):
     """solve_arm_ik_one (the live loop's float call) gives solve_arm_ik's answer wherever a swivel
     meets the target, and its segment frames are core.arm's FK frames (F_3, F_4, F_7), cold and
     warm, in reach and beyond."""
-    from toolpuppet.core.arm_ik import _solve_one, arm_frames_one, solve_arm_ik_one
+    from toolpuppet.core.arm_ik_one import _solve_one, arm_frames_one, solve_arm_ik_one
     chain = RIGHT if side == "right" else LEFT
     rng = np.random.default_rng(5)
     q_true = chain.lower + rng.uniform(0.05, 0.95, (40, 7)) * (chain.upper - chain.lower)
@@ -470,7 +470,7 @@ def test_prepared_target_serves_the_solve_and_every_swivel(side):
     """ArmTargetOne (the live loop's one set-up per target and frame) answers as fresh calls of
     solve_arm_ik_one and arm_at_swivel_one in any order and number of solves, and its arm at a
     swivel has its elbow there, inside the limits, meeting the target (core.arm's FK)."""
-    from toolpuppet.core.arm_ik import ArmTargetOne, arm_at_swivel_one, solve_arm_ik_one
+    from toolpuppet.core.arm_ik_one import ArmTargetOne, arm_at_swivel_one, solve_arm_ik_one
     chain = RIGHT if side == "right" else LEFT
     rng = np.random.default_rng(11)
     q_true = chain.lower + rng.uniform(0.05, 0.95, (30, 7)) * (chain.upper - chain.lower)

@@ -9,10 +9,10 @@ import math
 import numpy as np
 import pytest
 
-from toolpuppet.core import arm_ik, arm_ik_bounded
+from toolpuppet.core import arm_ik_bounded, arm_ik_one
 from toolpuppet.core.arm import arm_chain, arm_fk, arm_jacobian
-from toolpuppet.core.arm_ik import solve_arm_ik_one
 from toolpuppet.core.arm_ik_bounded import bounded_solve, fk_axes, swivel_of
+from toolpuppet.core.arm_ik_one import solve_arm_ik_one
 from toolpuppet.core.arm_swivel import _geom
 from toolpuppet.core.rotations import axis_rotation
 
@@ -146,8 +146,9 @@ def test_entering_reach_hand_error_is_continuous():
 
 
 def test_one_target_cost_is_bounded_whatever_the_target(monkeypatch):
-    """However hard the target, the live call never takes the batched path (whose SR loop and
-    restarts cost ~100 ms where no swivel is feasible) and runs at most the bounded SR steps."""
+    """However hard the target, the live call runs at most the bounded SR steps (core.arm_ik_one
+    has no path into the batched solver, whose SR loop and restarts cost ~100 ms where no swivel is
+    feasible)."""
     calls = {"fk": 0}
     real_fk = arm_ik_bounded.fk_axes
 
@@ -156,7 +157,6 @@ def test_one_target_cost_is_bounded_whatever_the_target(monkeypatch):
         return real_fk(g, q)
 
     monkeypatch.setattr(arm_ik_bounded, "fk_axes", counting)
-    monkeypatch.setattr(arm_ik, "solve_arm_ik", lambda *a, **k: pytest.fail("batched path taken"))
     rng = np.random.default_rng(5)
     p = rng.normal(size=(200, 3)) * rng.choice([0.2, 0.6, 2.0], (200, 1))
     r = [axis_rotation(v / np.linalg.norm(v), np.linalg.norm(v)) for v in rng.normal(0, 2.0, (200, 3))]
@@ -164,7 +164,7 @@ def test_one_target_cost_is_bounded_whatever_the_target(monkeypatch):
     for pi, ri in zip(p, r):
         calls["fk"] = 0
         sol = solve_arm_ik_one(RIGHT, pi.tolist(), ri.ravel().tolist(), q, None, tol_pos=1e-4)
-        assert calls["fk"] <= arm_ik._BOUNDED_COLD_ITERS + 2
+        assert calls["fk"] <= arm_ik_one._BOUNDED_COLD_ITERS + 2
         assert math.isfinite(sol.pos_err) and math.isfinite(sol.swivel)
         q = sol.q
 
