@@ -6,144 +6,39 @@ trunk FK → SR-inverse arm IK from the trunk-placed shoulders → FK of the res
 
 `Animator` keeps the little state the method needs between calls (posture smoothing, the arms'
 previous solutions for warm starts, the hands' IK weights); `animate` takes one frame or a batch.
-Both run the same component formulas (core.rotations' `c_*` functions): one frame on Python floats,
-where numpy's per-call overhead would dominate, and packs the pose into one buffer at the end; a
-batch on (N,) arrays, with the arms solved by core.arm_continuity. Rotations stay matrices;
-quaternions of the result are computed only when read.
+Both run the same component formulas (core.rotations' `c_*` functions): one frame on Python floats
+(core.animator_one), a batch on (N,) arrays, with the arms solved by core.arm_continuity.
 """
 
 from __future__ import annotations
 
-import math
-import struct
-from dataclasses import dataclass, field
-from functools import cached_property
 from typing import Mapping
 
 import numpy as np
 
-from .arm import ArmChain, arm_chain
+from .animator_one import OneFrame
 from .arm_continuity import Continuity, continuous_arm_ik
-from .arm_ik_one import ArmTargetOne, arm_frames_one
 from .balance import sole_offsets
-from .blend import ClipBlend, TrunkBlend, blend_ratio, critically_damped, spring_step, upper_body_weights
+from .blend import ClipBlend, TrunkBlend, blend_ratio, critically_damped, upper_body_weights
 from .blend_params import blend_parameter_components
+from .body_pose import BodyPose, rotation_angle
+from .hand_targets import SIDE_PREFIX, HandTargets, _comps, arm_chains
 from .legs import LegSolver
 from .motions import motion
 from .pivot import FootPivot
 from .posture_offsets import PostureOffsets
 from .profile import ToolProfile
 from .stepping import Stepper
-from .rotations import (ArrayOps, FloatOps, axis_rotation, c_axes_rotations, c_matmul, c_matvec, c_quat_to_matrix,
-                        c_tmatmul, c_tmatvec, matrix_to_quat)
-from .skeleton import Skeleton, rest_local_rotations
+from .rotations import ArrayOps, FloatOps, axis_rotation, c_axes_rotations, c_matmul, c_matvec, c_quat_to_matrix, c_tmatmul, c_tmatvec
+from .skeleton import rest_local_rotations
 
-SIDE_PREFIX = {"left": "l_", "right": "r_"}
+__all__ = ["Animator", "BodyPose", "HandTargets", "SIDE_PREFIX", "arm_chains", "rotation_angle"]
+
 _IDENT = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 
-def rotation_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Angle (rad) of the rotation between matrices a and b (…, 3, 3): acos((tr(aᵀb) − 1)/2)."""
-    tr = np.sum(a * b, axis=(-2, -1))
-    return np.arccos(np.clip(0.5 * (tr - 1.0), -1.0, 1.0))
 
-
-@dataclass
-class BodyPose:
-    """A batch of N animated frames: every joint's world pose plus what produced it."""
-
-    skeleton: Skeleton
-    positions: np.ndarray                 # (N, J, 3) world
-    world_matrices: np.ndarray            # (N, J, 3, 3) world
-    local_matrices: np.ndarray            # (N, J, 3, 3) in the parent's frame
-    tool_pos: np.ndarray                  # (N, 3)
-    tool_quat: np.ndarray                 # (N, 4)
-    contact: np.ndarray                   # (N, 3) the tool's contact point
-    valid: np.ndarray                     # (N,) the tool sample was valid (else held)
-    blend: dict[str, np.ndarray] = field(default_factory=dict)
-    posture: dict[str, np.ndarray] = field(default_factory=dict)
-    hand_targets: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # (N,3), (N,3,3)
-    arm_q: dict[str, np.ndarray] = field(default_factory=dict)            # (N, 7) per side
-    hand_pos_err: dict[str, np.ndarray] = field(default_factory=dict)     # (N,) m
-    hand_rot_err: dict[str, np.ndarray] = field(default_factory=dict)     # (N,) rad
-    reachable: dict[str, np.ndarray] = field(default_factory=dict)        # (N,) bool
-    ik_weight: dict[str, np.ndarray] = field(default_factory=dict)        # (N,)
-
-    @cached_property
-    def rotations(self) -> np.ndarray:
-        """World rotations (N, J, 4), x y z w."""
-        return matrix_to_quat(self.world_matrices)
-
-    @cached_property
-    def local_rotations(self) -> np.ndarray:
-        """Local rotations (N, J, 4), x y z w."""
-        return matrix_to_quat(self.local_matrices)
-
-    def position(self, joint: str) -> np.ndarray:
-        return self.positions[:, self.skeleton.index(joint)]
-
-    def rotation(self, joint: str) -> np.ndarray:
-        """World quaternion (N, 4) of a joint."""
-        return matrix_to_quat(self.world_matrices[:, self.skeleton.index(joint)])
-
-    def __len__(self) -> int:
-        return self.positions.shape[0]
-
-
-def arm_chains(skel: Skeleton) -> dict[str, ArmChain]:
-    """The skeleton's two arms as IK chains (lengths from its bones)."""
-    return {
-        side: arm_chain(side, skel.length(p + "elbow"), skel.length(p + "wrist"), skel.length(p + "hand"))
-        for side, p in SIDE_PREFIX.items()
-    }
-
-
-def _comps(a: np.ndarray, one: bool) -> tuple:
-    """Components of a batch (N, …): floats of its one frame, or the trailing entries' (N,) arrays."""
-    if one:
-        return tuple(a.reshape(-1).tolist())
-    return tuple(a.reshape(a.shape[0], -1).T)
-
-
-class HandTargets:
-    """Grip offsets of a profile: tool pose → every hand's target, on components.
-
-    p_h = p_t + R_t p_g, R_h = R_t R_g, wrist = p_h + hand · R_h ẑ (the wrist centre sits `hand`
-    along the hand frame's +z from the grip point), contact = p_t + R_t c.
-    """
-
-    def __init__(self, profile: ToolProfile) -> None:
-        skel = profile.skeleton
-        self.sides = profile.hands
-        self._grips = tuple(
-            (tuple(profile.grips[s].position.tolist()),
-             tuple(c_quat_to_matrix(*profile.grips[s].rotation.tolist())),
-             skel.length(SIDE_PREFIX[s] + "hand"))
-            for s in self.sides)
-        self.contact = profile.tool.contact
-        self._contact = tuple(self.contact.tolist())
-
-    def components(self, p, r):
-        """Per hand (position (3), rotation (9), wrist (3)) and the contact point (3) for the tool
-        at p (3) with rotation r (9) (floats or arrays (N,))."""
-        out = []
-        for gp, gr, hl in self._grips:
-            ox, oy, oz = c_matvec(r, gp)
-            hx, hy, hz = p[0] + ox, p[1] + oy, p[2] + oz
-            rot = c_matmul(r, gr)
-            out.append(((hx, hy, hz), rot, (hx + hl * rot[2], hy + hl * rot[5], hz + hl * rot[8])))
-        cx, cy, cz = c_matvec(r, self._contact)
-        return out, (p[0] + cx, p[1] + cy, p[2] + cz)
-
-    def __call__(self, tool_pos: np.ndarray, tool_rot: np.ndarray):
-        """Arrays: hands (N, H, 3), rotations (N, H, 3, 3), wrists (N, H, 3), contact (N, 3)."""
-        n = tool_pos.shape[0]
-        hands, contact = self.components(_comps(tool_pos, False), _comps(tool_rot, False))
-        pack = lambda k, shape: np.stack([np.stack(h[k], axis=-1) for h in hands], axis=1).reshape((n, len(hands)) + shape)  # noqa: E731
-        return pack(0, (3,)), pack(1, (3, 3)), pack(2, (3,)), np.stack(contact, axis=-1)
-
-
-class Animator:
+class Animator(OneFrame):
     """Blend + arm IK for one tool profile."""
 
     def __init__(self, profile: ToolProfile, *, ik_weight_halflife: float = 0.08,
@@ -196,7 +91,7 @@ class Animator:
         # the shoulders' ancestors, parents first (the pelvis's pose is set apart)
         self._pre_chain = sorted({j for s in SIDE_PREFIX for j in self._ancestors(self._clav_idx[s])} - {0})
         self._ident_flat = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0] * len(self._parents)
-        self._pack: dict[int, struct.Struct] = {}
+        self._pack = {}          # the one frame's buffer layouts (struct.Struct) by length
         self.rest_tool = self._rest_tool()
         self._arm_axes = {s: [(int(np.flatnonzero(a)[0]), float(a[np.flatnonzero(a)[0]])) for a in c.axes]
                           for s, c in self.chains.items()}
@@ -333,112 +228,6 @@ class Animator:
             pose.hand_pos_err[side], pose.hand_rot_err[side] = err_p[:, h], err_r[:, h]
         return pose
 
-    def _animate_one(self, p: list, quat: list, t: float, valid: bool, gripping: dict | None) -> BodyPose:
-        """`animate` of one frame on Python floats; arrays are made only for the returned pose.
-
-        The arms are solved warm from the previous frame's answer (its swivel eased toward the
-        natural elbow), cold on the first frame; the elbow then follows the solved swivel through
-        a critically damped spring (`swivel_smoothing_halflife` s), the live counterpart of the
-        batch's swivel smoothing (the arm solved exactly at the spring's swivel where it can be)."""
-        prof, sides, nj = self.profile, self._sides, len(self._parents)
-        if valid:
-            n2 = quat[0] * quat[0] + quat[1] * quat[1] + quat[2] * quat[2] + quat[3] * quat[3]
-            valid = n2 > 1e-12 and math.isfinite(n2 + p[0] + p[1] + p[2])   # else held as a lost sample
-            if valid:
-                k = 1.0 / math.sqrt(n2)
-                quat = [quat[0] * k, quat[1] * k, quat[2] * k, quat[3] * k]
-                self._last_tool = (p, quat)
-        if not valid:
-            p, quat = ([float(x) for x in v] for v in (self._last_tool or self.rest_tool))
-        dt = 0.0 if self._last_t is None else max(t - self._last_t, 0.0)       # time never runs back
-        self._last_t = t
-
-        hands_c, contact_c, blend = self._blend_parameters(FloatOps, tuple(p), c_quat_to_matrix(*quat))
-        raw = prof.posture.call_floats(blend)
-        names = list(raw)
-        goal = [raw[k] for k in names]
-        if not math.isfinite(sum(goal)):
-            prev = None if self._smooth_state is None else np.asarray(self._smooth_state[0], dtype=float)
-            g = np.array([goal])
-            goal = self._hold_posture(g, ~np.isfinite(g), prev, names, blend)[0].tolist()
-        if self._smooth_state is None or prof.smoothing_halflife <= 0.0:
-            xs, vs = goal, [0.0] * len(goal)
-        else:
-            xs, vs = (a.tolist() if isinstance(a, np.ndarray) else list(a) for a in self._smooth_state)
-            spring_step(xs, vs, goal, dt, 2.0 * math.log(2.0) / prof.smoothing_halflife)
-        self._smooth_state = (xs, vs)
-        root, loc, wr, wp = self._trunk(FloatOps, dict(zip(names, xs)), t, contact_c, dt, hands_c)
-
-        keep = math.exp(-math.log(2.0) * dt / self.swivel_return_halflife)
-        qs, oks, ws, errs = [], [], [], []
-        for side, (hp, hr, _) in zip(sides, hands_c):
-            p_local, r_local = self._arm_target(side, hp, hr, wr, wp)
-            prev = self._q_prev.get(side)
-            seed = () if prev is None else (prev, self._swivel_prev[side] * keep)
-            target = ArmTargetOne(self.chains[side], p_local, r_local)
-            sol = target.solve(*seed, tol_pos=self.tol_pos, tol_rot=self.tol_rot)
-            if prev is not None:
-                sol = self._smooth_swivel_one(side, target, sol, dt)
-            q, frames = sol.q, sol.frames
-            self._q_prev[side], self._swivel_prev[side] = q, sol.swivel
-            w = self._ik_weight_one(side, gripping, dt)
-            if w < 1.0:
-                q = tuple(v * w for v in q)
-                frames = arm_frames_one(self.chains[side], q)
-            self._place_arm(loc, wr, side, frames)
-            qs.append(q)
-            oks.append(sol.reachable)
-            ws.append(w)
-            errs.append((sol.pos_err, sol.rot_err) if w == 1.0 else None)
-        rot, pos = self._fk(loc, wr, wp, range(nj))
-        for h, (hidx, (hp, hr, _)) in enumerate(zip(self._hand_idx_l, hands_c)):
-            if errs[h] is None:      # a hand easing its IK weight: measured on the pose (else the
-                a, r = wp[hidx], wr[hidx]   # IK's figures, which are those of the same frames)
-                ce = 0.5 * (sum(x * y for x, y in zip(r, hr)) - 1.0)      # cos of the angle of Rᵀ R_target
-                errs[h] = (math.sqrt((a[0] - hp[0]) ** 2 + (a[1] - hp[1]) ** 2 + (a[2] - hp[2]) ** 2),
-                           math.acos(1.0 if ce > 1.0 else (-1.0 if ce < -1.0 else ce)))
-        # Every figure of the frame in one float64 buffer, handed out as views: world rotations
-        # (9 J), positions (3 J), local rotations (9 J), then per hand (22) its target (12), arm
-        # angles (7), errors (2) and IK weight, the tool pose and contact point (10), the blend and
-        # posture parameters. struct packs Python floats ~4x faster than np.array converts them.
-        vals = rot + pos
-        vals += self._ident_flat
-        base = 12 * nj
-        for j, m in loc.items():
-            vals[base + 9 * j:base + 9 * j + 9] = m
-        for (hp, hr, _), q, w, e in zip(hands_c, qs, ws, errs):
-            vals += hp
-            vals += hr
-            vals += q
-            vals += e
-            vals.append(w)
-        vals += p
-        vals += quat
-        vals += contact_c
-        vals += blend.values()
-        vals += xs
-        fmt = self._pack.get(len(vals))
-        if fmt is None:
-            fmt = self._pack[len(vals)] = struct.Struct(f"{len(vals)}d")
-        v = np.frombuffer(bytearray(fmt.pack(*vals)))
-        nh = len(sides)
-        k = 21 * nj + 22 * nh
-        post = k + 10 + len(blend)
-        hv = v[21 * nj:k].reshape(nh, 22)
-        reach = np.array(oks)
-        hand_targets, arm_q, reachable, pos_err, rot_err, ik_w = {}, {}, {}, {}, {}, {}
-        for h, side in enumerate(sides):
-            row = hv[h:h + 1]
-            hand_targets[side] = (row[:, :3], row[:, 3:12].reshape(1, 3, 3))
-            arm_q[side], reachable[side] = row[:, 12:19], reach[h:h + 1]
-            pos_err[side], rot_err[side], ik_w[side] = row[:, 19], row[:, 20], row[:, 21]
-        return BodyPose(self.skel, v[9 * nj:base].reshape(1, nj, 3), v[:9 * nj].reshape(1, nj, 3, 3),
-                        v[base:21 * nj].reshape(1, nj, 3, 3), v[k:k + 3].reshape(1, 3), v[k + 3:k + 7].reshape(1, 4),
-                        v[k + 7:k + 10].reshape(1, 3), np.array([valid]),
-                        {n: v[k + 10 + i:k + 11 + i] for i, n in enumerate(blend)},
-                        {n: v[post + i:post + i + 1] for i, n in enumerate(names)},
-                        hand_targets, arm_q, pos_err, rot_err, reachable, ik_w)
-
     def _hold_posture(self, stacked: np.ndarray, bad: np.ndarray, prev, names, blend) -> np.ndarray:
         """Posture (N, K) with each non-finite value replaced by the last finite one of its column
         (from `prev`, the smoothed posture before this batch, else 0), counted in `posture_faults`."""
@@ -460,28 +249,6 @@ class Animator:
             return None
         return (f"{self.posture_faults} frames held the last posture: the posture map gave "
                 f"{self.posture_fault} (check the profile's [posture] for that range)")
-
-    def _smooth_swivel_one(self, side: str, target: ArmTargetOne, sol, dt: float):
-        """The live counterpart of the batch's swivel smoothing: the elbow follows the solved swivel
-        through a critically damped spring of half-life `swivel_smoothing_halflife` and the arm is
-        taken at the spring's swivel where that meets the target on the same shoulder branch
-        (exact hands; `ArmTargetOne.at_swivel`, sharing the solve's set-up of the target), else at the
-        solved one (the spring restarts there)."""
-        st = self._swivel_f.get(side)
-        if not sol.reachable or st is None or self.swivel_smoothing_halflife <= 0.0:
-            self._swivel_f[side] = (sol.swivel, 0.0)
-            return sol
-        x, v = st
-        goal = x + (sol.swivel - x + math.pi) % (2.0 * math.pi) - math.pi
-        xs, vs = [x], [v]
-        spring_step(xs, vs, (goal,), dt, 2.0 * math.log(2.0) / self.swivel_smoothing_halflife)
-        alt = target.at_swivel(sol.q, (xs[0] + math.pi) % (2.0 * math.pi) - math.pi, tol_pos=self.tol_pos,
-                               tol_rot=self.tol_rot)
-        if alt is None or math.cos(alt.q[1]) * math.cos(sol.q[1]) <= 0.0:
-            self._swivel_f[side] = (sol.swivel, 0.0)
-            return sol
-        self._swivel_f[side] = (xs[0], vs[0])
-        return alt
 
     def _blend_parameters(self, xp, tool_pos, tool_rot):
         """S102–S104 on components: each hand's (position, rotation, wrist), the contact point and
@@ -562,16 +329,6 @@ class Animator:
         x, y, z = c_tmatvec(rc, (hp[0] - pc[0], hp[1] - pc[1], hp[2] - pc[2]))
         return (x - ox, y - oy, z - oz), c_tmatmul(rc, hr)
 
-    def _place_arm(self, loc: dict, wr: dict, side: str, frames) -> None:
-        """An arm's local and world rotations from its segments' frames in the shoulder frame
-        (S, E, H: upper arm, forearm, hand; `solve_arm_ik_one`): local S, SᵀE, EᵀH; world R_c S,
-        R_c E, R_c H with R_c the clavicle's world rotation."""
-        i_sh, i_el, i_wr = self._arm_idx_l[side]
-        s, e, h = frames
-        rc = wr[self._clav_idx[side]]
-        loc[i_sh], loc[i_el], loc[i_wr] = s, c_tmatmul(s, e), c_tmatmul(e, h)
-        wr[i_sh], wr[i_el], wr[i_wr] = c_matmul(rc, s), c_matmul(rc, e), c_matmul(rc, h)
-
     def _set_arm(self, xp, loc: dict, side: str, q) -> None:
         """The arm's local rotations from its 7 joint angles (components)."""
         i_sh, i_el, i_wr = self._arm_idx[side]
@@ -603,15 +360,6 @@ class Animator:
             rots += r
             poss += p
         return rots, poss
-
-    def _ik_weight_one(self, side: str, gripping: dict | None, dt: float) -> float:
-        """`_ik_weights` of one frame on floats."""
-        goal = 1.0 if gripping is None or side not in gripping else float(gripping[side])
-        cur = self._weights.get(side, 1.0)
-        if not (self.ik_weight_halflife <= 0.0 or (cur == 1.0 and goal == 1.0)):
-            goal = cur + (goal - cur) * (1.0 - math.exp(-math.log(2.0) * dt / self.ik_weight_halflife))
-        self._weights[side] = goal
-        return goal
 
     def _ik_weights(self, side: str, gripping, n: int, dt: np.ndarray) -> np.ndarray:
         """Per-frame IK weight of a hand: eases (exponentially) toward 1 while gripping, 0 if not."""

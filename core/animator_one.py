@@ -1,0 +1,170 @@
+"""The live path of `Animator`: one frame on Python floats, where numpy's per-call overhead would
+dominate, with the pose packed into one buffer at the end.
+
+It makes the batch's steps (core.animator) on floats: the same component formulas, the arms solved
+warm from the previous frame (core.arm_ik_one) where the batch runs core.arm_continuity, and a
+critically damped swivel spring where the batch smooths the swivel over the whole session.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+
+from .arm_ik_one import ArmTargetOne, arm_frames_one
+from .blend import spring_step
+from .body_pose import BodyPose
+from .rotations import FloatOps, c_matmul, c_quat_to_matrix, c_tmatmul
+
+
+class OneFrame:
+    """`Animator`'s one-frame methods (a mixin: the state and the shared steps are Animator's)."""
+
+    def _animate_one(self, p: list, quat: list, t: float, valid: bool, gripping: dict | None) -> BodyPose:
+        """`animate` of one frame on Python floats; arrays are made only for the returned pose.
+
+        The arms are solved warm from the previous frame's answer (its swivel eased toward the
+        natural elbow), cold on the first frame; the elbow then follows the solved swivel through
+        a critically damped spring (`swivel_smoothing_halflife` s), the live counterpart of the
+        batch's swivel smoothing (the arm solved exactly at the spring's swivel where it can be)."""
+        prof, sides, nj = self.profile, self._sides, len(self._parents)
+        if valid:
+            n2 = quat[0] * quat[0] + quat[1] * quat[1] + quat[2] * quat[2] + quat[3] * quat[3]
+            valid = n2 > 1e-12 and math.isfinite(n2 + p[0] + p[1] + p[2])   # else held as a lost sample
+            if valid:
+                k = 1.0 / math.sqrt(n2)
+                quat = [quat[0] * k, quat[1] * k, quat[2] * k, quat[3] * k]
+                self._last_tool = (p, quat)
+        if not valid:
+            p, quat = ([float(x) for x in v] for v in (self._last_tool or self.rest_tool))
+        dt = 0.0 if self._last_t is None else max(t - self._last_t, 0.0)       # time never runs back
+        self._last_t = t
+
+        hands_c, contact_c, blend = self._blend_parameters(FloatOps, tuple(p), c_quat_to_matrix(*quat))
+        raw = prof.posture.call_floats(blend)
+        names = list(raw)
+        goal = [raw[k] for k in names]
+        if not math.isfinite(sum(goal)):
+            prev = None if self._smooth_state is None else np.asarray(self._smooth_state[0], dtype=float)
+            g = np.array([goal])
+            goal = self._hold_posture(g, ~np.isfinite(g), prev, names, blend)[0].tolist()
+        if self._smooth_state is None or prof.smoothing_halflife <= 0.0:
+            xs, vs = goal, [0.0] * len(goal)
+        else:
+            xs, vs = (a.tolist() if isinstance(a, np.ndarray) else list(a) for a in self._smooth_state)
+            spring_step(xs, vs, goal, dt, 2.0 * math.log(2.0) / prof.smoothing_halflife)
+        self._smooth_state = (xs, vs)
+        root, loc, wr, wp = self._trunk(FloatOps, dict(zip(names, xs)), t, contact_c, dt, hands_c)
+
+        keep = math.exp(-math.log(2.0) * dt / self.swivel_return_halflife)
+        qs, oks, ws, errs = [], [], [], []
+        for side, (hp, hr, _) in zip(sides, hands_c):
+            p_local, r_local = self._arm_target(side, hp, hr, wr, wp)
+            prev = self._q_prev.get(side)
+            seed = () if prev is None else (prev, self._swivel_prev[side] * keep)
+            target = ArmTargetOne(self.chains[side], p_local, r_local)
+            sol = target.solve(*seed, tol_pos=self.tol_pos, tol_rot=self.tol_rot)
+            if prev is not None:
+                sol = self._smooth_swivel_one(side, target, sol, dt)
+            q, frames = sol.q, sol.frames
+            self._q_prev[side], self._swivel_prev[side] = q, sol.swivel
+            w = self._ik_weight_one(side, gripping, dt)
+            if w < 1.0:
+                q = tuple(v * w for v in q)
+                frames = arm_frames_one(self.chains[side], q)
+            self._place_arm(loc, wr, side, frames)
+            qs.append(q)
+            oks.append(sol.reachable)
+            ws.append(w)
+            errs.append((sol.pos_err, sol.rot_err) if w == 1.0 else None)
+        rot, pos = self._fk(loc, wr, wp, range(nj))
+        for h, (hidx, (hp, hr, _)) in enumerate(zip(self._hand_idx_l, hands_c)):
+            if errs[h] is None:      # a hand easing its IK weight: measured on the pose (else the
+                a, r = wp[hidx], wr[hidx]   # IK's figures, which are those of the same frames)
+                ce = 0.5 * (sum(x * y for x, y in zip(r, hr)) - 1.0)      # cos of the angle of Rᵀ R_target
+                errs[h] = (math.sqrt((a[0] - hp[0]) ** 2 + (a[1] - hp[1]) ** 2 + (a[2] - hp[2]) ** 2),
+                           math.acos(1.0 if ce > 1.0 else (-1.0 if ce < -1.0 else ce)))
+        # Every figure of the frame in one float64 buffer, handed out as views: world rotations
+        # (9 J), positions (3 J), local rotations (9 J), then per hand (22) its target (12), arm
+        # angles (7), errors (2) and IK weight, the tool pose and contact point (10), the blend and
+        # posture parameters. struct packs Python floats ~4x faster than np.array converts them.
+        vals = rot + pos
+        vals += self._ident_flat
+        base = 12 * nj
+        for j, m in loc.items():
+            vals[base + 9 * j:base + 9 * j + 9] = m
+        for (hp, hr, _), q, w, e in zip(hands_c, qs, ws, errs):
+            vals += hp
+            vals += hr
+            vals += q
+            vals += e
+            vals.append(w)
+        vals += p
+        vals += quat
+        vals += contact_c
+        vals += blend.values()
+        vals += xs
+        fmt = self._pack.get(len(vals))
+        if fmt is None:
+            fmt = self._pack[len(vals)] = struct.Struct(f"{len(vals)}d")
+        v = np.frombuffer(bytearray(fmt.pack(*vals)))
+        nh = len(sides)
+        k = 21 * nj + 22 * nh
+        post = k + 10 + len(blend)
+        hv = v[21 * nj:k].reshape(nh, 22)
+        reach = np.array(oks)
+        hand_targets, arm_q, reachable, pos_err, rot_err, ik_w = {}, {}, {}, {}, {}, {}
+        for h, side in enumerate(sides):
+            row = hv[h:h + 1]
+            hand_targets[side] = (row[:, :3], row[:, 3:12].reshape(1, 3, 3))
+            arm_q[side], reachable[side] = row[:, 12:19], reach[h:h + 1]
+            pos_err[side], rot_err[side], ik_w[side] = row[:, 19], row[:, 20], row[:, 21]
+        return BodyPose(self.skel, v[9 * nj:base].reshape(1, nj, 3), v[:9 * nj].reshape(1, nj, 3, 3),
+                        v[base:21 * nj].reshape(1, nj, 3, 3), v[k:k + 3].reshape(1, 3), v[k + 3:k + 7].reshape(1, 4),
+                        v[k + 7:k + 10].reshape(1, 3), np.array([valid]),
+                        {n: v[k + 10 + i:k + 11 + i] for i, n in enumerate(blend)},
+                        {n: v[post + i:post + i + 1] for i, n in enumerate(names)},
+                        hand_targets, arm_q, pos_err, rot_err, reachable, ik_w)
+
+    def _smooth_swivel_one(self, side: str, target: ArmTargetOne, sol, dt: float):
+        """The live counterpart of the batch's swivel smoothing: the elbow follows the solved swivel
+        through a critically damped spring of half-life `swivel_smoothing_halflife` and the arm is
+        taken at the spring's swivel where that meets the target on the same shoulder branch
+        (exact hands; `ArmTargetOne.at_swivel`, sharing the solve's set-up of the target), else at the
+        solved one (the spring restarts there)."""
+        st = self._swivel_f.get(side)
+        if not sol.reachable or st is None or self.swivel_smoothing_halflife <= 0.0:
+            self._swivel_f[side] = (sol.swivel, 0.0)
+            return sol
+        x, v = st
+        goal = x + (sol.swivel - x + math.pi) % (2.0 * math.pi) - math.pi
+        xs, vs = [x], [v]
+        spring_step(xs, vs, (goal,), dt, 2.0 * math.log(2.0) / self.swivel_smoothing_halflife)
+        alt = target.at_swivel(sol.q, (xs[0] + math.pi) % (2.0 * math.pi) - math.pi, tol_pos=self.tol_pos,
+                               tol_rot=self.tol_rot)
+        if alt is None or math.cos(alt.q[1]) * math.cos(sol.q[1]) <= 0.0:
+            self._swivel_f[side] = (sol.swivel, 0.0)
+            return sol
+        self._swivel_f[side] = (xs[0], vs[0])
+        return alt
+
+    def _place_arm(self, loc: dict, wr: dict, side: str, frames) -> None:
+        """An arm's local and world rotations from its segments' frames in the shoulder frame
+        (S, E, H: upper arm, forearm, hand; `solve_arm_ik_one`): local S, SᵀE, EᵀH; world R_c S,
+        R_c E, R_c H with R_c the clavicle's world rotation."""
+        i_sh, i_el, i_wr = self._arm_idx_l[side]
+        s, e, h = frames
+        rc = wr[self._clav_idx[side]]
+        loc[i_sh], loc[i_el], loc[i_wr] = s, c_tmatmul(s, e), c_tmatmul(e, h)
+        wr[i_sh], wr[i_el], wr[i_wr] = c_matmul(rc, s), c_matmul(rc, e), c_matmul(rc, h)
+
+    def _ik_weight_one(self, side: str, gripping: dict | None, dt: float) -> float:
+        """`_ik_weights` of one frame on floats."""
+        goal = 1.0 if gripping is None or side not in gripping else float(gripping[side])
+        cur = self._weights.get(side, 1.0)
+        if not (self.ik_weight_halflife <= 0.0 or (cur == 1.0 and goal == 1.0)):
+            goal = cur + (goal - cur) * (1.0 - math.exp(-math.log(2.0) * dt / self.ik_weight_halflife))
+        self._weights[side] = goal
+        return goal
