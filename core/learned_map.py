@@ -24,22 +24,22 @@ __all__ = ["LearnedMap", "LEARNED_FORMAT_VERSION", "MAX_MODEL_BYTES", "read_npz"
 LEARNED_FORMAT_VERSION = 1
 """Version of the ``.npz`` layout written by :meth:`LearnedMap.save`."""
 
-def _kernel(name: str, r: np.ndarray, epsilon: float) -> np.ndarray:
-    """Radial basis φ(r): thin_plate r²·log r, cubic r³, linear r, gaussian exp(−(ε r)²)."""
+def _kernel(name: str, s: np.ndarray, epsilon: float) -> np.ndarray:
+    """Radial basis φ of the squared distances s = r²: thin_plate r²·log r = s·log s / 2, cubic r³,
+    linear r, gaussian exp(−(ε r)²) (no square root taken where the kernel needs none)."""
     if name == "thin_plate":
         with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(r > 0.0, r * r * np.log(np.where(r > 0.0, r, 1.0)), 0.0)
+            return np.where(s > 0.0, 0.5 * s * np.log(np.where(s > 0.0, s, 1.0)), 0.0)
     if name == "cubic":
-        return r * r * r
+        return s * np.sqrt(s)
     if name == "linear":
-        return r
+        return np.sqrt(s)
     if name == "gaussian":
-        return np.exp(-((epsilon * r) ** 2))
+        return np.exp(-epsilon * epsilon * s)
     raise ValueError(f"unknown kernel {name!r} (one of {', '.join(LearnedMap.KERNELS)})")
 
 
-# `_kernel` on floats (the learned map's one-frame path): every centre's φ from its squared
-# distance s = r² (r² log r = s log s / 2), so no square root is taken where the kernel needs none
+# `_kernel` on floats (the learned map's one-frame path)
 _FLOAT_KERNELS = {
     "thin_plate": lambda ss, eps: [0.5 * s * math.log(s) if s > 0.0 else 0.0 for s in ss],
     "cubic": lambda ss, eps: [s * math.sqrt(s) for s in ss],
@@ -48,8 +48,12 @@ _FLOAT_KERNELS = {
 }
 
 
-def _pairwise(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.sum((a[:, None, :] - b[None, :, :]) ** 2, axis=-1))
+def _squared_distances(centres: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """‖u_n − c_m‖² (M, N) of points u (N, d) to centres (M, d), one input at a time."""
+    s = np.square(centres[:, :1] - u[:, 0])
+    for j in range(1, u.shape[1]):
+        s += np.square(centres[:, j:j + 1] - u[:, j])
+    return s
 
 
 class LearnedMap(PostureMap):
@@ -99,6 +103,7 @@ class LearnedMap(PostureMap):
             raise ValueError("epsilon: must be a positive number")
         span = self.hi - self.lo
         self._scale = np.where(span > 0.0, span, 1.0)
+        self._stacked = np.vstack([self.weights, self.poly[1:], self.poly[:1]])   # the terms' weights
         self._floats: tuple | None = None
 
     # -- fitting -------------------------------------------------------------------------------
@@ -138,7 +143,7 @@ class LearnedMap(PostureMap):
         if kernel not in cls.KERNELS:
             raise ValueError(f"kernel: unknown kernel {kernel!r} (one of "
                              f"{', '.join(cls.KERNELS)})")
-        phi = _kernel(kernel, _pairwise(U, U), float(epsilon)) + smoothing * np.eye(m)
+        phi = _kernel(kernel, _squared_distances(U, U), float(epsilon)) + smoothing * np.eye(m)
         P = np.hstack([np.ones((m, 1)), U])
         A = np.block([[phi, P], [P.T, np.zeros((d + 1, d + 1))]])
         rhs = np.vstack([Y, np.zeros((d + 1, k))])
@@ -148,12 +153,21 @@ class LearnedMap(PostureMap):
 
     # -- evaluation ----------------------------------------------------------------------------
     def predict(self, X) -> np.ndarray:
-        """Posture parameters (N, k) for blend parameters X (N, d), inputs clamped to the box."""
+        """Posture parameters (N, k) for blend parameters X (N, d), inputs clamped to the box.
+
+        Every frame's terms [φ(‖u − c_i‖); u; 1] (M + d + 1, N) weighted by the stacked weights
+        [w; a_1..a_d; a_0], one output at a time: a sum over the terms' rows, on one thread (a
+        matrix product here would go to a BLAS that runs it multi-threaded, which on a shared
+        machine doubles the CPU time of a batch and gains nothing)."""
         X = np.atleast_2d(np.asarray(X, dtype=float))
         U = np.clip((X - self.lo) / self._scale, 0.0, 1.0)
         U = np.where(np.isnan(X), np.nan, U)
-        phi = _kernel(self.kernel, _pairwise(U, self.centres), self.epsilon)
-        return phi @ self.weights + self.poly[0] + U @ self.poly[1:]
+        m, d = self.centres.shape
+        terms = np.empty((m + d + 1, U.shape[0]))
+        terms[:m] = _kernel(self.kernel, _squared_distances(self.centres, U), self.epsilon)
+        terms[m:m + d] = U.T
+        terms[-1] = 1.0
+        return np.stack([np.einsum("mn,m->n", terms, w) for w in self._stacked.T], axis=-1)
 
     def _evaluate(self, x):
         shape = x[0].shape
@@ -167,8 +181,8 @@ class LearnedMap(PostureMap):
         fl = self._floats
         if fl is None:
             fl = self._floats = (self.lo.tolist(), self._scale.tolist(), self.centres.T.tolist(),
-                                 np.vstack([self.weights, self.poly[1:], self.poly[:1]]), _FLOAT_KERNELS[self.kernel])
-        lo, scale, columns, stacked, kernel = fl
+                                 _FLOAT_KERNELS[self.kernel])
+        lo, scale, columns, kernel = fl
         u = []
         for v, a, s in zip(x, lo, scale):
             w = (v - a) / s
@@ -180,7 +194,7 @@ class LearnedMap(PostureMap):
         terms = kernel(ss, self.epsilon)
         terms += u
         terms.append(1.0)
-        return dict(zip(self.outputs, np.dot(terms, stacked).tolist()))
+        return dict(zip(self.outputs, np.dot(terms, self._stacked).tolist()))
 
     # -- persistence ---------------------------------------------------------------------------
     _KEYS = ("format_version", "kind", "kernel", "inputs", "outputs", "centres", "weights",

@@ -1,6 +1,8 @@
 """Learned posture maps fitted to real actors: the held-out split, model selection that never sees
 it, the refinement against the animated avatar, and `toolpuppet calibrate posture --from-bvh` writing a model and a profile that animates."""
 
+import time
+
 import numpy as np
 import pytest
 
@@ -197,3 +199,23 @@ def test_a_function_map_keeps_its_expressions_and_gets_its_constants(tmp_path, c
     one = tmp_path / "one.toml"
     assert main(["calibrate", "posture", "--tool", "rag", "--from-bvh", f"{WASHING}@38-52", "--output", str(one)]) == 0
     assert load_profile(one).posture.constants["yaw_x"] > 0
+
+
+def test_a_learned_map_predicts_a_session_on_the_calling_thread():
+    """The axe's fitted map (calibration/axe_posture.npz) over a one-minute batch spends its CPU time
+    on the calling thread: as one matrix product it went to a multi-threaded BLAS, whose threads
+    doubled the batch's CPU time on a 2-core machine for no gain (#12). The same figures as the
+    product of its kernel matrix and weights, to rounding."""
+    lm = load_profile("axe").posture
+    assert isinstance(lm, LearnedMap)
+    X = np.random.default_rng(3).uniform(lm.lo - 0.1, lm.hi + 0.1, (3600, len(lm.inputs)))
+    U = np.clip((X - lm.lo) / (lm.hi - lm.lo), 0.0, 1.0)
+    r = np.sqrt(((U[:, None, :] - lm.centres[None]) ** 2).sum(axis=-1))
+    phi = np.where(r > 0.0, r * r * np.log(np.where(r > 0.0, r, 1.0)), 0.0)
+    assert np.allclose(lm.predict(X), phi @ lm.weights + lm.poly[0] + U @ lm.poly[1:], rtol=0.0, atol=1e-9)
+    elsewhere = []
+    for _ in range(5):
+        p0, t0 = time.process_time(), time.thread_time()
+        lm.predict(X)
+        elsewhere.append((time.process_time() - p0) - (time.thread_time() - t0))
+    assert min(elsewhere) < 1e-3, f"{min(elsewhere) * 1e3:.1f} ms of CPU time on other threads"
