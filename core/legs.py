@@ -73,12 +73,14 @@ class LegSolver:
         a, b = self.thigh, self.shank
         return xp.minimum(xp.sqrt(a * a + b * b + 2.0 * a * b * xp.cos(knee)), self.reach)
 
-    def plant_components(self, xp, pelvis_pos, pelvis_rot, ankles, foot_rot, knees=None, follow=None):
+    def plant_components(self, xp, pelvis_pos, pelvis_rot, ankles, foot_rot, knees=None, follow=None, load=None):
         """`plant` on components: pelvis position (3) and rotation (9), the two ankles' positions
         ((3), (3)) and planted foot rotations ((9), (9)); floats for one frame, arrays for N.
         `knees` (left, right flexion, rad), when given, sets the pelvis height instead of
-        pelvis_pos's: the mean of the heights at which each leg flexes its knee so. `follow`, when
-        given, is each leg's knee_follows_foot (left, right) instead of the solver's.
+        pelvis_pos's: the mean of the heights at which each leg flexes its knee so, weighted by
+        `load` (left, right; summing to 1) where given, by halves otherwise: the legs that carry
+        the weight hold the pelvis up, an unloaded leg reaches from where its hip is. `follow`,
+        when given, is each leg's knee_follows_foot (left, right) instead of the solver's.
 
         Returns the (lowered) pelvis position and, per leg, the hip, knee and ankle local
         rotations (9-tuples) and their world rotations and positions (the thigh's, shank's and
@@ -88,10 +90,10 @@ class LegSolver:
         offs = [c_matvec(pelvis_rot, off) for off in self._hip_off]
         if knees is not None:
             pz = 0.0
-            for (ox, oy, oz), ank, kn in zip(offs, ankles, knees):
+            for (ox, oy, oz), ank, kn, w in zip(offs, ankles, knees, (0.5, 0.5) if load is None else load):
                 dx, dy = px + ox - ank[0], py + oy - ank[1]
                 d = self.hip_distance(xp, kn)
-                pz = pz + 0.5 * (ank[2] + xp.sqrt(xp.maximum(d * d - dx * dx - dy * dy, 0.0)) - oz)
+                pz = pz + w * (ank[2] + xp.sqrt(xp.maximum(d * d - dx * dx - dy * dy, 0.0)) - oz)
         hips = []
         drop = 0.0
         for (ox, oy, oz), ank in zip(offs, ankles):

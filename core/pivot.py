@@ -13,7 +13,10 @@ right one for ψ > 0 (turning left), the left one for ψ < 0:
 * the foot turns with the pelvis by s·u about the vertical through its toe tip: once the heel is
   up (a foot flat on the ground does not turn);
 * the lead leg bends its knee toward `lead_follow` (core.legs' knee_follows_foot) as u grows, so
-  more of its turn goes into the hip, less into the ankle.
+  more of its turn goes into the hip, less into the ankle;
+* the weight goes onto the lead leg as u grows: the back leg's share of holding the pelvis up
+  (core.legs' `load`) falls from a half to `back_load`, so an unloaded back leg reaches its toe from
+  where the lead leg holds the hip and straightens as a golfer's does at the finish.
 
 The toe tip (the sole's front edge, core.balance.sole_offsets) is the contact point that stays
 down: its position never changes, and the quality metric's skate and support measure it there.
@@ -35,6 +38,7 @@ class PivotParams:
     heel_rate: float = 0.20                # rad of s at which the heel is 63 % up
     roll: float = math.radians(25.0)       # the roll onto the inside edge at full lift
     lead_follow: float = 0.6               # the lead leg's knee_follows_foot at full lift
+    back_load: float = 0.0                 # the back leg's share of the pelvis's height at full lift
 
 
 class FootPivot:
@@ -74,15 +78,16 @@ class FootPivot:
 
     def feet(self, xp, pelvis_rot, ankles, foot_rot, follow: float):
         """The planted ankles ((3), (3)) and foot rotations ((9), (9)), with the back foot pivoted
-        for the pelvis's rotation (9), and each leg's knee_follows_foot (left, right), or None where
-        no foot pivots: `follow`, the lead leg's moving toward `lead_follow` as the back heel lifts.
-        Floats for one frame, arrays for N (a foot keeps its planted values exactly on the frames it
-        does not pivot)."""
+        for the pelvis's rotation (9); each leg's knee_follows_foot and its share of the pelvis's
+        height (core.legs' `load`), each (left, right) or None where no foot pivots: `follow`, the
+        lead leg's moving toward `lead_follow` and the back leg's load from a half toward
+        `back_load` as the back heel lifts. Floats for one frame, arrays for N (a foot keeps its
+        planted values exactly on the frames it does not pivot)."""
         fx, fy = pelvis_rot[0], pelvis_rot[3]
         if isinstance(fx, float) and fx > 0.0 and fx * fx > self._cos2_free * (fx * fx + fy * fy):
-            return ankles, foot_rot, None        # one frame within `free` (the live frame's usual case)
+            return ankles, foot_rot, None, None  # one frame within `free` (the live frame's usual case)
         yaw = xp.atan2(fy, fx)
-        ankles, foot_rot, shares = list(ankles), list(foot_rot), [follow, follow]
+        ankles, foot_rot, shares, load = list(ankles), list(foot_rot), [follow, follow], [0.5, 0.5]
         pivots = False
         for k, sign in ((1, 1.0), (0, -1.0)):
             e = sign * yaw - self.p.free
@@ -101,5 +106,7 @@ class FootPivot:
                 ankles[k] = tuple(xp.where(on, n, h) for n, h in zip(a, ankles[k]))
                 foot_rot[k] = tuple(xp.where(on, n, h) for n, h in zip(r, foot_rot[k]))
             shares[1 - k] = shares[1 - k] + (self.p.lead_follow - follow) * up   # up is 0 where k is planted
+            load[k] = load[k] + (self.p.back_load - 0.5) * up
+            load[1 - k] = 1.0 - load[k]
             pivots = True
-        return ankles, foot_rot, (shares if pivots else None)
+        return ankles, foot_rot, *((shares, load) if pivots else (None, None))

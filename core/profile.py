@@ -270,7 +270,8 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
         deg = lambda key, v, lo, hi: np.radians(pv.number(key, np.degrees(v), lo=lo, hi=hi))  # noqa: E731
         pivot = PivotParams(deg("free_deg", d.free, 10.0, 90.0), deg("ramp_deg", d.ramp, 1.0, 60.0),
                             deg("heel_lift_deg", d.heel_lift, 0.0, 75.0), deg("heel_rate_deg", d.heel_rate, 1.0, 60.0),
-                            deg("roll_deg", d.roll, 0.0, 45.0), pv.number("lead_knee_follows_foot", d.lead_follow, lo=0.0, hi=1.0))
+                            deg("roll_deg", d.roll, 0.0, 45.0), pv.number("lead_knee_follows_foot", d.lead_follow, lo=0.0, hi=1.0),
+                            pv.number("back_load", d.back_load, lo=0.0, hi=0.5))
         pv.done()
     upper, lower = _half(rd, "upper"), _half(rd, "lower")
     for key, half in (("upper.param", upper), ("lower.param", lower)):

@@ -38,7 +38,6 @@ CHECKS = ("twist_sign", *RMS_LIMITS, "hand_median", "reachable")
 
 # (clip, check) → the figure measured, blend+IK vs IK-only (deg, mm, share)
 NOT_YET = {
-    ("golf", "knee_r"): "RMS 12.8 vs 18.2 deg",
     ("golf", "hand_median"): "86 vs 79 mm",
     ("golf", "reachable"): "26 % vs 30 %",
     ("axe", "pelvis_yaw"): "RMS 13.3 vs 7.9 deg",

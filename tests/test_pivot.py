@@ -14,6 +14,7 @@ from toolpuppet.app.profiles import CALIBRATION_DIR, load_profile, read_toml
 from toolpuppet.core import balance as B
 from toolpuppet.core.animator import Animator
 from toolpuppet.core.errors import ConfigError
+from toolpuppet.core.naturalness import avatar_posture
 from toolpuppet.core.pivot import FootPivot
 from toolpuppet.core.profile import profile_from_dict
 from toolpuppet.core.quality import frame_metrics
@@ -68,8 +69,9 @@ def test_within_free_the_feet_stay_planted_exactly():
     anim = Animator(prof)
     yaw = np.linspace(-prof.pivot.free, prof.pivot.free, 41)
     for xp, r in ((ArrayOps, _yawed(yaw)), (FloatOps, tuple(float(v) for v in _yawed(0.9 * prof.pivot.free)))):
-        ankles, feet, follow = piv.feet(xp, r, anim._ankles, anim._foot_rot, 0.5)
+        ankles, feet, follow, load = piv.feet(xp, r, anim._ankles, anim._foot_rot, 0.5)
         assert follow is None or np.all(np.asarray(follow) == 0.5)
+        assert load is None or np.all(np.asarray(load) == 0.5)
         for k in range(2):
             assert np.all(np.asarray(ankles[k]) == np.asarray(anim._ankles[k]))
             assert np.all(np.asarray(feet[k]) == np.asarray(anim._foot_rot[k]))
@@ -84,11 +86,40 @@ def test_entering_and_leaving_the_pivot_are_smooth():
     u = np.linspace(0.0, 1.0, 2001)
     for sign, k in ((1.0, 1), (-1.0, 0)):
         yaw = sign * 1.4 * np.sin(np.pi * u)
-        ankles, feet, _ = piv.feet(ArrayOps, _yawed(yaw), anim._ankles, anim._foot_rot, 0.5)
+        ankles, feet, _, _ = piv.feet(ArrayOps, _yawed(yaw), anim._ankles, anim._foot_rot, 0.5)
         x = np.stack([*ankles[k], *feet[k]], axis=-1)
         dd = np.abs(np.diff(x, 2, axis=0)).max()
         assert dd < 1e-4                                    # no kink: a jump in rate would be ~1e-3
         assert np.ptp(x[:, 2]) > 0.1                        # and it did pivot (the ankle rose)
+
+
+def test_the_weight_goes_onto_the_lead_leg_as_the_back_heel_lifts():
+    """The back leg's share of holding the pelvis up falls from a half to `back_load` as its heel
+    rises (either turning direction), the lead leg taking the rest."""
+    prof = load_profile("bat")
+    piv = FootPivot(prof.pivot, prof.foot_yaw.tolist(), (0.2, 0.0, -0.07))
+    anim = Animator(prof)
+    yaw = np.linspace(prof.pivot.free, 1.6, 200)
+    for sign, back in ((1.0, 1), (-1.0, 0)):
+        _, _, _, load = piv.feet(ArrayOps, _yawed(sign * yaw), anim._ankles, anim._foot_rot, 0.5)
+        load = np.asarray(load)
+        _, up = piv.turn(ArrayOps, yaw - prof.pivot.free)
+        assert np.allclose(load.sum(axis=0), 1.0)
+        assert np.allclose(load[back], 0.5 + (prof.pivot.back_load - 0.5) * up)
+        assert load[back, 0] == 0.5 and load[back, -1] < 0.05         # all on the lead leg at full lift
+
+
+def test_in_the_finish_the_lead_knee_holds_the_pelvis_and_the_back_leg_reaches(golf):
+    """With the back heel up, the lead knee flexes as the posture asks (the pelvis's height is its
+    alone) and the unloaded back leg, reaching its toe from there, is on the whole straighter than
+    the lead (the golfer's back knee at the finish: 2-8 deg against the lead's 28-30)."""
+    take, _ = golf
+    pose = take.avatar
+    measured = avatar_posture(pose)
+    up = pose.position("r_ankle")[:, 2] > 0.2                  # the back heel (nearly) all the way up
+    assert up.sum() >= 15
+    assert np.abs(measured["knee_l"][up] - pose.posture["knee_l"][up]).max() < np.radians(1.0)
+    assert measured["knee_r"][up].mean() < measured["knee_l"][up].mean()
 
 
 def test_the_pivot_keys_are_checked():
@@ -96,6 +127,9 @@ def test_the_pivot_keys_are_checked():
     poses = read_toml(CALIBRATION_DIR / "base_poses.toml")["poses"]
     data["pivot"] = {"heel_lift_deg": 90}
     with pytest.raises(ConfigError, match="pivot.heel_lift_deg"):
+        profile_from_dict(data, base_poses=poses, base_dir=CALIBRATION_DIR)
+    data["pivot"] = {"back_load": 0.8}
+    with pytest.raises(ConfigError, match="pivot.back_load"):
         profile_from_dict(data, base_poses=poses, base_dir=CALIBRATION_DIR)
     data["pivot"] = {"free": 40}
     with pytest.raises(ConfigError, match="pivot"):
