@@ -160,7 +160,7 @@ def _straight_arm(g, p, rt):
     (M = R_t^T R0) is largest at rho* = atan2(M01 - M10, M00 + M11), taken to the nearer end of
     [lo3 + lo5, hi3 + hi5] when outside; rho is split between q3 and q5 in proportion to their ranges.
     Of the two branches, the smaller clipping, then the smaller orientation error, wins (one target on
-    floats: core.arm_ik_scalar._straight_arm_s)."""
+    floats: core.arm_ik_far._straight_arm_s)."""
     lo, hi = g.lo_arr, g.hi_arr
     m = p.shape[0]
     u = p / np.maximum(np.linalg.norm(p, axis=1, keepdims=True), 1e-12)

@@ -17,7 +17,8 @@ import numpy as np
 
 from .arm import ArmChain
 from .arm_ik_bounded import bounded_solve
-from .arm_ik_scalar import _WIDE_OFFSETS, _line, _scalar_prep, _scalar_try, _straight_arm_s
+from .arm_ik_far import _line, _straight_arm_s
+from .arm_ik_scalar import _WIDE_OFFSETS, _scalar_prep, _scalar_try
 from .arm_swivel import _S, _arm_frames, _geom
 
 __all__ = ["ArmSolution", "ArmTargetOne", "arm_at_swivel_one", "arm_frames_one", "solve_arm_ik_one"]
