@@ -287,10 +287,10 @@ class Animator(OneFrame):
         ankles = self._ankles
         if self.stepper is not None:
             root, ankles = self._step(xp, root, pelvis_r, dt, hands)
-        feet, follow, load = self._foot_rot, None, None
+        feet, shares = self._foot_rot, None
         if self.pivot is not None:
-            ankles, feet, follow, load = self.pivot.feet(xp, pelvis_r, ankles, feet, self.legs.knee_follows_foot)
-        root, legs = self.legs.plant_components(xp, root, pelvis_r, ankles, feet, knees, follow, load)
+            ankles, feet, shares = self.pivot.feet(xp, pelvis_r, ankles, feet, self.legs.knee_follows_foot)
+        root, legs = self.legs.plant_components(xp, root, pelvis_r, ankles, feet, knees, shares)
         wr, wp = {0: pelvis_r}, {0: root}
         for joints, (rots, worlds, places) in zip(self._leg_idx, legs):
             for j, r, w, p in zip(joints, rots, worlds, places):

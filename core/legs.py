@@ -12,6 +12,8 @@ Both legs are solved at once (a leading (N, 2) batch).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from .rotations import ArrayOps, c_matvec, c_tmatmul
@@ -22,7 +24,7 @@ def _unpack(a: np.ndarray) -> tuple:
     return tuple(a[..., i] for i in range(a.shape[-1]))
 
 
-def c_leg_frames(xp, hip, ankle, thigh: float, shank: float, forward):
+def c_leg_frames(xp, hip, ankle, thigh: float, shank: float, forward, foot_y=None, twist=0.0):
     """Knee position (3) and thigh and shank world rotations (9-tuples, row-major) for a leg from
     `hip` to `ankle`, bending toward `forward`; components are floats (one leg) or arrays (a batch).
 
@@ -30,6 +32,9 @@ def c_leg_frames(xp, hip, ankle, thigh: float, shank: float, forward):
     leaves H along t = cos α u + sin α f, cos α = (a² + d² − b²) / (2 a d) (d clamped just inside
     [|a − b|, a + b]). Both bones lie in the plane with normal n = f × u, so their frames are
     [t × n, n, −t] and [s × n, n, −s] (bones hang along −z; x points forward in the leg's plane).
+    With `foot_y` (the planted foot's lateral axis) the shank turns about itself by `twist` (a
+    share, 0..1) of the angle δ from n to the foot's lateral axis about s: the knee's axial
+    rotation takes that share of the turn the ankle would take alone.
     """
     hx, hy, hz = hip
     ax, ay, az = ankle
@@ -49,8 +54,25 @@ def c_leg_frames(xp, hip, ankle, thigh: float, shank: float, forward):
     sx, sy, sz = (ax - kx) / shank, (ay - ky) / shank, (az - kz) / shank
     nx, ny, nz = fy * uz - fz * uy, fz * ux - fx * uz, fx * uy - fy * ux
     r_thigh = (ty * nz - tz * ny, nx, -tx, tz * nx - tx * nz, ny, -ty, tx * ny - ty * nx, nz, -tz)
-    r_shank = (sy * nz - sz * ny, nx, -sx, sz * nx - sx * nz, ny, -sy, sx * ny - sy * nx, nz, -sz)
+    cx, cy, cz = sy * nz - sz * ny, sz * nx - sx * nz, sx * ny - sy * nx     # s × n
+    if foot_y is not None:
+        yx, yy, yz = foot_y
+        turn = twist * xp.atan2(cx * yx + cy * yy + cz * yz, nx * yx + ny * yy + nz * yz)
+        ct, st = xp.cos(turn), xp.sin(turn)
+        nx, ny, nz = ct * nx + st * cx, ct * ny + st * cy, ct * nz + st * cz     # n turned about s
+        cx, cy, cz = sy * nz - sz * ny, sz * nx - sx * nz, sx * ny - sy * nx
+    r_shank = (cx, nx, -sx, cy, ny, -sy, cz, nz, -sz)
     return (kx, ky, kz), r_thigh, r_shank
+
+
+class LegShares(NamedTuple):
+    """Per leg (left, right) values that override the solver's on a frame: each knee's
+    knee_follows_foot, each leg's share of the pelvis's height (`load`, summing to 1) and the share
+    of the ankle's axial turn its knee takes (`knee_twist`)."""
+
+    follow: tuple
+    load: tuple
+    knee_twist: tuple
 
 
 class LegSolver:
@@ -73,14 +95,16 @@ class LegSolver:
         a, b = self.thigh, self.shank
         return xp.minimum(xp.sqrt(a * a + b * b + 2.0 * a * b * xp.cos(knee)), self.reach)
 
-    def plant_components(self, xp, pelvis_pos, pelvis_rot, ankles, foot_rot, knees=None, follow=None, load=None):
+    def plant_components(self, xp, pelvis_pos, pelvis_rot, ankles, foot_rot, knees=None,
+                         shares: LegShares | None = None):
         """`plant` on components: pelvis position (3) and rotation (9), the two ankles' positions
         ((3), (3)) and planted foot rotations ((9), (9)); floats for one frame, arrays for N.
         `knees` (left, right flexion, rad), when given, sets the pelvis height instead of
         pelvis_pos's: the mean of the heights at which each leg flexes its knee so, weighted by
-        `load` (left, right; summing to 1) where given, by halves otherwise: the legs that carry
-        the weight hold the pelvis up, an unloaded leg reaches from where its hip is. `follow`,
-        when given, is each leg's knee_follows_foot (left, right) instead of the solver's.
+        `shares.load` where given, by halves otherwise: the legs that carry the weight hold the
+        pelvis up, an unloaded leg reaches from where its hip is. `shares`, when given, also sets
+        each leg's knee_follows_foot instead of the solver's and its knee's axial share
+        (`LegShares`, `c_leg_frames`).
 
         Returns the (lowered) pelvis position and, per leg, the hip, knee and ankle local
         rotations (9-tuples) and their world rotations and positions (the thigh's, shank's and
@@ -90,7 +114,7 @@ class LegSolver:
         offs = [c_matvec(pelvis_rot, off) for off in self._hip_off]
         if knees is not None:
             pz = 0.0
-            for (ox, oy, oz), ank, kn, w in zip(offs, ankles, knees, (0.5, 0.5) if load is None else load):
+            for (ox, oy, oz), ank, kn, w in zip(offs, ankles, knees, (0.5, 0.5) if shares is None else shares.load):
                 dx, dy = px + ox - ank[0], py + oy - ank[1]
                 d = self.hip_distance(xp, kn)
                 pz = pz + w * (ank[2] + xp.sqrt(xp.maximum(d * d - dx * dx - dy * dy, 0.0)) - oz)
@@ -106,11 +130,13 @@ class LegSolver:
         out = []
         for k, ((hx, hy, hz), ank, foot) in enumerate(zip(hips, ankles, foot_rot)):
             hip = (hx, hy, hz - drop)
-            forward = fw
-            f = self.knee_follows_foot if follow is None else follow[k]
-            if follow is not None or f:
+            forward, foot_y, twist = fw, None, 0.0
+            f = self.knee_follows_foot if shares is None else shares.follow[k]
+            if shares is not None or f:
                 forward = (fw[0] + f * (foot[0] - fw[0]), fw[1] + f * (foot[3] - fw[1]), fw[2] + f * (foot[6] - fw[2]))
-            knee, r_thigh, r_shank = c_leg_frames(xp, hip, ank, self.thigh, self.shank, forward)
+            if shares is not None:
+                foot_y, twist = (foot[1], foot[4], foot[7]), shares.knee_twist[k]
+            knee, r_thigh, r_shank = c_leg_frames(xp, hip, ank, self.thigh, self.shank, forward, foot_y, twist)
             out.append(((c_tmatmul(pelvis_rot, r_thigh), c_tmatmul(r_thigh, r_shank), c_tmatmul(r_shank, foot)),
                         (r_thigh, r_shank, foot), (hip, knee, ank)))
         return (px, py, pz - drop), out

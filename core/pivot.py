@@ -16,7 +16,10 @@ right one for ψ > 0 (turning left), the left one for ψ < 0:
   more of its turn goes into the hip, less into the ankle;
 * the weight goes onto the lead leg as u grows: the back leg's share of holding the pelvis up
   (core.legs' `load`) falls from a half to `back_load`, so an unloaded back leg reaches its toe from
-  where the lead leg holds the hip and straightens as a golfer's does at the finish.
+  where the lead leg holds the hip and straightens as a golfer's does at the finish;
+* the lead knee, flexed, turns about its long axis too: its share of the turn below the hip grows
+  to `KNEE_TWIST`, the knee's axial range over its and the ankle's (core.skeleton), so the lead
+  leg's turn spreads over hip, knee and ankle within each one's range.
 
 The toe tip (the sole's front edge, core.balance.sole_offsets) is the contact point that stays
 down: its position never changes, and the quality metric's skate and support measure it there.
@@ -27,7 +30,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .legs import LegShares
 from .rotations import c_matmul, c_matvec
+from .skeleton import JOINT_RANGES_DEG
+
+KNEE_TWIST = JOINT_RANGES_DEG["l_knee"][2][1] / (JOINT_RANGES_DEG["l_knee"][2][1] + JOINT_RANGES_DEG["l_ankle"][2][1])
 
 
 @dataclass(frozen=True)
@@ -78,16 +85,17 @@ class FootPivot:
 
     def feet(self, xp, pelvis_rot, ankles, foot_rot, follow: float):
         """The planted ankles ((3), (3)) and foot rotations ((9), (9)), with the back foot pivoted
-        for the pelvis's rotation (9); each leg's knee_follows_foot and its share of the pelvis's
-        height (core.legs' `load`), each (left, right) or None where no foot pivots: `follow`, the
-        lead leg's moving toward `lead_follow` and the back leg's load from a half toward
-        `back_load` as the back heel lifts. Floats for one frame, arrays for N (a foot keeps its
-        planted values exactly on the frames it does not pivot)."""
+        for the pelvis's rotation (9), and the legs' shares (core.legs.LegShares), or None where
+        no foot pivots: `follow` (the solver's knee_follows_foot), the lead leg's moving toward
+        `lead_follow`, the back leg's load from a half toward `back_load` and the lead knee's twist
+        from 0 toward KNEE_TWIST as the back heel lifts. Floats for one frame, arrays for N (a foot
+        keeps its planted values exactly on the frames it does not pivot)."""
         fx, fy = pelvis_rot[0], pelvis_rot[3]
         if isinstance(fx, float) and fx > 0.0 and fx * fx > self._cos2_free * (fx * fx + fy * fy):
-            return ankles, foot_rot, None, None  # one frame within `free` (the live frame's usual case)
+            return ankles, foot_rot, None        # one frame within `free` (the live frame's usual case)
         yaw = xp.atan2(fy, fx)
-        ankles, foot_rot, shares, load = list(ankles), list(foot_rot), [follow, follow], [0.5, 0.5]
+        ankles, foot_rot = list(ankles), list(foot_rot)
+        shares, load, twist = [follow, follow], [0.5, 0.5], [0.0, 0.0]
         pivots = False
         for k, sign in ((1, 1.0), (0, -1.0)):
             e = sign * yaw - self.p.free
@@ -108,5 +116,6 @@ class FootPivot:
             shares[1 - k] = shares[1 - k] + (self.p.lead_follow - follow) * up   # up is 0 where k is planted
             load[k] = load[k] + (self.p.back_load - 0.5) * up
             load[1 - k] = 1.0 - load[k]
+            twist[1 - k] = twist[1 - k] + KNEE_TWIST * up
             pivots = True
-        return ankles, foot_rot, *((shares, load) if pivots else (None, None))
+        return ankles, foot_rot, (LegShares(tuple(shares), tuple(load), tuple(twist)) if pivots else None)

@@ -11,7 +11,7 @@ squares of the actor's values over the fitted frames, less the avatar's own miss
 posture there (the pivoting foot moves the ankles' midpoint the shifts are measured from); that
 miss depends on v, so the fit animates again, `rounds` times. The
 pelvis turn is capped at what the legs allow with the back foot pivoting ([pivot]): the lead foot's
-toe-out plus its hip's and ankle's axial ranges, less a 5° margin. The chest's yaw keeps at least
+toe-out plus its hip's, knee's and ankle's axial ranges, less a 5° margin. The chest's yaw keeps at least
 the pelvis's. `--write` rewrites the column and the provenance in calibration/bat.toml.
 """
 
@@ -57,9 +57,10 @@ def with_finish(text: str, values: dict[str, float]) -> str:
 
 
 def pelvis_cap(profile) -> float:
-    """The pelvis turn the lead leg allows: its toe-out, hip and ankle axial ranges, less MARGIN."""
-    hip, ankle = JOINT_RANGES_DEG["l_hip"][2][1], JOINT_RANGES_DEG["l_ankle"][2][1]
-    return float(profile.foot_yaw[0] + np.radians(hip + ankle) - MARGIN)
+    """The pelvis turn the lead leg allows: its toe-out, hip, knee and ankle axial ranges (the
+    pivot turns the lead knee too), less MARGIN."""
+    hip, knee, ankle = (JOINT_RANGES_DEG["l_" + j][2][1] for j in ("hip", "knee", "ankle"))
+    return float(profile.foot_yaw[0] + np.radians(hip + knee + ankle) - MARGIN)
 
 
 def animate(text: str):

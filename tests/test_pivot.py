@@ -69,9 +69,10 @@ def test_within_free_the_feet_stay_planted_exactly():
     anim = Animator(prof)
     yaw = np.linspace(-prof.pivot.free, prof.pivot.free, 41)
     for xp, r in ((ArrayOps, _yawed(yaw)), (FloatOps, tuple(float(v) for v in _yawed(0.9 * prof.pivot.free)))):
-        ankles, feet, follow, load = piv.feet(xp, r, anim._ankles, anim._foot_rot, 0.5)
-        assert follow is None or np.all(np.asarray(follow) == 0.5)
-        assert load is None or np.all(np.asarray(load) == 0.5)
+        ankles, feet, shares = piv.feet(xp, r, anim._ankles, anim._foot_rot, 0.5)
+        if shares is not None:
+            assert np.all(np.asarray(shares.follow) == 0.5) and np.all(np.asarray(shares.load) == 0.5)
+            assert np.all(np.asarray(shares.knee_twist) == 0.0)
         for k in range(2):
             assert np.all(np.asarray(ankles[k]) == np.asarray(anim._ankles[k]))
             assert np.all(np.asarray(feet[k]) == np.asarray(anim._foot_rot[k]))
@@ -86,7 +87,7 @@ def test_entering_and_leaving_the_pivot_are_smooth():
     u = np.linspace(0.0, 1.0, 2001)
     for sign, k in ((1.0, 1), (-1.0, 0)):
         yaw = sign * 1.4 * np.sin(np.pi * u)
-        ankles, feet, _, _ = piv.feet(ArrayOps, _yawed(yaw), anim._ankles, anim._foot_rot, 0.5)
+        ankles, feet, _ = piv.feet(ArrayOps, _yawed(yaw), anim._ankles, anim._foot_rot, 0.5)
         x = np.stack([*ankles[k], *feet[k]], axis=-1)
         dd = np.abs(np.diff(x, 2, axis=0)).max()
         assert dd < 1e-4                                    # no kink: a jump in rate would be ~1e-3
@@ -101,25 +102,31 @@ def test_the_weight_goes_onto_the_lead_leg_as_the_back_heel_lifts():
     anim = Animator(prof)
     yaw = np.linspace(prof.pivot.free, 1.6, 200)
     for sign, back in ((1.0, 1), (-1.0, 0)):
-        _, _, _, load = piv.feet(ArrayOps, _yawed(sign * yaw), anim._ankles, anim._foot_rot, 0.5)
-        load = np.asarray(load)
+        _, _, shares = piv.feet(ArrayOps, _yawed(sign * yaw), anim._ankles, anim._foot_rot, 0.5)
+        load = np.asarray(shares.load)
         _, up = piv.turn(ArrayOps, yaw - prof.pivot.free)
         assert np.allclose(load.sum(axis=0), 1.0)
         assert np.allclose(load[back], 0.5 + (prof.pivot.back_load - 0.5) * up)
         assert load[back, 0] == 0.5 and load[back, -1] < 0.05         # all on the lead leg at full lift
 
 
-def test_in_the_finish_the_lead_knee_holds_the_pelvis_and_the_back_leg_reaches(golf):
-    """With the back heel up, the lead knee flexes as the posture asks (the pelvis's height is its
-    alone) and the unloaded back leg, reaching its toe from there, is on the whole straighter than
-    the lead (the golfer's back knee at the finish: 2-8 deg against the lead's 28-30)."""
-    take, _ = golf
-    pose = take.avatar
+def test_in_the_finish_the_lead_leg_holds_the_pelvis_and_turns_at_the_knee_too(golf):
+    """With the back heel up the lead leg holds the pelvis: its knee bends at least as the posture
+    asks (more where the unloaded back leg, reaching its toe, lowers the hip), the back knee is
+    the straighter one (the golfer's finish: back 2-8 deg, lead 28-30). The pelvis turns 95 deg on
+    the lead leg, its knee taking part of the turn about its axis, every joint within range."""
+    take, m = golf
+    pose, skel = take.avatar, take.profile.skeleton
     measured = avatar_posture(pose)
-    up = pose.position("r_ankle")[:, 2] > 0.2                  # the back heel (nearly) all the way up
+    up = pose.position("r_ankle")[:, 2] > 0.205                # the back heel all the way up (0.207 m)
     assert up.sum() >= 15
-    assert np.abs(measured["knee_l"][up] - pose.posture["knee_l"][up]).max() < np.radians(1.0)
-    assert measured["knee_r"][up].mean() < measured["knee_l"][up].mean()
+    assert np.all(measured["knee_l"][up] > pose.posture["knee_l"][up] - np.radians(0.5))
+    assert measured["knee_r"][up].mean() < measured["knee_l"][up].mean() - np.radians(5.0)
+    assert np.degrees(measured["pelvis_yaw"].max()) > 94.0
+    knee = pose.local_matrices[:, skel.index("l_knee")]
+    axial = np.degrees(np.arctan2(knee[:, 1, 0], knee[:, 0, 0]))
+    assert np.abs(axial[up]).max() > 5.0                         # the lead knee turned about its axis
+    assert m["limit_count"].max() == 0
 
 
 def test_the_pivot_keys_are_checked():
