@@ -1,15 +1,8 @@
 """Frame cost over adversarial tool trajectories (prints figures from one run; not a test).
 
 Drives `Animator.animate` one frame per call (as live, both hands where the tool has two) over
-seeded, deterministic tool trajectories a person on stage produces, for every tool:
-
-- random_walk  the tool wanders a 3 x 3 x 2 m box around the person (x, y in [-1.5, 1.5] m, z in
-               [0, 2] m) at ~1 m/s, its orientation turning slowly (~0.8 rad/s, a random walk);
-- beyond_reach the tool 1.3-1.6 m from the chest, sweeping every direction (a spiral over the sphere);
-- wrist_limits the tool in front at the work height, spun through every orientation (~3 rad/s);
-- gimbal       the tool at shoulder height beside the body (shoulder abduction ~90 deg), rolling;
-- behind_back  the tool behind the trunk, 0.2-0.6 m back, low to high;
-- teleport     a new random point of the box (>= 2 m from the last) every 10th sample.
+the seeded adversarial tool trajectories of core.adversarial (random walk, beyond reach in every
+direction, the wrist's limits, the shoulder's gimbal, behind the back, teleports), for every tool.
 
 Prints per tool and trajectory: one-frame p50, p99, max (us) and the share of frames over 1, 2 and
 5 ms; then the batch (offline) throughput of the same trajectories, one `animate` call per whole
@@ -34,105 +27,18 @@ import time
 import numpy as np
 
 from toolpuppet.app.profiles import SHIPPED_TOOLS, load_profile
+from toolpuppet.core import adversarial
 from toolpuppet.core.animator import Animator
 from toolpuppet.core.motions import motion
-from toolpuppet.core.rotations import quat_from_rotvec, quat_mul, quat_normalize
 
 TOOLS = SHIPPED_TOOLS
-FPS = 60.0
-CHEST = np.array([0.0, 0.0, 1.35])
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v)
-
-
-def _turning(rng: np.random.Generator, n: int, rate: float, q0=None) -> np.ndarray:
-    """Quaternions (n, 4) turning at about `rate` rad/s about a slowly wandering axis."""
-    q = np.empty((n, 4))
-    cur = quat_normalize(rng.normal(size=4)) if q0 is None else np.asarray(q0, float)
-    axis = _unit(rng.normal(size=3))
-    for i in range(n):
-        axis = axis + 0.15 * rng.normal(size=3)
-        axis /= np.linalg.norm(axis)
-        cur = quat_normalize(quat_mul(cur, quat_from_rotvec(axis * rate / FPS)))
-        q[i] = cur
-    return q
-
-
-def random_walk(rng, n):
-    lo, hi = np.array([-1.5, -1.5, 0.0]), np.array([1.5, 1.5, 2.0])
-    pos = np.empty((n, 3))
-    p = rng.uniform(lo, hi)
-    v = _unit(rng.normal(size=3))
-    for i in range(n):
-        v = v + 0.08 * rng.normal(size=3)
-        v /= np.linalg.norm(v)
-        p = p + v / FPS                          # 1 m/s
-        out = (p < lo) | (p > hi)
-        v[out] = -v[out]                         # bounce off the box's walls
-        p = np.clip(p, lo, hi)
-        pos[i] = p
-    return pos, _turning(rng, n, 0.8)
-
-
-def beyond_reach(rng, n):
-    k = np.arange(n) + 0.5
-    z = 1.0 - 2.0 * k / n                        # a spiral over the whole sphere, pole to pole
-    az = np.pi * (1.0 + 5.0 ** 0.5) * k / 40.0
-    d = np.stack([np.sqrt(1 - z * z) * np.cos(az), np.sqrt(1 - z * z) * np.sin(az), z], 1)
-    r = 1.3 + 0.3 * rng.uniform(size=(n, 1)).cumsum(0) % 0.3 / 0.3
-    pos = CHEST + r * d
-    pos[:, 2] = np.maximum(pos[:, 2], 0.0)
-    return pos, _turning(rng, n, 0.5)
-
-
-def wrist_limits(rng, n, profile):
-    pos = np.broadcast_to(np.asarray(profile.work_target, float) * [0.6, 1.0, 1.0] + [0, 0, 0.1], (n, 3)).copy()
-    pos[:, 2] = np.maximum(pos[:, 2], 0.9)
-    return pos, _turning(rng, n, 3.0)
-
-
-def gimbal(rng, n):
-    t = np.arange(n) / FPS
-    side = np.where((t // 4) % 2 == 0, -1.0, 1.0)   # right side, then left, every 4 s
-    pos = np.stack([0.05 * np.sin(0.7 * t), side * (0.55 + 0.1 * np.sin(0.5 * t)), 1.38 + 0.04 * np.sin(1.1 * t)], 1)
-    return pos, _turning(rng, n, 1.5)
-
-
-def behind_back(rng, n):
-    t = np.arange(n) / FPS
-    pos = np.stack([-0.4 + 0.2 * np.sin(0.6 * t), 0.35 * np.sin(0.37 * t), 1.1 + 0.35 * np.sin(0.45 * t)], 1)
-    return pos, _turning(rng, n, 0.8)
-
-
-def teleport(rng, n):
-    lo, hi = np.array([-1.5, -1.5, 0.0]), np.array([1.5, 1.5, 2.0])
-    pos = np.empty((n, 3))
-    p = rng.uniform(lo, hi)
-    for i in range(n):
-        if i % 10 == 0:
-            while True:
-                c = rng.uniform(lo, hi)
-                if np.linalg.norm(c - p) >= 2.0:
-                    p = c
-                    break
-        pos[i] = p
-    quat = quat_normalize(rng.normal(size=(n // 10 + 1, 4))).repeat(10, 0)[:n]
-    return pos, quat
-
-
-TRAJECTORIES = ("random_walk", "beyond_reach", "wrist_limits", "gimbal", "behind_back", "teleport")
+FPS = adversarial.FPS
+TRAJECTORIES = adversarial.TRAJECTORIES
 
 
 def trajectory(name: str, tool: str, n: int, profile) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(pos (n, 3), quat (n, 4), t (n,)) of a named trajectory; seeded by tool and name."""
-    rng = np.random.default_rng([TRAJECTORIES.index(name), TOOLS.index(tool) if tool in TOOLS else 99])
-    if name == "wrist_limits":
-        pos, quat = wrist_limits(rng, n, profile)
-    else:
-        pos, quat = globals()[name](rng, n)
-    return pos, quat, np.arange(n) / FPS
+    """(pos (n, 3), quat (n, 4), t (n,)) of a named trajectory (core.adversarial); seeded by tool and name."""
+    return adversarial.trajectory(name, TOOLS.index(tool) if tool in TOOLS else 99, n, profile.work_target)
 
 
 def frame_times(anim: Animator, pos, quat, t) -> tuple[np.ndarray, np.ndarray, float]:

@@ -53,6 +53,9 @@ class Continuity:
     unreach_step: float = 0.15
     swivel_smoothing: float = 0.08
     ramp_step: float = 0.2
+    jump: float = math.radians(20.0)
+    ease_step: float = 0.1
+    teleport: float = 1.0
 
 
 def _continues(sw, c2, sw_prev, c2_prev, keep, step):
@@ -90,7 +93,59 @@ def continuous_arm_ik(cfg: Continuity, chain: ArmChain, p_local: np.ndarray, r_l
     _splice_forced_jumps(cfg, chain, p_local, r_local, keep, prev_q is None, q, swivel, reachable, tol)
     if cfg.swivel_smoothing > 0.0:
         _smooth_swivel(cfg, chain, p_local, r_local, dt, q, swivel, reachable, tol)
+    eased = _ease_jumps(cfg, chain.lower, chain.upper, p_local, q, reachable)
+    if eased.size:
+        swivel[eased] = _swivel_batch(_geom(chain, 0.01), q[eased])
     return q, swivel, reachable
+
+
+def _ease_jumps(cfg, lo, hi, p_local, q, reachable) -> np.ndarray:
+    """Jumps that remain spread over the frames about them (in place); returns the frames changed.
+
+    Where the answer of frame k is on another branch than frame k − 1's (a joint moves more than
+    `jump`: entering reach on the far side of a wrist limit, a forced flip no splice joined), the
+    difference d = q_k − q_{k−1} is spread over the m = ceil(max |d| / `ease_step`) − 1 frames
+    about k, so no joint moves more than `ease_step` a frame beyond the answers' own motion:
+    frame j < k takes q_j + d (j − s + 1) / (m + 1), frame j ≥ k takes q_j − d (e − j) / (m + 1),
+    [s, e) the frames changed, clipped to the limits. The frames whose targets no arm meets are
+    taken first (their hands are off the target already: before k when entering reach, after it
+    when leaving), then the reached ones on both sides, which are flagged unreachable: their
+    hands leave the target for the ease (offline, the arm moves over before the tool comes back
+    instead of snapping onto it). Where the target itself moved more than `teleport` in that
+    frame the tool teleported, and the arm goes with it at once."""
+    n = q.shape[0]
+    changed = np.zeros(n, dtype=bool)
+    calm = np.linalg.norm(np.diff(p_local, axis=0), axis=1) <= cfg.teleport     # frame k: calm[k - 1]
+    k = 1
+    while k < n:
+        big = np.flatnonzero((np.abs(q[k:] - q[k - 1:-1]).max(axis=1) > cfg.jump) & calm[k - 1:])
+        if not big.size:
+            break
+        k += int(big[0])
+        d = q[k] - q[k - 1]
+        m = math.ceil(float(np.abs(d).max()) / cfg.ease_step) - 1
+        before = _run_length(~reachable[k - 1::-1], m)
+        after = _run_length(~reachable[k:], m - before)
+        rest = m - before - after
+        before = min(k, before + (rest + 1) // 2)
+        after = min(n - k, after + rest - rest // 2)
+        s, e = k - before, k + after
+        j = np.arange(s, e)
+        w = np.where(j < k, (j - s + 1.0) / (e - s + 1.0), -(e - j) / (e - s + 1.0))
+        q[s:e] = np.clip(q[s:e] + w[:, None] * d, lo, hi)
+        reachable[s:e] = False
+        changed[s:e] = True
+        k = max(e, k + 1)
+    return np.flatnonzero(changed)
+
+
+def _run_length(flags: np.ndarray, cap: int) -> int:
+    """How many of the leading entries of `flags` are true, at most `cap`."""
+    if cap <= 0:
+        return 0
+    head = flags[:cap]
+    stop = np.flatnonzero(~head)
+    return int(stop[0]) if stop.size else int(head.size)
 
 
 def _smooth_swivel(cfg, chain, p_local, r_local, dt, q, swivel, reachable, tol) -> None:

@@ -285,9 +285,10 @@ def test_forced_elbow_flip_in_a_long_batch_is_spliced_away():
     assert not m["elbow_flips"].any()
     assert np.degrees(np.abs(np.diff(whole.arm_q["right"], axis=0)).max()) <= MAX_STEP_DEG
     assert whole.hand_pos_err["right"].max() <= 1e-4
-    # the same run without the splice flips: the test exercises the case it claims to
+    # the same run without the splice (nor the ease that would spread its flip over the frames
+    # about it, the hand off the target) flips: the test exercises the case it claims to
     anim = Animator(profile)
-    anim.continuity = arm_continuity.Continuity(**{**anim.continuity.__dict__, "look_back": 0})
+    anim.continuity = arm_continuity.Continuity(**{**anim.continuity.__dict__, "look_back": 0, "jump": np.inf})
     flipped = anim.animate(pos, quat, t)
     assert np.degrees(np.abs(np.diff(flipped.arm_q["right"], axis=0)).max()) > 45.0
 

@@ -48,3 +48,31 @@ def test_teleports_beyond_reach_ramp_at_bounded_speed_without_single_solves(side
     # ... and arrives on them within each hold
     ends = np.arange(59, n, 60)
     assert np.abs(q[ends] - cold.q[ends]).max() < 1e-9
+
+
+def test_a_jump_is_eased_over_the_unreached_frames_first_and_a_teleport_is_not():
+    """Entering reach on another branch (frames 0-29 no arm meets, 30-59 met, the answers 1.5 rad
+    apart at frame 30): the jump is spread over the unreached frames before it, at most ease_step a
+    frame, the reached ones untouched; a jump between two reached frames is spread about it, the
+    frames it takes flagged unreachable; where the target itself moved more than `teleport` the
+    arm jumps with it."""
+    chain = arm_chain("right")
+    cfg = ac.Continuity()
+    q = np.full((60, 7), 0.3)
+    q[30:, 0] = 1.8
+    reachable = np.r_[np.zeros(30, bool), np.ones(30, bool)]
+    p = np.zeros((60, 3))
+    eased, reach = q.copy(), reachable.copy()
+    changed = ac._ease_jumps(cfg, chain.lower, chain.upper, p, eased, reach)
+    assert np.abs(np.diff(eased, axis=0)).max() <= cfg.ease_step + 1e-12
+    assert changed.min() >= 15 and changed.max() == 29 and np.array_equal(eased[30:], q[30:])
+    assert np.array_equal(reach, reachable)
+    both = np.ones(60, bool)
+    eased, reach = q.copy(), both.copy()
+    changed = ac._ease_jumps(cfg, chain.lower, chain.upper, p, eased, reach)
+    assert np.abs(np.diff(eased, axis=0)).max() <= cfg.ease_step + 1e-12
+    assert changed.min() < 30 <= changed.max() and not reach[changed].any() and reach.sum() == 60 - changed.size
+    p[30:] = [2.0, 0.0, 0.0]
+    eased, reach = q.copy(), reachable.copy()
+    assert ac._ease_jumps(cfg, chain.lower, chain.upper, p, eased, reach).size == 0
+    assert np.array_equal(eased, q)
