@@ -90,8 +90,7 @@ class Animator(OneFrame):
         self._parents = skel.parents.tolist()
         # the shoulders' ancestors, parents first (the pelvis's pose is set apart)
         self._pre_chain = sorted({j for s in SIDE_PREFIX for j in self._ancestors(self._clav_idx[s])} - {0})
-        self._ident_flat = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0] * len(self._parents)
-        self._pack = {}          # the one frame's buffer layouts (struct.Struct) by length
+        self._layouts = {}       # the one frame's record layouts (core.body_pose.FrameLayout) by length
         self.rest_tool = self._rest_tool()
         self._arm_axes = {s: [(int(np.flatnonzero(a)[0]), float(a[np.flatnonzero(a)[0]])) for a in c.axes]
                           for s, c in self.chains.items()}

@@ -9,14 +9,16 @@ critically damped swivel spring where the batch smooths the swivel over the whol
 from __future__ import annotations
 
 import math
-import struct
 
 import numpy as np
 
 from .arm_ik_one import ArmTargetOne, arm_frames_one
 from .blend import spring_step
-from .body_pose import BodyPose
+from .body_pose import BodyPose, FrameLayout
 from .rotations import FloatOps, c_matmul, c_quat_to_matrix, c_tmatmul
+
+
+_IDENT = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 
 class OneFrame:
@@ -86,15 +88,11 @@ class OneFrame:
                 ce = 0.5 * (sum(x * y for x, y in zip(r, hr)) - 1.0)      # cos of the angle of Rᵀ R_target
                 errs[h] = (math.sqrt((a[0] - hp[0]) ** 2 + (a[1] - hp[1]) ** 2 + (a[2] - hp[2]) ** 2),
                            math.acos(1.0 if ce > 1.0 else (-1.0 if ce < -1.0 else ce)))
-        # Every figure of the frame in one float64 buffer, handed out as views: world rotations
-        # (9 J), positions (3 J), local rotations (9 J), then per hand (22) its target (12), arm
-        # angles (7), errors (2) and IK weight, the tool pose and contact point (10), the blend and
-        # posture parameters. struct packs Python floats ~4x faster than np.array converts them.
-        vals = rot + pos
-        vals += self._ident_flat
-        base = 12 * nj
-        for j, m in loc.items():
-            vals[base + 9 * j:base + 9 * j + 9] = m
+        vals = rot + pos             # the frame's figures in the order of core.body_pose.FrameLayout
+        ident = _IDENT
+        for j in range(nj):
+            m = loc.get(j)
+            vals += ident if m is None else m
         for (hp, hr, _), q, w, e in zip(hands_c, qs, ws, errs):
             vals += hp
             vals += hr
@@ -106,27 +104,12 @@ class OneFrame:
         vals += contact_c
         vals += blend.values()
         vals += xs
-        fmt = self._pack.get(len(vals))
-        if fmt is None:
-            fmt = self._pack[len(vals)] = struct.Struct(f"{len(vals)}d")
-        v = np.frombuffer(bytearray(fmt.pack(*vals)))
-        nh = len(sides)
-        k = 21 * nj + 22 * nh
-        post = k + 10 + len(blend)
-        hv = v[21 * nj:k].reshape(nh, 22)
-        reach = np.array(oks)
-        hand_targets, arm_q, reachable, pos_err, rot_err, ik_w = {}, {}, {}, {}, {}, {}
-        for h, side in enumerate(sides):
-            row = hv[h:h + 1]
-            hand_targets[side] = (row[:, :3], row[:, 3:12].reshape(1, 3, 3))
-            arm_q[side], reachable[side] = row[:, 12:19], reach[h:h + 1]
-            pos_err[side], rot_err[side], ik_w[side] = row[:, 19], row[:, 20], row[:, 21]
-        return BodyPose(self.skel, v[9 * nj:base].reshape(1, nj, 3), v[:9 * nj].reshape(1, nj, 3, 3),
-                        v[base:21 * nj].reshape(1, nj, 3, 3), v[k:k + 3].reshape(1, 3), v[k + 3:k + 7].reshape(1, 4),
-                        v[k + 7:k + 10].reshape(1, 3), np.array([valid]),
-                        {n: v[k + 10 + i:k + 11 + i] for i, n in enumerate(blend)},
-                        {n: v[post + i:post + i + 1] for i, n in enumerate(names)},
-                        hand_targets, arm_q, pos_err, rot_err, reachable, ik_w)
+        layout = self._layouts.get(len(vals))
+        if layout is None:
+            layout = self._layouts[len(vals)] = FrameLayout(nj, len(sides), len(blend) + len(xs))
+        vals += oks
+        vals.append(valid)
+        return layout.pose(self.skel, vals, sides, blend, names)
 
     def _smooth_swivel_one(self, side: str, target: ArmTargetOne, sol, dt: float):
         """The live counterpart of the batch's swivel smoothing: the elbow follows the solved swivel
