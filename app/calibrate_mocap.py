@@ -21,8 +21,8 @@ import numpy as np
 
 from toolpuppet.core.bvh import BvhError
 from toolpuppet.core.errors import ConfigError
-from toolpuppet.core.mocap_fit import (HELD_OUT_SHARE, MEASURED, ActorClip, authored_outputs, chosen_frames,
-                                       fit_profile_to_actors, held_out_frames)
+from toolpuppet.core.mocap_fit import (HELD_OUT_SHARE, MEASURED, SLIDES, ActorClip, authored_outputs, chosen_frames,
+                                       fit_profile_to_actors, fitted_function, held_out_frames)
 from toolpuppet.core.posture_map import FunctionMap
 from toolpuppet.core.posture_measure import ANGLES, MEASURES
 from toolpuppet.core.posture_offsets import VOCABULARY
@@ -37,7 +37,7 @@ def _unit(name: str) -> tuple[float, str]:
     """How a posture name prints: degrees, millimetres, percent, or as it is (a blend parameter)."""
     if name in ANGLES:
         return float(np.degrees(1.0)), "deg"
-    if name in MEASURES:
+    if name in MEASURES or name in SLIDES:
         return 1000.0, "mm"
     return (100.0, "%") if name == "head_follow" else (1.0, "")
 
@@ -99,10 +99,14 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
     [--held-out 0.3] [--output FILE]``. Each clip (`parse_clip_spec`) is imported for the profile
     (app.mocap); its last `held_out` share of frames is never fitted on (core.mocap_fit) and the
     split is written in the provenance note. A learned map's outputs: the vocabulary the animator
-    applies (core.posture_offsets) as the actor measures it, plus the profile's two blend
+    applies (core.posture_offsets) as the actor measures it, each sliding grip's slide along the
+    handle as the import fitted it (core.grip.SLIDE_OUTPUTS), plus the profile's two blend
     parameters (the actor's measure where the name is one, e.g. the bat's `twist`; else the
     profile's current map, so the halves blend as before). A function map keeps its expressions
-    (its outputs; `outputs` may not be given) and gets its constants fitted. Either is refined
+    (its outputs; `outputs` may not be given) and gets its constants fitted; so does a function
+    joined to a learned map (``learned.plus = "function"``) where `outputs` names exactly its
+    outputs (a sliding grip's ``grip_slide_r = "a + b * Z"``), the learned map left as it is and
+    the fit recorded in [provenance.posture_plus]. Either is refined
     `rounds` times against the animated avatar (core.mocap_fit.fit_profile_to_actors). The model
     (.npz, never pickle) and the profile are written atomically; a failed profile write leaves the
     model as it was. `table` (``--table N``): a table of N nodes spread evenly over the fitted
@@ -123,12 +127,16 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
         return 2
     inputs = tuple(profile.posture.inputs)
     authored = authored_outputs(profile)          # a joined table's, which no fit changes
+    part = None if function is not None or table is not None or not outputs else fitted_function(profile, outputs)
+    if part is not None:                          # a joined function's constants, the learned map as it is
+        function, authored = part, ()
     if table is not None and (len(inputs) != 1 or authored):
         out(f"cannot fit: --table fits the whole map of a profile of one blend input ({profile.name}: "
             f"{', '.join(inputs)}{', joined with an authored part' if authored else ''})")
         return 2
-    halves = tuple(h for h in (profile.upper.param, profile.lower.param) if h is not None and h not in authored)
-    measured = [v for v in VOCABULARY if all(v in t.posture and np.isfinite(t.posture[v]).any() for t in takes)]
+    halves = () if part is not None else tuple(h for h in (profile.upper.param, profile.lower.param)
+                                               if h is not None and h not in authored)
+    measured = [v for v in (*VOCABULARY, *SLIDES) if all(v in t.posture and np.isfinite(t.posture[v]).any() for t in takes)]
     vocab = (function.outputs if function is not None else
              tuple(outputs) if outputs else tuple(v for v in measured if v not in authored))
     unknown = [v for v in vocab if v not in MEASURED and not (function is not None and v in halves)]
@@ -194,9 +202,10 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
                    ("posture", "table"): values}
         return write_profile_reported(path, changes, {"posture": prov}, output, out, "the posture table")
     if function is not None:
-        prov = provenance_entry(f"function fit from mocap: {fit.frames_fitted} frames, {rounds} rounds", fitted,
+        what = "" if part is None else f" of the part joined to the learned map ({', '.join(names)})"
+        prov = provenance_entry(f"function fit{what} from mocap: {fit.frames_fitted} frames, {rounds} rounds", fitted,
                                 samples=fit.frames_fitted, note=split_note)
-        return _write_constants(path, fit.model, prov, output, out)
+        return _write_constants(path, fit.model, prov, output, out, "posture" if part is None else "posture_plus")
     doc = read_toml(Path(path))
     model_name = doc["posture"].get("learned", {}).get("model") or f"{profile.name}_posture.npz"
     target = Path(model_name) if Path(model_name).is_absolute() else dest.parent / model_name
@@ -224,7 +233,9 @@ def calibrate_posture_from_bvh(tool: str, clips: Sequence[str], output: str | No
     return 0
 
 
-def _write_constants(path: Path, model: FunctionMap, prov: dict, output: str | None, out: Out) -> int:
-    """The profile with the function map's fitted constants (its expressions as they were)."""
+def _write_constants(path: Path, model: FunctionMap, prov: dict, output: str | None, out: Out,
+                     section: str = "posture") -> int:
+    """The profile with the function map's fitted constants (its expressions as they were), the
+    fit recorded in [provenance.<section>]."""
     changes = {("constants",): {k: float(f"{v:.6g}") for k, v in model.constants.items()}}
-    return write_profile_reported(path, changes, {"posture": prov}, output, out, "the fitted constants")
+    return write_profile_reported(path, changes, {section: prov}, output, out, "the fitted constants")

@@ -2,8 +2,9 @@
 
 `import_mocap` reads the BVH (core.bvh), places the actor in our frame scaled to the profile by
 leg length (core.mocap), measures his posture (core.posture_measure), fits the tool trajectory that
-puts the profile's grips on his hands and computes the profile's blend parameters from it (the
-Animator's own, pose.blend). `write_take` writes the take: `NAME.npz` (every array, numpy, no
+puts the profile's grips on his hands (a sliding grip's hand where it is along the handle, frame by
+frame: its slide joins his posture under the grip's posture output, core.grip.SLIDE_OUTPUTS, for the
+map to learn) and computes the profile's blend parameters from it (the Animator's own, pose.blend). `write_take` writes the take: `NAME.npz` (every array, numpy, no
 pickle) and `NAME_tool.csv` (the tool trajectory, playable as `csv://NAME_tool.csv`), each
 atomically and only once both are built.
 """
@@ -20,6 +21,7 @@ import numpy as np
 from toolpuppet.core.animator import Animator, BodyPose
 from toolpuppet.core.bvh import BvhClip, BvhError, parse_bvh
 from toolpuppet.core.errors import ConfigError
+from toolpuppet.core.grip import SLIDE_OUTPUTS
 from toolpuppet.core.input_files import read_input_file
 from toolpuppet.core.mocap import PlacedActor, fit_tool_trajectory, mirror_actor, place_actor
 from toolpuppet.core.posture_measure import ANGLES
@@ -39,10 +41,11 @@ class MocapTake:
     file: str
     profile: ToolProfile
     actor: PlacedActor
-    posture: dict[str, np.ndarray]         # the vocabulary per frame (rad, m)
+    posture: dict[str, np.ndarray]         # the vocabulary per frame (rad, m), sliding grips' slides (m)
     tool_pos: np.ndarray                   # (N, 3)
     tool_quat: np.ndarray                  # (N, 4)
     grip_residual: np.ndarray              # (N, H) m: the fitted grips off the real hands
+    grip_slide: np.ndarray                 # (N, H) m: each hand's slide along the handle (0: a rigid grip)
     blend: dict[str, np.ndarray]           # the profile's blend parameters per frame
     avatar: BodyPose                       # blend+IK on the tool trajectory
 
@@ -88,17 +91,20 @@ def import_mocap(path: str | os.PathLike, tool: str | Path | ToolProfile, *, joi
     actor = place_actor(clip, profile, joint_map)
     if mirror:
         actor = mirror_actor(actor, profile)
-    pos, quat, resid = fit_tool_trajectory(profile, actor.hands, actor.hand_rot)
-    avatar = Animator(profile).animate(pos, quat, actor.t)
+    fit = fit_tool_trajectory(profile, actor.hands, actor.hand_rot)
+    avatar = Animator(profile).animate(fit.pos, fit.quat, actor.t)
     # the head follows the tool's contact point, as the profile's head_follow means it
-    return MocapTake(Path(path).stem, str(path), profile, actor, actor.posture(avatar.contact), pos, quat, resid,
-                     dict(avatar.blend), avatar)
+    posture = actor.posture(avatar.contact)
+    posture.update({SLIDE_OUTPUTS[s]: fit.slide[:, h] for h, s in enumerate(profile.hands)
+                    if profile.grips[s].slide is not None})
+    return MocapTake(Path(path).stem, str(path), profile, actor, posture, fit.pos, fit.quat, fit.residual,
+                     fit.slide, dict(avatar.blend), avatar)
 
 
 def take_arrays(take: MocapTake) -> dict[str, np.ndarray]:
     """Every array of a take by a flat name (what `write_take` stores)."""
     out = {"t": take.t, "tool_pos": take.tool_pos, "tool_quat": take.tool_quat,
-           "grip_residual": take.grip_residual, "scale": np.array(take.actor.scale),
+           "grip_residual": take.grip_residual, "grip_slide": take.grip_slide, "scale": np.array(take.actor.scale),
            "heading": np.array(take.actor.heading)}
     out.update({f"joint_{r}": p for r, p in take.actor.joints.items()})
     out.update({f"hand_{s}": p for s, p in take.actor.hands.items()})
@@ -143,7 +149,9 @@ def describe(take: MocapTake) -> list[str]:
              f"(stature {take.profile.skeleton.stature:.2f} m by leg length); faced {np.degrees(a.heading):.0f}° "
              f"in the file, turned to +X" + (", mirrored left ↔ right" if a.mirrored else ""),
              f"  tool {take.profile.name}: grips off the real hands median "
-             + ", ".join(f"{s} {1000 * np.median(take.grip_residual[:, i]):.0f} mm"
+             + ", ".join(f"{s} {1000 * np.median(take.grip_residual[:, i]):.0f} mm "
+                         f"(max {1000 * np.max(take.grip_residual[:, i]):.0f})"
+                         + (" sliding" if take.profile.grips[s].slide is not None else "")
                          for i, s in enumerate(take.profile.hands))]
     if a.travel is not None:
         lines.append(f"  walks: his stance travels {np.linalg.norm(a.travel[-1, :2]):.2f} m; taken relative to it "

@@ -1,8 +1,9 @@
 """The method, composed: tool pose in, natural whole-body pose out (METHOD.md S101–S107).
 
 Per frame, in one fixed order: grip offsets → hand targets → blend parameters → posture map →
-critically damped posture smoothing → upper/lower blend of the base clips → planted feet →
-trunk FK → SR-inverse arm IK from the trunk-placed shoulders → FK of the rest.
+critically damped posture smoothing → sliding grips' hands moved along the handle → upper/lower
+blend of the base clips → planted feet → trunk FK → SR-inverse arm IK from the trunk-placed
+shoulders → FK of the rest.
 
 `Animator` keeps the little state the method needs between calls (posture smoothing, the arms'
 previous solutions for warm starts, the hands' IK weights); `animate` takes one frame or a batch.
@@ -181,8 +182,8 @@ class Animator(OneFrame):
         dt = np.maximum(np.diff(t, prepend=t[0] if self._last_t is None else self._last_t), 0.0)  # time never runs back
         self._last_t = float(t[-1])
 
-        hands_c, contact_c, blend = self._blend_parameters(ArrayOps, _comps(tool_pos, False),
-                                                           c_quat_to_matrix(*_comps(tool_quat, False)))
+        tool_rot = c_quat_to_matrix(*_comps(tool_quat, False))
+        hands_c, contact_c, blend = self._blend_parameters(ArrayOps, _comps(tool_pos, False), tool_rot)
         with np.errstate(all="ignore"):   # a non-finite posture is held below and counted, not warned of
             raw = prof.posture(blend)
         names = list(raw)
@@ -194,6 +195,8 @@ class Animator(OneFrame):
         smooth, x, v = critically_damped(stacked, dt, prof.smoothing_halflife, x0, v0)
         self._smooth_state = (x, v)
         posture = {k: smooth[:, i] for i, k in enumerate(names)}
+        if self.targets.slides:
+            hands_c = self.targets.slid(hands_c, tool_rot, posture)
         root, loc, wr, wp = self._trunk(ArrayOps, posture, t, contact_c, dt, hands_c)
 
         arm_q, reach, ikw = {}, {}, {}
@@ -251,7 +254,8 @@ class Animator(OneFrame):
 
     def _blend_parameters(self, xp, tool_pos, tool_rot):
         """S102–S104 on components: each hand's (position, rotation, wrist), the contact point and
-        the blend parameters, for the tool at tool_pos (3) with rotation tool_rot (9)."""
+        the blend parameters, for the tool at tool_pos (3) with rotation tool_rot (9). The hands are
+        at their grips' positions: a slide comes from the posture map these parameters feed."""
         hands_c, contact_c = self.targets.components(tool_pos, tool_rot)
         if len(hands_c) == 1:
             hand_mid, _, wrist_mid = hands_c[0]

@@ -44,7 +44,8 @@ class OneFrame:
         dt = 0.0 if self._last_t is None else max(t - self._last_t, 0.0)       # time never runs back
         self._last_t = t
 
-        hands_c, contact_c, blend = self._blend_parameters(FloatOps, tuple(p), c_quat_to_matrix(*quat))
+        tool_rot = c_quat_to_matrix(*quat)
+        hands_c, contact_c, blend = self._blend_parameters(FloatOps, tuple(p), tool_rot)
         raw = prof.posture.call_floats(blend)
         names = list(raw)
         goal = [raw[k] for k in names]
@@ -58,7 +59,11 @@ class OneFrame:
             xs, vs = (a.tolist() if isinstance(a, np.ndarray) else list(a) for a in self._smooth_state)
             spring_step(xs, vs, goal, dt, 2.0 * math.log(2.0) / prof.smoothing_halflife)
         self._smooth_state = (xs, vs)
-        root, loc, wr, wp = self._trunk(FloatOps, dict(zip(names, xs)), t, contact_c, dt, hands_c)
+        posture = dict(zip(names, xs))
+        if self.targets.slides:
+            hands_c = self.targets.slid(hands_c, tool_rot, posture)
+            xs = list(posture.values())
+        root, loc, wr, wp = self._trunk(FloatOps, posture, t, contact_c, dt, hands_c)
 
         keep = math.exp(-math.log(2.0) * dt / self.swivel_return_halflife)
         qs, oks, ws, errs = [], [], [], []

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from .arm import ArmChain, arm_chain
+from .grip import SLIDE_OUTPUTS, clamp_slide
 from .profile import ToolProfile
 from .rotations import c_matmul, c_matvec, c_quat_to_matrix
 from .skeleton import Skeleton
@@ -32,7 +33,8 @@ class HandTargets:
     """Grip offsets of a profile: tool pose → every hand's target, on components.
 
     p_h = p_t + R_t p_g, R_h = R_t R_g, wrist = p_h + hand · R_h ẑ (the wrist centre sits `hand`
-    along the hand frame's +z from the grip point), contact = p_t + R_t c.
+    along the hand frame's +z from the grip point), contact = p_t + R_t c. A sliding grip's hand
+    then moves by its slide along the tool's x axis (`slid`).
     """
 
     def __init__(self, profile: ToolProfile) -> None:
@@ -45,6 +47,9 @@ class HandTargets:
             for s in self.sides)
         self.contact = profile.tool.contact
         self._contact = tuple(self.contact.tolist())
+        # (hand index, posture output, range) of each sliding grip the posture map drives
+        self.slides = tuple((h, SLIDE_OUTPUTS[s], *profile.grips[s].slide) for h, s in enumerate(self.sides)
+                            if profile.grips[s].slide is not None and SLIDE_OUTPUTS[s] in profile.posture.outputs)
 
     def components(self, p, r):
         """Per hand (position (3), rotation (9), wrist (3)) and the contact point (3) for the tool
@@ -57,6 +62,18 @@ class HandTargets:
             out.append(((hx, hy, hz), rot, (hx + hl * rot[2], hy + hl * rot[5], hz + hl * rot[8])))
         cx, cy, cz = c_matvec(r, self._contact)
         return out, (p[0] + cx, p[1] + cy, p[2] + cz)
+
+    def slid(self, hands, r, posture: dict) -> list:
+        """`components`' hands moved along the handle: p_h + s R_t x̂ (the wrist with it) for each
+        sliding grip's slide s, its posture output clamped to the grip's range (written back into
+        `posture`, as the hand shows it)."""
+        hands = list(hands)
+        for h, name, lo, hi in self.slides:
+            s = posture[name] = clamp_slide(posture[name], lo, hi)
+            (hx, hy, hz), rot, (wx, wy, wz) = hands[h]
+            dx, dy, dz = s * r[0], s * r[3], s * r[6]
+            hands[h] = ((hx + dx, hy + dy, hz + dz), rot, (wx + dx, wy + dy, wz + dz))
+        return hands
 
     def __call__(self, tool_pos: np.ndarray, tool_rot: np.ndarray):
         """Arrays: hands (N, H, 3), rotations (N, H, 3, 3), wrists (N, H, 3), contact (N, 3)."""

@@ -29,7 +29,8 @@ Pipeline (`place_actor`, then `fit_tool_trajectory`):
    direction is its frame's x axis carried the same way (the rest pose faces +X).
 6. Tool: weighted Kabsch over every gripping hand's grip point and its three axis tips (`AXIS_TIP`
    m out): min Σ w‖R a + p − b‖², the tool-frame points a of the profile's grips against the real
-   ones b. One hand: its pose exactly; two hands: least squares.
+   ones b. One hand: its pose exactly; two hands: least squares. A sliding grip's points move
+   along the handle with its slide, solved per frame with the pose (`fit_tool_trajectory`).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from __future__ import annotations
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -71,6 +73,7 @@ AXIS_TIP = 0.1
 STANCE_FRAMES = 0.1        # the share of the first frames that set the heading and origin
 WALKING_FOOT_TRAVEL = 0.15  # m each foot's horizontal path spans in a take where the actor walks
 STANCE_WINDOW = 0.5         # s a walking actor's stance is averaged over
+SLIDE_ITERATIONS = 12       # rotation, then position and slides, in turn
 
 
 def _norm(name: str) -> str:
@@ -300,12 +303,61 @@ def _descendant_points(clip: BvhClip, joint: int, pts: np.ndarray, end_pts: np.n
     return c
 
 
+class ToolFit(NamedTuple):
+    """The tool trajectory fitted to the real hands: positions (N, 3), quaternions (N, 4), each
+    hand's distance from its grip (N, H) m and each hand's slide along the handle (N, H) m (0 for a
+    rigid grip), hands in the profile's order."""
+
+    pos: np.ndarray
+    quat: np.ndarray
+    residual: np.ndarray
+    slide: np.ndarray
+
+
+def _kabsch(a: np.ndarray, b: np.ndarray, wt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """R (N, 3, 3), p (N, 3) minimising Σ_k w_k ‖R a_k + p − b_k‖² per frame (a, b (N, P, 3), Σ w = 1)."""
+    ac = np.einsum("p,npi->ni", wt, a)
+    bc = np.einsum("p,npi->ni", wt, b)
+    cov = np.einsum("p,npi,npj->nij", wt, a - ac[:, None], b - bc[:, None])
+    u, _, vt = np.linalg.svd(cov)
+    d = np.sign(np.linalg.det(np.swapaxes(vt, -1, -2) @ np.swapaxes(u, -1, -2)))
+    fix = np.broadcast_to(np.eye(3), cov.shape).copy()
+    fix[:, 2, 2] = d
+    r = np.swapaxes(vt, -1, -2) @ fix @ np.swapaxes(u, -1, -2)
+    return r, bc - (r @ ac[..., None])[..., 0]
+
+
+def _place_and_slide(r, a0, b, wt, hand_of, ranges):
+    """Given the rotations R, the position p (N, 3) and slides s (N, H) minimising
+    Σ_k w_k ‖R a0_k + s_h(k) u + p − b_k‖², u = R x̂, the slides then clamped to their `ranges`
+    (None: rigid). With c_k = b_k − R a0_k, C_h = Σ_{k∈h} w_k c_k, W_h = Σ_{k∈h} w_k (Σ w = 1) and
+    p = p⊥ + α u: p⊥ = C⊥, s_h = u·C_h / W_h − α and α (1 − Σ_h W_h) = u·C − Σ_h u·C_h, the sums over
+    sliding hands. Where every hand slides the tool could shift along its axis under them
+    (1 − Σ_h W_h = 0): α = u·C, the hands' weighted mean slide 0 (nearest their grips)."""
+    c = b - np.einsum("nij,npj->npi", r, a0)
+    u = r[:, :, 0]
+    cw = np.einsum("p,npi->ni", wt, c)
+    along = np.einsum("ni,ni->n", u, cw)
+    sliding = [h for h, rg in enumerate(ranges) if rg is not None]
+    wh = {h: float(wt[hand_of == h].sum()) for h in sliding}
+    uch = {h: np.einsum("ni,ni->n", u, np.einsum("p,npi->ni", wt[hand_of == h], c[:, hand_of == h])) for h in sliding}
+    k = 1.0 - sum(wh.values())
+    alpha = along if k < 1e-9 else (along - sum(uch.values())) / k
+    s = np.zeros((len(r), len(ranges)))
+    for h in sliding:
+        s[:, h] = np.clip(uch[h] / wh[h] - alpha, *ranges[h])
+    alpha = along - sum(wh[h] * s[:, h] for h in sliding)     # p's part along u for the clamped slides
+    return cw + (alpha - along)[:, None] * u, s
+
+
 def fit_tool_trajectory(profile: ToolProfile, hands: Mapping[str, np.ndarray], hand_rot: Mapping[str, np.ndarray],
-                        *, rot_weight: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Tool positions (N, 3), quaternions (N, 4) and the residual per hand (N, H) m that put the
-    profile's grips on the real hands (weighted Kabsch, module doc)."""
-    a_pts, b_pts, w = [], [], []
-    for side in profile.hands:
+                        *, rot_weight: float = 0.1, iterations: int = SLIDE_ITERATIONS) -> ToolFit:
+    """The tool trajectory that puts the profile's grips on the real hands (weighted Kabsch, module
+    doc). Sliding grips (core.grip) slide too: the tool's rotation (Kabsch at the current slides)
+    and its position with the slides (closed form, `_place_and_slide`) are solved in turn,
+    `iterations` times, each step lowering Σ w‖R a + p − b‖²."""
+    a_pts, b_pts, w, hand_of = [], [], [], []
+    for h, side in enumerate(profile.hands):
         g = profile.grips[side]
         rg = quat_to_matrix(g.rotation)
         a_pts.append(np.broadcast_to(g.position, hands[side].shape))
@@ -315,18 +367,18 @@ def fit_tool_trajectory(profile: ToolProfile, hands: Mapping[str, np.ndarray], h
             a_pts.append(np.broadcast_to(g.position + AXIS_TIP * rg[:, k], hands[side].shape))
             b_pts.append(hands[side] + AXIS_TIP * hand_rot[side][:, :, k])
             w.append(rot_weight)
-    a = np.stack(a_pts, axis=1)                # (N, P, 3)
+        hand_of += [h] * 4
+    a0 = np.stack(a_pts, axis=1)                # (N, P, 3)
     b = np.stack(b_pts, axis=1)
     wt = np.array(w) / np.sum(w)
-    ac = np.einsum("p,npi->ni", wt, a)
-    bc = np.einsum("p,npi->ni", wt, b)
-    cov = np.einsum("p,npi,npj->nij", wt, a - ac[:, None], b - bc[:, None])
-    u, _, vt = np.linalg.svd(cov)
-    d = np.sign(np.linalg.det(np.swapaxes(vt, -1, -2) @ np.swapaxes(u, -1, -2)))
-    fix = np.broadcast_to(np.eye(3), cov.shape).copy()
-    fix[:, 2, 2] = d
-    r = np.swapaxes(vt, -1, -2) @ fix @ np.swapaxes(u, -1, -2)
-    p = bc - (r @ ac[..., None])[..., 0]
-    resid = np.stack([np.linalg.norm(p + (r @ profile.grips[s].position) - hands[s], axis=-1) for s in profile.hands],
-                     axis=1)
-    return p, matrix_to_quat(r), resid
+    hand_of = np.array(hand_of)
+    ranges = [profile.grips[s].slide for s in profile.hands]
+    x = np.array([1.0, 0.0, 0.0])
+    slide = np.zeros((len(b), len(ranges)))
+    r, p = _kabsch(a0, b, wt)
+    for _ in range(iterations if any(rg is not None for rg in ranges) else 0):
+        p, slide = _place_and_slide(r, a0, b, wt, hand_of, ranges)
+        r, p = _kabsch(a0 + slide[:, hand_of, None] * x, b, wt)
+    resid = np.stack([np.linalg.norm(p + (r @ (profile.grips[s].position + slide[:, h, None] * x)[..., None])[..., 0]
+                                     - hands[s], axis=-1) for h, s in enumerate(profile.hands)], axis=1)
+    return ToolFit(p, matrix_to_quat(r), resid, slide)

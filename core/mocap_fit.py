@@ -30,6 +30,7 @@ import numpy as np
 
 from .animator import Animator
 from .calibration_fits import fit_function
+from .grip import SLIDE_OUTPUTS
 from .learned_map import LearnedMap
 from .naturalness import FOLLOW, avatar_posture
 from .posture_map import FunctionMap, JoinedMap, PostureMap, TableMap
@@ -37,7 +38,8 @@ from .posture_measure import ANGLES, MEASURES, wrap_angle
 from .profile import ToolProfile
 
 HELD_OUT_SHARE = 0.3
-MEASURED = (*MEASURES, FOLLOW)        # what an actor and an avatar are both measured in
+SLIDES = tuple(SLIDE_OUTPUTS.values())   # sliding grips' hands along the handle (the take's fit, the avatar's posture)
+MEASURED = (*MEASURES, FOLLOW, *SLIDES)   # what an actor and an avatar are both measured in
 SMOOTHING_GRID = (1e-3, 1e-2, 1e-1, 1.0)
 
 
@@ -194,11 +196,27 @@ class ProfileFit:
     rounds: int
 
 
-def with_model(profile: ToolProfile, model: PostureMap) -> ToolProfile:
-    """`profile` animated by `model` in place of its learned map (joined as before with the
-    authored part of a `JoinedMap`, which the fit leaves as it is)."""
+def with_model(profile: ToolProfile, model: PostureMap, part: PostureMap | None = None) -> ToolProfile:
+    """`profile` animated by `model` in place of its learned map, or of `part`, one map of a
+    `JoinedMap` (the others joined as before: the fit leaves them as they are)."""
     pm = profile.posture
-    return replace(profile, posture=JoinedMap(model, *pm.maps[1:]) if isinstance(pm, JoinedMap) else model)
+    if not isinstance(pm, JoinedMap):
+        return replace(profile, posture=model)
+    maps = [model, *pm.maps[1:]] if part is None else [model if m is part else m for m in pm.maps]
+    return replace(profile, posture=JoinedMap(*maps))
+
+
+def fitted_function(profile: ToolProfile, names: Sequence[str]) -> FunctionMap | None:
+    """The function map whose constants a fit of `names` tunes: the profile's map where it is one,
+    or the function part joined to a learned map that gives exactly `names` (e.g. a sliding grip's
+    `grip_slide_r = "a + b * Z"` beside a learned trunk: a few physical constants where the slide
+    follows the tool simply); None where a learned map (or a table) is fitted."""
+    pm = profile.posture
+    if isinstance(pm, FunctionMap):
+        return pm
+    if isinstance(pm, JoinedMap):
+        return next((m for m in pm.maps[1:] if isinstance(m, FunctionMap) and set(m.outputs) == set(names)), None)
+    return None
 
 
 def authored_outputs(profile: ToolProfile) -> tuple[str, ...]:
@@ -208,7 +226,9 @@ def authored_outputs(profile: ToolProfile) -> tuple[str, ...]:
 
 
 def _avatar_measures(profile: ToolProfile, clip: ActorClip, names: Sequence[str]) -> np.ndarray:
-    m = avatar_posture(Animator(profile).animate(clip.tool_pos, clip.tool_quat, clip.t))
+    pose = Animator(profile).animate(clip.tool_pos, clip.tool_quat, clip.t)
+    m = avatar_posture(pose)
+    m.update({n: pose.posture[n] for n in SLIDES if n in pose.posture})    # the slide the hand shows (clamped)
     return np.stack([m[n] if n in MEASURED else np.full(len(clip.t), np.nan) for n in names], axis=-1)
 
 
@@ -223,10 +243,10 @@ def _misses(names, actor: np.ndarray, avatar: np.ndarray) -> np.ndarray:
 def fit_profile_to_actors(profile: ToolProfile, names: Sequence[str], clips: Sequence[ActorClip], *,
                           share: float = HELD_OUT_SHARE, rounds: int = 2,
                           smoothing_grid: Sequence[float] = SMOOTHING_GRID, nodes: np.ndarray | None = None) -> ProfileFit:
-    """Fit `profile`'s map to the clips (its function's constants where it is a function map, else
-    a learned map, or a table at `nodes`) and refine it against the animated avatar (module doc)."""
+    """Fit `profile`'s map to the clips (a function's constants where `fitted_function` finds one,
+    else a learned map, or a table at `nodes`) and refine it against the animated avatar (module doc)."""
     inputs, names = tuple(profile.posture.inputs), tuple(names)
-    function = profile.posture if isinstance(profile.posture, FunctionMap) else None
+    function = None if nodes is not None else fitted_function(profile, names)
     targets = [c.y.astype(float).copy() for c in clips]
     rows = [chosen_frames(len(c.t), c.rows, share) for c in clips]
     refit = lambda ys, grid: fit_posture_from_clips(  # noqa: E731
@@ -234,11 +254,11 @@ def fit_profile_to_actors(profile: ToolProfile, names: Sequence[str], clips: Seq
         function=function)
     fit = refit(targets, smoothing_grid)
     for _ in range(rounds):
-        prof = with_model(profile, fit.model)
+        prof = with_model(profile, fit.model, function)
         for c, y, r in zip(clips, targets, rows):
             y[r] += _misses(names, c.y, _avatar_measures(prof, c, names))[r]
         fit = refit(targets, (fit.smoothing,))
-    prof = with_model(profile, fit.model)
+    prof = with_model(profile, fit.model, function)
     errs = {"fit": [], "held": []}
     for c, r in zip(clips, rows):
         miss = _misses(names, c.y, _avatar_measures(prof, c, names))

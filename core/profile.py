@@ -17,7 +17,7 @@ from .blend import Clip, clip_from_config
 from .blend_params import MEASURES, POINTS, BlendParam, swing_radius
 from .config_reader import TableReader
 from .errors import ConfigError
-from .grip import Grip
+from .grip import SLIDE_OUTPUTS, Grip
 from .motions import MOTIONS, motion
 from .posture_config import check_posture_map, posture_map_from_config
 from .posture_map import PostureMap
@@ -29,7 +29,7 @@ from .skeleton import DEFAULT_STATURE, Skeleton, build_skeleton
 
 SCHEMA_VERSION = 2
 """2: the optional [provenance] table (how each calibration was made); the calibration procedures write 2."""
-PROVENANCE_SECTIONS = ("grip_left", "grip_right", "imu", "posture")
+PROVENANCE_SECTIONS = ("grip_left", "grip_right", "imu", "posture", "posture_plus")
 TOOL_KINDS = ("hammer", "drill", "rag", "bat", "broom", "spade", "axe", "generic")
 SIDES = ("left", "right")
 # Magnitude bounds of profile vectors, beyond which a value is a typo, not a tool: tool-frame
@@ -96,6 +96,21 @@ def rpy_quat(rpy_deg: np.ndarray) -> np.ndarray:
     r, p, y = np.radians(rpy_deg)
     m = axis_rotation(np.array([0, 0, 1.0]), y) @ axis_rotation(np.array([0, 1.0, 0]), p) @ axis_rotation(np.array([1.0, 0, 0]), r)
     return matrix_to_quat(m)
+
+
+def _slide(gs: TableReader, length: float) -> tuple[float, float] | None:
+    """A grip's optional `slide = [min, max]`: how far (m) the hand may move along the handle (the
+    tool frame's x axis) from its `position`, which lies in the range (the hand's place where the
+    posture map does not drive the slide)."""
+    if not gs.has("slide"):
+        return None
+    lo, hi = gs.vector("slide", 2, limit=length, unit="m (the tool's length)")
+    if not lo < hi:
+        raise ConfigError(gs.key("slide"), f"must be [min, max] with min < max, not [{lo:g}, {hi:g}]")
+    if not lo <= 0.0 <= hi:
+        raise ConfigError(gs.key("slide"), f"[{lo:g}, {hi:g}] must contain 0 (the grip's position, where the "
+                                           f"hand is unless the posture map slides it)")
+    return float(lo), float(hi)
 
 
 def _half(rd: TableReader, name: str) -> HalfSpec:
@@ -196,7 +211,8 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
         if g.has(side):
             gs = g.table(side)
             grips[side] = Grip(gs.vector("position", 3, limit=TOOL_FRAME_LIMIT_M, unit="m"),
-                               rpy_quat(gs.vector("rpy_deg", 3, [0, 0, 0], limit=ANGLE_LIMIT_DEG, unit="deg")))
+                               rpy_quat(gs.vector("rpy_deg", 3, [0, 0, 0], limit=ANGLE_LIMIT_DEG, unit="deg")),
+                               _slide(gs, tool.length))
             gs.done()
     g.done()
     if not grips:
@@ -273,6 +289,10 @@ def profile_from_dict(data: Mapping, *, base_poses: Mapping | None = None,
                             deg("roll_deg", d.roll, 0.0, 45.0), pv.number("lead_knee_follows_foot", d.lead_follow, lo=0.0, hi=1.0),
                             pv.number("back_load", d.back_load, lo=0.0, hi=0.5))
         pv.done()
+    for side, out in SLIDE_OUTPUTS.items():
+        if out in posture.outputs and (side not in grips or grips[side].slide is None):
+            raise ConfigError("posture.outputs", f"{out!r} slides the {side} hand, but grip.{side} declares no "
+                                                 f"slide = [min, max]")
     upper, lower = _half(rd, "upper"), _half(rd, "lower")
     for key, half in (("upper.param", upper), ("lower.param", lower)):
         if half.param is not None and half.param not in posture.outputs:

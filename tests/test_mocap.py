@@ -148,7 +148,7 @@ def test_importing_our_own_export_recovers_joints_hands_and_the_tool(tool):
         np.testing.assert_allclose(actor.hand_rot[side], turn @ pose.world_matrices[:, hand], atol=1e-6)
     np.testing.assert_allclose(actor.head_forward, (turn @ pose.world_matrices[:, names.index("head")])[:, :, 0],
                                atol=1e-6)
-    p, q, resid = fit_tool_trajectory(prof, actor.hands, actor.hand_rot)
+    p, q, resid, _ = fit_tool_trajectory(prof, actor.hands, actor.hand_rot)
     np.testing.assert_allclose(p, (pos - mid) @ turn.T + mid, atol=1e-6)
     np.testing.assert_allclose(quat_to_matrix(q), turn @ quat_to_matrix(quat), atol=1e-6)
     assert resid.max() < 1e-6
@@ -194,7 +194,7 @@ def test_two_hands_further_apart_than_the_grips_are_met_by_least_squares():
     hands = {"left": rng.normal(0, 0.2, (n, 3)) + [0.5, 0, 1.0]}
     hands["right"] = hands["left"] + [0.0, 0.0, 0.2]                     # 20 cm apart, grips 8 cm
     rot = {s: np.broadcast_to(np.eye(3), (n, 3, 3)) for s in hands}
-    p, q, resid = fit_tool_trajectory(prof, hands, rot, rot_weight=1e-6)
+    p, q, resid, _ = fit_tool_trajectory(prof, hands, rot, rot_weight=1e-6)
     # the grips' line lies along the hands' line, centred: each grip misses by half the difference
     np.testing.assert_allclose(resid, 0.06, atol=1e-3)
 
@@ -236,7 +236,7 @@ def test_a_mirrored_actor_is_the_mirror_image_with_sides_swapped():
     # the rag wiped by the right hand of a mirrored left-handed wiper: the grip sits on that hand
     rag = load_profile("rag")
     washer = mirror_actor(place_actor(read_bvh(MOCAP / "cmu_143_27_washing_window.bvh"), rag), rag)
-    _, _, resid = fit_tool_trajectory(rag, washer.hands, washer.hand_rot)
+    resid = fit_tool_trajectory(rag, washer.hands, washer.hand_rot).residual
     assert resid.max() < 1e-9
 
 

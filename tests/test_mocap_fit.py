@@ -206,7 +206,7 @@ def test_a_learned_map_predicts_a_session_on_the_calling_thread():
     on the calling thread: as one matrix product it went to a multi-threaded BLAS, whose threads
     doubled the batch's CPU time on a 2-core machine for no gain (#12). The same figures as the
     product of its kernel matrix and weights, to rounding."""
-    lm = load_profile("axe").posture
+    lm = load_profile("axe").posture.maps[0]       # the learned part (the grip's slide is joined to it)
     assert isinstance(lm, LearnedMap)
     X = np.random.default_rng(3).uniform(lm.lo - 0.1, lm.hi + 0.1, (3600, len(lm.inputs)))
     U = np.clip((X - lm.lo) / (lm.hi - lm.lo), 0.0, 1.0)

@@ -41,10 +41,10 @@ NOT_YET = {
     ("golf", "hand_median"): "86 vs 79 mm",
     ("golf", "reachable"): "26 % vs 30 %",
     ("axe", "pelvis_yaw"): "RMS 13.3 vs 7.9 deg",
-    ("axe", "forward_bend"): "RMS 13.7 vs 51.7 deg",
+    ("axe", "forward_bend"): "RMS 13.7 vs 52.7 deg",
     ("axe", "pelvis_shift_y"): "RMS 18 vs 17 mm",
-    ("axe", "hand_median"): "22 vs 15 mm",
-    ("axe", "reachable"): "27 % vs 91 %",
+    ("axe", "hand_median"): "21 vs 14 mm",
+    ("axe", "reachable"): "32 % vs 91 %",
     ("broom", "pelvis_shift_x"): "RMS 27.5 vs 27.5 mm",
     ("broom", "hand_median"): "57 vs 65 mm",
     ("broom", "reachable"): "0 % vs 100 %",
@@ -106,14 +106,16 @@ def test_held_out_naturalness(scored, clip, check):
 
 
 def test_no_profile_was_fitted_on_the_frames_scored_here():
-    """A profile fitted from mocap records its split; the frames this test scores must be held out."""
+    """A profile fitted from mocap records its split (the map's, and a joined part's fitted apart, as
+    the axe's grip slide); the frames this test scores must be held out."""
     for clip, (file, tool) in CLIPS.items():
-        prov = load_profile(tool).extras.get("provenance", {}).get("posture", {})
-        note = prov.get("note", "")
-        if file in prov.get("source", ""):
-            take_n = len(import_mocap(MOCAP / file, tool).t)
-            h = held_out_frames(take_n, HELD_OUT_SHARE)
-            assert f"{file} frames {h[0]}-{h[-1]} of {take_n}" in note, (clip, note)
+        for section in ("posture", "posture_plus"):
+            prov = load_profile(tool).extras.get("provenance", {}).get(section, {})
+            note = prov.get("note", "")
+            if file in prov.get("source", ""):
+                take_n = len(import_mocap(MOCAP / file, tool).t)
+                h = held_out_frames(take_n, HELD_OUT_SHARE)
+                assert f"{file} frames {h[0]}-{h[-1]} of {take_n}" in note, (clip, section, note)
 
 
 def test_the_score_tells_a_good_imitation_from_a_bad_one():
