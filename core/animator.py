@@ -89,6 +89,7 @@ class Animator(OneFrame):
         self._rest_pelvis_t = tuple(self.rest_pelvis.tolist())
         self._offsets = [tuple(o) for o in skel.offsets.tolist()]
         self._parents = skel.parents.tolist()
+        self._nj = len(self._parents)
         # the shoulders' ancestors, parents first (the pelvis's pose is set apart)
         self._pre_chain = sorted({j for s in SIDE_PREFIX for j in self._ancestors(self._clav_idx[s])} - {0})
         self._layouts = {}       # the one frame's record layouts (core.body_pose.FrameLayout) by length
@@ -273,8 +274,8 @@ class Animator(OneFrame):
         (core.stepping, frame by frame over the time steps `dt`); then FK of the
         shoulders' ancestors and the head turned toward the `contact` point where the profile asks.
         Returns the (lowered) pelvis position, the local rotations set so far {joint: (9)} (others
-        are the identity) and the world rotations {joint: (9)} and positions {joint: (3)} of every
-        ancestor of a shoulder."""
+        are the identity) and the world rotations (9) and positions (3) by joint (lists, None where
+        not known yet), known for every ancestor of a shoulder."""
         u, lo = self.profile.upper, self.profile.lower
         ru = 0.0 if u.param is None else blend_ratio(posture[u.param], u.p_min, u.p_max)
         rl = 0.0 if lo.param is None else blend_ratio(posture[lo.param], lo.p_min, lo.p_max)
@@ -294,7 +295,8 @@ class Animator(OneFrame):
         if self.pivot is not None:
             ankles, feet, shares = self.pivot.feet(xp, pelvis_r, ankles, feet, self.legs.knee_follows_foot)
         root, legs = self.legs.plant_components(xp, root, pelvis_r, ankles, feet, knees, shares)
-        wr, wp = {0: pelvis_r}, {0: root}
+        wr, wp = [None] * self._nj, [None] * self._nj
+        wr[0], wp[0] = pelvis_r, root
         for joints, (rots, worlds, places) in zip(self._leg_idx, legs):
             for j, r, w, p in zip(joints, rots, worlds, places):
                 loc[j], wr[j], wp[j] = r, w, p
@@ -323,7 +325,7 @@ class Animator(OneFrame):
         ankles = (tuple(out[:, 0:3].T), tuple(out[:, 3:6].T))
         return (root[0] + out[:, 6], root[1] + out[:, 7], root[2]), ankles
 
-    def _arm_target(self, side: str, hp, hr, wr: dict, wp: dict):
+    def _arm_target(self, side: str, hp, hr, wr: list, wp: list):
         """A hand's target (position (3), rotation (9)) in its shoulder's frame: the clavicle's
         orientation R_c, placed at the shoulder, R_cᵀ (p − p_c) − o_shoulder."""
         clav = self._clav_idx[side]
@@ -340,7 +342,7 @@ class Animator(OneFrame):
         loc[int(i_el)] = c_axes_rotations(xp, ax[3:4], q[3:4])
         loc[int(i_wr)] = c_axes_rotations(xp, ax[4:7], q[4:7])
 
-    def _fk(self, loc: dict, wr: dict, wp: dict, joints) -> tuple[list, list]:
+    def _fk(self, loc: dict, wr: list, wp: list, joints) -> tuple[list, list]:
         """Forward kinematics on components (floats or arrays), in place, of `joints` (parents
         first), where not known yet: p_j = p_parent + R_parent o_j, R_j = R_parent L_j (R_parent
         where L_j is the identity). Returns the world rotations (9 per joint) and positions (3 per
@@ -348,7 +350,7 @@ class Animator(OneFrame):
         parents, offsets = self._parents, self._offsets
         rots, poss = [], []
         for j in joints:
-            p, r = wp.get(j), wr.get(j)
+            p, r = wp[j], wr[j]
             if p is None or r is None:
                 par = parents[j]
                 rp = wr[par]

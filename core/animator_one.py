@@ -48,15 +48,15 @@ class OneFrame:
         hands_c, contact_c, blend = self._blend_parameters(FloatOps, tuple(p), tool_rot)
         raw = prof.posture.call_floats(blend)
         names = list(raw)
-        goal = [raw[k] for k in names]
+        goal = list(raw.values())
         if not math.isfinite(sum(goal)):
             prev = None if self._smooth_state is None else np.asarray(self._smooth_state[0], dtype=float)
             g = np.array([goal])
             goal = self._hold_posture(g, ~np.isfinite(g), prev, names, blend)[0].tolist()
         if self._smooth_state is None or prof.smoothing_halflife <= 0.0:
             xs, vs = goal, [0.0] * len(goal)
-        else:
-            xs, vs = (a.tolist() if isinstance(a, np.ndarray) else list(a) for a in self._smooth_state)
+        else:       # the spring steps the state's own lists in place (a batch leaves arrays)
+            xs, vs = (a.tolist() if type(a) is np.ndarray else a for a in self._smooth_state)
             spring_step(xs, vs, goal, dt, 2.0 * math.log(2.0) / prof.smoothing_halflife)
         self._smooth_state = (xs, vs)
         posture = dict(zip(names, xs))
@@ -138,7 +138,7 @@ class OneFrame:
         self._swivel_f[side] = (xs[0], vs[0])
         return alt
 
-    def _place_arm(self, loc: dict, wr: dict, side: str, frames) -> None:
+    def _place_arm(self, loc: dict, wr: list, side: str, frames) -> None:
         """An arm's local and world rotations from its segments' frames in the shoulder frame
         (S, E, H: upper arm, forearm, hand; `solve_arm_ik_one`): local S, SᵀE, EᵀH; world R_c S,
         R_c E, R_c H with R_c the clavicle's world rotation."""

@@ -48,6 +48,7 @@ DEFAULT_WEIGHTS: dict[str, dict[str, float]] = {
 # Largest trunk twist the spine's axial ranges allow (with a margin); larger requests are clamped.
 MAX_TWIST = math.radians(0.95 * sum(JOINT_RANGES_DEG[j][2][1] for j in SPINE))
 MAX_HEAD_TURN = math.radians(60.0)
+_IDENT = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 
 def _wrap(a, xp):
@@ -108,6 +109,8 @@ class PostureOffsets:
         self._side = split("side_bend")
         tw = [w["twist"].get(j, 0.0) for j in SPINE]
         self._twist = tuple(t / sum(tw) for t in tw)
+        # per spine joint (its share of the twist, of the forward bend, of the side bend)
+        self._spine_shares = tuple(zip(self._twist, self._bend[1], self._side[1]))
         # the hip midpoint in the pelvis frame (the point the shift and drop place)
         self._hip_mid = tuple(off[hips].mean(axis=0).tolist())
         self.neck_offset = tuple(off[self.neck].tolist())
@@ -115,6 +118,7 @@ class PostureOffsets:
         self.rotates = bool({"pelvis_yaw", "chest_yaw", "forward_bend", "side_bend"} & self.names)
         self.moves = bool({"pelvis_shift_x", "pelvis_shift_y", "pelvis_drop"} & self.names)
         self.head = "head_follow" in self.names
+        self._chest = "chest_yaw" in self.names
 
     def __bool__(self) -> bool:
         return bool(self.names)
@@ -123,19 +127,19 @@ class PostureOffsets:
         """The pelvis position (3) and rotation (9) for the blended `root` (3) and local rotations
         `loc` {joint: (9)} (the pelvis at 0), with the spine joints' offsets written into `loc`."""
         get = posture.get
-        pelvis_r = loc.get(0, (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0))
+        pelvis_r = loc.get(0)
         if self.rotates:
             bend, side = get("forward_bend", 0.0), get("side_bend", 0.0)
             yaw_p = get("pelvis_yaw", 0.0)
             twist = xp.clip(get("chest_yaw", yaw_p) - yaw_p, -MAX_TWIST, MAX_TWIST)
             bp, sp = self._bend[0], self._side[0]
             # R_z(yaw) R_x(side) R_y(bend): the hip line keeps its heading
-            pelvis_r = c_matmul(c_rot_zxy(xp, yaw_p, -sp * side, bp * bend), pelvis_r)
-            loc[0] = pelvis_r
+            turn = c_rot_zxy(xp, yaw_p, -sp * side, bp * bend)
+            loc[0] = pelvis_r = turn if pelvis_r is None else c_matmul(turn, pelvis_r)
             bend, side = (1.0 - bp) * bend, (1.0 - sp) * side
             base = [loc.get(j) for j in self.spine]
             spine = self._spine(xp, base, twist, bend, side)
-            if "chest_yaw" in self.names:
+            if self._chest:
                 # the twist about bent axes turns the shoulder line a little less or more than asked:
                 # one correction step by what the chest's heading misses (slope ~1 in the twist)
                 # (the heading atan2(-r01, r11) reads only the y column of r = R_pelvis S1 S2 S3)
@@ -147,6 +151,8 @@ class PostureOffsets:
                 spine = self._spine(xp, base, xp.clip(twist + miss, -MAX_TWIST, MAX_TWIST), bend, side)
             for j, m in zip(self.spine, spine):
                 loc[j] = m
+        elif pelvis_r is None:
+            pelvis_r = _IDENT
         if self.moves or self.rotates:
             # place the hip midpoint, not the pelvis joint: R h − h is what the rotation moved it by
             hx, hy, hz = self._hip_mid
@@ -161,16 +167,20 @@ class PostureOffsets:
         of the twist and the bends. Each joint bends about the pelvis heading frame's axes: its
         frame is turned by the twist T of the joints below it, so its bend (y) and side bend (x)
         are turned by −T."""
-        out, turned = [], 0.0
-        for m, wt, wb, wsd, first in zip(base, self._twist, self._bend[1], self._side[1], (True, False, False)):
-            y, x = wb * bend, -wsd * side
-            if not first:
-                c, s = xp.cos(turned), xp.sin(turned)
-                x, y = c * x + s * y, c * y - s * x
-            e = c_rot_yxz(xp, y, x, wt * twist)      # R_y(bend) R_x(side) R_z(twist): bends in the incoming frame
-            turned = turned + wt * twist
-            out.append(e if m is None else c_matmul(m, e))
-        return out
+        (t1, b1, s1), (t2, b2, s2), (t3, b3, s3) = self._spine_shares
+        a1, a2 = t1 * twist, t2 * twist
+        # R_y(bend) R_x(side) R_z(twist): bends in the incoming frame
+        e1 = c_rot_yxz(xp, b1 * bend, -s1 * side, a1)
+        x, y = -s2 * side, b2 * bend
+        c, s = xp.cos(a1), xp.sin(a1)
+        e2 = c_rot_yxz(xp, c * y - s * x, c * x + s * y, a2)
+        x, y = -s3 * side, b3 * bend
+        turned = a1 + a2
+        c, s = xp.cos(turned), xp.sin(turned)
+        e3 = c_rot_yxz(xp, c * y - s * x, c * x + s * y, t3 * twist)
+        m1, m2, m3 = base
+        return (e1 if m1 is None else c_matmul(m1, e1), e2 if m2 is None else c_matmul(m2, e2),
+                e3 if m3 is None else c_matmul(m3, e3))
 
     def knees(self, posture: Mapping):
         """The knee flexions (left, right) asked for, or None where the pelvis height is not theirs."""
