@@ -38,8 +38,8 @@ CHECKS = ("twist_sign", *RMS_LIMITS, "hand_median", "reachable")
 
 # (clip, check) → the figure measured, blend+IK vs IK-only (deg, mm, share)
 NOT_YET = {
-    ("golf", "hand_median"): "86 vs 79 mm",
-    ("golf", "reachable"): "26 % vs 30 %",
+    ("golf", "hand_median"): "90 vs 79 mm",
+    ("golf", "reachable"): "0 % vs 30 %",
     ("axe", "pelvis_yaw"): "RMS 13.3 vs 7.9 deg",
     ("axe", "forward_bend"): "RMS 13.7 vs 52.7 deg",
     ("axe", "pelvis_shift_y"): "RMS 18 vs 17 mm",
