@@ -69,7 +69,7 @@ import numpy as np
 
 from .arm import ArmChain, arm_fk
 from .arm_ik_batch import (_FINE, _GRID, _LOCAL, _NARROW, _ZERO, _absorb, _coeff_array, _gimbal_offset, _search,
-                           _search_fine)
+                           _search_fine, _shoulder_off_limits)
 from .arm_ik_one import _solve_one
 from .arm_swivel import (_A, _COLD_PEN2, _DEFAULT_DIR, _PI, _TWO_PI, _arm_geometry, _basis,
                          _fk_components, _geom, _pose_error, _soft_reach, _wrist_hopeless, natural_elbow_hint,
@@ -455,6 +455,13 @@ def solve_arm_ik(
 
     rest = np.flatnonzero(~ok)
     if rest.size and not at_swivel:
+        # a tip beyond reach whose shoulder is off its limits at every swivel: the straight arm
+        # below, no search (the grid would find nothing feasible and keeps no fallback for it)
+        lr = rest[line[rest]]
+        if lr.size:
+            off = np.zeros(n_t, dtype=bool)
+            off[lr] = _shoulder_off_limits(g, K[:, lr])
+            rest = rest[~off[rest]]
         stages(rest, K[:, rest], q4[rest])
     # inside the soft band a slightly bent elbow may be infeasible where the exact reach is not
     rest = np.flatnonzero(~ok & ~far & (dd > g.dmax - g.band))

@@ -69,6 +69,38 @@ def _gimbal_offset(K):
     return least(o[:, None] + np.radians(np.arange(-0.5, 0.5 + 1e-9, 0.01)))
 
 
+def _shoulder_off_limits(g, K, tol=1e-9):
+    """Targets (M,) no swivel can meet because, on each shoulder branch, q1 or q2 lies outside its
+    limits at every swivel (a proof, no search: the grid would find no feasible swivel there).
+
+    The upper arm u = C + A cos o + B sin o (K's first three rows) traces a circle on the unit
+    sphere, the rim of a cap of angular radius eps = atan2(|A|, |C|) about C / |C|. q2 = -asin(u_y)
+    spans -asin(C_y -+ hypot(A_y, B_y)) (branch 2: pi - q2). q1 = atan2(u_x, -u_z), the longitude
+    about the y axis, spans q1(C) -+ delta, sin delta = sin eps / sin theta (theta the cap centre's
+    angle from the nearer of +-y), where the cap leaves both poles out (branch 2: q1 + pi)."""
+    lo, hi = g.lo, g.hi
+    cx, cy, cz = K[0, :, 0], K[1, :, 0], K[2, :, 0]
+    s_lo = -cy - np.hypot(K[1, :, 1], K[1, :, 2])          # sin q2 = -u_y over the swivels
+    s_hi = s_lo + 2.0 * np.hypot(K[1, :, 1], K[1, :, 2])
+    eps = np.arctan2(np.sqrt(np.sum(K[0:3, :, 1] ** 2, axis=0)), np.sqrt(cx * cx + cy * cy + cz * cz))
+    theta = np.arctan2(np.hypot(cx, cz), np.abs(cy))
+    capped = eps < theta
+    delta = np.arcsin(np.minimum(np.sin(eps) / np.where(capped, np.sin(theta), 1.0), 1.0))
+    q1c = np.arctan2(cx, -cz)
+    l1, h1 = max(lo[0], -_PI), min(hi[0], _PI)              # q1 is an atan2 value: an arc of (-pi, pi]
+    m1, w1 = 0.5 * (l1 + h1), 0.5 * (h1 - l1)
+    proven = np.ones(K.shape[1], dtype=bool)
+    # q2 of branch 1 lies in [-pi/2, pi/2]; branch 2's is pi - q2, so q2 in [pi - hi, pi - lo]
+    for q2_lo, q2_hi, q1_shift in ((lo[1], hi[1], 0.0), (_PI - hi[1], _PI - lo[1], _PI)):
+        a, b = max(q2_lo, -0.5 * _PI), min(q2_hi, 0.5 * _PI)
+        if a > b:
+            continue                                        # this branch is never feasible
+        miss2 = (s_hi < math.sin(a) - tol) | (s_lo > math.sin(b) + tol)
+        miss1 = capped & (np.abs((q1c + q1_shift - m1 + _PI) % _TWO_PI - _PI) > w1 + delta + tol)
+        proven &= miss1 | miss2
+    return proven
+
+
 def _coeff_array(g, n, basis, c, r, cq4, sq4, rt, phi_pref=None):
     """(11, M, 3) coefficients (C, A, B) of the swivel quantities of `_scalar_coeffs` (each
     C + A cos phi + B sin phi), numpy. With phi_pref (M,) absorbed: C + A' cos o + B' sin o at
@@ -347,46 +379,61 @@ def _search_fine(g, K, phi_pref, pen, gimbal, viol_max):
     cnt = sel.sum(axis=1)
     idx = np.flatnonzero(cnt)
     if idx.size:
-        sel, cnt = sel[idx], cnt[idx]
-        w = int(cnt.max())
-        order = np.argsort(~sel, axis=1, kind="stable")[:, :w]      # the selected grid points first
-        order = np.where(np.arange(w) < cnt[:, None], order, order[:, :1])
+        rows, cols = np.nonzero(sel[idx])           # by target, then in the grid's order
         offs = np.concatenate([ring.off for ring in _GRID])
+        starts = np.concatenate([[0], np.cumsum(cnt[idx])[:-1]])
         out[idx], phi[idx], ok[idx], viol[idx], near[idx] = _search_near(g, K[:, idx], phi_pref[idx], pen[idx],
-                                                                           offs[order])
+                                                                           rows, offs[cols], starts)
     return out, phi, ok, viol, near
 
 
-def _search_near(g, K, phi_pref, pen, centres):
+def _segment_argmin(v, starts):
+    """Per segment of v's last axis (segments begin at `starts`, ascending, the first at 0): the
+    least value and the index of its first occurrence (np.argmin's pick; a segment holding a nan
+    has the least value nan, its index then meaningless)."""
+    n = v.shape[-1]
+    least = np.minimum.reduceat(v, starts, axis=-1)
+    seg = np.zeros(n, dtype=np.intp)
+    seg[starts[1:]] = 1
+    seg = np.cumsum(seg)
+    at = np.where(v == least[..., seg], np.arange(n), n)
+    return least, np.minimum(np.minimum.reduceat(at, starts, axis=-1), n - 1)
+
+
+def _search_near(g, K, phi_pref, pen, target, centres, starts):
     """The fine grid's search (`_search` over `_FINE`, feasible picks only) restricted to its points
-    within 2.5 deg of given 5 deg grid offsets: centres (M, W), a row's entries repeated to pad it.
-    Same cost J and branch choice; returns q (M, 7) without q4, phi (M,), feasible (M,), violation
-    (M,) (0 where feasible, else inf) and, where none is feasible, the offset of the least violating
-    point (M,) where that is less than `_NARROW_VIOL` outside (nan elsewhere; unless g.wide an angle
-    of the wrong cosine sign counts _FAR outside)."""
-    M = K.shape[1]
-    off = (centres[:, :, None] + _NEAR).reshape(M, -1)
-    co, so = np.cos(off), np.sin(off)
-    V = K[:, :, 0:1] + K[:, :, 1:2] * co + K[:, :, 2:3] * so
-    Qa = _joint_rows(V, g.wide)
+    within 2.5 deg of given 5 deg grid offsets: pairs of a target (`target` (P,), ascending; the
+    first pair of target i at `starts[i]`) and a grid offset (`centres` (P,)). Same cost J and
+    branch choice; returns q (M, 7) without q4, phi (M,), feasible (M,), violation (M,) (0 where
+    feasible, else inf) and, where none is feasible, the offset of the least violating point (M,)
+    where that is less than `_NARROW_VIOL` outside (nan elsewhere; unless g.wide an angle of the
+    wrong cosine sign counts _FAR outside)."""
+    M, k = K.shape[1], _NEAR.size
+    off = (centres[:, None] + _NEAR).reshape(-1)               # target by target, as the pairs
+    Kp = K[:, np.repeat(target, k)]
+    V = Kp[:, None, :, 0] + Kp[:, None, :, 1] * np.cos(off) + Kp[:, None, :, 2] * np.sin(off)
+    Qa = _joint_rows(V, g.wide)                                 # (9, 1, P k): one row of them all
     feas, bar = _scores(g, Qa)
+    feas, bar = feas[:, 0], bar[:, 0]
     bar *= g.w_margin
     bar += off * off
     np.putmask(bar, ~feas, np.inf)
-    rows = np.arange(M)
-    k1, k2 = np.argmin(bar[0], axis=1), np.argmin(bar[1], axis=1)
-    c1, c2 = bar[0, rows, k1] + pen[:, 0], bar[1, rows, k2] + pen[:, 1]
+    cut = starts * k
+    least, at = _segment_argmin(bar, cut)
+    c1, c2 = least[0] + pen[:, 0], least[1] + pen[:, 1]
     br = (c2 < c1).astype(np.intp)
-    o = off[rows, np.where(br == 1, k2, k1)]
+    o = off[np.where(br == 1, at[1], at[0])]
     ok = np.isfinite(np.minimum(c1, c2))
     near = np.full(M, np.nan)
     nf = np.flatnonzero(~ok)
     if nf.size:
-        vs = _violation_rows(g, Qa[:, nf])
-        vs = np.minimum(vs[0], vs[1])
-        kv = np.argmin(vs, axis=1)
-        close = vs[np.arange(nf.size), kv] < _NARROW_VIOL
-        near[nf[close]] = off[nf[close], kv[close]]
+        pick = ~ok[np.repeat(target, k)]
+        vs = _violation_rows(g, Qa[:, :, pick])
+        vs = np.minimum(vs[0, 0], vs[1, 0])
+        cnt = np.diff(np.append(cut, off.size))[nf]
+        lv, kv = _segment_argmin(vs, np.concatenate([[0], np.cumsum(cnt)[:-1]]))
+        close = lv < _NARROW_VIOL
+        near[nf[close]] = off[pick][kv[close]]
     Q, _, _ = _eval_at(g, K, o[:, None])
     phi = (phi_pref + o + _PI) % _TWO_PI - _PI
     return _branch_q(Q[:, :, 0], br == 1), phi, ok, np.where(ok, 0.0, np.inf), near
