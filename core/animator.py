@@ -38,6 +38,15 @@ __all__ = ["Animator", "BodyPose", "HandTargets", "SIDE_PREFIX", "arm_chains", "
 _IDENT = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 
+def _columns(comps, n: int) -> np.ndarray:
+    """(n, len(comps)): column i is component i, an (n,) array or a float (one strided write each,
+    half the cost of broadcasting and stacking them)."""
+    out = np.empty((n, len(comps)))
+    for i, c in enumerate(comps):
+        out[:, i] = c
+    return out
+
+
 
 class Animator(OneFrame):
     """Blend + arm IK for one tool profile."""
@@ -162,9 +171,9 @@ class Animator(OneFrame):
         ws = self.profile.workspace                        # another body's workspace (core/workspace.py)
         if tool_pos.size == 3:
             grip = None if gripping is None else {s: bool(np.asarray(g).reshape(-1)[-1]) for s, g in gripping.items()}
-            p1, q1 = tool_pos.reshape(-1).tolist(), np.asarray(tool_quat, dtype=float).reshape(-1).tolist()
+            p1, q1 = tool_pos.ravel().tolist(), np.asarray(tool_quat, dtype=float).ravel().tolist()
             return self._animate_one(p1 if ws is None else ws.tool_position_floats(p1, q1), q1,
-                                     float(np.asarray(t, dtype=float).reshape(-1)[0]),
+                                     np.asarray(t, dtype=float).ravel().tolist()[0],
                                      True if valid is None else bool(np.asarray(valid).reshape(-1)[0]), grip)
         prof, skel, sides = self.profile, self.skel, self._sides
         if ws is not None:
@@ -218,8 +227,8 @@ class Animator(OneFrame):
                 flat[:, 9 * j + c] = m[c]
         nj = len(self._parents)
         rot, pos = self._fk(loc, wr, wp, range(nj))
-        pos = np.stack(np.broadcast_arrays(*pos), axis=-1).reshape(n, nj, 3)
-        rot = np.stack(np.broadcast_arrays(*rot), axis=-1).reshape(n, nj, 3, 3)
+        pos = _columns(pos, n).reshape(n, nj, 3)
+        rot = _columns(rot, n).reshape(n, nj, 3, 3)
         hands = np.stack([np.stack(h[0], axis=-1) for h in hands_c], axis=1)
         hand_rot = np.stack([np.stack(h[1], axis=-1) for h in hands_c], axis=1).reshape(n, len(sides), 3, 3)
         pose = BodyPose(skel, pos, rot, local, tool_pos, tool_quat, np.stack(contact_c, axis=-1), valid, blend, posture)
