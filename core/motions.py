@@ -160,20 +160,31 @@ def _rag(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return pos, matrix_to_quat(rot)
 
 
-# --- broom: sweeping the floor in front ------------------------------------------------------------
+# --- broom: push strokes along the floor in front ---------------------------------------------------
 BROOM_LENGTH = 1.35
+BROOM_STROKE = 1.2                                  # s per push and return (the CMU sweeper's: 0.95 s)
+# The handle's top pulled back and pushed forward, as the CMU sweeper pushes (calibration/broom.toml's
+# actor): the hands' midpoint 0.15-0.33 m ahead of the feet (R; his −0.01-0.35 m), the lower hand
+# 0.86-0.91 m high (his hands 0.75-1.0 m), the head 0.77-1.02 m ahead on the floor. Pulled back
+# further, with the hands beside the hips, the top hand's grip turns out of its arm's reach (20-30°
+# off at R 0.01-0.1) and its elbow jumps: the clip's hands there hold no handle of this broom's.
+BROOM_TOP_BACK = np.array([0.03, 0.03, 1.16])
+BROOM_TOP_PUSHED = np.array([0.20, -0.02, 1.10])
+BROOM_HEAD_LIFT = 0.04                              # m the head clears the floor on the way back
 
 
 def _broom(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    # the hands low and ahead of the hips, as a real sweeper's (calibration/broom.toml's actor)
-    w = 2 * np.pi / 2.4
-    head = np.stack([1.00 + 0.06 * np.cos(2 * w * t), 0.35 * np.sin(w * t), np.full_like(t, 0.03)], -1)
-    top = np.stack([np.full_like(t, 0.30), 0.02 + 0.08 * np.sin(w * t), np.full_like(t, 0.95)], -1)
-    d = head - top
-    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    phase = 2 * np.pi * t / BROOM_STROKE
+    u = 0.5 - 0.5 * np.cos(phase)                   # 0 pulled back, 1 pushed
+    top = BROOM_TOP_BACK + u[:, None] * (BROOM_TOP_PUSHED - BROOM_TOP_BACK)
+    # the head on the floor ahead of the top, a handle's length away, lifted on the return
+    head_y = 0.05 * np.sin(0.5 * phase)
+    head_z = 0.03 + BROOM_HEAD_LIFT * np.maximum(0.0, -np.sin(phase)) ** 2
+    ahead = np.sqrt(BROOM_LENGTH**2 - (head_y - top[:, 1]) ** 2 - (head_z - top[:, 2]) ** 2)
+    head = np.stack([top[:, 0] + ahead, head_y, head_z], -1)
+    d = (head - top) / BROOM_LENGTH
     rot = look_rotation(d, np.broadcast_to([0.0, 0.0, 1.0], d.shape))
-    pos = head - BROOM_LENGTH * d
-    return pos, matrix_to_quat(rot)
+    return top, matrix_to_quat(rot)
 
 
 # --- spade: digging in front: thrust down, lift, toss to the left ----------------------------------
@@ -240,7 +251,7 @@ MOTIONS: dict[str, Motion] = {
         Motion("hammer_strikes", "hammer", 9.9, _hammer, "three strikes on each of three nails at 0.8–1.15 m"),
         Motion("bat_swing", "bat", 3.0, _bat, "wind-up, swing through the target T, recovery"),
         Motion("rag_wipe", "rag", 24.0, _rag, "wiping circles carried across a wall, feet fixed"),
-        Motion("broom_sweep", "broom", 2.4, _broom, "side-to-side sweep of the floor in front"),
+        Motion("broom_sweep", "broom", 2 * BROOM_STROKE, _broom, "push strokes along the floor in front"),
         Motion("spade_dig", "spade", 3.0, _spade, "thrust down, lever and lift, toss to the left"),
         Motion("axe_chop", "axe", 2.4, _axe, "lift beside the right shoulder, strike down onto a low block, hold"),
     )
