@@ -132,7 +132,7 @@ class OneFrame:
         spring_step(xs, vs, (goal,), dt, 2.0 * math.log(2.0) / self.swivel_smoothing_halflife)
         alt = target.at_swivel(sol.q, (xs[0] + math.pi) % (2.0 * math.pi) - math.pi, tol_pos=self.tol_pos,
                                tol_rot=self.tol_rot)
-        if alt is None or math.cos(alt.q[1]) * math.cos(sol.q[1]) <= 0.0:
+        if alt is None:
             self._swivel_f[side] = (sol.swivel, 0.0)
             return sol
         self._swivel_f[side] = (xs[0], vs[0])

@@ -18,7 +18,7 @@ import numpy as np
 from .arm import ArmChain
 from .arm_ik_bounded import bounded_solve
 from .arm_ik_far import _line, _straight_arm_s
-from .arm_ik_scalar import _WIDE_OFFSETS, _scalar_prep, _scalar_try
+from .arm_ik_scalar import _WIDE_OFFSETS, _at_swivel_s, _scalar_prep, _scalar_try
 from .arm_swivel import _S, _arm_frames, _geom
 
 __all__ = ["ArmSolution", "ArmTargetOne", "arm_at_swivel_one", "arm_frames_one", "solve_arm_ik_one"]
@@ -28,8 +28,7 @@ _BOUNDED_COLD_ITERS = 8   # the same without a seed (a live loop's first frame)
 _FAR_JUMP = 0.3           # rad: a warm answer beyond reach further than this from its seed is not taken
 
 
-def _solve_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach, bounded=_BOUNDED_ITERS,
-               exact=False):
+def _solve_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach, bounded=_BOUNDED_ITERS):
     """`solve_arm_ik` of one target on floats (p (3), rt row-major (9) lists, modified; q_seed a
     sequence of 7 or None, swivel_seed a float or None): (q (7), swivel, pos_err, rot_err, frames of
     `_arm_frames`), or None where the float path defers to the batched one (non-finite input; no
@@ -39,10 +38,9 @@ def _solve_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach, 
     core.arm_ik_bounded), also beyond reach where the swivel's answer would move a joint more than
     `_FAR_JUMP` from q_seed; where they stall short of a target whose wrist is within reach, the
     nearest feasible swivel on the rest of the circle, if any (an elbow jump, as a cold solve would
-    make; beyond reach the arm keeps pointing at the target instead). `exact` (with a swivel seed):
-    the arm at that swivel where it is feasible and meets the target, else None."""
+    make; beyond reach the arm keeps pointing at the target instead)."""
     prepared = _prepare_one(chain, p, rt, soft_reach)
-    return None if prepared is None else _solve_prepared(prepared, q_seed, swivel_seed, tol_pos, tol_rot, bounded, exact)
+    return None if prepared is None else _solve_prepared(prepared, q_seed, swivel_seed, tol_pos, tol_rot, bounded)
 
 
 def _prepare_one(chain, p, rt, soft_reach):
@@ -57,7 +55,7 @@ def _prepare_one(chain, p, rt, soft_reach):
     return g, p, rt, _scalar_prep(g, p, rt)
 
 
-def _solve_prepared(prepared, q_seed, swivel_seed, tol_pos, tol_rot, bounded=_BOUNDED_ITERS, exact=False):
+def _solve_prepared(prepared, q_seed, swivel_seed, tol_pos, tol_rot, bounded=_BOUNDED_ITERS):
     """`_solve_one` of a target `_prepare_one` made ready (its arguments as there)."""
     g, p, rt, prep = prepared
     pref_branch = 1
@@ -70,9 +68,8 @@ def _solve_prepared(prepared, q_seed, swivel_seed, tol_pos, tol_rot, bounded=_BO
         pref_branch = 1 if c2 >= 0.0 else 2
         if phi is None:  # the seed's elbow direction
             phi = (math.sin(q1s) * c2, -math.sin(q2s), -math.cos(q1s) * c2)
-    out = _scalar_try(g, prep, phi, pref_branch, tol_pos, tol_rot, q_seed is not None or swivel_seed is not None,
-                      exact=exact)
-    if exact or not bounded or (out is not None and out[2] < tol_pos and out[3] < tol_rot):
+    out = _scalar_try(g, prep, phi, pref_branch, tol_pos, tol_rot, q_seed is not None or swivel_seed is not None)
+    if not bounded or (out is not None and out[2] < tol_pos and out[3] < tol_rot):
         return out
     w = (p[0] + g.H * rt[2], p[1] + g.H * rt[5], p[2] + g.H * rt[8])
     in_reach = w[0] * w[0] + w[1] * w[1] + w[2] * w[2] <= g.dmax * g.dmax
@@ -147,9 +144,11 @@ class ArmTargetOne:
     def at_swivel(self, q_seed, swivel: float, *, tol_pos: float = 1e-3,
                   tol_rot: float = math.radians(1.0)) -> ArmSolution | None:
         """`arm_at_swivel_one` of this target."""
-        out = None if self._prepared is None else _solve_prepared(self._prepared, q_seed, swivel, tol_pos, tol_rot,
-                                                                  exact=True)
-        if out is None or not (out[2] < tol_pos and out[3] < tol_rot):
+        if self._prepared is None:
+            return None
+        q2 = float((q_seed.ravel() if type(q_seed) is np.ndarray else q_seed)[1])
+        out = _at_swivel_s(self._prepared[3], swivel, 1 if math.cos(q2) >= 0.0 else 2, tol_pos, tol_rot)
+        if out is None:
             return None
         q, phi, pe, re, frames = out
         return ArmSolution(q, phi, pe, re, True, _unmirror(frames) if self.chain.side == "left" else frames)

@@ -214,10 +214,47 @@ def _scalar_prep(g, p, rt):
                 b += t * t
         return b
 
-    return far, p, rt, p0, rt0, dd0, basis, coeffs, q4, attempt, partial
+    def frames_at(phi):
+        """The upper arm's, forearm's and hand's rotations (row-major 9-tuples) of `attempt`'s arm at
+        swivel phi, without FK: R1 R2 R3 has columns (x, z x x, -u) on either shoulder branch, the
+        forearm's is that turned by q4 about its y axis, and the hand's is the target's, which the
+        wrist angles meet exactly."""
+        cp, sp = cos(phi), sin(phi)
+        zx, zy, zz = -(uxc + uxa * cp + uxb * sp), -(uyc + uya * cp + uyb * sp), -(uzc + uza * cp + uzb * sp)
+        xx, xy, xz = xxc + xxa * cp + xxb * sp, xyc + xya * cp + xyb * sp, xzc + xza * cp + xzb * sp
+        yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
+        return ((xx, yx, zx, xy, yy, zy, xz, yz, zz),
+                (cq4 * xx + sq4 * zx, yx, cq4 * zx - sq4 * xx, cq4 * xy + sq4 * zy, yy, cq4 * zy - sq4 * xy,
+                 cq4 * xz + sq4 * zz, yz, cq4 * zz - sq4 * xz), hand)
+
+    # The tip of every swivel's arm is at d n - H z_t, the hand at R_t: the errors are the target's.
+    hand = tuple(rt)
+    if far:   # measured against the target itself, which the turned one only approaches
+        ex, ey, ez = d * nx - H * rt[2] - p0[0], d * ny - H * rt[5] - p0[1], d * nz - H * rt[8] - p0[2]
+        ce = 0.5 * (sum(a * b for a, b in zip(rt, rt0)) - 1.0)
+        errors = (math.sqrt(ex * ex + ey * ey + ez * ez), math.acos(1.0 if ce > 1.0 else (-1.0 if ce < -1.0 else ce)))
+    else:
+        errors = (dd - d, 0.0)
+    return far, p, rt, p0, rt0, dd0, basis, coeffs, q4, attempt, partial, frames_at, errors
 
 
-def _scalar_try(g, prep, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, offsets=None, exact=False):
+def _at_swivel_s(prep, phi, branch, tol_pos, tol_rot):
+    """The arm meeting the target of `_scalar_prep` (prep) with its elbow at exactly swivel phi, on
+    shoulder branch `branch` (1: cos q2 >= 0, 2): (q, phi (`_wrapped`), pos_err, rot_err,
+    frames of `_arm_frames`), or None where a joint is outside its limits there or the target is
+    missed by the tolerances."""
+    if prep is None:
+        return None
+    pe, re = prep[12]
+    if not (pe < tol_pos and re < tol_rot):
+        return None
+    found = prep[9](phi, branch)
+    if found is None:
+        return None
+    return found[0], _wrapped(phi), pe, re, prep[11](phi)
+
+
+def _scalar_try(g, prep, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, offsets=None):
     """Fast path for one target on floats.
 
     Cold: the preferred swivel is taken when it is feasible with every joint at least m0 from its
@@ -227,14 +264,13 @@ def _scalar_try(g, prep, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, of
     J(phi) = wrap(phi - phi_pref)^2 + w_margin * sum_j b_j(phi) on the same shoulder branch: the
     elbow moves off the joint limits gradually, staying inside the feasible interval it is in.
     `offsets` (warm): the swivel offsets tried, nearest first, where the preferred one is
-    infeasible (default: within 12 deg; `_WIDE_OFFSETS` the rest of the circle). `exact` (warm):
-    the preferred swivel's solution wherever it is feasible, margins or not, else None.
+    infeasible (default: within 12 deg; `_WIDE_OFFSETS` the rest of the circle).
     prep: the target's `_scalar_prep` (None: defer).
     Returns (q, phi, pos_err, rot_err, frames of `_arm_frames`), or None to fall back to the
     batched path."""
     if prep is None:
         return None
-    far, p, rt, p0, rt0, dd0, basis, coeffs, q4, attempt, partial = prep
+    far, p, rt, p0, rt0, dd0, basis, coeffs, q4, attempt, partial, frames_at, (pe, re) = prep
     lo, hi = g.lo, g.hi
     if phi_pref is None:
         phi_pref = 0.0
@@ -273,16 +309,12 @@ def _scalar_try(g, prep, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, of
             pe, re, frames = _pose_error_s(g, q, p, rt)
             if not (pe < tol_pos and re < tol_rot):
                 return None
-        if phi > _PI:
-            phi -= _TWO_PI
-        elif phi < -_PI:
-            phi += _TWO_PI
-        return q, phi, pe, re, frames
+        return q, _wrapped(phi), pe, re, frames
+    if not (far or (pe < tol_pos and re < tol_rot)):
+        return None     # every swivel's arm misses the target by as much (the soft reach)
     first = attempt(phi, 0, pref_branch)
-    if first is not None and (first[2] == 0.0 or exact):
+    if first is not None and first[2] == 0.0:
         q = first[0]
-    elif exact:
-        return None
     else:
         if first is None:  # nearest feasible swivel, bisected toward the preferred one
             prev_off = {1.0: 0.0, -1.0: 0.0}
@@ -343,17 +375,12 @@ def _scalar_try(g, prep, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, of
                 step *= 0.5
             if not moved or abs(step) < 1e-4:
                 break
-    if far:   # measured against the target itself, which the turned one only approaches
-        pe, re, frames = _pose_error_s(g, q, p0, rt0)
-    else:
-        pe, re, frames = _pose_error_s(g, q, p, rt)
-        if not (pe < tol_pos and re < tol_rot):
-            return None
-    if phi > _PI:
-        phi -= _TWO_PI
-    elif phi < -_PI:
-        phi += _TWO_PI
-    return q, phi, pe, re, frames
+    return q, _wrapped(phi), pe, re, frames_at(phi)
+
+
+def _wrapped(phi):
+    """A swivel within a turn of [-pi, pi] brought into it."""
+    return phi - _TWO_PI if phi > _PI else (phi + _TWO_PI if phi < -_PI else phi)
 
 
 _ACT_JOINTS = tuple(tuple(j for bit, j in zip((1, 2, 4, 8, 16, 32), (0, 1, 2, 4, 5, 6)) if mask & bit)

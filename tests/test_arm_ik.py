@@ -469,7 +469,8 @@ def test_solve_one_on_floats_matches_the_array_solver_and_fk(side):
 def test_prepared_target_serves_the_solve_and_every_swivel(side):
     """ArmTargetOne (the live loop's one set-up per target and frame) answers as fresh calls of
     solve_arm_ik_one and arm_at_swivel_one in any order and number of solves, and its arm at a
-    swivel has its elbow there, inside the limits, meeting the target (core.arm's FK)."""
+    swivel has its elbow there, on the seed's shoulder branch, inside the limits, meeting the
+    target, with core.arm's FK frames and errors (the float path builds them without FK)."""
     from toolpuppet.core.arm_ik_one import ArmTargetOne, arm_at_swivel_one, solve_arm_ik_one
     chain = RIGHT if side == "right" else LEFT
     rng = np.random.default_rng(11)
@@ -490,8 +491,17 @@ def test_prepared_target_serves_the_solve_and_every_swivel(side):
                 continue
             met += 1
             assert abs((alt.swivel - swivel + math.pi) % (2.0 * math.pi) - math.pi) < 1e-12
+            assert math.cos(alt.q[1]) * math.cos(sol.q[1]) > 0.0
             got = arm_fk(chain, np.array(alt.q))
             assert np.linalg.norm(got.points[0, 3] - p[i]) < TOL_POS and _in_limits(chain, np.array(alt.q)[None])
+            for frame, k in zip(alt.frames, (2, 3, 6)):
+                np.testing.assert_allclose(np.reshape(frame, (3, 3)), got.frames[0, k], atol=1e-12)
+            ce = 0.5 * (np.trace(r[i].T @ got.tip_rot[0]) - 1.0)
+            assert abs(alt.pos_err - np.linalg.norm(got.points[0, 3] - p[i])) < 1e-12
+            assert abs(alt.rot_err - math.acos(min(max(ce, -1.0), 1.0))) < 1e-7   # acos's rounding near 0
+            other = (sol.q[0], math.pi - sol.q[1]) + tuple(sol.q[2:])         # a seed on the other branch
+            flip = target.at_swivel(other, swivel)
+            assert flip is None or math.cos(flip.q[1]) * math.cos(sol.q[1]) < 0.0
         warm = target.solve(sol.q, sol.swivel + 0.1)      # after the swivel solves: as fresh
         assert warm == solve_arm_ik_one(chain, pi, ri, sol.q, sol.swivel + 0.1)
     assert met >= 30
