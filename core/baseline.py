@@ -52,6 +52,7 @@ class IKOnlyAnimator:
         if prof.workspace is not None:
             tool_pos = prof.workspace.tool_positions(tool_pos, tool_quat)
         n = tool_pos.shape[0]
+        # a sliding grip's hand at its position: the slide is a posture output, and no map runs here
         targets = {s: hand_pose(tool_pos, tool_quat, prof.grips[s]) for s in prof.hands}
         t_pos = np.stack([targets[s][0] for s in prof.hands], 1)
         t_rot = quat_to_matrix(np.stack([targets[s][1] for s in prof.hands], 1))

@@ -158,3 +158,27 @@ def test_calibrate_fits_the_slide_beside_the_learned_map_and_leaves_it_as_it_is(
     prov = prof.extras["provenance"]
     assert "frames 52-73 of 74" in prov["posture_plus"]["note"] and "grip_slide_r" in prov["posture_plus"]["method"]
     assert prov["posture"] == shipped.extras["provenance"]["posture"]
+
+
+def test_a_table_fits_the_slide_as_one_more_column(tmp_path, capsys):
+    """The spade's lower hand made to slide: `calibrate posture --table` fits its slide over the hands'
+    height beside the trunk's columns, and the fitted table moves the hand as the digger's moves."""
+    text = (CALIBRATION_DIR / "spade.toml").read_text()
+    head = text.index("\n", text.index("[grip.left]")) + 1
+    path = tmp_path / "spade.toml"
+    path.write_text(text[:head] + "slide = [-0.15, 0.50]\n" + text[head:])
+    dig = CALIBRATION_DIR / "mocap" / "cmu_80_05_digging.bvh"
+    assert main(["calibrate", "posture", "--tool", str(path), "--from-bvh", str(dig), "--table", "3",
+                 "--outputs", "forward_bend,grip_slide_l"]) == 0
+    assert "grip_slide_l    mm" in capsys.readouterr().out
+    prof = load_profile(path)
+    assert prof.posture.outputs == ("forward_bend", "grip_slide_l")
+    take = import_mocap(dig, prof)
+    fitted = take.posture["grip_slide_l"][:40]
+    assert np.ptp(fitted) > 0.05                        # he slides it along the shaft
+    pose = take.avatar
+    s = pose.posture["grip_slide_l"]
+    np.testing.assert_allclose(pose.hand_targets["left"][0],
+                               tool_point(pose.tool_pos, pose.tool_quat, prof.grips["left"].position + s[:, None] * X),
+                               atol=1e-12)
+    assert np.corrcoef(s[:40], fitted)[0, 1] > 0.6     # the map's slide follows his (0.75)
