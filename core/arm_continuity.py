@@ -17,14 +17,18 @@ frame-to-frame wobble of the per-frame swivel pick (`_smooth_swivel`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .arm import ArmChain
-from .arm_ik import solve_arm_ik
+from .arm_ik import _mirror_rot, _straight_arm_at, solve_arm_ik
 from .arm_ik_bounded import swivel_of
+from .arm_pointing import pointing_track
 from .arm_swivel import _A, _basis, _fk_components, _geom, _soft_reach
+
+
+_POINTING_KEEP = 0.2    # rad: a cold answer this near the kept pointing's shoulder angles is kept
 
 
 @dataclass(frozen=True)
@@ -55,7 +59,7 @@ class Continuity:
     ramp_step: float = 0.2
     jump: float = math.radians(20.0)
     ease_step: float = 0.1
-    teleport: float = 1.0
+    teleport: float = 0.5
 
 
 def _continues(sw, c2, sw_prev, c2_prev, keep, step):
@@ -88,8 +92,10 @@ def continuous_arm_ik(cfg: Continuity, chain: ArmChain, p_local: np.ndarray, r_l
     tol = dict(tol_pos=cfg.tol_pos, tol_rot=cfg.tol_rot)
     keep = np.exp(-np.log(2.0) * np.asarray(dt, dtype=float) / cfg.swivel_return_halflife)
     cold = solve_arm_ik(chain, p_local, r_local, max_iter=cfg.cold_iters, restarts=False, **tol)
+    line = _line_targets(_geom(chain, 0.01), p_local, r_local, cold.reachable)
+    cold = _pointing_beyond_range(cfg, chain, p_local, r_local, line, cold, prev_q)
     q, swivel, reachable = cold.q.copy(), cold.swivel.copy(), cold.reachable.copy()
-    _walk(cfg, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, reachable, tol)
+    _walk(cfg, chain, p_local, r_local, keep, cold, line, prev_q, prev_s, q, swivel, reachable, tol)
     _splice_forced_jumps(cfg, chain, p_local, r_local, keep, prev_q is None, q, swivel, reachable, tol)
     if cfg.swivel_smoothing > 0.0:
         _smooth_swivel(cfg, chain, p_local, r_local, dt, q, swivel, reachable, tol)
@@ -97,6 +103,42 @@ def continuous_arm_ik(cfg: Continuity, chain: ArmChain, p_local: np.ndarray, r_l
     if eased.size:
         swivel[eased] = _swivel_batch(_geom(chain, 0.01), q[eased])
     return q, swivel, reachable
+
+
+def _line_targets(g, p_local, r_local, reachable) -> np.ndarray:
+    """Targets no arm meets whose tip itself is beyond reach (core.arm_ik: the arm straight along
+    the shoulder -> target line), (N,) bool."""
+    dd = np.linalg.norm(p_local + g.H * r_local[:, :, 2], axis=1)
+    return ~reachable & (np.linalg.norm(p_local, axis=1) > _soft_reach(_A, dd, g.dmax, g.band) + g.H) & (dd > g.dmax)
+
+
+def _pointing_beyond_range(cfg, chain, p_local, r_local, line, cold, prev_q):
+    """The cold answers of targets whose tip is beyond reach (`line`: the straight arm toward the
+    target) kept, run after run of them, on the local best pointing nearest the frame before
+    (core.arm_pointing): where a cold answer's shoulder is elsewhere (the other branch of the same
+    line, picked for the hand's roll, or the limits' opposite corner when the line is outside the
+    shoulder's range) it is replaced by the straight arm there, so the answers do not take turns
+    between branches as the target moves (the walk would ramp the arm between them through
+    directions far from the target); where the tool teleported (`teleport`), the best."""
+    if not line.any():
+        return cold
+    g = _geom(chain, 0.01)
+    p, rt = p_local, r_local
+    if chain.mirror:
+        p, rt = p_local * [1.0, -1.0, 1.0], _mirror_rot(r_local)
+    idx = np.flatnonzero(line)
+    begin = np.r_[True, np.diff(idx) > 1]
+    before = cold.q[np.maximum(idx - 1, 0), :2]
+    if prev_q is not None and idx[0] == 0:
+        before[0] = np.asarray(prev_q)[:2]
+    jumped = np.r_[prev_q is None, np.linalg.norm(np.diff(p_local, axis=0), axis=1) > cfg.teleport]
+    sh = pointing_track(g.lo_arr[:2], g.hi_arr[:2], p[idx], before, begin, jumped[idx])
+    moved = np.abs(sh - cold.q[idx, :2]).max(axis=1) > _POINTING_KEEP
+    if not moved.any():
+        return cold
+    q = cold.q.copy()
+    q[idx[moved]] = _straight_arm_at(g, sh[moved, 0], sh[moved, 1], rt[idx[moved]])[0]
+    return replace(cold, q=q)
 
 
 def _ease_jumps(cfg, lo, hi, p_local, q, reachable) -> np.ndarray:
@@ -112,10 +154,12 @@ def _ease_jumps(cfg, lo, hi, p_local, q, reachable) -> np.ndarray:
     when leaving), then the reached ones on both sides, which are flagged unreachable: their
     hands leave the target for the ease (offline, the arm moves over before the tool comes back
     instead of snapping onto it). Where the target itself moved more than `teleport` in that
-    frame the tool teleported, and the arm goes with it at once."""
+    frame the tool teleported, and the arm goes with it at once; no ease reaches across a
+    teleport."""
     n = q.shape[0]
     changed = np.zeros(n, dtype=bool)
     calm = np.linalg.norm(np.diff(p_local, axis=0), axis=1) <= cfg.teleport     # frame k: calm[k - 1]
+    teleports = np.flatnonzero(~calm) + 1
     k = 1
     while k < n:
         big = np.flatnonzero((np.abs(q[k:] - q[k - 1:-1]).max(axis=1) > cfg.jump) & calm[k - 1:])
@@ -127,8 +171,11 @@ def _ease_jumps(cfg, lo, hi, p_local, q, reachable) -> np.ndarray:
         before = _run_length(~reachable[k - 1::-1], m)
         after = _run_length(~reachable[k:], m - before)
         rest = m - before - after
-        before = min(k, before + (rest + 1) // 2)
-        after = min(n - k, after + rest - rest // 2)
+        # the ease stays between the teleports about k (the tool was elsewhere beyond them)
+        i = np.searchsorted(teleports, k, side="right")
+        first, stop = (int(teleports[i - 1]) if i else 0), (int(teleports[i]) if i < teleports.size else n)
+        before = min(k - first, before + (rest + 1) // 2)
+        after = min(stop - k, after + rest - rest // 2)
         s, e = k - before, k + after
         j = np.arange(s, e)
         w = np.where(j < k, (j - s + 1.0) / (e - s + 1.0), -(e - j) / (e - s + 1.0))
@@ -227,7 +274,7 @@ def _splice_forced_jumps(cfg, chain, p_local, r_local, keep, free_start, q, swiv
                 break
 
 
-def _walk(cfg, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, reachable, tol) -> None:
+def _walk(cfg, chain, p_local, r_local, keep, cold, line, prev_q, prev_s, q, swivel, reachable, tol) -> None:
     """The forward walk of `continuous_arm_ik`, filling q, swivel, reachable (cold copies) in place.
 
     Python floats per frame; runs of answers that continue one another are found with array
@@ -252,12 +299,10 @@ def _walk(cfg, chain, p_local, r_local, keep, cold, prev_q, prev_s, q, swivel, r
                             np.abs(np.diff(cold.q, axis=0)).max(axis=1) <= cfg.unreach_step)
     cold_miss = (~cold.reachable).tolist()
     g = _geom(chain, 0.01)
-    # no arm meets the target, the tip itself is beyond reach and the cold answer's shoulder is off
-    # its limits (core.arm_ik: the straight arm toward the target, not turned away by a limit),
-    # where the warm walk hands over to a ramp
-    dd = np.linalg.norm(p_local + g.H * r_local[:, :, 2], axis=1)
-    beyond_a = (~cold.reachable & (np.linalg.norm(p_local, axis=1) > _soft_reach(_A, dd, g.dmax, g.band) + g.H)
-                & (dd > g.dmax) & np.all((cold.q[:, :2] > g.lo_arr[:2]) & (cold.q[:, :2] < g.hi_arr[:2]), axis=1))
+    # the tip's target beyond reach (`line`) and the cold answer's shoulder off its limits (the
+    # straight arm toward the target, not turned away by a limit), where the warm walk hands over
+    # to a ramp
+    beyond_a = line & np.all((cold.q[:, :2] > g.lo_arr[:2]) & (cold.q[:, :2] < g.hi_arr[:2]), axis=1)
     beyond = beyond_a.tolist()
     near = lambda k, pq: cold_miss[k] and float(np.abs(cold.q[k] - pq).max()) <= cfg.unreach_step  # noqa: E731
     cold_brk = np.flatnonzero(~cont)

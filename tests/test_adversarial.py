@@ -13,11 +13,15 @@ viewer sees of each arm:
   frame), except at a teleport: from a sample where the tool moved
   more than a metre (60 m/s: no hand does that) and for TELEPORT_S after it the arm may re-solve
   (offline at once, live at its bounded speed), and only finite and flagged are asserted there;
+- the trunk carrying the arms does not pop either: the pelvis and spine joints turn at most
+  TRUNK_DEG a frame in the world (away from teleports);
 - beyond reach, the arm reaches for the target: where the target has been more than 1.1 reaches
-  away for SETTLE_S, moves under 3 m/s (the beyond-reach spiral sweeps ~25 m/s) and the answer's
+  away for SETTLE_S, moves under 3 m/s (the beyond-reach spiral sweeps ~25 m/s), the shoulder has
+  moved under 1 m/s meanwhile (the trunk turning under it is the trunk's check) and the answer's
   shoulder is inside its limits (else the target's direction is outside the shoulder's range, and
-  the arm stops at the limit), the shoulder-to-hand direction is within POINT_DEG of the
-  shoulder-to-target one and the elbow bent less than ELBOW_DEG;
+  the arm stops at the limit, on the best direction about where it is, as live), the
+  shoulder-to-hand direction is within POINT_DEG of the shoulder-to-target one and the elbow bent
+  less than ELBOW_DEG;
 - entering and leaving reach without a pop: within 5 frames of a change of the reachable flag, the
   hand moves at most POP_M a frame more than its target does (9 m/s above the tool's speed).
 
@@ -45,6 +49,7 @@ STEP_DEG = 40.0           # a segment's turn in a frame: 2,400 deg/s; an elbow f
 TELEPORT_M = 1.0
 TELEPORT_S = 0.5
 SETTLE_S = 0.25
+TRUNK_DEG = 10.0          # the pelvis's or a spine joint's turn in a frame: 600 deg/s
 POINT_DEG = 15.0
 ELBOW_DEG = 10.0
 POP_M = 0.15
@@ -54,21 +59,18 @@ POP_M = 0.15
 NOT_YET: dict[tuple[str, str, str], str] = {
     ("no_flip_no_pop", "drill", "live"): "3 elbow flips, a segment turns 177 deg in a frame",
     ("reach_changes_without_a_pop", "drill", "live"): "the hand moves 510 mm a frame more than its target",
-    ("reaches_for_the_target", "drill", "batch"): "points 152 deg off the target, elbow bent 0 deg",
     ("no_flip_no_pop", "bat", "live"): "2 elbow flips, a segment turns 145 deg in a frame",
-    ("reaches_for_the_target", "bat", "live"): "points 81 deg off the target, elbow bent 0 deg",
+    ("trunk_without_a_pop", "bat", "live"): "the trunk turns 33 deg in a frame",
     ("reach_changes_without_a_pop", "bat", "live"): "the hand moves 281 mm a frame more than its target",
-    ("reaches_for_the_target", "bat", "batch"): "points 144 deg off the target, elbow bent 86 deg",
+    ("trunk_without_a_pop", "bat", "batch"): "the trunk turns 33 deg in a frame",
     ("no_flip_no_pop", "hammer", "live"): "1 elbow flips, a segment turns 170 deg in a frame",
-    ("reaches_for_the_target", "hammer", "batch"): "points 170 deg off the target, elbow bent 0 deg",
     ("no_flip_no_pop", "rag", "live"): "0 elbow flips, a segment turns 95 deg in a frame",
     ("no_flip_no_pop", "broom", "live"): "5 elbow flips, a segment turns 148 deg in a frame",
-    ("reaches_for_the_target", "broom", "batch"): "points 176 deg off the target, elbow bent 0 deg",
     ("reaches_for_the_target", "spade", "live"): "points 16 deg off the target, elbow bent 3 deg",
     ("reach_changes_without_a_pop", "spade", "live"): "the hand moves 158 mm a frame more than its target",
-    ("reaches_for_the_target", "spade", "batch"): "points 85 deg off the target, elbow bent 0 deg",
-    ("no_flip_no_pop", "axe", "live"): "1 elbow flips, a segment turns 167 deg in a frame",
-    ("reaches_for_the_target", "axe", "batch"): "points 170 deg off the target, elbow bent 0 deg",
+    ("no_flip_no_pop", "axe", "live"): "1 elbow flips, a segment turns 168 deg in a frame",
+    ("trunk_without_a_pop", "axe", "live"): "the trunk turns 12 deg in a frame",
+    ("trunk_without_a_pop", "axe", "batch"): "the trunk turns 12 deg in a frame",
     ("reach_changes_without_a_pop", "axe", "batch"): "the hand moves 212 mm a frame more than its target",
 }
 
@@ -95,6 +97,8 @@ def _arms(tool: str, path: str) -> list[dict]:
             pose = anim.animate(pos, quat, t)
             cat = lambda f: f(pose)  # noqa: E731
         positions, world = cat(lambda p: p.positions), cat(lambda p: p.world_matrices)
+        trunk = world[:, [skel.index(j) for j in ("pelvis", "spine1", "spine2", "spine3")]]
+        trunk_step = np.r_[0.0, _angle(np.einsum("njab,njac->njbc", trunk[:-1], trunk[1:])).max(axis=1)]
         moved = np.r_[0.0, np.linalg.norm(np.diff(pos, axis=0), axis=1)]
         teleported = np.zeros(FRAMES, bool)
         for i in np.flatnonzero(moved > TELEPORT_M):
@@ -112,7 +116,7 @@ def _arms(tool: str, path: str) -> list[dict]:
             own = np.maximum(np.degrees(np.arccos(np.clip(np.sum(ray[1:] * ray[:-1], 1), -1.0, 1.0))),
                              _angle(np.einsum("nab,nac->nbc", target_rot[:-1], target_rot[1:])))
             out.append(dict(
-                name=name, side=side, chain=anim.chains[side], teleported=teleported,
+                name=name, side=side, chain=anim.chains[side], teleported=teleported, trunk_step=trunk_step,
                 finite=bool(np.isfinite(positions).all() and np.isfinite(world).all()),
                 shoulder=positions[:, idx[0]], elbow=positions[:, idx[1]], wrist=positions[:, idx[2]],
                 hand=positions[:, idx[3]], target=target,
@@ -125,7 +129,8 @@ def _arms(tool: str, path: str) -> list[dict]:
 @lru_cache(maxsize=None)
 def _figures(tool: str, path: str) -> dict[str, float]:
     """The worst figure of each check over the trajectories and arms (0 where nothing to judge)."""
-    worst = dict(unflagged=0, off_target_mm=0.0, flips=0, step_deg=0.0, point_deg=0.0, elbow_deg=0.0, pop_m=0.0)
+    worst = dict(unflagged=0, off_target_mm=0.0, flips=0, step_deg=0.0, trunk_deg=0.0, point_deg=0.0, elbow_deg=0.0,
+                 pop_m=0.0)
     settle = int(SETTLE_S * FPS)
     for a in _arms(tool, path):
         calm, chain = ~a["teleported"], a["chain"]
@@ -137,13 +142,17 @@ def _figures(tool: str, path: str) -> dict[str, float]:
             worst["off_target_mm"] = max(worst["off_target_mm"], off)
         worst["flips"] += int((elbow_flips(a["shoulder"], a["elbow"], a["wrist"]) & calm).sum())
         worst["step_deg"] = max(worst["step_deg"], float(a["step"][calm].max()))
+        worst["trunk_deg"] = max(worst["trunk_deg"], float(a["trunk_step"][calm].max()))
         # settled beyond reach: far for the last `settle` frames, slow, the shoulder free
         far = dist > 1.1 * chain.reach
         far_run = np.convolve(far, np.ones(settle), "full")[:len(far)] >= settle
         speed = np.r_[0.0, np.linalg.norm(np.diff(a["target"], axis=0), axis=1)] * FPS
         q = a["q"]
         free = np.all((q[:, :3] > chain.lower[:3] + 1e-3) & (q[:, :3] < chain.upper[:3] - 1e-3), axis=1)
-        judged = far_run & (speed < 3.0) & free & calm
+        # ... and the trunk carrying the shoulder slowly (a trunk spinning is its own check's)
+        sway = np.r_[0.0, np.linalg.norm(np.diff(a["shoulder"], axis=0), axis=1)] * FPS
+        steady = np.convolve(sway > 1.0, np.ones(settle), "full")[:len(far)] == 0
+        judged = far_run & steady & (speed < 3.0) & free & calm
         if judged.any():
             u, v = (a["hand"] - a["shoulder"])[judged], (a["target"] - a["shoulder"])[judged]
             cos = np.sum(u * v, 1) / np.linalg.norm(u, axis=1) / np.linalg.norm(v, axis=1)
@@ -164,6 +173,7 @@ def _figures(tool: str, path: str) -> dict[str, float]:
 CHECKS = {
     "finite_and_flagged": lambda f: f["unflagged"] == 0 and f["off_target_mm"] <= 1.0,
     "no_flip_no_pop": lambda f: f["flips"] == 0 and f["step_deg"] <= STEP_DEG,
+    "trunk_without_a_pop": lambda f: f["trunk_deg"] <= TRUNK_DEG,
     "reaches_for_the_target": lambda f: f["point_deg"] <= POINT_DEG and f["elbow_deg"] <= ELBOW_DEG,
     "reach_changes_without_a_pop": lambda f: f["pop_m"] <= POP_M,
 }

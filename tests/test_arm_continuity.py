@@ -1,11 +1,12 @@
 """The batch arm IK's walk over targets no arm meets (core.arm_continuity): answers move onto the
-cold ones at a bounded joint speed, in bulk, not one warm solve at a time."""
+cold ones at a bounded joint speed, in bulk, not one warm solve at a time; jumps left are eased;
+beyond reach the arm keeps the pointing it has (core.arm_pointing)."""
 
 import numpy as np
 import pytest
 
 import toolpuppet.core.arm_continuity as ac
-from toolpuppet.core.arm import arm_chain
+from toolpuppet.core.arm import arm_chain, arm_fk
 from toolpuppet.core.rotations import quat_to_matrix
 
 
@@ -45,9 +46,18 @@ def test_teleports_beyond_reach_ramp_at_bounded_speed_without_single_solves(side
     cold = solve(chain, p, r, max_iter=cfg.cold_iters, restarts=False, tol_pos=cfg.tol_pos, tol_rot=cfg.tol_rot)
     # held targets: the cold answers stand still, so every joint moves at most ramp_step a frame
     assert np.abs(np.diff(q, axis=0)).max() <= cfg.ramp_step + 1e-9
-    # ... and arrives on them within each hold
+    # ... and comes to rest within each hold, straight, pointing at the target as near as the cold
+    # answer does or nearer (core.arm_pointing: the best the shoulder's limits allow after a jump)
     ends = np.arange(59, n, 60)
-    assert np.abs(q[ends] - cold.q[ends]).max() < 1e-9
+    assert np.array_equal(q[ends], q[ends - 1]) and np.abs(q[ends, 3]).max() < 1e-6
+    assert np.all(_pointing_off(chain, q[ends], p[ends]) <= _pointing_off(chain, cold.q[ends], p[ends]) + 1e-9)
+
+
+def _pointing_off(chain, q, p):
+    """Angle (rad) between the shoulder -> tip and shoulder -> target directions."""
+    tip = arm_fk(chain, q).points[:, 3]
+    cos = np.sum(tip * p, 1) / np.linalg.norm(tip, axis=1) / np.linalg.norm(p, axis=1)
+    return np.arccos(np.clip(cos, -1.0, 1.0))
 
 
 def test_a_jump_is_eased_over_the_unreached_frames_first_and_a_teleport_is_not():
