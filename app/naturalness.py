@@ -1,8 +1,9 @@
 """`toolpuppet naturalness --bvh FILE --tool NAME [--report DIR]`: the avatar against a real actor.
 
 The clip is imported (app.mocap), its tool trajectory is animated by blend+IK and by the IK-only
-baseline, both avatars are measured in the posture vocabulary exactly as the actor is, and the
-figures go side by side (core.naturalness). `--report DIR` writes `naturalness.txt`, `naturalness.json`
+baseline, both avatars are measured in the posture vocabulary exactly as the actor is (a sliding
+grip's slide too: the import's fit against the avatar's), and the figures go side by side
+(core.naturalness). `--report DIR` writes `naturalness.txt`, `naturalness.json`
 and, with matplotlib, `posture.png` (each measure over time, actor against both avatars) and
 `hands.png` (each avatar hand's distance from the real hand).
 """
@@ -19,6 +20,7 @@ import numpy as np
 
 from toolpuppet.core.animator import SIDE_PREFIX, BodyPose
 from toolpuppet.core.baseline import IKOnlyAnimator
+from toolpuppet.core.grip import SLIDE_OUTPUTS
 from toolpuppet.core.naturalness import avatar_posture, compare_posture, format_naturalness, hand_figures
 from toolpuppet.core.posture_measure import ANGLES, MEASURES
 
@@ -55,7 +57,11 @@ def score_take(take: MocapTake, frames: np.ndarray | None = None) -> Naturalness
     base = IKOnlyAnimator(take.profile).animate(take.tool_pos, take.tool_quat, take.t)
     poses = {"blend+IK": take.avatar, "IK-only": base}
     posture = {r: avatar_posture(p) for r, p in poses.items()}
-    rows = {r: compare_posture(take.posture, posture[r], frames) for r in RUNS}
+    # a sliding grip's slide, the actor's (the import's fit) against each avatar's (0: at the grip)
+    slides = tuple(n for n in SLIDE_OUTPUTS.values() if n in take.posture)
+    for r, p in poses.items():
+        posture[r].update({n: np.asarray(p.posture.get(n, np.zeros(len(take.t)))) for n in slides})
+    rows = {r: compare_posture(take.posture, posture[r], frames, (*MEASURES, *slides)) for r in RUNS}
     hands = {r: hand_figures(take.actor.hands, avatar_hands(p), p.reachable, frames) for r, p in poses.items()}
     return Naturalness(take, poses, posture, rows, hands, frames)
 

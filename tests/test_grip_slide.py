@@ -182,3 +182,14 @@ def test_a_table_fits_the_slide_as_one_more_column(tmp_path, capsys):
                                tool_point(pose.tool_pos, pose.tool_quat, prof.grips["left"].position + s[:, None] * X),
                                atol=1e-12)
     assert np.corrcoef(s[:40], fitted)[0, 1] > 0.6     # the map's slide follows his (0.75)
+
+
+def test_the_naturalness_table_shows_the_slide_against_the_actors():
+    from toolpuppet.app.naturalness import score_take
+    from toolpuppet.core.mocap_fit import held_out_frames
+
+    nat = score_take(import_mocap(CHOP, "axe"), held_out_frames(74))
+    row = nat.rows["blend+IK"]["grip_slide_r"]
+    assert row["actor_hi"] - row["actor_lo"] > 0.1 and row["corr"] > 0.5
+    assert nat.rows["IK-only"]["grip_slide_r"]["lo"] == nat.rows["IK-only"]["grip_slide_r"]["hi"] == 0.0
+    assert "grip_slide_r    mm" in nat.table()
