@@ -397,7 +397,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "(FILE@mirror: the actor mirrored left-right; FILE@FIRST-LAST: only those frames)")
     cp.add_argument("--held-out", type=HELD_OUT, default=0.3, help="--from-bvh: share of each clip's last frames "
                     "never fitted on (default 0.3)")
-    cp.add_argument("--outputs", help="--from-bvh: the posture names to fit, comma-separated (default: all measured)")
+    cp.add_argument("--outputs", help="--from-bvh: the posture names to fit, comma-separated (default: all measured, "
+                    "a sliding grip's grip_slide_l/_r included); exactly a joined function's outputs fit its constants")
     cp.add_argument("--table", type=number(2, 12, integer=True), metavar="N", help="--from-bvh: fit a table of N nodes "
                     "over the fitted frames' range of the profile's one blend input instead of the learned map")
     cp.add_argument("--rounds", type=number(0, 20, integer=True), default=2, help="--from-bvh: refinements against the animated avatar "
