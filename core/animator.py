@@ -13,6 +13,7 @@ Both run the same component formulas (core.rotations' `c_*` functions): one fram
 
 from __future__ import annotations
 
+from itertools import chain
 from typing import Mapping
 
 import numpy as np
@@ -226,9 +227,9 @@ class Animator(OneFrame):
             for c in range(9):
                 flat[:, 9 * j + c] = m[c]
         nj = len(self._parents)
-        rot, pos = self._fk(loc, wr, wp, range(nj))
-        pos = _columns(pos, n).reshape(n, nj, 3)
-        rot = _columns(rot, n).reshape(n, nj, 3, 3)
+        self._fk(loc, wr, wp, range(nj))
+        pos = _columns(list(chain.from_iterable(wp)), n).reshape(n, nj, 3)
+        rot = _columns(list(chain.from_iterable(wr)), n).reshape(n, nj, 3, 3)
         hands = np.stack([np.stack(h[0], axis=-1) for h in hands_c], axis=1)
         hand_rot = np.stack([np.stack(h[1], axis=-1) for h in hands_c], axis=1).reshape(n, len(sides), 3, 3)
         pose = BodyPose(skel, pos, rot, local, tool_pos, tool_quat, np.stack(contact_c, axis=-1), valid, blend, posture)
@@ -351,13 +352,11 @@ class Animator(OneFrame):
         loc[int(i_el)] = c_axes_rotations(xp, ax[3:4], q[3:4])
         loc[int(i_wr)] = c_axes_rotations(xp, ax[4:7], q[4:7])
 
-    def _fk(self, loc: dict, wr: list, wp: list, joints) -> tuple[list, list]:
+    def _fk(self, loc: dict, wr: list, wp: list, joints) -> None:
         """Forward kinematics on components (floats or arrays), in place, of `joints` (parents
         first), where not known yet: p_j = p_parent + R_parent o_j, R_j = R_parent L_j (R_parent
-        where L_j is the identity). Returns the world rotations (9 per joint) and positions (3 per
-        joint) of `joints`, concatenated."""
+        where L_j is the identity)."""
         parents, offsets = self._parents, self._offsets
-        rots, poss = [], []
         for j in joints:
             p, r = wp[j], wr[j]
             if p is None or r is None:
@@ -366,14 +365,11 @@ class Animator(OneFrame):
                 if p is None:       # p_parent + R_parent o_j, c_matvec inlined
                     ox, oy, oz = offsets[j]
                     pp = wp[par]
-                    wp[j] = p = (pp[0] + (rp[0] * ox + rp[1] * oy + rp[2] * oz), pp[1] + (rp[3] * ox + rp[4] * oy + rp[5] * oz),
-                                 pp[2] + (rp[6] * ox + rp[7] * oy + rp[8] * oz))
+                    wp[j] = (pp[0] + (rp[0] * ox + rp[1] * oy + rp[2] * oz), pp[1] + (rp[3] * ox + rp[4] * oy + rp[5] * oz),
+                             pp[2] + (rp[6] * ox + rp[7] * oy + rp[8] * oz))
                 if r is None:
                     m = loc.get(j)
-                    wr[j] = r = rp if m is None else c_matmul(rp, m)
-            rots += r
-            poss += p
-        return rots, poss
+                    wr[j] = rp if m is None else c_matmul(rp, m)
 
     def _ik_weights(self, side: str, gripping, n: int, dt: np.ndarray) -> np.ndarray:
         """Per-frame IK weight of a hand: eases (exponentially) toward 1 while gripping, 0 if not."""

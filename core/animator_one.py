@@ -86,18 +86,20 @@ class OneFrame:
             oks.append(sol.reachable)
             ws.append(w)
             errs.append((sol.pos_err, sol.rot_err) if w == 1.0 else None)
-        rot, pos = self._fk(loc, wr, wp, range(nj))
+        self._fk(loc, wr, wp, range(nj))
         for h, (hidx, (hp, hr, _)) in enumerate(zip(self._hand_idx_l, hands_c)):
             if errs[h] is None:      # a hand easing its IK weight: measured on the pose (else the
                 a, r = wp[hidx], wr[hidx]   # IK's figures, which are those of the same frames)
                 ce = 0.5 * (sum(x * y for x, y in zip(r, hr)) - 1.0)      # cos of the angle of Rᵀ R_target
                 errs[h] = (math.sqrt((a[0] - hp[0]) ** 2 + (a[1] - hp[1]) ** 2 + (a[2] - hp[2]) ** 2),
                            math.acos(1.0 if ce > 1.0 else (-1.0 if ce < -1.0 else ce)))
-        vals = rot + pos             # the frame's figures in the order of core.body_pose.FrameLayout
-        ident = _IDENT
+        vals = []                    # the frame's figures in the order of core.body_pose.FrameLayout
+        for r in wr:
+            vals += r
+        for p in wp:
+            vals += p
         for j in range(nj):
-            m = loc.get(j)
-            vals += ident if m is None else m
+            vals += loc.get(j, _IDENT)
         for (hp, hr, _), q, w, e in zip(hands_c, qs, ws, errs):
             vals += hp
             vals += hr
