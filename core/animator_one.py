@@ -94,10 +94,10 @@ class OneFrame:
                 errs[h] = (math.sqrt((a[0] - hp[0]) ** 2 + (a[1] - hp[1]) ** 2 + (a[2] - hp[2]) ** 2),
                            math.acos(1.0 if ce > 1.0 else (-1.0 if ce < -1.0 else ce)))
         vals = []                    # the frame's figures in the order of core.body_pose.FrameLayout
-        for r in wr:
-            vals += r
-        for p in wp:
-            vals += p
+        for m in wr:
+            vals += m
+        for m in wp:
+            vals += m
         for j in range(nj):
             vals += loc.get(j, _IDENT)
         for (hp, hr, _), q, w, e in zip(hands_c, qs, ws, errs):
