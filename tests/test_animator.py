@@ -237,7 +237,11 @@ def test_one_frame_path_equals_the_batch_path_and_fk():
         np.testing.assert_allclose(one.positions[0], batch.positions[0], atol=1e-12)
         np.testing.assert_allclose(one.world_matrices[0], batch.world_matrices[0], atol=1e-12)
         np.testing.assert_allclose(one.local_matrices[0], batch.local_matrices[0], atol=1e-12)
-        for name in ("blend", "posture", "arm_q", "hand_pos_err", "reachable", "ik_weight"):
+        for name in ("tool_pos", "tool_quat", "contact", "valid"):
+            a, b = getattr(one, name), getattr(batch, name)
+            assert a.shape == (1,) + b.shape[1:] and a.dtype == b.dtype
+            np.testing.assert_allclose(a, b[:1], atol=1e-12)
+        for name in ("blend", "posture", "arm_q", "hand_pos_err", "hand_rot_err", "reachable", "ik_weight"):
             a, b = getattr(one, name), getattr(batch, name)
             assert a.keys() == b.keys()
             for k in a:
