@@ -54,6 +54,22 @@ _NARROW = _rings(np.radians(np.arange(-0.5, 0.5 + 1e-9, 0.0025)), ())
 _NARROW_VIOL = 0.05
 
 
+_BLAS_MNK = 1 << 18  # largest m n k of one product: OpenBLAS runs larger ones on its threads
+
+
+def _at_swivels(K, T):
+    """Swivel quantities (11, M, C) of coefficients K (11, M, 3) at the swivels T = [1; cos o;
+    sin o] (3, C): one matrix product per block of rows small enough for OpenBLAS to keep it on
+    the calling thread (beyond ~2^19 multiply-adds it splits a product over threads that then
+    spin-wait: ~20 times the time of the one-thread product on a loaded two-core machine)."""
+    rows = K.reshape(-1, 3)
+    out = np.empty((rows.shape[0], T.shape[1]))
+    step = max(1, _BLAS_MNK // (3 * T.shape[1]))
+    for a in range(0, rows.shape[0], step):
+        np.matmul(rows[a:a + step], T, out=out[a:a + step])
+    return out.reshape(K.shape[0], K.shape[1], T.shape[1])
+
+
 def _gimbal_offset(K):
     """Per target, the swivel offset (M,) where the upper arm passes closest to the shoulder's
     gimbal (q2 = 90 deg: u = -z_s nearest (0, -1, 0), ux^2 + uz^2 least), to ~0.01 deg: the least
@@ -261,8 +277,7 @@ def _search(g, K, phi_pref, pen, rings, refine=False, need_margin=False, fallbac
     for ring in rings:
         Ka = K if act is None else K[:, act]
         m = Ka.shape[1]
-        C = ring.off.size
-        V = (Ka.reshape(11 * m, 3) @ ring.T).reshape(11, m, C)
+        V = _at_swivels(Ka, ring.T)
         feas, bar = _scores(g, _joint_rows(V, g.wide))
         bar *= wm
         bar += ring.d2
@@ -294,7 +309,7 @@ def _search(g, K, phi_pref, pen, rings, refine=False, need_margin=False, fallbac
     if nf.size:  # least violating over the whole grid
         offs = np.concatenate([ring.off for ring in rings])
         Kf = K[:, nf]
-        V = (Kf.reshape(11 * nf.size, 3) @ np.concatenate([ring.T for ring in rings], axis=1)).reshape(11, nf.size, -1)
+        V = _at_swivels(Kf, np.concatenate([ring.T for ring in rings], axis=1))
         vs = _violation_rows(g, _joint_rows(V, exact=True)) + 1e-6 * offs * offs
         vs = np.concatenate([vs[0], vs[1]], axis=1)
         kv = np.argmin(vs, axis=1)
@@ -357,7 +372,7 @@ def _grid_violation(g, K, gimbal):
     alone for targets whose upper arm comes near the gimbal (`gimbal` (M,)), where the shoulder's
     angles sweep through their ranges between grid points but the wrist's do not. (M, C)."""
     T = np.concatenate([ring.T for ring in _GRID], axis=1)
-    V = (K.reshape(11 * K.shape[1], 3) @ T).reshape(11, K.shape[1], -1)
+    V = _at_swivels(K, T)
     v = np.maximum(np.abs(_joint_rows(V, exact=True) - g.mid9) - g.hr9, 0.0)
     wrist = v[6] + v[7] + v[8]
     whole = np.minimum(v[0] + v[1] + v[2], v[3] + v[4] + v[5]) + wrist
@@ -409,9 +424,10 @@ def _search_near(g, K, phi_pref, pen, target, centres, starts):
     where that is less than `_NARROW_VIOL` outside (nan elsewhere; unless g.wide an angle of the
     wrong cosine sign counts _FAR outside)."""
     M, k = K.shape[1], _NEAR.size
-    off = (centres[:, None] + _NEAR).reshape(-1)               # target by target, as the pairs
-    Kp = K[:, np.repeat(target, k)]
-    V = Kp[:, None, :, 0] + Kp[:, None, :, 1] * np.cos(off) + Kp[:, None, :, 2] * np.sin(off)
+    off = centres[:, None] + _NEAR                              # (P, k)
+    Kp = K[:, target]
+    V = (Kp[:, :, 0:1] + Kp[:, :, 1:2] * np.cos(off) + Kp[:, :, 2:3] * np.sin(off)).reshape(11, 1, -1)
+    off = off.reshape(-1)                                       # target by target, as the pairs
     Qa = _joint_rows(V, g.wide)                                 # (9, 1, P k): one row of them all
     feas, bar = _scores(g, Qa)
     feas, bar = feas[:, 0], bar[:, 0]
