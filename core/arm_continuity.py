@@ -43,7 +43,10 @@ class Continuity:
     answer (its swivel is no measure there: a straight arm pointing away has none to speak of);
     the standard deviation (s) of the Gaussian the swivel sequence is smoothed with (0: off); the
     largest joint change (rad a frame, beyond the cold answers' own) of the ramp that takes an arm
-    onto the cold answers of targets no arm meets."""
+    onto the cold answers of targets no arm meets; the joint change between frames that the batch
+    eases as a jump (`_ease_jumps`): above `jump` (rad), or above `jump_speed` (rad/s) times the
+    time step where frames are longer than `jump / jump_speed` (1/60 s), so that a fast strike
+    filmed at 30 fps (a chopper's elbow opens 25-33 deg a frame) is motion, not a change of branch."""
 
     swivel_step: float = math.radians(4.0)
     swivel_return_halflife: float = 0.5
@@ -58,6 +61,7 @@ class Continuity:
     swivel_smoothing: float = 0.08
     ramp_step: float = 0.2
     jump: float = math.radians(20.0)
+    jump_speed: float = math.radians(1200.0)
     ease_step: float = 0.1
     teleport: float = 0.5
 
@@ -99,7 +103,7 @@ def continuous_arm_ik(cfg: Continuity, chain: ArmChain, p_local: np.ndarray, r_l
     _splice_forced_jumps(cfg, chain, p_local, r_local, keep, prev_q is None, q, swivel, reachable, tol)
     if cfg.swivel_smoothing > 0.0:
         _smooth_swivel(cfg, chain, p_local, r_local, dt, q, swivel, reachable, tol)
-    eased = _ease_jumps(cfg, chain.lower, chain.upper, p_local, q, reachable)
+    eased = _ease_jumps(cfg, chain.lower, chain.upper, p_local, q, reachable, dt)
     if eased.size:
         swivel[eased] = _swivel_batch(_geom(chain, 0.01), q[eased])
     return q, swivel, reachable
@@ -141,13 +145,14 @@ def _pointing_beyond_range(cfg, chain, p_local, r_local, line, cold, prev_q):
     return replace(cold, q=q)
 
 
-def _ease_jumps(cfg, lo, hi, p_local, q, reachable) -> np.ndarray:
+def _ease_jumps(cfg, lo, hi, p_local, q, reachable, dt) -> np.ndarray:
     """Jumps that remain spread over the frames about them (in place); returns the frames changed.
 
     Where the answer of frame k is on another branch than frame k − 1's (a joint moves more than
-    `jump`: entering reach on the far side of a wrist limit, a forced flip no splice joined), the
-    difference d = q_k − q_{k−1} is spread over the m = ceil(max |d| / `ease_step`) − 1 frames
-    about k, so no joint moves more than `ease_step` a frame beyond the answers' own motion:
+    `jump`, or than `jump_speed` dt_k over a longer time step dt_k: entering reach on the far side
+    of a wrist limit, a forced flip no splice joined), the difference d = q_k − q_{k−1} is spread
+    over the m = ceil(max |d| / `ease_step`) − 1 frames about k, so no joint moves more than
+    `ease_step` a frame beyond the answers' own motion:
     frame j < k takes q_j + d (j − s + 1) / (m + 1), frame j ≥ k takes q_j − d (e − j) / (m + 1),
     [s, e) the frames changed, clipped to the limits. The frames whose targets no arm meets are
     taken first (their hands are off the target already: before k when entering reach, after it
@@ -159,10 +164,11 @@ def _ease_jumps(cfg, lo, hi, p_local, q, reachable) -> np.ndarray:
     n = q.shape[0]
     changed = np.zeros(n, dtype=bool)
     calm = np.linalg.norm(np.diff(p_local, axis=0), axis=1) <= cfg.teleport     # frame k: calm[k - 1]
+    step = np.maximum(cfg.jump, cfg.jump_speed * np.asarray(dt, dtype=float))  # frame k: step[k]
     teleports = np.flatnonzero(~calm) + 1
     k = 1
     while k < n:
-        big = np.flatnonzero((np.abs(q[k:] - q[k - 1:-1]).max(axis=1) > cfg.jump) & calm[k - 1:])
+        big = np.flatnonzero((np.abs(q[k:] - q[k - 1:-1]).max(axis=1) > step[k:]) & calm[k - 1:])
         if not big.size:
             break
         k += int(big[0])

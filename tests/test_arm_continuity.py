@@ -60,6 +60,26 @@ def _pointing_off(chain, q, p):
     return np.arccos(np.clip(cos, -1.0, 1.0))
 
 
+def test_a_fast_strike_at_30_fps_is_motion_and_a_change_of_branch_is_still_eased():
+    """A joint opening 30 deg a frame at 30 fps (900 deg/s: a chopper's elbow at the strike) is the
+    arm's motion, left as it is and reached; the same 30 deg a frame at 60 fps (1800 deg/s), or a
+    1.5 rad change of branch at 30 fps, is a jump and eased."""
+    chain = arm_chain("right")
+    cfg = ac.Continuity()
+    q = np.full((40, 7), 0.3)
+    q[:, 3] = np.clip(0.2 + np.radians(30.0) * np.clip(np.arange(40) - 10, 0, 4), 0.0, 2.6)
+    p, both = np.zeros((40, 3)), np.ones(40, bool)
+    for fps, eased_some in ((30.0, False), (60.0, True)):
+        eased, reach = q.copy(), both.copy()
+        changed = ac._ease_jumps(cfg, chain.lower, chain.upper, p, eased, reach, np.full(40, 1 / fps))
+        assert (changed.size > 0) == eased_some, fps
+        assert reach.all() != eased_some and np.array_equal(eased, q) != eased_some
+    q[20:, 0] = 1.8
+    eased, reach = q.copy(), both.copy()
+    changed = ac._ease_jumps(cfg, chain.lower, chain.upper, p, eased, reach, np.full(40, 1 / 30))
+    assert changed.min() < 20 <= changed.max() and not reach[changed].any()
+
+
 def test_a_jump_is_eased_over_the_unreached_frames_first_and_a_teleport_is_not():
     """Entering reach on another branch (frames 0-29 no arm meets, 30-59 met, the answers 1.5 rad
     apart at frame 30): the jump is spread over the unreached frames before it, at most ease_step a
@@ -71,18 +91,18 @@ def test_a_jump_is_eased_over_the_unreached_frames_first_and_a_teleport_is_not()
     q = np.full((60, 7), 0.3)
     q[30:, 0] = 1.8
     reachable = np.r_[np.zeros(30, bool), np.ones(30, bool)]
-    p = np.zeros((60, 3))
+    p, dt = np.zeros((60, 3)), np.full(60, 1 / 60)
     eased, reach = q.copy(), reachable.copy()
-    changed = ac._ease_jumps(cfg, chain.lower, chain.upper, p, eased, reach)
+    changed = ac._ease_jumps(cfg, chain.lower, chain.upper, p, eased, reach, dt)
     assert np.abs(np.diff(eased, axis=0)).max() <= cfg.ease_step + 1e-12
     assert changed.min() >= 15 and changed.max() == 29 and np.array_equal(eased[30:], q[30:])
     assert np.array_equal(reach, reachable)
     both = np.ones(60, bool)
     eased, reach = q.copy(), both.copy()
-    changed = ac._ease_jumps(cfg, chain.lower, chain.upper, p, eased, reach)
+    changed = ac._ease_jumps(cfg, chain.lower, chain.upper, p, eased, reach, dt)
     assert np.abs(np.diff(eased, axis=0)).max() <= cfg.ease_step + 1e-12
     assert changed.min() < 30 <= changed.max() and not reach[changed].any() and reach.sum() == 60 - changed.size
     p[30:] = [2.0, 0.0, 0.0]
     eased, reach = q.copy(), reachable.copy()
-    assert ac._ease_jumps(cfg, chain.lower, chain.upper, p, eased, reach).size == 0
+    assert ac._ease_jumps(cfg, chain.lower, chain.upper, p, eased, reach, dt).size == 0
     assert np.array_equal(eased, q)
