@@ -11,6 +11,7 @@ frames from their warm start. A left arm is solved as the mirrored right arm, M 
 from __future__ import annotations
 
 import math
+from functools import partial
 from typing import NamedTuple
 
 import numpy as np
@@ -19,7 +20,7 @@ from .arm import ArmChain
 from .arm_ik_bounded import bounded_solve
 from .arm_ik_far import _line, _straight_arm_s
 from .arm_ik_scalar import _WIDE_OFFSETS, _at_swivel_s, _scalar_prep, _scalar_try
-from .arm_swivel import _S, _arm_frames, _geom
+from .arm_swivel import _S, _arm_frames, _geom, _unmirror
 
 __all__ = ["ArmSolution", "ArmTargetOne", "arm_at_swivel_one", "arm_frames_one", "solve_arm_ik_one"]
 
@@ -30,8 +31,8 @@ _FAR_JUMP = 0.3           # rad: a warm answer beyond reach further than this fr
 
 def _solve_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach, bounded=_BOUNDED_ITERS):
     """`solve_arm_ik` of one target on floats (p (3), rt row-major (9) lists, modified; q_seed a
-    sequence of 7 or None, swivel_seed a float or None): (q (7), swivel, pos_err, rot_err, frames of
-    `_arm_frames`), or None where the float path defers to the batched one (non-finite input; no
+    sequence of 7 or None, swivel_seed a float or None): (q (7), swivel, pos_err, rot_err, frames as
+    `ArmSolution`'s), or None where the float path defers to the batched one (non-finite input; no
     feasible swivel, unless `bounded`). `bounded`: where no swivel near the preferred one is
     feasible, at most that many task-priority SR steps from q_seed (`_BOUNDED_COLD_ITERS` from a
     rest pose, or the straight arm for a tip beyond reach, when there is no seed;
@@ -45,19 +46,20 @@ def _solve_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach, 
 
 def _prepare_one(chain, p, rt, soft_reach):
     """The target p (3), rt row-major (9) lists (modified: mirrored for a left arm) made ready for
-    `_solve_prepared`: (geometry, p, rt, `_scalar_prep`), or None for a non-finite target."""
+    `_solve_prepared`: (geometry, p, rt, `_scalar_prep`, mirrored), or None for a non-finite target."""
     if not math.isfinite(sum(p) + sum(rt)):
         return None
     g = _geom(chain, soft_reach)
-    if chain.side == "left":
+    mirror = chain.side == "left"
+    if mirror:
         p[1] = -p[1]
         rt[1], rt[3], rt[5], rt[7] = -rt[1], -rt[3], -rt[5], -rt[7]
-    return g, p, rt, _scalar_prep(g, p, rt)
+    return g, p, rt, _scalar_prep(g, p, rt, mirror), mirror
 
 
 def _solve_prepared(prepared, q_seed, swivel_seed, tol_pos, tol_rot, bounded=_BOUNDED_ITERS):
     """`_solve_one` of a target `_prepare_one` made ready (its arguments as there)."""
-    g, p, rt, prep = prepared
+    g, p, rt, prep, mirror = prepared
     pref_branch = 1
     phi = swivel_seed
     if q_seed is not None:
@@ -79,6 +81,7 @@ def _solve_prepared(prepared, q_seed, swivel_seed, tol_pos, tol_rot, bounded=_BO
         # beyond reach the turned target's answer does not continue the seed's: steps instead
     if q_seed is not None:
         q, pe, re, stalled, phi, frames = bounded_solve(g, p, rt, [float(v) for v in q_seed], bounded)
+        frames = _unmirror(frames) if mirror else frames
         if stalled and not (pe < tol_pos and re < tol_rot) and in_reach:
             # stuck in a limit corner short of a target in reach: a feasible swivel elsewhere on the
             # circle, if there is one
@@ -89,6 +92,7 @@ def _solve_prepared(prepared, q_seed, swivel_seed, tol_pos, tol_rot, bounded=_BO
         dd = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
         seed = _straight_arm_s(g, p, rt) if not in_reach and _line(g, p, dd) else None
         q, pe, re, _, phi, frames = bounded_solve(g, p, rt, seed, max(bounded, _BOUNDED_COLD_ITERS))
+        frames = _unmirror(frames) if mirror else frames
     return q, phi, pe, re, frames
 
 
@@ -105,12 +109,8 @@ class ArmSolution(NamedTuple):
     frames: tuple
 
 
-def _unmirror(frames: tuple) -> tuple:
-    """Right-arm frames of a mirrored (left) solve back in the left arm's frame: M R M, M = diag(1, -1, 1)."""
-    a, b, c = frames
-    return ((a[0], -a[1], a[2], -a[3], a[4], -a[5], a[6], -a[7], a[8]),
-            (b[0], -b[1], b[2], -b[3], b[4], -b[5], b[6], -b[7], b[8]),
-            (c[0], -c[1], c[2], -c[3], c[4], -c[5], c[6], -c[7], c[8]))
+# An ArmSolution from its fields' tuple without the Python-level __new__ (twice an arm and frame)
+_solution = partial(tuple.__new__, ArmSolution)
 
 
 def arm_frames_one(chain: ArmChain, q, soft_reach: float = 0.01) -> tuple:
@@ -138,8 +138,7 @@ class ArmTargetOne:
         """`solve_arm_ik_one` of this target."""
         out = None if self._prepared is None else _solve_prepared(self._prepared, q_seed, swivel_seed, tol_pos, tol_rot)
         q, phi, pe, re, frames = out or _non_finite(self.chain, q_seed, self.soft_reach)
-        return ArmSolution(q, phi, pe, re, pe < tol_pos and re < tol_rot,
-                           _unmirror(frames) if self.chain.side == "left" else frames)
+        return _solution((q, phi, pe, re, pe < tol_pos and re < tol_rot, frames))
 
     def at_swivel(self, q_seed, swivel: float, *, tol_pos: float = 1e-3,
                   tol_rot: float = math.radians(1.0)) -> ArmSolution | None:
@@ -151,7 +150,7 @@ class ArmTargetOne:
         if out is None:
             return None
         q, phi, pe, re, frames = out
-        return ArmSolution(q, phi, pe, re, True, _unmirror(frames) if self.chain.side == "left" else frames)
+        return _solution((q, phi, pe, re, True, frames))
 
 
 def solve_arm_ik_one(chain: ArmChain, target_pos, target_rot, q_seed=None, swivel_seed: float | None = None, *,
@@ -183,4 +182,4 @@ def _non_finite(chain, q_seed, soft_reach):
     g = _geom(chain, soft_reach)
     q = (0.0,) * 7 if q_seed is None else tuple(min(max(float(v), g.lo[j]), g.hi[j])
                                                  for j, v in enumerate(np.asarray(q_seed, dtype=float).ravel()))
-    return q, 0.0, math.inf, math.inf, _arm_frames(_S, g, *q)[0]
+    return q, 0.0, math.inf, math.inf, arm_frames_one(chain, q, soft_reach)

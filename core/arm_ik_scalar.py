@@ -15,7 +15,7 @@ import math
 from .arm_ik_batch import _GRID, _GRID_STEP
 from .arm_ik_far import _line, _position_first_s, _straight_arm_s
 from .arm_swivel import (_B0x, _B0y, _B0z, _COLD_PEN2, _PI, _S, _T0x, _T0y, _T0z, _TWO_PI, _arm_frames,
-                         _scalar_coeffs, _soft_reach, _wrist_hopeless)
+                         _scalar_coeffs, _soft_reach, _unmirror, _wrist_hopeless)
 
 _FD_STEP = math.radians(0.5)  # warm descent: finite-difference step
 _MAX_STEP = math.radians(2.0)  # warm descent: largest swivel change per solve
@@ -41,10 +41,12 @@ def _pose_error_s(g, q, p, rt):
             frames)
 
 
-def _scalar_prep(g, p, rt):
+def _scalar_prep(g, p, rt, mirror=False):
     """The per-target set-up of `_scalar_try` for the (right-arm) target p (3), rt row-major (9): the
     wrist's distance and direction, the swivel circle's basis, the coefficients of every joint angle
-    in (cos phi, sin phi) (`_scalar_coeffs`) and `attempt` / `partial`, the arm at one swivel; or
+    in (cos phi, sin phi) (`_scalar_coeffs`), `attempt` / `partial`, the arm at one swivel, and
+    `frames_at`, its segments' frames (in the left arm's own frame where `mirror`: a mirrored
+    left-arm target); or
     None where the float path defers (wrist inside dmin, or no swivel bends the wrist that far).
     It depends on the target alone, so one frame's solves of one target share it (core.arm_ik's
     `ArmTargetOne`: the live solve and its swivel spring's)."""
@@ -218,30 +220,32 @@ def _scalar_prep(g, p, rt):
         """The upper arm's, forearm's and hand's rotations (row-major 9-tuples) of `attempt`'s arm at
         swivel phi, without FK: R1 R2 R3 has columns (x, z x x, -u) on either shoulder branch, the
         forearm's is that turned by q4 about its y axis, and the hand's is the target's, which the
-        wrist angles meet exactly."""
+        wrist angles meet exactly. A left arm's are M R M, M = diag(1, -1, 1)."""
         cp, sp = cos(phi), sin(phi)
         zx, zy, zz = -(uxc + uxa * cp + uxb * sp), -(uyc + uya * cp + uyb * sp), -(uzc + uza * cp + uzb * sp)
         xx, xy, xz = xxc + xxa * cp + xxb * sp, xyc + xya * cp + xyb * sp, xzc + xza * cp + xzb * sp
         yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
-        return ((xx, yx, zx, xy, yy, zy, xz, yz, zz),
-                (cq4 * xx + sq4 * zx, yx, cq4 * zx - sq4 * xx, cq4 * xy + sq4 * zy, yy, cq4 * zy - sq4 * xy,
-                 cq4 * xz + sq4 * zz, yz, cq4 * zz - sq4 * xz), hand)
+        fx, fy, fz = cq4 * xx + sq4 * zx, cq4 * xy + sq4 * zy, cq4 * xz + sq4 * zz
+        gx, gy, gz = cq4 * zx - sq4 * xx, cq4 * zy - sq4 * xy, cq4 * zz - sq4 * xz
+        if mirror:
+            return ((xx, -yx, zx, -xy, yy, -zy, xz, -yz, zz), (fx, -yx, gx, -fy, yy, -gy, fz, -yz, gz), hand)
+        return (xx, yx, zx, xy, yy, zy, xz, yz, zz), (fx, yx, gx, fy, yy, gy, fz, yz, gz), hand
 
     # The tip of every swivel's arm is at d n - H z_t, the hand at R_t: the errors are the target's.
-    hand = tuple(rt)
+    hand = (rt[0], -rt[1], rt[2], -rt[3], rt[4], -rt[5], rt[6], -rt[7], rt[8]) if mirror else tuple(rt)
     if far:   # measured against the target itself, which the turned one only approaches
         ex, ey, ez = d * nx - H * rt[2] - p0[0], d * ny - H * rt[5] - p0[1], d * nz - H * rt[8] - p0[2]
         ce = 0.5 * (sum(a * b for a, b in zip(rt, rt0)) - 1.0)
         errors = (math.sqrt(ex * ex + ey * ey + ez * ez), math.acos(1.0 if ce > 1.0 else (-1.0 if ce < -1.0 else ce)))
     else:
         errors = (dd - d, 0.0)
-    return far, p, rt, p0, rt0, dd0, basis, coeffs, q4, attempt, partial, frames_at, errors
+    return far, p, rt, p0, rt0, dd0, basis, coeffs, q4, attempt, partial, frames_at, errors, mirror
 
 
 def _at_swivel_s(prep, phi, branch, tol_pos, tol_rot):
     """The arm meeting the target of `_scalar_prep` (prep) with its elbow at exactly swivel phi, on
     shoulder branch `branch` (1: cos q2 >= 0, 2): (q, phi (`_wrapped`), pos_err, rot_err,
-    frames of `_arm_frames`), or None where a joint is outside its limits there or the target is
+    frames of `frames_at`), or None where a joint is outside its limits there or the target is
     missed by the tolerances."""
     if prep is None:
         return None
@@ -266,11 +270,11 @@ def _scalar_try(g, prep, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, of
     `offsets` (warm): the swivel offsets tried, nearest first, where the preferred one is
     infeasible (default: within 12 deg; `_WIDE_OFFSETS` the rest of the circle).
     prep: the target's `_scalar_prep` (None: defer).
-    Returns (q, phi, pos_err, rot_err, frames of `_arm_frames`), or None to fall back to the
-    batched path."""
+    Returns (q, phi, pos_err, rot_err, frames of `_arm_frames`, in the left arm's own frame where
+    prep is a mirrored one), or None to fall back to the batched path."""
     if prep is None:
         return None
-    far, p, rt, p0, rt0, dd0, basis, coeffs, q4, attempt, partial, frames_at, (pe, re) = prep
+    far, p, rt, p0, rt0, dd0, basis, coeffs, q4, attempt, partial, frames_at, (pe, re), mirror = prep
     lo, hi = g.lo, g.hi
     if phi_pref is None:
         phi_pref = 0.0
@@ -309,7 +313,7 @@ def _scalar_try(g, prep, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, of
             pe, re, frames = _pose_error_s(g, q, p, rt)
             if not (pe < tol_pos and re < tol_rot):
                 return None
-        return q, _wrapped(phi), pe, re, frames
+        return q, _wrapped(phi), pe, re, _unmirror(frames) if mirror else frames
     if not (far or (pe < tol_pos and re < tol_rot)):
         return None     # every swivel's arm misses the target by as much (the soft reach)
     first = attempt(phi, 0, pref_branch)
@@ -337,12 +341,8 @@ def _scalar_try(g, prep, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, of
                 return None
         q, br, b0, act_mask = first
         wm = g.w_margin
-
-        def cost(ph, b):
-            e = ph - phi_pref
-            return e * e + wm * b
-
-        j0 = cost(phi, b0)
+        e = phi - phi_pref      # J = e^2 + w_margin * barrier, e the swivel's offset (inlined)
+        j0 = e * e + wm * b0
         h, dmax = _FD_STEP, _MAX_STEP
         for _ in range(_DESCENT_ITERS):
             if b0 == 0.0 and phi == phi_pref:
@@ -351,8 +351,10 @@ def _scalar_try(g, prep, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, of
             # from their limits: their terms stay 0 and they stay feasible over +-h, bar fast spins
             # near q2 = +-90 deg, which the line search below still checks on the full solution)
             act = _ACT_JOINTS[act_mask]
-            jm = cost(phi - h, partial(phi - h, br, act))
-            jp = cost(phi + h, partial(phi + h, br, act))
+            e = phi - h - phi_pref
+            jm = e * e + wm * partial(phi - h, br, act)
+            e = phi + h - phi_pref
+            jp = e * e + wm * partial(phi + h, br, act)
             if jm == math.inf and jp == math.inf:
                 break
             if jm == math.inf or jp == math.inf:
@@ -368,7 +370,8 @@ def _scalar_try(g, prep, phi_pref, pref_branch, tol_pos, tol_rot, warm=False, of
                     break
                 at = attempt(phi + step, br)
                 if at is not None:
-                    jt = cost(phi + step, at[2])
+                    e = phi + step - phi_pref
+                    jt = e * e + wm * at[2]
                     if jt < j0:
                         phi, q, b0, act_mask, j0, moved = phi + step, at[0], at[2], at[3], jt, True
                         break

@@ -114,6 +114,14 @@ def _wrist_hopeless(xp, g, d, c, r, nh):
     return best < g.wrist_cmin - 1e-9
 
 
+def _unmirror(frames: tuple) -> tuple:
+    """Right-arm frames of a mirrored (left) solve back in the left arm's frame: M R M, M = diag(1, -1, 1)."""
+    a, b, c = frames
+    return ((a[0], -a[1], a[2], -a[3], a[4], -a[5], a[6], -a[7], a[8]),
+            (b[0], -b[1], b[2], -b[3], b[4], -b[5], b[6], -b[7], b[8]),
+            (c[0], -c[1], c[2], -c[3], c[4], -c[5], c[6], -c[7], c[8]))
+
+
 def _fk_components(xp, g, q1, q2, q3, q4, q5, q6, q7):
     """Right-arm FK in components: tip position (3) and hand rotation columns (x, y, z) (9)."""
     (_, _, h), tip = _arm_frames(xp, g, q1, q2, q3, q4, q5, q6, q7)
