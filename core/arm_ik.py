@@ -68,8 +68,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .arm import ArmChain, arm_fk
-from .arm_ik_batch import (_FINE, _GRID, _LOCAL, _NARROW, _ZERO, _absorb, _coeff_array, _gimbal_offset, _search,
-                           _search_fine, _shoulder_off_limits)
+from .arm_ik_batch import (_FINE, _GRID, _LOCAL, _NARROW, _NARROW_VIOL, _ZERO, _absorb, _coeff_array, _gimbal_offset,
+                           _search, _search_fine, _shoulder_off_limits, _wrist_violation)
 from .arm_ik_one import _solve_one
 from .arm_swivel import (_A, _COLD_PEN2, _DEFAULT_DIR, _PI, _TWO_PI, _arm_geometry, _basis,
                          _fk_components, _geom, _pose_error, _soft_reach, _wrist_hopeless, natural_elbow_hint,
@@ -441,12 +441,18 @@ def solve_arm_ik(
             elif rings is not _GRID:
                 keep &= ~far[cand] & ~hopeless[cand] & (gimbal if rings is _LOCAL else
                                                         (viol[cand] < _FINE_VIOL) | gimbal)
+            if rings is _LOCAL and keep.any():
+                # the wrist's angles turn slowly with the swivel even there: a wrist more than
+                # _NARROW_VIOL outside its limits at the gimbal's swivel stays outside over +-0.25 deg
+                o = _gimbal_offset(Kc[:, keep])
+                close = _wrist_violation(g, Kc[:, keep], o) < _NARROW_VIOL
+                keep[keep], o = close, o[close]
             redo = cand[keep]
             if redo.size == 0:
                 continue
             Kr, centre = Kc[:, keep], phi_pref[redo]
             if rings is _LOCAL or rings is _NARROW:
-                o = _gimbal_offset(Kr) if rings is _LOCAL else near[keep]
+                o = o if rings is _LOCAL else near[keep]
                 centre = phi_pref[redo] + o
                 Kr = Kr.copy()
                 _absorb(Kr, o)

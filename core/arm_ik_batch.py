@@ -255,6 +255,12 @@ def _eval_at(g, K, off):
     return Q, feas, bar
 
 
+def _wrist_violation(g, K, off):
+    """The wrist's distance outside its limits (q5, q6, q7 summed, exact angles) at offsets off (M,)."""
+    Q, _, _ = _eval_at(g, K, off[:, None])
+    return np.sum(np.maximum(np.abs(Q[6:, :, 0] - g.mid9[6:, :, 0]) - g.hr9[6:, :, 0], 0.0), axis=0)
+
+
 def _search(g, K, phi_pref, pen, rings, refine=False, need_margin=False, fallback=None):
     """Candidate swivels phi_pref + o, o over `rings` (both branches): the feasible one of least cost
     J = o^2 + w_margin * barrier + branch penalty (see _MARGIN), else the least violating. A target
@@ -366,17 +372,23 @@ def _branch_q(q, b2):
 _NEAR = np.radians(np.arange(-2.5, 2.5 + 1e-9, 0.5))   # the fine grid's points about one 5 deg grid point
 
 
+_NEAR_GIMBAL_UY = math.cos(math.radians(17.5))  # |u_y| beyond: the upper arm within 17.5 deg of the gimbal
+
+
 def _grid_violation(g, K, gimbal):
     """Per target (M,) and 5 deg grid offset (`_GRID`, rings' order) the distance outside the limits
     (exact angles), summed over the joints, the least of the two branches; over the wrist's joints
-    alone for targets whose upper arm comes near the gimbal (`gimbal` (M,)), where the shoulder's
-    angles sweep through their ranges between grid points but the wrist's do not. (M, C)."""
+    alone at the grid points where the upper arm of a target that comes near the gimbal (`gimbal`
+    (M,)) is within 17.5 deg of it, where the shoulder's angles sweep through their ranges between
+    grid points but the wrist's do not. The upper arm turns at most as fast as the swivel, so within
+    2.5 deg of a grid point further from the gimbal it stays over 15 deg away: there the shoulder's
+    angles turn as slowly as on a target that never comes near it. (M, C)."""
     T = np.concatenate([ring.T for ring in _GRID], axis=1)
     V = _at_swivels(K, T)
     v = np.maximum(np.abs(_joint_rows(V, exact=True) - g.mid9) - g.hr9, 0.0)
     wrist = v[6] + v[7] + v[8]
     whole = np.minimum(v[0] + v[1] + v[2], v[3] + v[4] + v[5]) + wrist
-    return np.where(gimbal[:, None], wrist, whole)
+    return np.where(gimbal[:, None] & (np.abs(V[1]) > _NEAR_GIMBAL_UY), wrist, whole)
 
 
 def _search_fine(g, K, phi_pref, pen, gimbal, viol_max):

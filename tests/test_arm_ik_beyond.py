@@ -1,4 +1,4 @@
-"""core.arm_ik, tips beyond reach: the shoulder-limit proof that skips the swivel search."""
+"""core.arm_ik's batch search: the proof and the rules that spare it searches (tips beyond reach, the gimbal)."""
 
 from __future__ import annotations
 
@@ -72,3 +72,33 @@ def test_shoulder_proof_is_sound_on_a_fine_swivel_grid():
     somewhere = (b1 | b2).any(axis=1)
     assert not somewhere[proven].any()
     assert proven.sum() > 0.9 * (~somewhere).sum() > 0.1 * n
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_gimbal_rules_change_no_answer(side, monkeypatch):
+    """Near the shoulder's gimbal (abduction ~90 deg) the fine grid counts the wrist alone only at
+    grid points within 17.5 deg of it, and the 0.0025 deg grid about it skips wrists far outside
+    their limits there: the answers are those of the searches without either rule, for targets
+    FK puts there (reachable) and the same with the hand turned away (mostly not), in the cold pass."""
+    from toolpuppet.core import arm_ik_batch
+    from toolpuppet.core.arm import arm_fk
+
+    chain = arm_chain(side)
+    rng = np.random.default_rng(23)
+    q = rng.uniform(chain.lower, chain.upper, (1200, 7))
+    q[:, 1] = np.radians(rng.uniform(75.0, 105.0, 1200))
+    fk = arm_fk(chain, q)
+    p, r = fk.points[:, 3], fk.tip_rot.copy()
+    turn = np.array([axis_rotation(v / np.linalg.norm(v), np.linalg.norm(v)) for v in rng.normal(0, 0.6, (600, 3))])
+    r[600:] = r[600:] @ turn
+    kw = dict(max_iter=10, restarts=False, tol_pos=1e-4, tol_rot=np.radians(0.1))
+    fast = solve_arm_ik(chain, p, r, **kw)
+    skipped = []
+    real = arm_ik._wrist_violation
+    monkeypatch.setattr(arm_ik, "_wrist_violation", lambda g, K, o: skipped.append((real(g, K, o) >= 0.05).sum()) or
+                        np.zeros(o.size))
+    monkeypatch.setattr(arm_ik_batch, "_NEAR_GIMBAL_UY", -1.0)
+    slow = solve_arm_ik(chain, p, r, **kw)
+    for f in ("q", "swivel", "pos_err", "rot_err", "reachable", "within_limits", "iterations"):
+        assert np.array_equal(getattr(fast, f), getattr(slow, f)), f
+    assert sum(skipped) > 10
