@@ -164,11 +164,13 @@ def _rag(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 BROOM_LENGTH = 1.35
 BROOM_STROKE = 1.2                                  # s per push and return (the CMU sweeper's: 0.95 s)
 # The handle's top pulled back and pushed forward, as the CMU sweeper pushes (calibration/broom.toml's
-# actor): the hands' midpoint 0.15-0.33 m ahead of the feet (R; his −0.01-0.35 m), the lower hand
-# 0.86-0.91 m high (his hands 0.75-1.0 m), the head 0.77-1.02 m ahead on the floor. Pulled back
+# actor): the hands' midpoint 0.16-0.33 m ahead of the feet (R; his −0.01-0.35 m), the lower hand
+# 0.86-0.94 m high (his hands 0.75-1.0 m), the head 0.72-1.02 m ahead on the floor. Pulled back
 # further, with the hands beside the hips, the top hand's grip turns out of its arm's reach (20-30°
 # off at R 0.01-0.1) and its elbow jumps: the clip's hands there hold no handle of this broom's.
-BROOM_TOP_BACK = np.array([0.03, 0.03, 1.16])
+# The top pulled back 1.20 m high (at 1.16 m the cold batch IK searches the top arm's limits finely
+# on more frames: 14 % more instructions a batch frame than the old side-to-side sweep, now 3 %).
+BROOM_TOP_BACK = np.array([0.05, 0.03, 1.20])
 BROOM_TOP_PUSHED = np.array([0.20, -0.02, 1.10])
 BROOM_HEAD_LIFT = 0.04                              # m the head clears the floor on the way back
 
