@@ -25,7 +25,7 @@ from .arm import ArmChain
 from .arm_ik import _mirror_rot, _straight_arm_at, solve_arm_ik
 from .arm_ik_bounded import swivel_of
 from .arm_pointing import pointing_track
-from .arm_swivel import _A, _basis, _fk_components, _geom, _soft_reach
+from .arm_swivel import _A, _arm_frames, _basis, _fk_components, _geom, _soft_reach
 
 
 _POINTING_KEEP = 0.2    # rad: a cold answer this near the kept pointing's shoulder angles is kept
@@ -43,10 +43,10 @@ class Continuity:
     answer (its swivel is no measure there: a straight arm pointing away has none to speak of);
     the standard deviation (s) of the Gaussian the swivel sequence is smoothed with (0: off); the
     largest joint change (rad a frame, beyond the cold answers' own) of the ramp that takes an arm
-    onto the cold answers of targets no arm meets; the joint change between frames that the batch
-    eases as a jump (`_ease_jumps`): above `jump` (rad), or above `jump_speed` (rad/s) times the
-    time step where frames are longer than `jump / jump_speed` (1/60 s), so that a fast strike
-    filmed at 30 fps (a chopper's elbow opens 25-33 deg a frame) is motion, not a change of branch."""
+    onto the cold answers of targets no arm meets; the jumps left (`_ease_jumps`): the joint step
+    and the segment turn beyond the target's own (rad) that make one, the joint speed (rad/s) it
+    is eased at, and the fastest (rad/s) at which unreached frames alone take it; the target move
+    in a frame (m) that is a teleport."""
 
     swivel_step: float = math.radians(4.0)
     swivel_return_halflife: float = 0.5
@@ -61,8 +61,8 @@ class Continuity:
     swivel_smoothing: float = 0.08
     ramp_step: float = 0.2
     jump: float = math.radians(20.0)
-    jump_speed: float = math.radians(1200.0)
-    ease_step: float = 0.1
+    ease_rate: float = 6.0
+    ease_rush: float = 12.0
     teleport: float = 0.5
 
 
@@ -103,7 +103,7 @@ def continuous_arm_ik(cfg: Continuity, chain: ArmChain, p_local: np.ndarray, r_l
     _splice_forced_jumps(cfg, chain, p_local, r_local, keep, prev_q is None, q, swivel, reachable, tol)
     if cfg.swivel_smoothing > 0.0:
         _smooth_swivel(cfg, chain, p_local, r_local, dt, q, swivel, reachable, tol)
-    eased = _ease_jumps(cfg, chain.lower, chain.upper, p_local, q, reachable, dt)
+    eased = _ease_jumps(cfg, chain, p_local, r_local, dt, q, reachable)
     if eased.size:
         swivel[eased] = _swivel_batch(_geom(chain, 0.01), q[eased])
     return q, swivel, reachable
@@ -145,51 +145,83 @@ def _pointing_beyond_range(cfg, chain, p_local, r_local, line, cold, prev_q):
     return replace(cold, q=q)
 
 
-def _ease_jumps(cfg, lo, hi, p_local, q, reachable, dt) -> np.ndarray:
+def _ease_jumps(cfg, chain, p_local, r_local, dt, q, reachable) -> np.ndarray:
     """Jumps that remain spread over the frames about them (in place); returns the frames changed.
 
-    Where the answer of frame k is on another branch than frame k − 1's (a joint moves more than
-    `jump`, or than `jump_speed` dt_k over a longer time step dt_k: entering reach on the far side
-    of a wrist limit, a forced flip no splice joined), the difference d = q_k − q_{k−1} is spread
-    over the m = ceil(max |d| / `ease_step`) − 1 frames about k, so no joint moves more than
-    `ease_step` a frame beyond the answers' own motion:
-    frame j < k takes q_j + d (j − s + 1) / (m + 1), frame j ≥ k takes q_j − d (e − j) / (m + 1),
+    A jump is where the arm itself turns between frames k − 1 and k more than its target explains
+    (`_turn_beyond_target`): a joint moves more than `jump`, and a segment turns by more than `jump`
+    beyond the target's own turn and by more than twice that turn (entering reach on another
+    branch, a forced flip no splice joined). Shoulder angles that wrap to nearly equivalent ones
+    (q1 and q3 by about π, q2 to about π − q2: the upper arm turning little) and real fast motion
+    (the segments turning with their target, at whatever frame rate it was sampled) are no jumps. The difference
+    d = q_k − q_{k−1} is spread over the m = ceil(max |d| / (`ease_rate` dt_k)) − 1 frames about
+    k, so no joint moves faster than `ease_rate` (rad/s) beyond the answers' own motion: frame
+    j < k takes q_j + d (j − s + 1) / (e − s + 1), frame j ≥ k takes q_j − d (e − j) / (e − s + 1),
     [s, e) the frames changed, clipped to the limits. The frames whose targets no arm meets are
     taken first (their hands are off the target already: before k when entering reach, after it
-    when leaving), then the reached ones on both sides, which are flagged unreachable: their
-    hands leave the target for the ease (offline, the arm moves over before the tool comes back
-    instead of snapping onto it). Where the target itself moved more than `teleport` in that
-    frame the tool teleported, and the arm goes with it at once; no ease reaches across a
-    teleport."""
+    when leaving), and where they can take the jump at `ease_rush` they alone do (fewer than m:
+    the ease is faster), so the frames the solution reaches stay on their targets. Otherwise (a
+    forced flip between reached frames, or between them and a blip out of reach) the reached
+    frames on both sides are taken too, and flagged unreachable: their hands leave the target for
+    the ease (offline, the arm moves over before the tool comes back instead of snapping onto
+    it). Where the target itself moved more than
+    `teleport` in that frame the tool teleported, and the arm goes with it at once; no ease
+    reaches across a teleport."""
     n = q.shape[0]
     changed = np.zeros(n, dtype=bool)
+    if n < 2:
+        return np.flatnonzero(changed)
+    g = _geom(chain, 0.01)
+    dt = np.asarray(dt, dtype=float)
+    dt_k = np.where(dt > 0.0, dt, np.median(dt[dt > 0.0]) if (dt > 0.0).any() else 1.0)
     calm = np.linalg.norm(np.diff(p_local, axis=0), axis=1) <= cfg.teleport     # frame k: calm[k - 1]
-    step = np.maximum(cfg.jump, cfg.jump_speed * np.asarray(dt, dtype=float))  # frame k: step[k]
     teleports = np.flatnonzero(~calm) + 1
     k = 1
     while k < n:
-        big = np.flatnonzero((np.abs(q[k:] - q[k - 1:-1]).max(axis=1) > step[k:]) & calm[k - 1:])
+        big = np.flatnonzero((np.abs(q[k:] - q[k - 1:-1]).max(axis=1) > cfg.jump) & calm[k - 1:])
         if not big.size:
             break
         k += int(big[0])
+        turn, own = _turn_beyond_target(g, p_local[k - 1:k + 1], r_local[k - 1:k + 1], q[k - 1:k + 1])
+        if turn - own <= max(cfg.jump, own):
+            k += 1
+            continue
         d = q[k] - q[k - 1]
-        m = math.ceil(float(np.abs(d).max()) / cfg.ease_step) - 1
+        m, rushed = (math.ceil(float(np.abs(d).max()) / (rate * dt_k[k])) - 1
+                     for rate in (cfg.ease_rate, cfg.ease_rush))
         before = _run_length(~reachable[k - 1::-1], m)
         after = _run_length(~reachable[k:], m - before)
-        rest = m - before - after
+        # reached frames are taken only where the unreached ones would ease faster than `ease_rush`
+        rest = m - before - after if before + after < rushed else 0
         # the ease stays between the teleports about k (the tool was elsewhere beyond them)
         i = np.searchsorted(teleports, k, side="right")
         first, stop = (int(teleports[i - 1]) if i else 0), (int(teleports[i]) if i < teleports.size else n)
         before = min(k - first, before + (rest + 1) // 2)
-        after = min(stop - k, after + rest - rest // 2)
+        after = min(stop - k, after + rest // 2)
         s, e = k - before, k + after
         j = np.arange(s, e)
         w = np.where(j < k, (j - s + 1.0) / (e - s + 1.0), -(e - j) / (e - s + 1.0))
-        q[s:e] = np.clip(q[s:e] + w[:, None] * d, lo, hi)
+        q[s:e] = np.clip(q[s:e] + w[:, None] * d, chain.lower, chain.upper)
         reachable[s:e] = False
         changed[s:e] = True
-        k = max(e, k + 1)
+        k = max(e, k) + 1        # the step into e is the ease's own last one
     return np.flatnonzero(changed)
+
+
+def _turn_beyond_target(g, p_local, r_local, q) -> tuple[float, float]:
+    """Of two frames: the largest turn (rad) of the upper arm, forearm and hand between the arms q
+    (2, 7) (FK in the answers' right-arm convention; a turn's angle is the same mirrored), and the
+    target's own turn, the larger of the shoulder → target direction's and the hand target's."""
+    segs, _ = _arm_frames(np, g, *q.T)
+    turn = max(_angle_of(sum(a[0] * a[1] for a in seg)) for seg in segs)
+    u = p_local / np.maximum(np.linalg.norm(p_local, axis=1, keepdims=True), 1e-12)
+    ray = math.acos(min(1.0, max(-1.0, float(u[0] @ u[1]))))
+    return turn, max(ray, _angle_of(float(np.sum(r_local[0] * r_local[1]))))
+
+
+def _angle_of(trace: float) -> float:
+    """Angle (rad) of the rotation R_aᵀ R_b, from tr(R_aᵀ R_b) (the sum of R_a ∘ R_b)."""
+    return math.acos(min(1.0, max(-1.0, 0.5 * (float(trace) - 1.0))))
 
 
 def _run_length(flags: np.ndarray, cap: int) -> int:

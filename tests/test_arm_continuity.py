@@ -6,7 +6,11 @@ import numpy as np
 import pytest
 
 import toolpuppet.core.arm_continuity as ac
+from toolpuppet.app.mocap import import_mocap
+from toolpuppet.app.profiles import CALIBRATION_DIR
+from toolpuppet.core.animator import SIDE_PREFIX, Animator
 from toolpuppet.core.arm import arm_chain, arm_fk
+from toolpuppet.core.metrics import elbow_flips
 from toolpuppet.core.rotations import quat_to_matrix
 
 
@@ -60,49 +64,94 @@ def _pointing_off(chain, q, p):
     return np.arccos(np.clip(cos, -1.0, 1.0))
 
 
-def test_a_fast_strike_at_30_fps_is_motion_and_a_change_of_branch_is_still_eased():
-    """A joint opening 30 deg a frame at 30 fps (900 deg/s: a chopper's elbow at the strike) is the
-    arm's motion, left as it is and reached; the same 30 deg a frame at 60 fps (1800 deg/s), or a
-    1.5 rad change of branch at 30 fps, is a jump and eased."""
+def _flip_at(fps: float, seconds: float = 2.0, at: float = 1.0):
+    """An arm holding still while its solver's answer flips at `at` s (q1 + 1.5 rad, the target
+    unchanged: no motion of the target explains it), sampled at `fps`: targets, dt, q, times."""
+    chain = arm_chain("right")
+    t = np.arange(int(seconds * fps)) / fps
+    q = np.tile([0.3, 0.2, 0.1, 1.0, 0.1, 0.1, 0.1], (t.size, 1))
+    fk = arm_fk(chain, q)
+    q[t >= at, 0] += 1.5
+    return chain, fk.points[:, 3], fk.tip_rot, np.full(t.size, 1.0 / fps), q, t
+
+
+def test_a_fast_strike_is_motion_and_the_same_joints_against_a_still_target_a_jump():
+    """A chopper's elbow opening 30 deg a frame (900 deg/s at 30 fps, 1800 at 60), the targets where
+    the arm puts the hand, is the arm's motion at either rate: left as it is and reached. The same
+    joints against a target that stays where it was are a jump, eased."""
     chain = arm_chain("right")
     cfg = ac.Continuity()
     q = np.full((40, 7), 0.3)
     q[:, 3] = np.clip(0.2 + np.radians(30.0) * np.clip(np.arange(40) - 10, 0, 4), 0.0, 2.6)
-    p, both = np.zeros((40, 3)), np.ones(40, bool)
-    for fps, eased_some in ((30.0, False), (60.0, True)):
-        eased, reach = q.copy(), both.copy()
-        changed = ac._ease_jumps(cfg, chain.lower, chain.upper, p, eased, reach, np.full(40, 1 / fps))
-        assert (changed.size > 0) == eased_some, fps
-        assert reach.all() != eased_some and np.array_equal(eased, q) != eased_some
-    q[20:, 0] = 1.8
-    eased, reach = q.copy(), both.copy()
-    changed = ac._ease_jumps(cfg, chain.lower, chain.upper, p, eased, reach, np.full(40, 1 / 30))
-    assert changed.min() < 20 <= changed.max() and not reach[changed].any()
+    fk, still = arm_fk(chain, q), arm_fk(chain, np.full((40, 7), 0.3))
+    for fps in (30.0, 60.0):
+        eased, reach = q.copy(), np.ones(40, bool)
+        assert ac._ease_jumps(cfg, chain, fk.points[:, 3], fk.tip_rot, np.full(40, 1 / fps), eased, reach).size == 0
+        assert reach.all() and np.array_equal(eased, q)
+        changed = ac._ease_jumps(cfg, chain, still.points[:, 3], still.tip_rot, np.full(40, 1 / fps), eased, reach)
+        assert changed.min() < 14 and not reach[changed].any()
 
 
 def test_a_jump_is_eased_over_the_unreached_frames_first_and_a_teleport_is_not():
-    """Entering reach on another branch (frames 0-29 no arm meets, 30-59 met, the answers 1.5 rad
-    apart at frame 30): the jump is spread over the unreached frames before it, at most ease_step a
-    frame, the reached ones untouched; a jump between two reached frames is spread about it, the
-    frames it takes flagged unreachable; where the target itself moved more than `teleport` the
-    arm jumps with it."""
-    chain = arm_chain("right")
+    """Entering reach on another branch (the first second no arm meets, the next met, the answers
+    1.5 rad apart at 1 s): the jump is spread over the unreached frames before it, at most
+    ease_rate dt a frame, the reached ones untouched; a jump between two reached frames is spread
+    about it, the frames it takes flagged unreachable; where the target itself moved more than
+    `teleport` the arm jumps with it."""
     cfg = ac.Continuity()
-    q = np.full((60, 7), 0.3)
-    q[30:, 0] = 1.8
-    reachable = np.r_[np.zeros(30, bool), np.ones(30, bool)]
-    p, dt = np.zeros((60, 3)), np.full(60, 1 / 60)
+    chain, p, r, dt, q, t = _flip_at(30.0)
+    k = int(np.flatnonzero(t >= 1.0)[0])
+    reachable = t >= 1.0
     eased, reach = q.copy(), reachable.copy()
-    changed = ac._ease_jumps(cfg, chain.lower, chain.upper, p, eased, reach, dt)
-    assert np.abs(np.diff(eased, axis=0)).max() <= cfg.ease_step + 1e-12
-    assert changed.min() >= 15 and changed.max() == 29 and np.array_equal(eased[30:], q[30:])
+    changed = ac._ease_jumps(cfg, chain, p, r, dt, eased, reach)
+    assert np.abs(np.diff(eased, axis=0)).max() <= cfg.ease_rate * dt[0] + 1e-12
+    assert changed.min() >= k - 15 and changed.max() == k - 1 and np.array_equal(eased[k:], q[k:])
     assert np.array_equal(reach, reachable)
-    both = np.ones(60, bool)
+    both = np.ones(t.size, bool)
     eased, reach = q.copy(), both.copy()
-    changed = ac._ease_jumps(cfg, chain.lower, chain.upper, p, eased, reach, dt)
-    assert np.abs(np.diff(eased, axis=0)).max() <= cfg.ease_step + 1e-12
-    assert changed.min() < 30 <= changed.max() and not reach[changed].any() and reach.sum() == 60 - changed.size
-    p[30:] = [2.0, 0.0, 0.0]
+    changed = ac._ease_jumps(cfg, chain, p, r, dt, eased, reach)
+    assert np.abs(np.diff(eased, axis=0)).max() <= cfg.ease_rate * dt[0] + 1e-12
+    assert changed.min() < k <= changed.max() and not reach[changed].any() and reach.sum() == t.size - changed.size
+    p = p.copy()
+    p[k:] += [2.0, 0.0, 0.0]
     eased, reach = q.copy(), reachable.copy()
-    assert ac._ease_jumps(cfg, chain.lower, chain.upper, p, eased, reach, dt).size == 0
+    assert ac._ease_jumps(cfg, chain, p, r, dt, eased, reach).size == 0
     assert np.array_equal(eased, q)
+
+
+@pytest.mark.parametrize("fps", [15.0, 30.0, 60.0, 120.0])
+def test_the_ease_does_not_depend_on_the_frame_rate(fps):
+    """The same flip sampled at 15-120 frames/s is eased over the same time (within a frame) at the
+    same joint speed; the same fast real motion (6 rad/s at the shoulder, the targets where the arm
+    puts the hand: 23 deg a frame at 15 frames/s) is eased at none of them."""
+    cfg = ac.Continuity()
+    chain, p, r, dt, q, t = _flip_at(fps)
+    eased, reach = q.copy(), np.ones(t.size, bool)
+    changed = ac._ease_jumps(cfg, chain, p, r, dt, eased, reach)
+    span = (changed.size + 1) / fps
+    assert span == pytest.approx(1.5 / cfg.ease_rate, abs=1.0 / fps)
+    assert np.abs(np.diff(eased, axis=0)).max() * fps <= cfg.ease_rate + 1e-9
+    swing = np.tile([0.3, 0.2, 0.1, 1.0, 0.1, 0.1, 0.1], (t.size, 1))
+    swing[:, 0] = -1.0 + 1.5 * np.sin(4.0 * t)
+    fk = arm_fk(chain, swing)
+    moved, reach = swing.copy(), np.ones(t.size, bool)
+    assert ac._ease_jumps(cfg, chain, fk.points[:, 3], fk.tip_rot, dt, moved, reach).size == 0
+    assert np.array_equal(moved, swing) and reach.all()
+
+
+def test_a_real_swing_through_a_wrapped_shoulder_stays_on_its_targets_in_batch():
+    """The CMU golfer's finish on the bat (frames 40-76 of the clip, 30 frames/s): the lower (left)
+    arm's shoulder angles wrap to the equivalent ones (q1 − π, π − q2, q3 + π, a 161 deg joint step
+    between frames 59 and 60, its segments turning at most 28 deg as the hands swing through): no
+    jump, so the batch keeps every frame it reaches on its target (the ease took 25 of them off),
+    and the viewer sees no elbow flip."""
+    take = import_mocap(CALIBRATION_DIR / "mocap" / "cmu_64_01_golf_swing.bvh", "bat")
+    a = 40
+    pose = Animator(take.profile).animate(take.tool_pos[a:], take.tool_quat[a:], take.t[a:])
+    q, reach = pose.arm_q["left"], pose.reachable["left"]
+    assert np.degrees(np.abs(np.diff(q[19:21], axis=0)).max()) > 120.0     # the wrap is in the slice
+    assert reach[16:].all() and pose.hand_pos_err["left"][16:].max() <= 1e-4
+    skel = take.profile.skeleton
+    shoulder, elbow, wrist = (pose.positions[:, skel.index(SIDE_PREFIX["left"] + j)]
+                              for j in ("shoulder", "elbow", "wrist"))
+    assert not elbow_flips(shoulder, elbow, wrist).any()
