@@ -20,6 +20,7 @@ import numpy as np
 
 from .animator_one import OneFrame
 from .arm_continuity import Continuity, continuous_arm_ik
+from .arm_swivel import _geom
 from .balance import sole_offsets
 from .blend import ClipBlend, TrunkBlend, blend_ratio, critically_damped, upper_body_weights
 from .blend_params import blend_parameter_components
@@ -59,6 +60,7 @@ class Animator(OneFrame):
         self.profile = profile
         self.skel = skel = profile.skeleton
         self.chains = arm_chains(skel)
+        self._geoms = {s: _geom(c, 0.01) for s, c in self.chains.items()}     # the live ease's swivels
         self.targets = HandTargets(profile)
         # the vocabulary's names the map drives, except a half's blend parameter (the rag's
         # side_bend blends its base poses, as before the vocabulary)
@@ -136,6 +138,7 @@ class Animator(OneFrame):
         self._q_prev: dict[str, np.ndarray] = {}
         self._swivel_prev: dict[str, float] = {}
         self._swivel_f: dict[str, tuple[float, float]] = {}   # live swivel spring: (swivel, rate)
+        self._target_prev: dict[str, tuple] = {}     # the hand targets of the previous frame (shoulder frame)
         self._weights: dict[str, float] = {s: 1.0 for s in self.profile.hands}
         self._last_tool: tuple[np.ndarray, np.ndarray] | None = None
         self._last_t: float | None = None
@@ -391,4 +394,5 @@ class Animator(OneFrame):
         q, swivel, reachable = continuous_arm_ik(self.continuity, chain, p_local, r_local, dt,
                                                  self._q_prev.get(side), self._swivel_prev.get(side))
         self._q_prev[side], self._swivel_prev[side] = q[-1].copy(), float(swivel[-1])
+        self._target_prev[side] = tuple(p_local[-1].tolist())
         return q, reachable

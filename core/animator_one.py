@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from .arm_ik_bounded import swivel_of
 from .arm_ik_one import ArmTargetOne, arm_frames_one
 from .blend import spring_step
 from .body_pose import BodyPose, FrameLayout
@@ -75,17 +76,21 @@ class OneFrame:
             sol = target.solve(*seed, tol_pos=self.tol_pos, tol_rot=self.tol_rot)
             if prev is not None:
                 sol = self._smooth_swivel_one(side, target, sol, dt)
-            q, frames = sol.q, sol.frames
-            self._q_prev[side], self._swivel_prev[side] = q, sol.swivel
+            q, frames, swivel, met = sol.q, sol.frames, sol.swivel, sol.reachable
+            eased = prev is not None and self._eased_one(side, prev, q, p_local, dt)
+            if eased:
+                q = eased
+                frames, swivel, met = arm_frames_one(self.chains[side], q), swivel_of(self._geoms[side], q), False
+            self._q_prev[side], self._swivel_prev[side], self._target_prev[side] = q, swivel, p_local
             w = self._ik_weight_one(side, gripping, dt)
             if w < 1.0:
                 q = tuple(v * w for v in q)
                 frames = arm_frames_one(self.chains[side], q)
             self._place_arm(loc, wr, side, frames)
             qs.append(q)
-            oks.append(sol.reachable)
+            oks.append(met)
             ws.append(w)
-            errs.append((sol.pos_err, sol.rot_err) if w == 1.0 else None)
+            errs.append((sol.pos_err, sol.rot_err) if w == 1.0 and not eased else None)
         self._fk(loc, wr, wp, range(nj))
         for h, (hidx, (hp, hr, _)) in enumerate(zip(self._hand_idx_l, hands_c)):
             if errs[h] is None:      # a hand easing its IK weight: measured on the pose (else the
@@ -117,6 +122,23 @@ class OneFrame:
         vals += oks
         vals.append(valid)
         return layout.pose(self.skel, vals, sides, blend, names)
+
+    def _eased_one(self, side: str, prev, q, p_local, dt: float):
+        """The live counterpart of the batch's ease of jumps (core.arm_continuity._ease_jumps): where
+        the answer jumps from the previous frame's (a joint moving more than the continuity's `jump`,
+        or `jump_speed` dt over a longer frame: entering reach on the far side of a wrist limit) and
+        the target did not teleport, the arm moves toward it by at most `ease_step` a joint this
+        frame (the hand off the target, flagged unreachable) and is solved warm from there the next;
+        None where it does not jump."""
+        cfg = self.continuity
+        d = [a - float(b) for a, b in zip(q, prev)]
+        if max(abs(v) for v in d) <= max(cfg.jump, cfg.jump_speed * dt):
+            return None
+        last = self._target_prev.get(side)
+        if last is None or math.dist(last, p_local) > cfg.teleport:
+            return None
+        k = cfg.ease_step
+        return tuple(float(b) + (k if v > k else -k if v < -k else v) for b, v in zip(prev, d))
 
     def _smooth_swivel_one(self, side: str, target: ArmTargetOne, sol, dt: float):
         """The live counterpart of the batch's swivel smoothing: the elbow follows the solved swivel

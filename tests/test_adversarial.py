@@ -57,18 +57,9 @@ POP_M = 0.15
 # (check, tool, path): the figure measured where a path does not meet a bar yet (strict xfails:
 # a pair that meets it fails as XPASS, and its entry goes).
 NOT_YET: dict[tuple[str, str, str], str] = {
-    ("no_flip_no_pop", "drill", "live"): "3 elbow flips, a segment turns 177 deg in a frame",
-    ("reach_changes_without_a_pop", "drill", "live"): "the hand moves 510 mm a frame more than its target",
-    ("no_flip_no_pop", "bat", "live"): "2 elbow flips, a segment turns 145 deg in a frame",
     ("trunk_without_a_pop", "bat", "live"): "the trunk turns 33 deg in a frame",
-    ("reach_changes_without_a_pop", "bat", "live"): "the hand moves 281 mm a frame more than its target",
     ("trunk_without_a_pop", "bat", "batch"): "the trunk turns 33 deg in a frame",
-    ("no_flip_no_pop", "hammer", "live"): "1 elbow flips, a segment turns 170 deg in a frame",
-    ("no_flip_no_pop", "rag", "live"): "0 elbow flips, a segment turns 95 deg in a frame",
-    ("no_flip_no_pop", "broom", "live"): "5 elbow flips, a segment turns 148 deg in a frame",
     ("reaches_for_the_target", "spade", "live"): "points 16 deg off the target, elbow bent 3 deg",
-    ("reach_changes_without_a_pop", "spade", "live"): "the hand moves 158 mm a frame more than its target",
-    ("no_flip_no_pop", "axe", "live"): "1 elbow flips, a segment turns 168 deg in a frame",
     ("trunk_without_a_pop", "axe", "live"): "the trunk turns 12 deg in a frame",
     ("trunk_without_a_pop", "axe", "batch"): "the trunk turns 12 deg in a frame",
     ("reach_changes_without_a_pop", "axe", "batch"): "the hand moves 212 mm a frame more than its target",
