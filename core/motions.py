@@ -192,13 +192,17 @@ def _broom(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # --- spade: digging in front: thrust down, lift, toss to the left ----------------------------------
 SPADE_LENGTH = 1.40
 # (time s, the handle's top x y z, a point the shaft points at x y z, roll about the shaft deg), one
-# loop: the hands where the CMU digger's trunk, as calibration/spade.toml maps it, lets them reach
+# loop: the hands where the CMU digger's trunk, as calibration/spade.toml maps it, lets them reach.
+# The thrust and the lift take their time (1.6 s, 1.4 s): the trunk bends ~40 deg as the blade goes
+# down, and a quicker bend would jerk the head and the elbows more than the IK-only arms jerk. The
+# blade stops 0.35 m over the ground: a smaller body (the 1.3 m test avatar) sees that as deeper and
+# bends further, and lower its shoulder comes down onto the D-grip, out of the hand's reach.
 SPADE_KEYS = np.array([
-    [0.0, 0.114, -0.261, 1.041, 1.160, 0.389, 0.590, -20.0],    # the blade raised in front
-    [0.9, 0.251, -0.212, 1.123, 0.666, 0.418, 0.254, -21.3],    # thrust down into the ground
-    [1.6, 0.129, -0.317, 1.042, 1.112, 0.481, 0.659, -15.2],    # levered and lifted with its load
-    [2.3, 0.164, -0.362, 1.092, 0.986, 0.449, 1.034, -28.9],    # tossed to the left
-    [3.0, 0.114, -0.261, 1.041, 1.160, 0.389, 0.590, -20.0],
+    [0.0, 0.164, -0.261, 1.091, 1.160, 0.389, 0.990, -20.0],    # the blade raised in front, above the sink
+    [1.6, 0.381, -0.292, 1.018, 0.666, 0.418, 0.604, -21.3],    # thrust down, the blade 0.35 m over the ground
+    [3.0, 0.279, -0.317, 0.992, 1.212, 0.481, 0.859, -15.2],    # levered and lifted with its load
+    [3.7, 0.164, -0.362, 1.092, 0.986, 0.449, 1.034, -28.9],    # tossed to the left
+    [4.4, 0.164, -0.261, 1.091, 1.160, 0.389, 0.990, -20.0],
 ])
 
 
@@ -254,7 +258,7 @@ MOTIONS: dict[str, Motion] = {
         Motion("bat_swing", "bat", 3.0, _bat, "wind-up, swing through the target T, recovery"),
         Motion("rag_wipe", "rag", 24.0, _rag, "wiping circles carried across a wall, feet fixed"),
         Motion("broom_sweep", "broom", 2 * BROOM_STROKE, _broom, "push strokes along the floor in front"),
-        Motion("spade_dig", "spade", 3.0, _spade, "thrust down, lever and lift, toss to the left"),
+        Motion("spade_dig", "spade", 4.4, _spade, "thrust down, lever and lift, toss to the left"),
         Motion("axe_chop", "axe", 2.4, _axe, "lift beside the right shoulder, strike down onto a low block, hold"),
     )
 }

@@ -88,20 +88,30 @@ def test_hammer_trunk_follows_the_actor_at_his_height_and_rises_for_a_higher_nai
     assert one == pytest.approx({k: v[-1] for k, v in out.items()}, abs=1e-12)
 
 
-def test_the_spade_digs_bent_over_its_low_hands():
-    """spade_dig drives the blade to the ground in front and lifts it over 0.9 m; the fitted trunk
-    bends further forward and turns further right the lower the hands, as the real digger's."""
+def test_the_spade_leans_over_its_sinking_blade():
+    """spade_dig thrusts the blade down well under the sink and lifts it over 0.9 m, the hands on
+    the grips, the trunk bending over it; the fitted map bends the trunk forward and sits the hips
+    back the deeper the blade sinks, as the real digger's did, no further once the blade is in the
+    ground, and keeps one posture while the blade is carried high."""
     from toolpuppet.core.animator import Animator
     from toolpuppet.core.motions import motion
+    from toolpuppet.core.naturalness import avatar_posture
 
     spade = load_profile("spade")
-    t = np.arange(180) / 60
-    pose = Animator(spade).animate(*motion("spade_dig")(t), t)
-    assert pose.contact[:, 2].min() < 0.08 and pose.contact[:, 2].max() > 0.9
+    mo = motion("spade_dig")
+    t = np.arange(int(round(mo.period * 60))) / 60
+    pose = Animator(spade).animate(*mo(t), t)
+    assert pose.contact[:, 2].min() < 0.4 and pose.contact[:, 2].max() > 0.9
     assert all(e.max() <= 1e-3 for e in pose.hand_pos_err.values())
-    out = spade.posture({"Z": np.array([1.0, 1.2, 1.4])})
-    assert np.all(np.diff(out["forward_bend"]) < -np.radians(3)) and np.all(np.diff(out["pelvis_yaw"]) > 0)
-    assert np.all(out["pelvis_shift_x"] > 0.08)
+    assert avatar_posture(pose)["forward_bend"].max() > np.radians(30)
+    sinking = spade.posture({"B": np.array([0.0, 0.3, 0.6])})
+    assert np.all(np.diff(sinking["forward_bend"]) < -np.radians(10))
+    assert np.all(np.diff(sinking["pelvis_shift_x"]) > 0.02)
+    assert np.radians(40) < sinking["forward_bend"][0] < np.radians(75)      # leaning over it, not folded
+    in_ground = spade.posture({"B": np.array([0.0, -0.1, -0.3])})
+    assert np.ptp(in_ground["forward_bend"]) == 0.0
+    high = spade.posture({"B": np.array([1.2, 1.6, 2.2])})
+    assert np.ptp(high["forward_bend"]) < np.radians(1) and np.ptp(high["pelvis_shift_x"]) < 0.002
 
 
 @pytest.mark.parametrize("old, new, key, reason", [
