@@ -125,19 +125,19 @@ class OneFrame:
 
     def _eased_one(self, side: str, prev, q, p_local, dt: float):
         """The live counterpart of the batch's ease of jumps (core.arm_continuity._ease_jumps): where
-        the answer jumps from the previous frame's (a joint moving more than the continuity's `jump`,
-        or `jump_speed` dt over a longer frame: entering reach on the far side of a wrist limit) and
-        the target did not teleport, the arm moves toward it by at most `ease_step` a joint this
-        frame (the hand off the target, flagged unreachable) and is solved warm from there the next;
-        None where it does not jump."""
+        the answer jumps from the previous frame's (a joint moving more than the continuity's `jump`:
+        entering reach on the far side of a wrist limit) and the target did not teleport, the arm
+        moves toward it at most `ease_rate` a joint (0.1 rad a frame at 60 Hz; the hand off the
+        target, flagged unreachable) and is solved warm from there the next frame; None where it
+        does not jump."""
         cfg = self.continuity
         d = [a - float(b) for a, b in zip(q, prev)]
-        if max(abs(v) for v in d) <= max(cfg.jump, cfg.jump_speed * dt):
+        if max(abs(v) for v in d) <= cfg.jump:
             return None
         last = self._target_prev.get(side)
         if last is None or math.dist(last, p_local) > cfg.teleport:
             return None
-        k = cfg.ease_step
+        k = cfg.ease_rate * (dt if dt > 0.0 else 1.0 / 60.0)
         return tuple(float(b) + (k if v > k else -k if v < -k else v) for b, v in zip(prev, d))
 
     def _smooth_swivel_one(self, side: str, target: ArmTargetOne, sol, dt: float):
