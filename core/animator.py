@@ -138,7 +138,7 @@ class Animator(OneFrame):
         self._q_prev: dict[str, np.ndarray] = {}
         self._swivel_prev: dict[str, float] = {}
         self._swivel_f: dict[str, tuple[float, float]] = {}   # live swivel spring: (swivel, rate)
-        self._target_prev: dict[str, tuple] = {}     # the hand targets of the previous frame (shoulder frame)
+        self._target_prev: dict[str, tuple] = {}     # the previous frame's hand target (shoulder frame): p, R, met
         self._weights: dict[str, float] = {s: 1.0 for s in self.profile.hands}
         self._last_tool: tuple[np.ndarray, np.ndarray] | None = None
         self._last_t: float | None = None
@@ -394,5 +394,5 @@ class Animator(OneFrame):
         q, swivel, reachable = continuous_arm_ik(self.continuity, chain, p_local, r_local, dt,
                                                  self._q_prev.get(side), self._swivel_prev.get(side))
         self._q_prev[side], self._swivel_prev[side] = q[-1].copy(), float(swivel[-1])
-        self._target_prev[side] = tuple(p_local[-1].tolist())
+        self._target_prev[side] = (tuple(p_local[-1].tolist()), tuple(r_local[-1].ravel().tolist()), bool(reachable[-1]))
         return q, reachable

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from .arm_continuity import _turn_beyond_target
 from .arm_ik_bounded import swivel_of
 from .arm_ik_one import ArmTargetOne, arm_frames_one
 from .blend import spring_step
@@ -77,11 +78,11 @@ class OneFrame:
             if prev is not None:
                 sol = self._smooth_swivel_one(side, target, sol, dt)
             q, frames, swivel, met = sol.q, sol.frames, sol.swivel, sol.reachable
-            eased = prev is not None and self._eased_one(side, prev, q, p_local, dt)
+            eased = prev is not None and self._eased_one(side, prev, q, met, p_local, r_local, dt)
             if eased:
                 q = eased
                 frames, swivel, met = arm_frames_one(self.chains[side], q), swivel_of(self._geoms[side], q), False
-            self._q_prev[side], self._swivel_prev[side], self._target_prev[side] = q, swivel, p_local
+            self._q_prev[side], self._swivel_prev[side], self._target_prev[side] = q, swivel, (p_local, r_local, met)
             w = self._ik_weight_one(side, gripping, dt)
             if w < 1.0:
                 q = tuple(v * w for v in q)
@@ -123,20 +124,27 @@ class OneFrame:
         vals.append(valid)
         return layout.pose(self.skel, vals, sides, blend, names)
 
-    def _eased_one(self, side: str, prev, q, p_local, dt: float):
+    def _eased_one(self, side: str, prev, q, met: bool, p_local, r_local, dt: float):
         """The live counterpart of the batch's ease of jumps (core.arm_continuity._ease_jumps): where
-        the answer jumps from the previous frame's (a joint moving more than the continuity's `jump`:
-        entering reach on the far side of a wrist limit) and the target did not teleport, the arm
-        moves toward it at most `ease_rate` a joint (0.1 rad a frame at 60 Hz; the hand off the
-        target, flagged unreachable) and is solved warm from there the next frame; None where it
-        does not jump."""
+        the answer jumps from the previous frame's (a joint moves more than the continuity's `jump`
+        and a segment turns more than `jump` beyond the target's own turn and more than twice it)
+        as the hand enters or leaves reach (one of the two frames misses its target: entering reach
+        on the far side of a wrist limit), and the target did not teleport, the arm moves toward it
+        at most `ease_rate` a joint (0.1 rad a frame at 60 Hz; the hand off the target, flagged
+        unreachable) and is solved warm from there the next frame; None where it does not jump.
+        Between two reached frames, or where the target itself turns more than half of `jump` in
+        the frame (a fast real swing: a golf finish at 30 fps turns ~25 deg a frame), live keeps its
+        answer and the hand stays on the tool."""
         cfg = self.continuity
         d = [a - float(b) for a, b in zip(q, prev)]
-        if max(abs(v) for v in d) <= cfg.jump:
-            return None
         last = self._target_prev.get(side)
-        if last is None or math.dist(last, p_local) > cfg.teleport:
+        if (max(abs(v) for v in d) <= cfg.jump or last is None or met and last[2]
+                or math.dist(last[0], p_local) > cfg.teleport):
             return None
+        turn, own = _turn_beyond_target(self._geoms[side], np.array([last[0], p_local]),
+                                        np.array([last[1], r_local]).reshape(2, 3, 3), np.array([prev, q], dtype=float))
+        if turn - own <= max(cfg.jump, own) or own > 0.5 * cfg.jump:
+            return None         # not a jump, or the target itself sweeps (a fast swing: followed)
         k = cfg.ease_rate * (dt if dt > 0.0 else 1.0 / 60.0)
         return tuple(float(b) + (k if v > k else -k if v < -k else v) for b, v in zip(prev, d))
 

@@ -155,3 +155,23 @@ def test_a_real_swing_through_a_wrapped_shoulder_stays_on_its_targets_in_batch()
     shoulder, elbow, wrist = (pose.positions[:, skel.index(SIDE_PREFIX["left"] + j)]
                               for j in ("shoulder", "elbow", "wrist"))
     assert not elbow_flips(shoulder, elbow, wrist).any()
+
+
+def test_the_live_ease_leaves_a_real_fast_swing_alone():
+    """The same golf finish one frame a call (live): its hands turn ~25 deg a frame at 30 frames/s
+    and the live answers change branch as the lower hand comes back into reach; the live ease
+    (Animator._eased_one) spreads only jumps against a target turning slowly, so every frame is the
+    one the live solve gives without it (the hands on the tool: within 1 cm from frame 16 on)."""
+    from dataclasses import replace
+    take = import_mocap(CALIBRATION_DIR / "mocap" / "cmu_64_01_golf_swing.bvh", "bat")
+    runs = []
+    for jump in (ac.Continuity().jump, np.inf):
+        anim = Animator(take.profile)
+        anim.continuity = replace(anim.continuity, jump=jump)
+        frames = [anim.animate(take.tool_pos[i], take.tool_quat[i], take.t[i]) for i in range(40, len(take.t))]
+        runs.append((np.concatenate([f.arm_q["left"] for f in frames]),
+                     np.concatenate([f.hand_pos_err["left"] for f in frames])))
+    (q, err), (q_free, _) = runs
+    assert np.degrees(np.abs(np.diff(q_free, axis=0)).max()) > 120.0        # a jump the ease could take
+    np.testing.assert_array_equal(q, q_free)
+    assert err[16:].max() <= 1e-2
