@@ -25,8 +25,9 @@ def _unpack(a: np.ndarray) -> tuple:
 
 
 def c_leg_frames(xp, hip, ankle, thigh: float, shank: float, forward, foot_y=None, twist=0.0):
-    """Knee position (3) and thigh and shank world rotations (9-tuples, row-major) for a leg from
-    `hip` to `ankle`, bending toward `forward`; components are floats (one leg) or arrays (a batch).
+    """Knee position (3), thigh and shank world rotations and the knee's local rotation (thighᵀ
+    shank; 9-tuples, row-major) for a leg from `hip` to `ankle`, bending toward `forward`;
+    components are floats (one leg) or arrays (a batch).
 
     With u the unit hip→ankle direction and f the unit part of `forward` normal to it, the thigh
     leaves H along t = cos α u + sin α f, cos α = (a² + d² − b²) / (2 a d) (d clamped just inside
@@ -35,6 +36,10 @@ def c_leg_frames(xp, hip, ankle, thigh: float, shank: float, forward, foot_y=Non
     With `foot_y` (the planted foot's lateral axis) the shank turns about itself by `twist` (a
     share, 0..1) of the angle δ from n to the foot's lateral axis about s: the knee's axial
     rotation takes that share of the turn the ankle would take alone.
+
+    Both bones share the axis n (s ⊥ n as well), so the knee's local rotation is a turn about n:
+    rows (c, 0, w), (0, 1, 0), (−w, 0, c) with c = t·s, w = n·(t × s), times the twist's turn
+    about z, far cheaper than the full product.
     """
     hx, hy, hz = hip
     ax, ay, az = ankle
@@ -55,14 +60,20 @@ def c_leg_frames(xp, hip, ankle, thigh: float, shank: float, forward, foot_y=Non
     nx, ny, nz = fy * uz - fz * uy, fz * ux - fx * uz, fx * uy - fy * ux
     r_thigh = (ty * nz - tz * ny, nx, -tx, tz * nx - tx * nz, ny, -ty, tx * ny - ty * nx, nz, -tz)
     cx, cy, cz = sy * nz - sz * ny, sz * nx - sx * nz, sx * ny - sy * nx     # s × n
-    if foot_y is not None:
+    c = tx * sx + ty * sy + tz * sz
+    w = nx * (ty * sz - tz * sy) + ny * (tz * sx - tx * sz) + nz * (tx * sy - ty * sx)
+    if foot_y is None:
+        r_knee = (c, 0.0, w, 0.0, 1.0, 0.0, -w, 0.0, c)
+    else:
         yx, yy, yz = foot_y
         turn = twist * xp.atan2(cx * yx + cy * yy + cz * yz, nx * yx + ny * yy + nz * yz)
         ct, st = xp.cos(turn), xp.sin(turn)
         nx, ny, nz = ct * nx + st * cx, ct * ny + st * cy, ct * nz + st * cz     # n turned about s
         cx, cy, cz = sy * nz - sz * ny, sz * nx - sx * nz, sx * ny - sy * nx
+        ss = sx * sx + sy * sy + sz * sz           # s × (s × n) = −|s|² n: s is unit unless d was clamped
+        r_knee = (ct * c, st * c, w, -st * ss, ct, 0.0, -ct * w, -st * w, c)
     r_shank = (cx, nx, -sx, cy, ny, -sy, cz, nz, -sz)
-    return (kx, ky, kz), r_thigh, r_shank
+    return (kx, ky, kz), r_thigh, r_shank, r_knee
 
 
 class LegShares(NamedTuple):
@@ -136,8 +147,9 @@ class LegSolver:
                 forward = (fw[0] + f * (foot[0] - fw[0]), fw[1] + f * (foot[3] - fw[1]), fw[2] + f * (foot[6] - fw[2]))
             if shares is not None:
                 foot_y, twist = (foot[1], foot[4], foot[7]), shares.knee_twist[k]
-            knee, r_thigh, r_shank = c_leg_frames(xp, hip, ank, self.thigh, self.shank, forward, foot_y, twist)
-            out.append(((c_tmatmul(pelvis_rot, r_thigh), c_tmatmul(r_thigh, r_shank), c_tmatmul(r_shank, foot)),
+            knee, r_thigh, r_shank, r_knee = c_leg_frames(xp, hip, ank, self.thigh, self.shank, forward, foot_y,
+                                                          twist)
+            out.append(((c_tmatmul(pelvis_rot, r_thigh), r_knee, c_tmatmul(r_shank, foot)),
                         (r_thigh, r_shank, foot), (hip, knee, ank)))
         return (px, py, pz - drop), out
 
@@ -156,5 +168,5 @@ class LegSolver:
             [_unpack(ankles[:, k]) for k in range(2)], [_unpack(foot_rot[:, k]) for k in range(2)])
         for k, (rots, _, _) in enumerate(legs):
             for idx, r in zip((self.hip[k], self.knee[k], self.ankle[k]), rots):
-                local_rot[:, idx] = np.stack(r, axis=-1).reshape(n, 3, 3)
+                local_rot[:, idx] = np.stack(np.broadcast_arrays(*r), axis=-1).reshape(n, 3, 3)
         return np.stack(pelvis, axis=-1)

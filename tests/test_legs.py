@@ -75,14 +75,28 @@ def test_the_knee_twist_takes_its_share_of_the_ankles_turn():
     knee, the ankle and the bones' directions do not move."""
     hip, ankle, fwd = (0.1, 0.1, 0.9), (0.15, 0.12, 0.08), (1.0, 0.0, 0.0)
     a, b = SKEL.length("l_knee"), SKEL.length("l_ankle")
-    knee0, thigh0, shank0 = c_leg_frames(FloatOps, hip, ankle, a, b, fwd)
+    knee0, thigh0, shank0, _ = c_leg_frames(FloatOps, hip, ankle, a, b, fwd)
     s0 = np.reshape(shank0, (3, 3))
     axis, n = -s0[:, 2], s0[:, 1]                             # the shank's direction, the knee's plane normal
     foot_y = axis_rotation(axis, np.radians(40.0)) @ n
-    knee1, thigh1, shank1 = c_leg_frames(FloatOps, hip, ankle, a, b, fwd, tuple(foot_y), 0.25)
+    knee1, thigh1, shank1, _ = c_leg_frames(FloatOps, hip, ankle, a, b, fwd, tuple(foot_y), 0.25)
     s1 = np.reshape(shank1, (3, 3))
     assert knee1 == pytest.approx(knee0, abs=1e-12) and thigh1 == pytest.approx(thigh0, abs=1e-12)
     np.testing.assert_allclose(s1[:, 2], s0[:, 2], atol=1e-12)
     turn = s0.T @ s1                                           # the knee's axial rotation, about s = -z
     assert np.degrees(np.arctan2(-turn[1, 0], turn[0, 0])) == pytest.approx(10.0, abs=1e-9)
     assert np.degrees(np.arccos(np.clip(s1[:, 1] @ foot_y, -1, 1))) == pytest.approx(30.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("ankle", [(0.15, 0.12, 0.08), (0.12, 0.11, 0.85), (0.4, 0.1, -0.2)],
+                         ids=["bent", "clamped short", "clamped long"])
+@pytest.mark.parametrize("twist", [None, 0.0, 0.3, 1.0])
+def test_the_knees_local_rotation_is_the_thighs_transpose_times_the_shank(ankle, twist):
+    """The knee's local rotation, built as a turn about the axis both bones share (and the
+    twist's turn about the shank), equals thighᵀ shank, also where d is clamped (s not unit)."""
+    hip, fwd = (0.1, 0.1, 0.9), (0.9, 0.2, 0.1)
+    a, b = SKEL.length("l_knee"), SKEL.length("l_ankle")
+    foot_y = None if twist is None else tuple(axis_rotation(np.array([0.2, 0.1, 1.0]), 0.7) @ [0.0, 1.0, 0.0])
+    _, thigh, shank, knee = c_leg_frames(FloatOps, hip, ankle, a, b, fwd, foot_y, 0.0 if twist is None else twist)
+    np.testing.assert_allclose(np.reshape(knee, (3, 3)), np.reshape(thigh, (3, 3)).T @ np.reshape(shank, (3, 3)),
+                               rtol=0, atol=1e-14)
