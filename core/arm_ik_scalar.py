@@ -86,10 +86,8 @@ def _scalar_prep(g, p, rt, mirror=False):
         (m01c, m01a, m01b), (m11c, m11a, m11b), (m21c, m21a, m21b), (m20c, m20a, m20b), (m22c, m22a, m22b) = \
         coeffs
     atan2, sqrt, cos, sin = math.atan2, math.sqrt, math.cos, math.sin
-    lo0, lo1, lo2, lo4, lo5, lo6 = lo[0], lo[1], lo[2], lo[4], lo[5], lo[6]
-    hi0, hi1, hi2, hi4, hi5, hi6 = hi[0], hi[1], hi[2], hi[4], hi[5], hi[6]
-    m00, m01, m02, _, m04, m05, m06 = g.m0
-    im00, im01, im02, _, im04, im05, im06 = im0
+    lo0, lo1, lo2, lo4, lo5, lo6, hi0, hi1, hi2, hi4, hi5, hi6, m00, m01, m02, m04, m05, m06, \
+        im00, im01, im02, im04, im05, im06 = g.barrier_consts
 
     def attempt(phi, br=0, pref_branch=1):
         """(q, branch, barrier) at swivel phi on branch br (0: the feasible one, pref_branch where

@@ -178,6 +178,9 @@ class _Geom:
         self.mid = tuple(0.5 * (a + b) for a, b in zip(self.lo, self.hi))
         self.hr = tuple(0.5 * (b - a) for a, b in zip(self.lo, self.hi))
         self.right = arm_chain("right", U, F, H) if chain.side != "right" else chain
+        # the six non-elbow joints' lower and upper limits, margins and their inverses, in the order
+        # core.arm_ik_scalar's `attempt` unpacks them once per target
+        self.barrier_consts = tuple(v[j] for v in (self.lo, self.hi, self.m0, self.im0) for j in (0, 1, 2, 4, 5, 6))
 
 
 _GEOM_CACHE: dict = {}
