@@ -156,6 +156,11 @@ def join_halves(q_lower: np.ndarray, q_upper: np.ndarray, upper_weight: np.ndarr
     return out
 
 
+def _first_frame(clip: Clip) -> Clip:
+    """The clip's first frame as a static pose."""
+    return Clip(clip.name, clip.root_offset[:1], clip.rotations[:1], clip.fps)
+
+
 class TrunkBlend:
     """Both halves blended by their own ratios and joined (S105) in one pass.
 
@@ -170,14 +175,19 @@ class TrunkBlend:
     def __init__(self, upper: ClipBlend, lower: ClipBlend, upper_weight: np.ndarray) -> None:
         self.upper, self.lower, self.weight = upper, lower, np.asarray(upper_weight, dtype=float)
         self.shared = np.flatnonzero((self.weight > 0.0) & (self.weight < 1.0))
-        self.static = upper.static and lower.static
+        # Looping clips whose rotations never change on their half's joints (the hammer's
+        # breathing lower half moves only its pelvis there) take the static path from their first
+        # frames; only the pelvis is sampled.
+        self.static = all(np.all(c.rotations[:, half] == c.rotations[:1, half])
+                          for half, h in ((self.weight > 0.0, upper), (self.weight < 1.0, lower)) for c in (h.a, h.b))
         if self.static:
+            up, lo = (h if h.static else ClipBlend(_first_frame(h.a), _first_frame(h.b)) for h in (upper, lower))
             self.from_upper = self.weight >= 1.0
             # Every joint from its own half, then the shared joints' other half appended.
             pick = self.from_upper[:, None]
             s = self.shared
-            self.qa = np.concatenate([np.where(pick, upper.qa, lower.qa), upper.qa[s]])
-            log = np.concatenate([np.where(pick, upper.log_ab, lower.log_ab), upper.log_ab[s]])
+            self.qa = np.concatenate([np.where(pick, up.qa, lo.qa), up.qa[s]])
+            log = np.concatenate([np.where(pick, up.log_ab, lo.log_ab), up.log_ab[s]])
             self.from_upper = np.concatenate([self.from_upper, np.ones(s.size, bool)])
             self.from_upper[s] = False
             self.angle = np.linalg.norm(log, axis=-1)
@@ -203,6 +213,7 @@ class TrunkBlend:
                 (k, bool(self.from_upper[k]), term(k), term(shared[k]) if k in shared else None, float(self.weight[k]))
                 for k in self.active)
         self._root = (tuple(lower.root_a.tolist()), tuple(lower.root_ab.tolist())) if lower.static else None
+        self._root_terms = None if lower.static or not self.static else _HalfTerms(lower, (), root=True)
         if self.static:
             # `local_matrices` of a joint from one half only: (k, from upper, θ, R_a, R_a [n̂]×,
             # R_a [n̂]×²) with R_a, the products as row-major 9-tuples, flattened
@@ -239,8 +250,7 @@ class TrunkBlend:
             half = 0.5 * (r_upper if up else r_lower) * angle
             sh = sin(half)
             quats[k] = c_quat_mul(qa, (nx * sh, ny * sh, nz * sh, cos(half)))
-        (ax, ay, az), (bx, by, bz) = self._root
-        return (ax + r_lower * bx, ay + r_lower * by, az + r_lower * bz), quats
+        return self._root_offset(xp, r_lower, t), quats
 
     def local_matrices(self, xp, r_upper, r_lower, t=None):
         """`components` with the rotations as matrices (row-major 9-tuples). A static joint of one
@@ -262,8 +272,15 @@ class TrunkBlend:
         for k, up, (qa, (nx, ny, nz), angle), other, w in self._terms:
             if other is not None:
                 mats[k] = c_quat_to_matrix(*self._shared(xp, up, qa, (nx, ny, nz), angle, other, w, r_upper, r_lower))
+        return self._root_offset(xp, r_lower, t), mats
+
+    def _root_offset(self, xp, r_lower, t):
+        """The pelvis offset of the static path: the lower half's lerp, or its looping clips'
+        sampled at t."""
+        if self._root_terms is not None:
+            return self._root_terms(xp, r_lower, t)[1]
         (ax, ay, az), (bx, by, bz) = self._root
-        return (ax + r_lower * bx, ay + r_lower * by, az + r_lower * bz), mats
+        return (ax + r_lower * bx, ay + r_lower * by, az + r_lower * bz)
 
     @staticmethod
     def _shared(xp, up, qa, n, angle, other, w, r_upper, r_lower):

@@ -131,6 +131,39 @@ def test_trunk_blend_component_path_with_a_looping_clip_equals_blend_then_join(u
             np.testing.assert_allclose(q1.get(k, ident), q_ref[i, k], atol=1e-9, rtol=0)
 
 
+def test_a_looping_clip_that_moves_only_the_pelvis_on_its_half_takes_the_static_path():
+    """A breathing lower half (its loop turns only upper-body joints, which its half does not
+    use, and moves the pelvis): the static path, the pelvis sampled at t, the same figures as
+    `blend_then_join` on arrays and floats; a loop that turns one of its half's joints does not."""
+    rng = np.random.default_rng(5)
+    lower_names, upper_names = ["pelvis", "spine1", "l_hip"], ["spine1", "spine3", "neck"]
+    fixed = {n: rng.uniform(-30, 30, 3).tolist() for n in lower_names}
+    breathe = clip_from_config(SKEL, "breathe", {"fps": 1.5, "frames": [
+        {"rotvec_deg": {**fixed, "spine3": rng.uniform(-5, 5, 3).tolist()},
+         "root_offset": rng.uniform(-0.05, 0.05, 3).tolist()} for _ in range(4)]})
+    pose = lambda names: clip_from_config(SKEL, "p", {"rotvec_deg": {n: rng.uniform(-40, 40, 3).tolist() for n in names},  # noqa: E731
+                                                      "root_offset": rng.uniform(-0.2, 0.2, 3).tolist()})
+    upper = ClipBlend(pose(upper_names), pose(upper_names))
+    w = upper_body_weights(SKEL, {"spine1": 0.35})
+    trunk = TrunkBlend(upper, ClipBlend(breathe, pose(lower_names)), w)
+    assert trunk.static
+    n = 300
+    ru, rl, t = rng.uniform(0, 1, n), rng.uniform(0, 1, n), rng.uniform(-3.0, 30.0, n)
+    root_ref, q_ref = trunk.blend_then_join(ru, rl, t)
+    root, q = trunk(ru, rl, t)
+    np.testing.assert_allclose(root, root_ref, atol=1e-12, rtol=0)
+    np.testing.assert_allclose(q, q_ref, atol=1e-9, rtol=0)
+    ident = np.array([0.0, 0.0, 0.0, 1.0])
+    for i in range(20):
+        root1, q1 = trunk.components(FloatOps, float(ru[i]), float(rl[i]), float(t[i]))
+        np.testing.assert_allclose(root1, root_ref[i], atol=1e-12, rtol=0)
+        for k in range(SKEL.n_joints):
+            np.testing.assert_allclose(q1.get(k, ident), q_ref[i, k], atol=1e-9, rtol=0)
+    hip_turns = clip_from_config(SKEL, "b", {"fps": 1.5, "frames": [
+        {"rotvec_deg": {**fixed, "l_hip": [a, 0.0, 0.0]}} for a in (0.0, 3.0)]})
+    assert not TrunkBlend(upper, ClipBlend(hip_turns, pose(lower_names)), w).static
+
+
 def test_posture_smoothing_long_batch_scan_equals_the_step_loop():
     """A long batch (prefix scan of the steps' affine maps) = `spring_step` frame by frame."""
     rng = np.random.default_rng(3)
