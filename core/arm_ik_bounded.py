@@ -166,13 +166,16 @@ def _rot_error(rt, cols):
     return (a[0] * ang / n, a[1] * ang / n, a[2] * ang / n), ang
 
 
-def bounded_solve(g, p, rt, q0, iters):
+def bounded_solve(g, p, rt, q0, iters, straight=False):
     """At most `iters` task-priority SR-inverse steps (module docstring) toward the tip target p (3),
     rt (row-major 9) of the right arm from q0 (7 floats inside the limits, or None: a bent-arm
-    rest). Returns (q (7), pos_err, rot_err) of the best iterate, q inside the limits; whether
-    the steps stalled: the last one cut the error (position, else orientation) by less than a fifth,
-    a limit corner or the best the limits allow rather than convergence still under way; the best
-    iterate's swivel and its upper arm's, forearm's and hand's frames (row-major 9-tuples)."""
+    rest). `straight`: the tip target is beyond reach, so no step bends the elbow further (with the
+    shoulder on a limit face, bending it swings the tip a little nearer the target, and the arm
+    would settle crooked there and carry the bend on when it leaves the limit). Returns (q (7),
+    pos_err, rot_err) of the best iterate, q inside the limits; whether the steps stalled: the
+    last one cut the error (position, else orientation) by less than a fifth, a limit corner or the
+    best the limits allow rather than convergence still under way; the best iterate's swivel and
+    its upper arm's, forearm's and hand's frames (row-major 9-tuples)."""
     lo, hi = g.lo, g.hi
     q = list(_COLD_SEED if q0 is None else q0)
     q = [lo[j] if v < lo[j] else (hi[j] if v > hi[j] else v) for j, v in enumerate(q)]
@@ -216,7 +219,8 @@ def bounded_solve(g, p, rt, q0, iters):
             else:
                 dq = _priority_step(jv, axes, (ex, ey, ez), er)
             out = [i for i in range(7) if i not in frozen and
-                   ((q[i] <= lo[i] and dq[i] < 0.0) or (q[i] >= hi[i] and dq[i] > 0.0))]
+                   ((q[i] <= lo[i] and dq[i] < 0.0) or (q[i] >= hi[i] and dq[i] > 0.0) or
+                    (i == 3 and straight and dq[i] > 0.0))]
             if not out:
                 break
             frozen += out

@@ -39,7 +39,8 @@ def _solve_one(chain, p, rt, q_seed, swivel_seed, tol_pos, tol_rot, soft_reach, 
     core.arm_ik_bounded), also beyond reach where the swivel's answer would move a joint more than
     `_FAR_JUMP` from q_seed; where they stall short of a target whose wrist is within reach, the
     nearest feasible swivel on the rest of the circle, if any (an elbow jump, as a cold solve would
-    make; beyond reach the arm keeps pointing at the target instead)."""
+    make; beyond reach the arm keeps pointing at the target instead). Where the tip target itself
+    is beyond reach, the steps never bend the elbow further (`bounded_solve`'s `straight`)."""
     prepared = _prepare_one(chain, p, rt, soft_reach)
     return None if prepared is None else _solve_prepared(prepared, q_seed, swivel_seed, tol_pos, tol_rot, bounded)
 
@@ -80,7 +81,8 @@ def _solve_prepared(prepared, q_seed, swivel_seed, tol_pos, tol_rot, bounded=_BO
             return out
         # beyond reach the turned target's answer does not continue the seed's: steps instead
     if q_seed is not None:
-        q, pe, re, stalled, phi, frames = bounded_solve(g, p, rt, [float(v) for v in q_seed], bounded)
+        far = not in_reach and _line(g, p, math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]))
+        q, pe, re, stalled, phi, frames = bounded_solve(g, p, rt, [float(v) for v in q_seed], bounded, far)
         frames = _unmirror(frames) if mirror else frames
         if stalled and not (pe < tol_pos and re < tol_rot) and in_reach:
             # stuck in a limit corner short of a target in reach: a feasible swivel elsewhere on the

@@ -178,3 +178,21 @@ def test_swivel_of_is_the_swivel_the_analytic_solver_reports():
     res = solve_arm_ik(RIGHT, fk.points[:, 3], fk.tip_rot)
     for qi, si in zip(res.q, res.swivel):
         assert abs((swivel_of(G, qi.tolist()) - si + math.pi) % (2 * math.pi) - math.pi) < 1e-6
+
+
+@pytest.mark.parametrize("hand_roll", [0.0, 0.4, -0.4])
+def test_beyond_reach_on_a_shoulder_limit_the_elbow_does_not_bend_further(hand_roll):
+    """A tip target beyond reach whose direction lies past the shoulder flexion's limit: the live
+    solve holds the shoulder on its limit, and bending the elbow would swing the tip a little nearer
+    the target, but an arm reaching for what it cannot reach does not crook; that bend was carried
+    on, crooked, when the arm left the limit (the axe's random walk, #12)."""
+    seed = [RIGHT.upper[0], math.radians(60.0), 0.0, math.radians(10.0), math.radians(45.0), 0.0, 0.0]
+    past = [RIGHT.upper[0] + math.radians(20.0), math.radians(60.0), 0.0, 0.0, math.radians(45.0), 0.0, 0.0]
+    _, _, _, tip, cols, _ = fk_axes(G, past)
+    target = 2.0 * np.array(tip)
+    rot = (np.array(cols).T @ axis_rotation(np.array([1.0, 0.0, 0.0]), hand_roll)).ravel()
+    q = seed
+    for _ in range(40):
+        sol = solve_arm_ik_one(RIGHT, target, rot, q)
+        assert not sol.reachable and sol.q[3] <= seed[3] + 1e-9
+        q = sol.q
