@@ -212,10 +212,22 @@ def test_a_learned_map_predicts_a_session_on_the_calling_thread():
     U = np.clip((X - lm.lo) / (lm.hi - lm.lo), 0.0, 1.0)
     r = np.sqrt(((U[:, None, :] - lm.centres[None]) ** 2).sum(axis=-1))
     phi = np.where(r > 0.0, r * r * np.log(np.where(r > 0.0, r, 1.0)), 0.0)
-    assert np.allclose(lm.predict(X), phi @ lm.weights + lm.poly[0] + U @ lm.poly[1:], rtol=0.0, atol=1e-9)
-    elsewhere = []
-    for _ in range(5):
+    # the reference by einsum's own loops: a BLAS product here would wake the threads whose
+    # spinning the measurement below must not see
+    want = np.einsum("nk,ko->no", phi, lm.weights) + lm.poly[0] + np.einsum("ni,io->no", U, lm.poly[1:])
+    assert np.allclose(lm.predict(X), want, rtol=0.0, atol=1e-9)
+
+    def elsewhere(work):
+        """CPU time other threads of this process spend while `work` runs (s)."""
         p0, t0 = time.process_time(), time.thread_time()
-        lm.predict(X)
-        elsewhere.append((time.process_time() - p0) - (time.thread_time() - t0))
-    assert min(elsewhere) < 1e-3, f"{min(elsewhere) * 1e3:.1f} ms of CPU time on other threads"
+        work()
+        return (time.process_time() - p0) - (time.thread_time() - t0)
+
+    def plain_python():       # 10 ms on this thread alone: what other threads spend anyway meanwhile
+        t0 = time.thread_time()
+        while time.thread_time() - t0 < 0.01:
+            pass
+
+    anyway = elsewhere(plain_python)       # before any product: a BLAS thread's spin would count here
+    spent = min(elsewhere(lambda: lm.predict(X)) for _ in range(5)) - max(anyway, 0.0)
+    assert spent < 1e-3, f"{spent * 1e3:.1f} ms of CPU time on other threads"
