@@ -142,18 +142,21 @@ def test_mocap_import_prints_the_residual_and_the_take_carries_the_slides(tmp_pa
 
 
 def test_calibrate_fits_the_slide_beside_the_learned_map_and_leaves_it_as_it_is(tmp_path, capsys):
-    """`--outputs grip_slide_r` fits the joined function's constants (the shipped ones, again) and
-    records the split apart; the learned model's file is not touched."""
+    """`--outputs grip_slide_r,pelvis_yaw` fits the joined function's constants (the shipped ones,
+    again) and records the split apart; the learned model's file is not touched."""
     path = _axe(tmp_path)
-    path.write_text(re.sub(r"(?m)^(slide_r(_z)?) = .*$", r"\1 = 0.0", path.read_text()))
+    consts = ("slide_r", "slide_r_z", "yaw_0", "yaw_hy")
+    path.write_text(re.sub(r"(?m)^(slide_r|slide_r_z|yaw_0|yaw_hy) = .*$", r"\1 = 0.0", path.read_text()))
     model = (tmp_path / "axe_posture.npz").read_bytes()
-    assert main(["calibrate", "posture", "--tool", str(path), "--from-bvh", str(CHOP), "--outputs", "grip_slide_r"]) == 0
+    assert main(["calibrate", "posture", "--tool", str(path), "--from-bvh", str(CHOP), "--outputs",
+                 "grip_slide_r,pelvis_yaw"]) == 0
     out = capsys.readouterr().out
     assert "function map's constants" in out and "grip_slide_r    mm" in out
     prof, shipped = load_profile(path), load_profile("axe")
-    assert prof.constants["slide_r"] == pytest.approx(shipped.constants["slide_r"], rel=1e-4)
-    assert prof.constants["slide_r_z"] == pytest.approx(shipped.constants["slide_r_z"], rel=1e-4)
+    for c in consts:
+        assert prof.constants[c] == pytest.approx(shipped.constants[c], rel=1e-4), c
     assert prof.constants["slide_r_z"] > 0.05          # the hand rises up the handle with the blade
+    assert prof.constants["yaw_hy"] > 0.0              # the pelvis turns toward the hands' side
     assert (tmp_path / "axe_posture.npz").read_bytes() == model
     prov = prof.extras["provenance"]
     assert "frames 52-73 of 74" in prov["posture_plus"]["note"] and "grip_slide_r" in prov["posture_plus"]["method"]

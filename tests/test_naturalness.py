@@ -40,11 +40,8 @@ CHECKS = ("twist_sign", *RMS_LIMITS, "hand_median", "reachable")
 NOT_YET = {
     ("golf", "hand_median"): "85 vs 79 mm",
     ("golf", "reachable"): "26 % vs 30 %",
-    ("axe", "pelvis_yaw"): "RMS 13.3 vs 7.9 deg",
-    ("axe", "forward_bend"): "RMS 13.7 vs 52.7 deg",
-    ("axe", "pelvis_shift_y"): "RMS 18 vs 17 mm",
-    ("axe", "hand_median"): "21 vs 14 mm",
-    ("axe", "reachable"): "32 % vs 91 %",
+    ("axe", "pelvis_yaw"): "RMS 9.3 vs 7.9 deg",
+    ("axe", "hand_median"): "15 vs 14 mm",
     ("broom", "pelvis_shift_x"): "RMS 27.5 vs 27.5 mm",
     ("broom", "hand_median"): "57 vs 65 mm",
     ("broom", "reachable"): "0 % vs 100 %",
