@@ -167,13 +167,14 @@ def _plausible_inputs(blend, skel: Skeleton, tool: ToolShape, ankles, target) ->
     body bending and stepping included) plus the tool's length of the feet's midpoint across, and
     from the floor to stature + reach up. `axis` parameters range over the box's projection on
     their axis, `target_distance` from 0 to the farthest corner, `swing_arc` over ±π times its
-    radius; 65 values each (17 with two or more inputs), 0 among them when in range.
+    radius; 65 values each (17 with two or three inputs, 8 with more: the grid a few thousand
+    points, which a learned map's kernel sums over at every load), 0 among them when in range.
     """
     reach = 0.6 * skel.stature + tool.length
     feet = np.array([*np.mean(ankles[:, :2], axis=0), 0.0])
     lo, hi = feet + [-reach, -reach, 0.0], feet + [reach, reach, skel.stature + reach]
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    n = 65 if len(blend) == 1 else 17
+    n = 65 if len(blend) == 1 else 17 if len(blend) <= 3 else 8
     out = {}
     for b in blend:
         if b.measure == "axis":
