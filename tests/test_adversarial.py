@@ -61,7 +61,6 @@ NOT_YET: dict[tuple[str, str, str], str] = {
     ("trunk_without_a_pop", "bat", "batch"): "the trunk turns 33 deg in a frame",
     ("trunk_without_a_pop", "axe", "live"): "the trunk turns 12 deg in a frame",
     ("trunk_without_a_pop", "axe", "batch"): "the trunk turns 12 deg in a frame",
-    ("reach_changes_without_a_pop", "axe", "batch"): "the hand moves 212 mm a frame more than its target",
 }
 
 
