@@ -199,10 +199,10 @@ def test_the_naturalness_table_shows_the_slide_against_the_actors():
 
 
 def test_a_joined_function_is_fitted_whole_or_not_at_all(tmp_path, capsys):
-    """Naming the slide with a learned output mixes the two maps: refused, nothing written."""
+    """Naming the slide with a learned output (a knee) mixes the two maps: refused, nothing written."""
     path = _axe(tmp_path)
     before = path.read_bytes()
     assert main(["calibrate", "posture", "--tool", str(path), "--from-bvh", str(CHOP),
-                 "--outputs", "pelvis_yaw,grip_slide_r"]) == 2
+                 "--outputs", "knee_l,grip_slide_r"]) == 2
     assert "'grip_slide_r' is authored in the profile" in capsys.readouterr().out
     assert path.read_bytes() == before

@@ -41,7 +41,7 @@ NOT_YET = {
     ("golf", "hand_median"): "85 vs 79 mm",
     ("golf", "reachable"): "26 % vs 30 %",
     ("axe", "pelvis_yaw"): "RMS 9.3 vs 7.9 deg",
-    ("axe", "hand_median"): "15 vs 14 mm",
+    ("axe", "hand_median"): "14 vs 14 mm",
     ("broom", "pelvis_shift_x"): "RMS 27.5 vs 27.5 mm",
     ("broom", "hand_median"): "57 vs 65 mm",
     ("broom", "reachable"): "0 % vs 100 %",
