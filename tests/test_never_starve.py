@@ -22,8 +22,12 @@ BUSY_S = 0.3
 
 
 def spawn_emulator(args, ready: str):
-    """An emulator CLI in its own process; returns (process, the line that says it is ready)."""
-    p = subprocess.Popen([sys.executable, "-c", "import sys; from toolpuppet.app.cli import main; "
+    """An emulator CLI in its own process; returns (process, the line that says it is ready).
+
+    Ctrl-C (SIGINT) reaches it as at a terminal even where the suite runs as a background job of a
+    shell without job control, whose children start with SIGINT ignored."""
+    p = subprocess.Popen([sys.executable, "-c", "import signal, sys; signal.signal(signal.SIGINT, "
+                          "signal.default_int_handler); from toolpuppet.app.cli import main; "
                           "sys.exit(main(sys.argv[1:]))", "emulate", *args],
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines = []
