@@ -112,7 +112,11 @@ def test_slow_frames_starve_no_driver(tmp_path, gil_held_per_frame):
         for p in (can_emu, imu_emu):
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
-                p.communicate(timeout=20)
+                try:
+                    p.communicate(timeout=20)
+                except subprocess.TimeoutExpired:     # a failed run leaves no emulator behind
+                    p.kill()
+                    p.communicate()
 
     assert states == {"connected"}, (states, str({k: s.line() for k, s in st.items()}))
     for k, s in st.items():
