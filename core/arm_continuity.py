@@ -22,7 +22,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .arm import ArmChain
-from .arm_ik import _mirror_rot, _straight_arm_at, solve_arm_ik
+from .arm_ik import _mirror_rot, solve_arm_ik
+from .arm_ik_beyond import _straight_arm_at
 from .arm_ik_bounded import swivel_of
 from .arm_pointing import pointing_track
 from .arm_swivel import _A, _arm_frames, _basis, _fk_components, _geom, _soft_reach

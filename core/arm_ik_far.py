@@ -18,7 +18,7 @@ def _line(g, p, dd):
 
 
 def _position_first_s(g, p, rt, w, dd):
-    """`core.arm_ik._position_first` for one target on floats: the wrist w (beyond reach, at distance
+    """`core.arm_ik_beyond._position_first` for one target on floats: the wrist w (beyond reach, at distance
     dd) moved onto the reachable radius rho on the sphere |w' - p| = hand, or, when the tip itself
     is beyond rho + hand, the tip at rho + hand on the shoulder -> target line; the hand turned by
     the least rotation taking its z axis to (w' - p') / hand. Returns (p', R' row-major, w')."""
@@ -68,7 +68,7 @@ def _position_first_s(g, p, rt, w, dd):
 
 
 def _straight_arm_s(g, p, rt):
-    """`core.arm_ik._straight_arm` for one target on floats (p (3), rt row-major (9)) -> q (7)."""
+    """`core.arm_ik_beyond._straight_arm` for one target on floats (p (3), rt row-major (9)) -> q (7)."""
     lo, hi = g.lo, g.hi
     P = math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
     ux, uy, uz = p[0] / P, p[1] / P, p[2] / P

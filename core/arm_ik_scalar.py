@@ -57,7 +57,7 @@ def _scalar_prep(g, p, rt, mirror=False):
     dd = math.sqrt(wx * wx + wy * wy + wz * wz)
     far = dd > g.dmax
     p0, rt0, dd0 = p, rt, dd
-    if far:  # wrist beyond reach: the position-first target of core.arm_ik._position_first
+    if far:  # wrist beyond reach: the position-first target of core.arm_ik_beyond._position_first
         p, rt, (wx, wy, wz) = _position_first_s(g, p, rt, (wx, wy, wz), dd)
         dd = math.sqrt(wx * wx + wy * wy + wz * wz)
         d = dd if dd > g.dmin else g.dmin

@@ -3,7 +3,7 @@ kept on the best direction about where the arm already is (a batch of frames; co
 
 Beyond reach the arm is straight along the shoulder -> target line. Where that line is outside the
 shoulder's limits the batched solver clips each shoulder branch's angles and takes the branch that
-clips less (core.arm_ik._straight_arm); as the target moves, the two branches' clipped answers, at
+clips less (core.arm_ik_beyond._straight_arm); as the target moves, the two branches' clipped answers, at
 opposite corners of the limits, take turns, and the arm swings between them through directions far
 from the target. Here the arm direction u(q1, q2) = (sin q1 cos q2, -sin q2, -cos q1 cos q2) nearest
 the target direction t within the limits is found exactly per frame: the local maxima of u . t over
